@@ -1,0 +1,40 @@
+# coachlab — make run | make test | make check | make bench
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+HOST ?= 127.0.0.1
+PORT ?= 8000
+
+.PHONY: run test check bench install clean demo
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+
+$(STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/coachlab serve --host $(HOST) --port $(PORT)
+
+demo: $(STAMP)
+	$(BIN)/coachlab demo
+
+check: $(STAMP)
+	$(BIN)/ruff check sims learners teaching storage server bench coachlab tests
+	$(BIN)/ruff format --check sims learners teaching storage server bench coachlab tests
+	$(BIN)/mypy sims learners teaching
+	$(BIN)/lint-imports
+
+test: $(STAMP) check
+	PYTHONASYNCIODEBUG=1 $(BIN)/python -m pytest $(PYTEST_ARGS)
+
+bench: $(STAMP)
+	$(BIN)/python -m coachlab.bench
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache build *.egg-info

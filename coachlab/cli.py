@@ -1,0 +1,64 @@
+"""The ``coachlab`` command line: one sub-command per module in ``coachlab.commands``."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from coachlab import __version__
+
+#: Sub-command name -> module defining ``add_parser(subparsers)`` and ``run(args) -> int``.
+COMMANDS: dict[str, str] = {
+    "demo": "coachlab.commands.demo",
+    "experiment": "coachlab.commands.experiment",
+    "plot": "coachlab.commands.plot",
+    "serve": "coachlab.commands.serve",
+    "replay": "coachlab.commands.replay",
+}
+
+
+class UsageError(Exception):
+    """Bad command-line input: printed as one line on stderr, exit code 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every available sub-command."""
+    parser = argparse.ArgumentParser(
+        prog="coachlab",
+        description="Teach simulated robots by corrective feedback (COACH, policy search, "
+        "COACH+PS hybrids): live in the browser, or headless with simulated teachers.",
+    )
+    parser.add_argument("--version", action="version", version=f"coachlab {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module_name in COMMANDS.items():
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name == module_name:
+                continue  # command not part of this build
+            raise
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``coachlab`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args))
+    except UsageError as exc:
+        print(f"coachlab {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"coachlab {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

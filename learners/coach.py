@@ -1,0 +1,135 @@
+"""COACH: corrective advice communicated by humans (Celemin & Ruiz-del-Solar 2015; paper Alg. 3).
+
+A correction h in {-1, 0, +1} per action dimension says "the action should have been larger /
+smaller". COACH keeps a human model H(s) = f_cred^T psi (clipped to [-1, 1]) that predicts the
+teacher's corrections; its magnitude is the adaptive learning rate of the policy:
+
+    psi   += beta (h - H) f_cred
+    alpha  = |f_cred^T psi|          (with the updated psi)
+    theta += alpha h e f_cred
+
+with e the assumed error magnitude (half the action range by default). All arrays carry a
+leading run axis so many runs learn in lock-step; rows without feedback are left untouched.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coachlab.learners.credit import CreditAssigner
+from coachlab.sims.base import FloatArray
+
+IntArray = NDArray[np.intp]
+
+
+@dataclass(frozen=True)
+class CoachConfig:
+    """COACH hyper-parameters (paper Alg. 3; defaults from DESIGN.md's calibration)."""
+
+    beta: float = 0.3
+    """Learning rate of the human model psi (paper: beta)."""
+    error_magnitude: tuple[float, ...] | None = None
+    """e per action dimension [action units]; None means half the action range."""
+    credit: CreditAssigner = field(default_factory=CreditAssigner.uniform)
+    """Delay model for crediting feedback to past steps (default uniform 0.2-0.6 s)."""
+
+    def __post_init__(self) -> None:
+        if not 0 < self.beta <= 1:
+            raise ValueError(f"beta must be in (0, 1], got {self.beta}")
+        if self.error_magnitude is not None and any(e <= 0 for e in self.error_magnitude):
+            raise ValueError(f"error_magnitude must be positive, got {self.error_magnitude}")
+
+    def errors(self, low: FloatArray, high: FloatArray) -> FloatArray:
+        """e as an array ``(n_action,)``."""
+        if self.error_magnitude is None:
+            return 0.5 * (np.asarray(high, float) - np.asarray(low, float))
+        e = np.asarray(self.error_magnitude, float)
+        if e.shape != np.shape(low):
+            raise ValueError(f"error_magnitude needs {np.size(low)} values, got {e.size}")
+        return e
+
+
+class Coach:
+    """COACH learners for ``n_runs`` runs in lock-step (mutable; one object per batch of runs).
+
+    Attributes:
+        theta: Policy weights ``(n_runs, n_features, n_action)`` [action units].
+        psi: Human-model weights ``(n_runs, n_features, n_action)`` (dimensionless).
+        history: Feature ring buffer ``(n_runs, n_taps, n_features)`` for the credit assigner.
+    """
+
+    def __init__(
+        self,
+        config: CoachConfig,
+        theta: FloatArray,
+        low: FloatArray,
+        high: FloatArray,
+        psi: FloatArray | None = None,
+    ) -> None:
+        """Start from policy weights ``theta`` ``(n_runs, n_features, n_action)`` (copied)."""
+        if theta.ndim != 3:
+            raise ValueError(f"theta must be (n_runs, n_features, n_action), got {theta.shape}")
+        self.config = config
+        self.theta = np.array(theta, dtype=np.float64)
+        self.psi = np.zeros_like(self.theta) if psi is None else np.array(psi, dtype=np.float64)
+        self.e = config.errors(low, high)
+        n_runs, n_features, _ = self.theta.shape
+        self.history = np.zeros((n_runs, config.credit.n_taps, n_features))
+        self._newest = -1
+        self.n_corrections = np.zeros(n_runs, dtype=np.int64)
+
+    def reset_history(self, rows: np.ndarray | None = None) -> None:
+        """Forget the feature history (at an episode start), for all rows or a boolean mask."""
+        if rows is None:
+            self.history[:] = 0.0
+        else:
+            self.history[rows] = 0.0
+
+    def observe(self, features: FloatArray, rows: IntArray | None = None) -> None:
+        """Record the current step's features ``(n_rows, n_features)``.
+
+        Args:
+            features: Features of the current step for ``rows`` (all rows if None).
+            rows: Row indices that are still running; the others keep stale history.
+        """
+        self._newest = (self._newest + 1) % self.config.credit.n_taps
+        if rows is None:
+            self.history[:, self._newest, :] = features
+        else:
+            self.history[rows, self._newest, :] = features
+
+    def credited(self, rows: IntArray) -> FloatArray:
+        """f_cred for the given row indices ``(n_rows, n_features)``."""
+        credit = self.config.credit
+        if credit.is_immediate:
+            return self.history[rows, 0, :]
+        return credit.credited(self.history[rows], self._newest)
+
+    def correct(self, h: FloatArray, rows: IntArray | None = None) -> None:
+        """Apply corrections ``h`` ``(n_rows, n_action)`` in {-1, 0, 1} (0 = no feedback).
+
+        Call after :meth:`observe` of the step the feedback arrives at.
+
+        Args:
+            h: Corrections per row and action dimension.
+            rows: Row indices ``h`` refers to (all rows if None).
+        """
+        h = np.asarray(h, dtype=np.float64)
+        has = np.any(h != 0, axis=1)
+        if not np.any(has):
+            return
+        h = h[has]
+        rows = np.flatnonzero(has) if rows is None else np.asarray(rows)[has]
+        f_cred = self.credited(rows)  # (r, F)
+        hr = h  # (r, A)
+        psi = self.psi[rows]  # (r, F, A)
+        big_h = np.clip(np.einsum("rf,rfa->ra", f_cred, psi), -1.0, 1.0)
+        mask = hr != 0
+        psi = psi + self.config.beta * ((hr - big_h) * mask)[:, None, :] * f_cred[:, :, None]
+        alpha = np.abs(np.clip(np.einsum("rf,rfa->ra", f_cred, psi), -1.0, 1.0))
+        self.psi[rows] = psi
+        self.theta[rows] += (alpha * hr * self.e)[:, None, :] * f_cred[:, :, None]
+        self.n_corrections[rows] += 1

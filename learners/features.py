@@ -1,0 +1,87 @@
+"""Normalised Gaussian radial basis features on a regular grid, vectorised over runs.
+
+Each observed variable d has ``n_d`` centres evenly spaced over ``[low_d, high_d]`` with width
+(standard deviation) equal to the spacing. The feature of a grid cell is the product of the
+per-variable Gaussians, normalised so that a state's features sum to 1. Because the normaliser of
+a product grid factorises (sum over cells of a product = product of per-variable sums), the
+normalised feature is the product of per-variable *normalised* Gaussians; ``factors`` exposes them
+so policies can be evaluated without building the full feature vector.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from coachlab.sims.base import FloatArray, TaskSpec
+
+
+@dataclass(frozen=True)
+class RBFGrid:
+    """A product grid of Gaussian RBFs.
+
+    Attributes:
+        low: Lower grid edge per observed variable ``(n_obs,)``.
+        high: Upper grid edge per observed variable ``(n_obs,)``.
+        n_centres: Centres per observed variable ``(n_obs,)``.
+    """
+
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+    n_centres: tuple[int, ...]
+    centres: tuple[FloatArray, ...] = field(init=False, repr=False, compare=False)
+    widths: tuple[float, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not (len(self.low) == len(self.high) == len(self.n_centres)):
+            raise ValueError("low, high and n_centres must have the same length")
+        if any(n < 1 for n in self.n_centres):
+            raise ValueError(f"n_centres must be >= 1, got {self.n_centres}")
+        if any(h <= lo for lo, h in zip(self.low, self.high, strict=True)):
+            raise ValueError(f"need low < high per variable, got {self.low} / {self.high}")
+        centres = tuple(
+            np.linspace(lo, h, n) for lo, h, n in zip(self.low, self.high, self.n_centres, strict=True)
+        )
+        widths = tuple(
+            (h - lo) / (n - 1) if n > 1 else (h - lo)
+            for lo, h, n in zip(self.low, self.high, self.n_centres, strict=True)
+        )
+        object.__setattr__(self, "centres", centres)
+        object.__setattr__(self, "widths", widths)
+
+    @classmethod
+    def for_task(cls, spec: TaskSpec) -> RBFGrid:
+        """The grid a task's spec asks for."""
+        return cls(spec.feature_low, spec.feature_high, spec.n_centres)
+
+    @property
+    def n_features(self) -> int:
+        """Number of features (product of the centre counts)."""
+        return int(np.prod(self.n_centres))
+
+    def factors(self, obs: FloatArray) -> list[FloatArray]:
+        """Per-variable normalised Gaussians.
+
+        Args:
+            obs: ``(n_runs, n_obs)`` observations in the task's units.
+
+        Returns:
+            One ``(n_runs, n_d)`` array per variable; each row sums to 1.
+        """
+        out = []
+        for d, (c, w) in enumerate(zip(self.centres, self.widths, strict=True)):
+            z = (obs[:, d : d + 1] - c[None, :]) / w
+            # Subtract the row minimum of z^2 so far-away states do not underflow to 0/0.
+            z2 = z * z
+            g = np.exp(-0.5 * (z2 - z2.min(axis=1, keepdims=True)))
+            out.append(g / g.sum(axis=1, keepdims=True))
+        return out
+
+    def __call__(self, obs: FloatArray) -> FloatArray:
+        """Feature vectors ``(n_runs, n_features)`` (C order over variables), rows sum to 1."""
+        factors = self.factors(np.asarray(obs, dtype=np.float64))
+        feats = factors[0]
+        for g in factors[1:]:
+            feats = (feats[:, :, None] * g[:, None, :]).reshape(feats.shape[0], -1)
+        return feats

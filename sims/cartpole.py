@@ -1,0 +1,171 @@
+"""Cart-pole balancing: Barto-Sutton-Anderson dynamics, the paper's cost, and its drawing.
+
+Equations and constants of Barto, Sutton & Anderson (1983), as in Gymnasium CartPole-v1
+(``gymnasium/envs/classic_control/cartpole.py``), with a continuous force and the explicit Euler
+integrator (positions advance with the old velocities, then the velocities). Failure limits
+(|x| > 4 m, |theta| > 45 deg) and the 5000-step horizon follow the MATLAB source the paper used;
+the cost C = sum_t (|x_t| - 1) is the paper's (Sect. 4.1, -5000 is perfect).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coachlab.sims.base import (
+    DT,
+    IDENTITY_WXYZ,
+    BoolArray,
+    Body,
+    FloatArray,
+    Scene,
+    TaskSpec,
+    axis_angle_wxyz,
+    check_actions,
+    check_states,
+)
+
+
+@dataclass(frozen=True)
+class CartPoleParams:
+    """Physical constants (Barto, Sutton & Anderson 1983; same as Gymnasium CartPole-v1).
+
+    Attributes:
+        gravity: Gravitational acceleration [m/s^2].
+        mass_cart: Cart mass [kg].
+        mass_pole: Pole mass [kg].
+        half_length: Distance from the pivot to the pole's centre of mass [m].
+        force_max: Largest force magnitude [N] (continuous in [-force_max, force_max]).
+        dt: Integration step [s].
+        x_limit: |x| beyond this fails [m] (paper's MATLAB source).
+        theta_limit: |theta| beyond this fails [rad] (45 deg, paper's MATLAB source).
+        max_steps: Episode horizon [steps] (paper Sect. 4.1).
+        start_noise: Half-width of the optional uniform start noise on every state variable.
+    """
+
+    gravity: float = 9.8
+    mass_cart: float = 1.0
+    mass_pole: float = 0.1
+    half_length: float = 0.5
+    force_max: float = 10.0
+    dt: float = DT
+    x_limit: float = 4.0
+    theta_limit: float = np.deg2rad(45.0)
+    max_steps: int = 5000
+    start_noise: float = 0.0
+
+
+def step(params: CartPoleParams, states: FloatArray, forces: FloatArray) -> FloatArray:
+    """One explicit-Euler step of the cart-pole, vectorised over runs.
+
+    Args:
+        params: Physical constants.
+        states: ``(n_runs, 4)`` [x m, x_dot m/s, theta rad, theta_dot rad/s]; theta = 0 is upright,
+            positive theta leans towards +x.
+        forces: ``(n_runs,)`` horizontal force on the cart [N], already within bounds.
+
+    Returns:
+        The next states ``(n_runs, 4)``.
+    """
+    x, x_dot, theta, theta_dot = states.T
+    total_mass = params.mass_cart + params.mass_pole
+    polemass_length = params.mass_pole * params.half_length
+    cos_t = np.cos(theta)
+    sin_t = np.sin(theta)
+    temp = (forces + polemass_length * theta_dot**2 * sin_t) / total_mass
+    theta_acc = (params.gravity * sin_t - cos_t * temp) / (
+        params.half_length * (4.0 / 3.0 - params.mass_pole * cos_t**2 / total_mass)
+    )
+    x_acc = temp - polemass_length * theta_acc * cos_t / total_mass
+    out = np.empty_like(states)
+    out[:, 0] = x + params.dt * x_dot
+    out[:, 1] = x_dot + params.dt * x_acc
+    out[:, 2] = theta + params.dt * theta_dot
+    out[:, 3] = theta_dot + params.dt * theta_acc
+    return out
+
+
+class CartPole:
+    """The cart-pole task (see module docstring). Features: 4 RBFs per variable = 256.
+
+    The RBF grid spans x +-1.44 m, x_dot +-0.12 m/s, theta +-0.126 rad, theta_dot +-0.4 rad/s: the
+    tight ranges of the paper group's own COACH code (DESIGN.md; with wide ranges COACH does not
+    learn in 40 rollouts).
+    """
+
+    def __init__(self, params: CartPoleParams | None = None) -> None:
+        self.params = params or CartPoleParams()
+        p = self.params
+        self.spec = TaskSpec(
+            name="cartpole",
+            state_names=("x", "x_dot", "theta", "theta_dot"),
+            state_units=("m", "m/s", "rad", "rad/s"),
+            action_names=("force",),
+            action_units=("N",),
+            action_low=(-p.force_max,),
+            action_high=(p.force_max,),
+            max_steps=p.max_steps,
+            feature_low=(-1.44, -0.12, -0.126, -0.4),
+            feature_high=(1.44, 0.12, 0.126, 0.4),
+            n_centres=(4, 4, 4, 4),
+            aggregate="sum",
+            perfect_cost=-float(p.max_steps),
+            dt=p.dt,
+        )
+
+    def reset(self, n_runs: int, *, rng: np.random.Generator | None = None) -> FloatArray:
+        """Start upright at rest at the centre, plus optional uniform noise ``start_noise``."""
+        states = np.zeros((n_runs, 4))
+        if rng is not None and self.params.start_noise > 0:
+            noise = self.params.start_noise
+            states += rng.uniform(-noise, noise, size=states.shape)
+        return states
+
+    def step(self, states: FloatArray, actions: FloatArray) -> FloatArray:
+        """Advance by dt; actions ``(n_runs, 1)`` force [N] are clipped to +-force_max."""
+        states = check_states(states, self.spec)
+        forces = check_actions(actions, self.spec, states.shape[0])[:, 0]
+        return step(self.params, states, forces)
+
+    def step_cost(self, states: FloatArray, actions: FloatArray) -> FloatArray:
+        """Paper cost per step: |x| - 1 [m]."""
+        return np.abs(states[:, 0]) - 1.0
+
+    def is_failed(self, states: FloatArray) -> BoolArray:
+        """|x| > 4 m or |theta| > 45 deg."""
+        return (np.abs(states[:, 0]) > self.params.x_limit) | (
+            np.abs(states[:, 2]) > self.params.theta_limit
+        )
+
+    def fail_cost(self, states: FloatArray, n_steps: NDArray[np.int64]) -> FloatArray:
+        """No extra charge: a fallen pole simply stops collecting the -1 per step."""
+        return np.zeros(states.shape[0])
+
+    def observe(self, states: FloatArray) -> FloatArray:
+        """The full state is observed."""
+        return states
+
+    def scene(self) -> Scene:
+        """Track, cart and pole; the pole pivots about the cart's top (y axis)."""
+        half = self.params.half_length
+        bodies = (
+            Body("/track", "box", (2 * self.params.x_limit, 0.05, 0.02), (90, 90, 90)),
+            Body("/cart", "box", (0.4, 0.25, 0.2), (40, 110, 200)),
+            Body("/pole", "box", (0.04, 0.04, 2 * half), (220, 120, 30)),
+        )
+        cart_z = 0.12
+
+        def poses(state: FloatArray) -> dict[str, tuple[FloatArray, FloatArray]]:
+            x, theta = float(state[0]), float(state[2])
+            pivot = np.array([x, 0.0, cart_z + 0.1])
+            q = axis_angle_wxyz(np.array([0.0, 1.0, 0.0]), theta)
+            centre = pivot + half * np.array([np.sin(theta), 0.0, np.cos(theta)])
+            return {
+                "/track": (np.array([0.0, 0.0, 0.01]), IDENTITY_WXYZ),
+                "/cart": (np.array([x, 0.0, cart_z]), IDENTITY_WXYZ),
+                "/pole": (centre, q),
+            }
+
+        return Scene(bodies, poses, camera_position=(0.0, -5.0, 1.5), camera_look_at=(0, 0, 0.6))
