@@ -81,7 +81,14 @@ class RBFGrid:
     def __call__(self, obs: FloatArray) -> FloatArray:
         """Feature vectors ``(n_runs, n_features)`` (C order over variables), rows sum to 1."""
         factors = self.factors(np.asarray(obs, dtype=np.float64))
-        feats = factors[0]
-        for g in factors[1:]:
-            feats = (feats[:, :, None] * g[:, None, :]).reshape(feats.shape[0], -1)
-        return feats
+        n_rows = factors[0].shape[0]
+        # Multiply in a balanced tree: the big outer product happens once, not once per variable.
+        while len(factors) > 1:
+            paired = [
+                (a[:, :, None] * b[:, None, :]).reshape(n_rows, -1)
+                for a, b in zip(factors[0::2], factors[1::2], strict=False)
+            ]
+            if len(factors) % 2:
+                paired.append(factors[-1])
+            factors = paired
+        return factors[0]

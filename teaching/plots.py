@@ -1,0 +1,100 @@
+"""Learning-curve plots in the style of the paper's figures (mean ± std band per agent)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coachlab.teaching.agents import Curves
+
+COLORS = {
+    "cem": "tab:gray",
+    "pibb": "tab:olive",
+    "pibb-cma": "tab:blue",
+    "coach": "tab:orange",
+    "sequential": "tab:green",
+    "simultaneous": "tab:red",
+}
+LABELS = {
+    "cem": "CEM",
+    "pibb": "PI$^{BB}$",
+    "pibb-cma": "PI$^{BB}$-CMA",
+    "coach": "COACH",
+    "sequential": "Sequential COACH+PS",
+    "simultaneous": "Simultaneous COACH+PS",
+}
+
+
+def plot_curves(
+    sets: Sequence[tuple[str, dict[tuple[str, float], Curves], dict[str, Any]]],
+    eta: float,
+    path: Path,
+    *,
+    which: str = "cost",
+) -> None:
+    """Plot mean ± std of cost per rollout for every agent at one eta.
+
+    Args:
+        sets: ``(label, curves, summary)`` per results folder (several overlay; label prefixes).
+        eta: Mistake probability to plot (PS agents are taken at whatever eta they have).
+        path: PNG file to write.
+        which: "cost" (executed rollouts, as the paper plots) or "policy_cost" (mean policy).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.5), dpi=110)
+    styles = ["-", "--", ":", "-."]
+    task = ""
+    for i_set, (label, curves, summary) in enumerate(sets):
+        spec = summary.get("spec", {})
+        task = spec.get("task", task)
+        prefix = f"{label}: " if len(sets) > 1 else ""
+        for (agent, e), c in sorted(curves.items()):
+            if e != eta and not (agent in ("cem", "pibb", "pibb-cma") and (agent, eta) not in curves):
+                continue
+            data = getattr(c, which)
+            x = np.arange(1, data.shape[1] + 1)
+            if which == "policy_cost":
+                keep = ~np.all(np.isnan(data), axis=0)
+                x, data = x[keep], data[:, keep]
+            if data.size == 0:
+                continue
+            mean = np.nanmean(data, axis=0)
+            std = np.nanstd(data, axis=0)
+            color = COLORS.get(agent)
+            ax.plot(x, mean, styles[i_set % 4], color=color, lw=1.4,
+                    label=prefix + LABELS.get(agent, agent))
+            ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.15, lw=0)
+        if "sequential" in {a for a, _ in curves} and spec.get("n_coach_episodes"):
+            ax.axvline(spec["n_coach_episodes"], color=COLORS["sequential"], ls=":", lw=1)
+        tcost = summary.get("teacher_cost")
+        if tcost is not None:
+            ax.axhline(tcost, color="k", ls="--", lw=1, label=prefix + "teacher policy")
+    ax.set_xlabel("rollout")
+    ax.set_ylabel("cost" if which == "cost" else "cost of the mean policy")
+    ax.set_title(f"{task}, η = {eta:g}" + ("" if which == "cost" else " (mean policy)"))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def write_plots(
+    sets: Sequence[tuple[str, dict[tuple[str, float], Curves], dict[str, Any]]], out_dir: Path
+) -> list[Path]:
+    """One PNG per eta and kind into ``out_dir``; returns the files written."""
+    etas = sorted({e for _, curves, _ in sets for (_, e) in curves})
+    written = []
+    for eta in etas:
+        for which, suffix in (("cost", ""), ("policy_cost", "_policy")):
+            path = out_dir / f"curves_eta{eta:g}{suffix}.png"
+            plot_curves(sets, eta, path, which=which)
+            written.append(path)
+    return written

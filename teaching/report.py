@@ -1,0 +1,154 @@
+"""Experiment outputs: curves.csv, summary.json (final costs, rollouts-to-threshold, speed-ups)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import platform
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coachlab import __version__
+from coachlab.sims.base import FloatArray
+from coachlab.teaching.agents import PS_AGENTS, Curves
+from coachlab.teaching.experiment import CURVE_COLUMNS, Results
+
+#: Rollouts averaged at the end of a curve for "final cost" (one PS update's worth).
+FINAL_WINDOW = 10
+
+
+def write_curves(results: Results, path: Path) -> None:
+    """Write curves.csv (columns :data:`CURVE_COLUMNS`; policy_cost empty where not evaluated)."""
+    tmp = path.with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(CURVE_COLUMNS)
+        for agent, eta, run, i, cost, policy, n_fb in results.rows():
+            writer.writerow(
+                [agent, f"{eta:g}", run, i, f"{cost:.6g}", "" if np.isnan(policy) else f"{policy:.6g}", n_fb]
+            )
+    tmp.replace(path)
+
+
+def read_curves(path: Path) -> dict[tuple[str, float], Curves]:
+    """Read curves.csv back into per-(agent, eta) arrays."""
+    raw: dict[tuple[str, float], list[tuple[int, int, float, float, int]]] = {}
+    with path.open() as fh:
+        for row in csv.DictReader(fh):
+            key = (row["agent"], float(row["eta"]))
+            policy = float(row["policy_cost"]) if row["policy_cost"] else np.nan
+            raw.setdefault(key, []).append(
+                (int(row["run"]), int(row["rollout"]), float(row["cost"]), policy, int(row["n_feedback"]))
+            )
+    out = {}
+    for key, rows in raw.items():
+        n_runs = max(r[0] for r in rows) + 1
+        n_rollouts = max(r[1] for r in rows) + 1
+        curves = Curves.empty(n_runs, n_rollouts)
+        for run, i, cost, policy, n_fb in rows:
+            curves.cost[run, i] = cost
+            curves.policy_cost[run, i] = policy
+            curves.n_feedback[run, i] = n_fb
+        out[key] = curves
+    return out
+
+
+def smoothed_mean(cost: FloatArray, window: int = FINAL_WINDOW) -> FloatArray:
+    """Mean over runs, then a trailing moving average over ``window`` rollouts ``(n_rollouts,)``."""
+    mean = np.nanmean(cost, axis=0)
+    kernel = np.ones(window)
+    csum = np.convolve(mean, kernel)[: mean.size]
+    counts = np.convolve(np.ones_like(mean), kernel)[: mean.size]
+    return csum / counts
+
+
+def rollouts_to_reach(cost: FloatArray, threshold: float) -> int | None:
+    """First rollout (1-based count) at which the smoothed mean curve is <= threshold, or None."""
+    curve = smoothed_mean(cost)
+    hits = np.flatnonzero(curve <= threshold)
+    return int(hits[0]) + 1 if hits.size else None
+
+
+def final_stats(cost: FloatArray) -> tuple[float, float]:
+    """Mean and std across runs of each run's mean cost over the last FINAL_WINDOW rollouts."""
+    per_run = np.nanmean(cost[:, -FINAL_WINDOW:], axis=1)
+    return float(np.mean(per_run)), float(np.std(per_run))
+
+
+def reference_agent(agents: tuple[str, ...]) -> str | None:
+    """The pure-PS agent speed-ups are measured against (PI^BB-CMA preferred)."""
+    for name in ("pibb-cma", "pibb", "cem"):
+        if name in agents:
+            return name
+    return None
+
+
+def summarise(results: Results, curves: dict[tuple[str, float], Curves] | None = None) -> dict[str, Any]:
+    """The content of summary.json."""
+    spec = results.spec
+    curves = curves if curves is not None else results.curves
+    ref = reference_agent(spec.learning_agents)
+    per_eta: dict[str, Any] = {}
+    for eta in spec.etas:
+        entry: dict[str, Any] = {"agents": {}}
+        threshold = None
+        ref_reach = None
+        if ref is not None:
+            ref_curves = curves[(ref, spec.etas[0])]
+            threshold, _ = final_stats(ref_curves.cost)
+            ref_reach = rollouts_to_reach(ref_curves.cost, threshold)
+            entry["threshold"] = {
+                "value": threshold,
+                "definition": f"{ref}'s final mean cost (last {FINAL_WINDOW} rollouts, mean over runs)",
+                "reference_agent": ref,
+                "reference_rollouts": ref_reach,
+            }
+        for agent in spec.learning_agents:
+            c = curves[(agent, spec.etas[0] if agent in PS_AGENTS else eta)]
+            mean, std = final_stats(c.cost)
+            info: dict[str, Any] = {"final_cost_mean": mean, "final_cost_std": std}
+            finite = c.policy_cost[:, ~np.all(np.isnan(c.policy_cost), axis=0)]
+            if finite.size:
+                info["final_policy_cost_mean"] = float(np.mean(finite[:, -1]))
+            if threshold is not None:
+                reach = rollouts_to_reach(c.cost, threshold)
+                info["rollouts_to_threshold"] = reach
+                if reach and ref_reach:
+                    info["speedup_vs_" + ref] = ref_reach / reach
+            info["feedback_steps_total_mean"] = float(np.mean(c.n_feedback.sum(axis=1)))
+            entry["agents"][agent] = info
+        per_eta[f"{eta:g}"] = entry
+    return {
+        "coachlab_version": __version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "spec": asdict(spec),
+        "teacher_cost": results.teacher_cost,
+        "wall_time_s": results.wall_time,
+        "results": per_eta,
+    }
+
+
+def write_summary(results: Results, path: Path) -> dict[str, Any]:
+    """Write summary.json; returns its content."""
+    summary = summarise(results)
+    path.write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def speedup_table(summary: dict[str, Any]) -> str:
+    """A plain-text table: agent, eta, final cost, rollouts to threshold, speed-up."""
+    lines = [f"{'eta':>5} {'agent':<13} {'final cost':>18} {'to threshold':>13} {'speed-up':>9}"]
+    for eta, entry in summary["results"].items():
+        ref = entry.get("threshold", {}).get("reference_agent")
+        for agent, info in entry["agents"].items():
+            reach = info.get("rollouts_to_threshold")
+            speed = info.get(f"speedup_vs_{ref}") if ref else None
+            lines.append(
+                f"{eta:>5} {agent:<13} {info['final_cost_mean']:>10.1f} ± {info['final_cost_std']:<6.1f}"
+                f" {('-' if reach is None else str(reach)):>13} {('-' if speed is None else f'{speed:.1f}x'):>9}"
+            )
+    return "\n".join(lines)
