@@ -1,0 +1,346 @@
+"""Inverted wedge balanced by a reaction wheel: our model, the paper's cost, a teacher, a drawing.
+
+The paper (Celemin et al. 2019, Sect. 4.3) uses an inverted wedge but gives no model; this one is
+ours. A triangular wedge stands on its lower edge (a pivot on the ground) and carries a
+motor-driven reaction wheel at its axis. With theta the tilt from upright (positive leans towards
++x) and omega the wheel's angular velocity (same sense as theta):
+
+    (J_b + m_w l^2) theta_ddot = M g l_c sin(theta) - tau,
+    J_w omega_dot = tau - b_w omega,
+    tau = (K / R) (u - K omega),
+
+J_b the wedge's inertia about its edge, m_w and J_w the wheel's mass and inertia, l the axle's
+distance from the edge, M and l_c the total mass and the centre-of-mass distance, K and R the
+motor's torque constant and resistance, u the motor voltage (DESIGN.md). The back-EMF and the
+bearing friction act on omega rather than on the wheel's speed relative to the wedge (omega -
+theta_dot); the difference is tiny because |theta_dot| << |omega| whenever the motor works.
+
+|theta| > 30 deg fails. The cost is the mean |theta| [rad] over the episode (paper Table 2 reports
+about 0.07 taught and 0.23 tele-operated); a fall is charged the failure angle for every step it
+did not live, so falling early is never cheaper than balancing badly. Integrated with RK4, two
+sub-steps per dt.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from coachlab.sims.base import (
+    DT,
+    Body,
+    BoolArray,
+    FloatArray,
+    Scene,
+    TaskSpec,
+    axis_angle_wxyz,
+    check_actions,
+    check_states,
+    quat_mul,
+)
+from numpy.typing import NDArray
+
+
+@dataclass(frozen=True)
+class WedgeParams:
+    """Physical constants (ours: a desk-sized wedge with a hobby-motor reaction wheel).
+
+    The wedge is a uniform triangle standing on its apex, 25 cm tall with a 15 cm top (so the
+    centre of mass of the wedge is 2/3 up); the wheel is a 150 g disc of radius 6 cm on a small
+    12 V DC motor (K = 0.025 N m/A, R = 1 Ohm: 0.3 N m stall torque, 480
+    rad/s no-load speed), values typical of reaction-wheel pendulum kits.
+
+    Attributes:
+        height: Wedge height from the edge to the top face [m].
+        width: Width of the top face [m].
+        mass_body: Wedge mass without the wheel [kg].
+        mass_wheel: Wheel mass m_w [kg].
+        radius_wheel: Wheel radius [m] (a uniform disc: J_w = m_w r^2 / 2).
+        axle_height: Distance l from the edge to the wheel axle [m].
+        gravity: Gravitational acceleration [m/s^2].
+        torque_constant: Motor torque constant K [N m/A] (also the back-EMF constant [V s/rad]).
+        resistance: Motor resistance R [Ohm].
+        wheel_friction: Bearing friction b_w [N m s/rad].
+        volts_max: Largest voltage magnitude [V].
+        theta_limit: |theta| beyond this fails [rad] (30 deg).
+        start_theta: Initial tilt [rad] (something to balance from the first step).
+        start_noise: Half-width of the optional uniform noise on the start tilt [rad].
+        dt: Control period [s].
+        n_substeps: RK4 sub-steps per control period.
+        max_steps: Episode horizon [steps] (20 s).
+    """
+
+    height: float = 0.25
+    width: float = 0.15
+    mass_body: float = 0.4
+    mass_wheel: float = 0.15
+    radius_wheel: float = 0.06
+    axle_height: float = 0.17
+    gravity: float = 9.81
+    torque_constant: float = 0.025
+    resistance: float = 1.0
+    wheel_friction: float = 1e-5
+    volts_max: float = 12.0
+    theta_limit: float = np.deg2rad(30.0)
+    start_theta: float = 0.05
+    start_noise: float = 0.0
+    dt: float = DT
+    n_substeps: int = 2
+    max_steps: int = 1000
+
+    @property
+    def mass_total(self) -> float:
+        """M = wedge + wheel [kg]."""
+        return self.mass_body + self.mass_wheel
+
+    @property
+    def com_body(self) -> float:
+        """Distance of the wedge's own centre of mass from the edge [m] (2/3 of a triangle)."""
+        return 2.0 * self.height / 3.0
+
+    @property
+    def com_height(self) -> float:
+        """l_c: distance of the total centre of mass from the edge [m]."""
+        moment = self.mass_body * self.com_body + self.mass_wheel * self.axle_height
+        return moment / self.mass_total
+
+    @property
+    def inertia_body(self) -> float:
+        """J_b: the triangle's inertia about its apex [kg m^2], m (w^2 / 4 + 3 h^2) / 6."""
+        return self.mass_body * (self.width**2 / 4.0 + 3.0 * self.height**2) / 6.0
+
+    @property
+    def inertia_wheel(self) -> float:
+        """J_w: the wheel's inertia about its axle [kg m^2] (uniform disc)."""
+        return 0.5 * self.mass_wheel * self.radius_wheel**2
+
+    @property
+    def inertia_pivot(self) -> float:
+        """J_b + m_w l^2: what resists tilting [kg m^2]."""
+        return self.inertia_body + self.mass_wheel * self.axle_height**2
+
+
+def motor_torque(params: WedgeParams, volts: FloatArray, omega: FloatArray) -> FloatArray:
+    """Motor torque tau = (K / R)(u - K omega) [N m] on the wheel (and -tau on the wedge)."""
+    p = params
+    return (p.torque_constant / p.resistance) * (volts - p.torque_constant * omega)
+
+
+def derivatives(params: WedgeParams, states: FloatArray, volts: FloatArray) -> FloatArray:
+    """Time derivative of ``(n_runs, 4)`` states under ``(n_runs,)`` voltages [V]."""
+    p = params
+    theta, theta_dot, _, omega = states.T
+    tau = motor_torque(p, volts, omega)
+    out = np.empty_like(states)
+    out[:, 0] = theta_dot
+    out[:, 1] = (p.mass_total * p.gravity * p.com_height * np.sin(theta) - tau) / p.inertia_pivot
+    out[:, 2] = omega
+    out[:, 3] = (tau - p.wheel_friction * omega) / p.inertia_wheel
+    return out
+
+
+def step(params: WedgeParams, states: FloatArray, volts: FloatArray) -> FloatArray:
+    """One control period: RK4 sub-steps, then wrap the wheel angle to (-pi, pi].
+
+    Args:
+        params: Physical constants.
+        states: ``(n_runs, 4)`` [theta rad, theta_dot rad/s, wheel angle rad, wheel speed rad/s].
+        volts: ``(n_runs,)`` motor voltage [V], already within bounds.
+
+    Returns:
+        The next states ``(n_runs, 4)``.
+    """
+    h = params.dt / params.n_substeps
+    s = states
+    for _ in range(params.n_substeps):
+        k1 = derivatives(params, s, volts)
+        k2 = derivatives(params, s + 0.5 * h * k1, volts)
+        k3 = derivatives(params, s + 0.5 * h * k2, volts)
+        k4 = derivatives(params, s + h * k3, volts)
+        s = s + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    s[:, 2] = np.pi - np.mod(np.pi - s[:, 2], 2.0 * np.pi)
+    return s
+
+
+def linearisation(params: WedgeParams) -> tuple[FloatArray, FloatArray]:
+    """Continuous-time (A, B) about upright at rest, observed state (theta, theta_dot, omega).
+
+    Returns:
+        ``A (3, 3)`` and ``B (3, 1)`` with x_dot = A x + B u, u in volts.
+    """
+    p = params
+    k_r = p.torque_constant / p.resistance
+    a = np.array(
+        [
+            [0.0, 1.0, 0.0],
+            [p.mass_total * p.gravity * p.com_height / p.inertia_pivot, 0.0, 0.0],
+            [0.0, 0.0, -(k_r * p.torque_constant + p.wheel_friction) / p.inertia_wheel],
+        ]
+    )
+    a[1, 2] = k_r * p.torque_constant / p.inertia_pivot
+    b = np.array([[0.0], [-k_r / p.inertia_pivot], [k_r / p.inertia_wheel]])
+    return a, b
+
+
+def _discretise(a: FloatArray, b: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
+    """Zero-order-hold discretisation via the truncated exponential series (small, exact enough)."""
+    n = a.shape[0]
+    big = np.zeros((n + b.shape[1], n + b.shape[1]))
+    big[:n, :n] = a * dt
+    big[:n, n:] = b * dt
+    term = np.eye(big.shape[0])
+    expm = np.eye(big.shape[0])
+    for k in range(1, 30):
+        term = term @ big / k
+        expm = expm + term
+    return expm[:n, :n], expm[:n, n:]
+
+
+def lqr_gain(params: WedgeParams, q: FloatArray | None = None, r: float = 1.0) -> FloatArray:
+    """Discrete LQR gain ``(1, 3)`` at dt for u = -K (theta, theta_dot, omega).
+
+    Args:
+        params: Physical constants.
+        q: State weight ``(3, 3)``; defaults to diag(100, 1, 1e-4) [1/rad^2, s^2/rad^2, s^2/rad^2].
+        r: Voltage weight [1/V^2].
+
+    Returns:
+        The gain ``(1, 3)`` [V/rad, V s/rad, V s/rad].
+    """
+    q = np.diag([100.0, 1.0, 1e-4]) if q is None else q
+    a, b = _discretise(*linearisation(params), params.dt)
+    p = q.copy()
+    for _ in range(5000):  # Riccati value iteration; converges in a few hundred steps here.
+        gain = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+        p_new = q + a.T @ p @ (a - b @ gain)
+        if np.max(np.abs(p_new - p)) < 1e-12 * np.max(np.abs(p_new)):
+            p = p_new
+            break
+        p = p_new
+    out: FloatArray = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+    return out
+
+
+class Wedge:
+    """The inverted-wedge task (see module docstring). Features: 7 x 7 x 5 RBFs = 245.
+
+    State ``(n_runs, 4)`` = [theta rad, theta_dot rad/s, wheel angle rad, wheel speed rad/s]; the
+    wheel angle is kept for drawing only, the policy observes (theta, theta_dot, wheel speed).
+    The grid spans theta +-0.3 rad, theta_dot +-1.5 rad/s and the wheel speed +-150 rad/s: the
+    region the LQR expert visits when it recovers from tilts up to 0.2 rad (it catches at most
+    0.25 rad at rest; beyond that the 0.3 N m motor saturates and the wheel runs away).
+
+    Without control the default start (0.05 rad) falls past 30 deg after 22 steps (0.44 s).
+    """
+
+    def __init__(self, params: WedgeParams | None = None) -> None:
+        self.params = params or WedgeParams()
+        p = self.params
+        self.spec = TaskSpec(
+            name="wedge",
+            state_names=("theta", "theta_dot", "wheel_angle", "wheel_speed"),
+            state_units=("rad", "rad/s", "rad", "rad/s"),
+            action_names=("voltage",),
+            action_units=("V",),
+            action_low=(-p.volts_max,),
+            action_high=(p.volts_max,),
+            max_steps=p.max_steps,
+            feature_low=(-0.3, -1.5, -150.0),
+            feature_high=(0.3, 1.5, 150.0),
+            n_centres=(7, 7, 5),
+            aggregate="mean",
+            perfect_cost=0.0,
+            dt=p.dt,
+        )
+
+    def reset(self, n_runs: int, *, rng: np.random.Generator | None = None) -> FloatArray:
+        """Tilted by ``start_theta`` at rest, plus optional uniform noise on the tilt."""
+        states = np.zeros((n_runs, 4))
+        states[:, 0] = self.params.start_theta
+        if rng is not None and self.params.start_noise > 0:
+            noise = self.params.start_noise
+            states[:, 0] += rng.uniform(-noise, noise, size=n_runs)
+        return states
+
+    def step(self, states: FloatArray, actions: FloatArray) -> FloatArray:
+        """Advance by dt; actions ``(n_runs, 1)`` voltage [V] are clipped to +-volts_max."""
+        states = check_states(states, self.spec)
+        volts = check_actions(actions, self.spec, states.shape[0])[:, 0]
+        return step(self.params, states, volts)
+
+    def step_cost(self, states: FloatArray, actions: FloatArray) -> FloatArray:
+        """|theta| [rad]; the episode cost is its mean."""
+        return np.abs(states[:, 0])
+
+    def is_failed(self, states: FloatArray) -> BoolArray:
+        """|theta| > 30 deg."""
+        return np.abs(states[:, 0]) > self.params.theta_limit
+
+    def fail_cost(self, states: FloatArray, n_steps: NDArray[np.int64]) -> FloatArray:
+        """The failure angle (0.5236 rad) for each of the ``max_steps - n_steps`` missing steps."""
+        missing = np.maximum(self.params.max_steps - np.asarray(n_steps), 0)
+        return self.params.theta_limit * missing.astype(np.float64)
+
+    def observe(self, states: FloatArray) -> FloatArray:
+        """(theta, theta_dot, wheel speed) ``(n_runs, 3)``."""
+        return states[:, [0, 1, 3]]
+
+    def scene(self) -> Scene:
+        """Ground, wedge (a box stand-in for the prism) and wheel with a spoke, in the x-z plane.
+
+        The wedge is drawn as a thin box from the edge to the top face; the wheel is a cylinder
+        whose axis is y, with a spoke box so its spin is visible.
+        """
+        p = self.params
+        bodies = (
+            Body("/ground", "box", (1.0, 0.3, 0.01), (90, 90, 90)),
+            Body("/wedge", "box", (0.5 * p.width, 0.04, p.height), (40, 110, 200)),
+            Body("/wheel", "cylinder", (p.radius_wheel, 0.015), (200, 200, 210)),
+            Body("/wheel_spoke", "box", (2.0 * p.radius_wheel, 0.018, 0.01), (220, 120, 30)),
+        )
+        y_axis = np.array([0.0, 1.0, 0.0])
+        # A cylinder's +Z turned onto the y axis.
+        cyl_to_y = axis_angle_wxyz(np.array([1.0, 0.0, 0.0]), -0.5 * np.pi)
+
+        def poses(state: FloatArray) -> dict[str, tuple[FloatArray, FloatArray]]:
+            theta, phi = float(state[0]), float(state[2])
+            up = np.array([np.sin(theta), 0.0, np.cos(theta)])
+            tilt = axis_angle_wxyz(y_axis, theta)
+            spin = axis_angle_wxyz(y_axis, phi)
+            axle = p.axle_height * up + np.array([0.0, -0.03, 0.0])
+            return {
+                "/ground": (np.array([0.0, 0.0, -0.005]), np.array([1.0, 0.0, 0.0, 0.0])),
+                "/wedge": (0.5 * p.height * up, tilt),
+                "/wheel": (axle, quat_mul(spin, cyl_to_y)),
+                "/wheel_spoke": (axle + np.array([0.0, -0.01, 0.0]), spin),
+            }
+
+        return Scene(
+            bodies, poses, camera_position=(0.0, -1.0, 0.25), camera_look_at=(0.0, 0.0, 0.12)
+        )
+
+
+def expert(obs: FloatArray, params: WedgeParams | None = None) -> FloatArray:
+    """Discrete LQR balance controller u = -K (theta, theta_dot, omega), clipped to +-volts_max.
+
+    Q = diag(100, 1, 1e-4), R = 1 on the zero-order-hold linearisation at dt (``lqr_gain``); the
+    small weight on the wheel speed keeps the wheel from running away to its no-load speed.
+    Measured from the default 0.05 rad start: mean |theta| = 0.00082 rad over 1000 steps; it
+    recovers from any start tilt up to 0.25 rad at rest.
+
+    Args:
+        obs: ``(n_runs, 3)`` [theta rad, theta_dot rad/s, wheel speed rad/s].
+        params: Physical constants (defaults).
+
+    Returns:
+        ``(n_runs, 1)`` voltages [V].
+    """
+    p = params or WedgeParams()
+    gain = _gain_cache.get(p)
+    if gain is None:
+        gain = _gain_cache.setdefault(p, lqr_gain(p))
+    u = -(np.asarray(obs, dtype=np.float64) @ gain.T)
+    return np.clip(u, -p.volts_max, p.volts_max)
+
+
+_gain_cache: dict[WedgeParams, FloatArray] = {}
