@@ -18,7 +18,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-
 from coachlab.sims.base import FloatArray, Task
 
 LEFT, RIGHT, UP, DOWN = "ArrowLeft", "ArrowRight", "ArrowUp", "ArrowDown"
@@ -56,7 +55,7 @@ class KeyMap:
         return None
 
     def correction(self, key: str, state: FloatArray, selection: int) -> FloatArray:
-        """h ``(n_action,)`` in {-1, 0, +1} that ``key`` means in ``state`` ``(n_state,)``."""
+        """Correction h ``(n_action,)`` in {-1, 0, +1} for ``key`` in ``state`` ``(n_state,)``."""
         raise NotImplementedError
 
     def teleop_action(
@@ -88,7 +87,10 @@ class AxisKeyMap(KeyMap):
     def __init__(self, n_action: int = 1, dim: int = 0, what: str = "action") -> None:
         super().__init__(
             n_action,
-            (KeyBinding(LEFT, f"{what} more to the left (-)"), KeyBinding(RIGHT, f"{what} more +")),
+            (
+                KeyBinding(LEFT, f"{what}: more negative"),
+                KeyBinding(RIGHT, f"{what}: more positive"),
+            ),
         )
         self.dim = dim
 
@@ -117,7 +119,7 @@ class EffectorKeyMap(KeyMap):
         self.rule = rule
 
     def correction(self, key: str, state: FloatArray, selection: int) -> FloatArray:
-        """h from the rule, broadcast to ``(n_action,)``."""
+        """Correction h from the rule, broadcast to ``(n_action,)``."""
         return np.broadcast_to(np.asarray(self.rule(key, state), float), (self.n_action,)).copy()
 
 
@@ -170,7 +172,7 @@ def keymap_for(task: Task) -> KeyMap:
     """The key map of a task (by its spec name; tasks not listed get a generic map)."""
     spec = task.spec
     if spec.name == "cartpole":
-        return AxisKeyMap(spec.n_action, what="push the cart")
+        return AxisKeyMap(spec.n_action, what="force on the cart (+ is right)")
     if spec.name == "wedge":
         return AxisKeyMap(spec.n_action, what="wheel torque")
     if spec.name == "pendulum":
