@@ -1,0 +1,1 @@
+"""Session log storage: SQLAlchemy 2 models, engine setup (SQLite WAL), batched writer."""

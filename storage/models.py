@@ -1,0 +1,149 @@
+"""SQLAlchemy 2 models of the session log: sessions, episodes, feedback, controls, step samples.
+
+The schema leaves room for the studies issue: ``teaching_sessions`` has nullable ``study_id``,
+``condition`` and ``participant_id`` columns (no foreign keys yet) that the studies, conditions
+and participants tables will point at, and every child table hangs off ``teaching_sessions`` by
+its string id, so questionnaires and experiment runs can be added as new tables without touching
+these. All times are wall-clock seconds since the epoch (server) or the page's milliseconds
+(client), as stamped by the transport.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import JSON, Boolean, Float, ForeignKey, Index, Integer, String, Text
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+#: Bumped whenever a table changes shape; stored in ``schema_info``.
+SCHEMA_VERSION = 1
+
+
+class Base(DeclarativeBase):
+    """Declarative base of every coachlab table."""
+
+    type_annotation_map = {dict[str, Any]: JSON, list[Any]: JSON}
+
+
+class SchemaInfo(Base):
+    """One row: the schema version the database was created with."""
+
+    __tablename__ = "schema_info"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    version: Mapped[int] = mapped_column(Integer)
+
+
+class TeachingSessionRow(Base):
+    """A teaching session: who taught what with which agent, and how to replay it."""
+
+    __tablename__ = "teaching_sessions"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    created_at: Mapped[float] = mapped_column(Float)
+    task: Mapped[str] = mapped_column(String(32))
+    agent: Mapped[str] = mapped_column(String(32))
+    mode: Mapped[str] = mapped_column(String(16))
+    seed: Mapped[int] = mapped_column(Integer)
+    config: Mapped[dict[str, Any]] = mapped_column(JSON)
+    code_version: Mapped[str] = mapped_column(String(64))
+    status: Mapped[str] = mapped_column(String(16), default="live")
+    """live, finished (episode limit) or closed (server shut down / idle)."""
+    ended_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    n_episodes: Mapped[int] = mapped_column(Integer, default=0)
+    study_id: Mapped[str | None] = mapped_column(String(32), nullable=True, index=True)
+    condition: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    participant_id: Mapped[str | None] = mapped_column(String(32), nullable=True, index=True)
+
+
+class EpisodeRow(Base):
+    """One finished episode with its cost and the policy checkpoint theta at its end."""
+
+    __tablename__ = "episodes"
+    __table_args__ = (Index("ix_episodes_session_episode", "session_id", "i_episode", unique=True),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    session_id: Mapped[str] = mapped_column(ForeignKey("teaching_sessions.id", ondelete="CASCADE"))
+    i_episode: Mapped[int] = mapped_column(Integer)
+    cost: Mapped[float] = mapped_column(Float)
+    n_steps: Mapped[int] = mapped_column(Integer)
+    reason: Mapped[str] = mapped_column(String(16))
+    mode: Mapped[str] = mapped_column(String(16))
+    phase: Mapped[str] = mapped_column(String(16))
+    n_feedback: Mapped[int] = mapped_column(Integer)
+    frame_id: Mapped[int] = mapped_column(Integer)
+    """Session step count at the episode's end."""
+    ended_at: Mapped[float] = mapped_column(Float)
+    theta: Mapped[list[Any]] = mapped_column(JSON)
+    """Policy weights at the episode's end, nested lists ``(n_features, n_action)``."""
+
+
+class FeedbackEventRow(Base):
+    """A key press or release with every stamp needed to analyse the teacher's delay."""
+
+    __tablename__ = "feedback_events"
+    __table_args__ = (Index("ix_feedback_session_seq", "session_id", "seq"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    session_id: Mapped[str] = mapped_column(ForeignKey("teaching_sessions.id", ondelete="CASCADE"))
+    seq: Mapped[int] = mapped_column(Integer)
+    """Order among the session's inputs (keys and controls)."""
+    frame_id: Mapped[int] = mapped_column(Integer)
+    """Server step count at arrival (the correction acts in the next step)."""
+    i_episode: Mapped[int] = mapped_column(Integer)
+    step: Mapped[int] = mapped_column(Integer)
+    server_time: Mapped[float | None] = mapped_column(Float, nullable=True)
+    client_time: Mapped[float | None] = mapped_column(Float, nullable=True)
+    seen_frame_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    """The frame the person was looking at when pressing."""
+    key: Mapped[str] = mapped_column(String(32))
+    kind: Mapped[str] = mapped_column(String(8))
+    h: Mapped[list[Any]] = mapped_column(JSON)
+    is_applied: Mapped[bool] = mapped_column(Boolean)
+    reason: Mapped[str | None] = mapped_column(String(16), nullable=True)
+
+
+class ControlEventRow(Base):
+    """A control (pause, resume, reset, speed, mode, end_episode) that took effect."""
+
+    __tablename__ = "control_events"
+    __table_args__ = (Index("ix_control_session_seq", "session_id", "seq"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    session_id: Mapped[str] = mapped_column(ForeignKey("teaching_sessions.id", ondelete="CASCADE"))
+    seq: Mapped[int] = mapped_column(Integer)
+    frame_id: Mapped[int] = mapped_column(Integer)
+    i_episode: Mapped[int] = mapped_column(Integer)
+    step: Mapped[int] = mapped_column(Integer)
+    action: Mapped[str] = mapped_column(String(16))
+    value: Mapped[str | None] = mapped_column(Text, nullable=True)
+    """JSON-encoded value (a number for speed, a string for mode)."""
+    source: Mapped[str] = mapped_column(String(8))
+    server_time: Mapped[float | None] = mapped_column(Float, nullable=True)
+
+
+class StepSampleRow(Base):
+    """A decimated sample of the trajectory (state, action, corrections, cost so far)."""
+
+    __tablename__ = "step_samples"
+    __table_args__ = (Index("ix_samples_session_frame", "session_id", "frame_id"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    session_id: Mapped[str] = mapped_column(ForeignKey("teaching_sessions.id", ondelete="CASCADE"))
+    frame_id: Mapped[int] = mapped_column(Integer)
+    i_episode: Mapped[int] = mapped_column(Integer)
+    step: Mapped[int] = mapped_column(Integer)
+    state: Mapped[list[Any]] = mapped_column(JSON)
+    action: Mapped[list[Any]] = mapped_column(JSON)
+    h: Mapped[list[Any]] = mapped_column(JSON)
+    cost_so_far: Mapped[float] = mapped_column(Float)
+
+
+#: Insert order within a batch, so children never precede their session row.
+TABLE_ORDER: tuple[type[Base], ...] = (
+    TeachingSessionRow,
+    EpisodeRow,
+    FeedbackEventRow,
+    ControlEventRow,
+    StepSampleRow,
+)
