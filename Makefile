@@ -5,6 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 HOST ?= 127.0.0.1
 PORT ?= 8000
+PACKAGES := sims learners teaching storage server web bench
 
 .PHONY: run test check bench install clean demo
 
@@ -28,7 +29,10 @@ check: $(STAMP)
 	$(BIN)/ruff check sims learners teaching storage server bench coachlab tests
 	$(BIN)/ruff format --check sims learners teaching storage server bench coachlab tests
 	$(BIN)/mypy sims learners teaching
-	$(BIN)/lint-imports
+	@# grimp walks the file system of the root package, so lint a copy laid out as installed.
+	@rm -rf build/lint && mkdir -p build/lint/coachlab && cp -r coachlab/. build/lint/coachlab/
+	@for d in $(PACKAGES); do cp -r $$d build/lint/coachlab/$$d; done
+	cd build/lint && PYTHONPATH=. ../../$(BIN)/lint-imports --config ../../pyproject.toml
 
 test: $(STAMP) check
 	PYTHONASYNCIODEBUG=1 $(BIN)/python -m pytest $(PYTEST_ARGS)

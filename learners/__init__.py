@@ -1,0 +1,1 @@
+"""Learners: RBF features, linear policy, COACH, policy search, hybrids, simulated teacher."""

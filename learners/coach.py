@@ -43,7 +43,7 @@ class CoachConfig:
             raise ValueError(f"error_magnitude must be positive, got {self.error_magnitude}")
 
     def errors(self, low: FloatArray, high: FloatArray) -> FloatArray:
-        """e as an array ``(n_action,)``."""
+        """E as an array ``(n_action,)``."""
         if self.error_magnitude is None:
             return 0.5 * (np.asarray(high, float) - np.asarray(low, float))
         e = np.asarray(self.error_magnitude, float)

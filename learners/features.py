@@ -41,7 +41,8 @@ class RBFGrid:
         if any(h <= lo for lo, h in zip(self.low, self.high, strict=True)):
             raise ValueError(f"need low < high per variable, got {self.low} / {self.high}")
         centres = tuple(
-            np.linspace(lo, h, n) for lo, h, n in zip(self.low, self.high, self.n_centres, strict=True)
+            np.linspace(lo, h, n)
+            for lo, h, n in zip(self.low, self.high, self.n_centres, strict=True)
         )
         widths = tuple(
             (h - lo) / (n - 1) if n > 1 else (h - lo)

@@ -18,7 +18,7 @@ from coachlab.sims.base import FloatArray
 
 @dataclass(frozen=True)
 class SequentialConfig:
-    """Sequential COACH+PS: COACH first, then policy search from the COACH result (paper Sect. 3.1)."""
+    """Sequential COACH+PS: COACH first, then PS from the COACH result (paper Sect. 3.1)."""
 
     n_coach_episodes: int = 50
     """Episodes taught with COACH before PS takes over (paper: 50 simulated, 30 real users)."""

@@ -7,9 +7,7 @@ import numpy as np
 from coachlab.sims.base import FloatArray
 
 
-def act(
-    features: FloatArray, theta: FloatArray, low: FloatArray, high: FloatArray
-) -> FloatArray:
+def act(features: FloatArray, theta: FloatArray, low: FloatArray, high: FloatArray) -> FloatArray:
     """Evaluate a batch of linear policies.
 
     Args:

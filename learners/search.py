@@ -35,9 +35,9 @@ class SearchConfig:
     sigma0: float = 30.0
     """Initial exploration std per parameter [action units] (calibrated: 30 N on cart-pole)."""
     decay: float = 0.98
-    """PI^BB: covariance multiplied by this after each update (the paper's 'diminished' schedule)."""
+    """PI^BB: covariance factor per update (the paper's 'diminished' schedule)."""
     adapt_rate: float = 0.5
-    """Covariance adaptation low-pass rate: Sigma <- (1 - r) Sigma + r Sigma_new (1 = plain eq. 6)."""
+    """Low-pass rate r: Sigma <- (1 - r) Sigma + r Sigma_new (1 = plain eq. 6)."""
     floor: float = 0.4
     """Variance floor as a fraction of sigma0 (std >= floor * sigma0); calibrated 0.3-0.5."""
     full_covariance: bool = False
@@ -84,7 +84,7 @@ class Gaussian:
     @property
     def is_diagonal(self) -> bool:
         """Whether ``cov`` holds variances only."""
-        return self.cov.ndim == 2
+        return bool(self.cov.ndim == 2)
 
     @classmethod
     def isotropic(cls, mean: FloatArray, sigma: float, *, full: bool = False) -> Gaussian:
@@ -159,9 +159,7 @@ def adapted(
     return np.einsum("rij,rj,rkj->rik", vecs, vals, vecs)
 
 
-def tell(
-    config: SearchConfig, dist: Gaussian, thetas: FloatArray, costs: FloatArray
-) -> Gaussian:
+def tell(config: SearchConfig, dist: Gaussian, thetas: FloatArray, costs: FloatArray) -> Gaussian:
     """One policy-search update from evaluated samples; returns the new distribution.
 
     Args:

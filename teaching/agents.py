@@ -31,7 +31,9 @@ AGENTS = PS_AGENTS + ADVISED_AGENTS
 class AgentConfig:
     """Everything an agent needs besides the task (all defaults from DESIGN.md's calibration)."""
 
-    coach: CoachConfig = field(default_factory=lambda: CoachConfig(credit=CreditAssigner.immediate()))
+    coach: CoachConfig = field(
+        default_factory=lambda: CoachConfig(credit=CreditAssigner.immediate())
+    )
     """COACH parameters; simulated teachers judge the current state, so credit the current step."""
     search: SearchConfig = field(default_factory=SearchConfig)
     """Policy-search parameters (the method is overridden by the agent name for PS agents)."""
@@ -40,7 +42,7 @@ class AgentConfig:
     sequential: SequentialConfig = field(default_factory=SequentialConfig)
     """When the Sequential hybrid hands over from COACH to PS."""
     advice_rollouts: int | None = None
-    """Teacher advises only during the first this-many rollouts (paper Fig. 12: 5); None = always."""
+    """Teacher advises only in the first this-many rollouts (Fig. 12: 5); None = always."""
 
 
 @dataclass
@@ -91,7 +93,7 @@ def run_ps(
     offset: int = 0,
     progress: Progress = _no_progress,
 ) -> Gaussian:
-    """Pure policy search from ``mean0`` ``(n_runs, n_params)``, filling rollouts from ``offset``."""
+    """Pure policy search from ``mean0`` ``(n_runs, n_params)``, from rollout ``offset`` on."""
     n_runs, n_params = mean0.shape
     n_features, n_action = grid.n_features, n_params // grid.n_features
     dist = Gaussian.isotropic(mean0, config.sigma0, full=config.full_covariance)
@@ -218,21 +220,42 @@ def run_agent(
         run_ps(task, grid, search, zeros, n_rollouts, rng=rng, out=out, progress=progress)
     elif agent == "coach":
         coach = Coach(config.coach, zeros.reshape(n_runs, n_features, n_action), low, high)
-        run_coach(task, grid, config, teacher, eta, coach, n_rollouts, rng=rng, out=out,
-                  progress=progress)
+        run_coach(
+            task, grid, config, teacher, eta, coach, n_rollouts, rng=rng, out=out, progress=progress
+        )
     elif agent == "sequential":
         n_coach = min(config.sequential.n_coach_episodes, n_rollouts)
         coach = Coach(config.coach, zeros.reshape(n_runs, n_features, n_action), low, high)
-        run_coach(task, grid, config, teacher, eta, coach, n_coach, rng=rng, out=out,
-                  progress=progress)
+        run_coach(
+            task, grid, config, teacher, eta, coach, n_coach, rng=rng, out=out, progress=progress
+        )
         search = config.search
         if config.sequential.sigma0 is not None:
             search = replace(search, sigma0=config.sequential.sigma0)
-        run_ps(task, grid, search, coach.theta.reshape(n_runs, -1), n_rollouts - n_coach,
-               rng=rng, out=out, offset=n_coach, progress=progress)
+        run_ps(
+            task,
+            grid,
+            search,
+            coach.theta.reshape(n_runs, -1),
+            n_rollouts - n_coach,
+            rng=rng,
+            out=out,
+            offset=n_coach,
+            progress=progress,
+        )
     else:
-        run_simultaneous(task, grid, config, teacher, eta, n_runs, n_rollouts, rng=rng, out=out,
-                         progress=progress)
+        run_simultaneous(
+            task,
+            grid,
+            config,
+            teacher,
+            eta,
+            n_runs,
+            n_rollouts,
+            rng=rng,
+            out=out,
+            progress=progress,
+        )
     return out
 
 

@@ -145,12 +145,16 @@ class Block:
     @property
     def name(self) -> str:
         """File-safe identity."""
-        return f"{self.agent}_eta{self.eta:g}_runs{self.first_run}-{self.first_run + self.n_runs - 1}"
+        return (
+            f"{self.agent}_eta{self.eta:g}_runs{self.first_run}-{self.first_run + self.n_runs - 1}"
+        )
 
     def seed(self, master: int) -> np.random.SeedSequence:
         """The block's own seed, independent of scheduling."""
         agent_id = zlib.crc32(self.agent.encode())
-        return np.random.SeedSequence([master, agent_id, int(round(self.eta * 1e6)), self.first_run])
+        return np.random.SeedSequence(
+            [master, agent_id, int(round(self.eta * 1e6)), self.first_run]
+        )
 
 
 def blocks(spec: ExperimentSpec) -> list[Block]:

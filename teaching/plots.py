@@ -56,7 +56,9 @@ def plot_curves(
         task = spec.get("task", task)
         prefix = f"{label}: " if len(sets) > 1 else ""
         for (agent, e), c in sorted(curves.items()):
-            if e != eta and not (agent in ("cem", "pibb", "pibb-cma") and (agent, eta) not in curves):
+            if e != eta and not (
+                agent in ("cem", "pibb", "pibb-cma") and (agent, eta) not in curves
+            ):
                 continue
             data = getattr(c, which)
             x = np.arange(1, data.shape[1] + 1)
@@ -68,8 +70,14 @@ def plot_curves(
             mean = np.nanmean(data, axis=0)
             std = np.nanstd(data, axis=0)
             color = COLORS.get(agent)
-            ax.plot(x, mean, styles[i_set % 4], color=color, lw=1.4,
-                    label=prefix + LABELS.get(agent, agent))
+            ax.plot(
+                x,
+                mean,
+                styles[i_set % 4],
+                color=color,
+                lw=1.4,
+                label=prefix + LABELS.get(agent, agent),
+            )
             ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.15, lw=0)
         if "sequential" in {a for a, _ in curves} and spec.get("n_coach_episodes"):
             ax.axvline(spec["n_coach_episodes"], color=COLORS["sequential"], ls=":", lw=1)

@@ -28,7 +28,15 @@ def write_curves(results: Results, path: Path) -> None:
         writer.writerow(CURVE_COLUMNS)
         for agent, eta, run, i, cost, policy, n_fb in results.rows():
             writer.writerow(
-                [agent, f"{eta:g}", run, i, f"{cost:.6g}", "" if np.isnan(policy) else f"{policy:.6g}", n_fb]
+                [
+                    agent,
+                    f"{eta:g}",
+                    run,
+                    i,
+                    f"{cost:.6g}",
+                    "" if np.isnan(policy) else f"{policy:.6g}",
+                    n_fb,
+                ]
             )
     tmp.replace(path)
 
@@ -41,7 +49,13 @@ def read_curves(path: Path) -> dict[tuple[str, float], Curves]:
             key = (row["agent"], float(row["eta"]))
             policy = float(row["policy_cost"]) if row["policy_cost"] else np.nan
             raw.setdefault(key, []).append(
-                (int(row["run"]), int(row["rollout"]), float(row["cost"]), policy, int(row["n_feedback"]))
+                (
+                    int(row["run"]),
+                    int(row["rollout"]),
+                    float(row["cost"]),
+                    policy,
+                    int(row["n_feedback"]),
+                )
             )
     out = {}
     for key, rows in raw.items():
@@ -86,7 +100,9 @@ def reference_agent(agents: tuple[str, ...]) -> str | None:
     return None
 
 
-def summarise(results: Results, curves: dict[tuple[str, float], Curves] | None = None) -> dict[str, Any]:
+def summarise(
+    results: Results, curves: dict[tuple[str, float], Curves] | None = None
+) -> dict[str, Any]:
     """The content of summary.json."""
     spec = results.spec
     curves = curves if curves is not None else results.curves
@@ -102,7 +118,8 @@ def summarise(results: Results, curves: dict[tuple[str, float], Curves] | None =
             ref_reach = rollouts_to_reach(ref_curves.cost, threshold)
             entry["threshold"] = {
                 "value": threshold,
-                "definition": f"{ref}'s final mean cost (last {FINAL_WINDOW} rollouts, mean over runs)",
+                "definition": f"{ref}'s final mean cost (last {FINAL_WINDOW} rollouts, "
+                "mean over runs)",
                 "reference_agent": ref,
                 "reference_rollouts": ref_reach,
             }
@@ -116,7 +133,7 @@ def summarise(results: Results, curves: dict[tuple[str, float], Curves] | None =
             if threshold is not None:
                 reach = rollouts_to_reach(c.cost, threshold)
                 info["rollouts_to_threshold"] = reach
-                if reach and ref_reach:
+                if reach and ref_reach and ref is not None:
                     info["speedup_vs_" + ref] = ref_reach / reach
             info["feedback_steps_total_mean"] = float(np.mean(c.n_feedback.sum(axis=1)))
             entry["agents"][agent] = info
@@ -147,8 +164,8 @@ def speedup_table(summary: dict[str, Any]) -> str:
         for agent, info in entry["agents"].items():
             reach = info.get("rollouts_to_threshold")
             speed = info.get(f"speedup_vs_{ref}") if ref else None
-            lines.append(
-                f"{eta:>5} {agent:<13} {info['final_cost_mean']:>10.1f} ± {info['final_cost_std']:<6.1f}"
-                f" {('-' if reach is None else str(reach)):>13} {('-' if speed is None else f'{speed:.1f}x'):>9}"
-            )
+            final = f"{info['final_cost_mean']:>10.1f} ± {info['final_cost_std']:<6.1f}"
+            reach_text = "-" if reach is None else str(reach)
+            speed_text = "-" if speed is None else f"{speed:.1f}x"
+            lines.append(f"{eta:>5} {agent:<13} {final} {reach_text:>13} {speed_text:>9}")
     return "\n".join(lines)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import importlib
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -111,6 +111,8 @@ def train_rbf_teacher(
     *,
     n_rollouts: int = 1500,
     n_candidates: int = 10,
+    pick: str = "best",
+    start_noise: float = 0.0,
     seed: int = 0,
     progress: bool = True,
 ) -> dict[str, Any]:
@@ -121,6 +123,12 @@ def train_rbf_teacher(
     the paper's pre-trained teacher.
     """
     task = make(task_name)
+    eval_task = task
+    if start_noise > 0:
+        params = getattr(task, "params", None)
+        if params is None or not hasattr(params, "start_noise"):
+            raise ValueError(f"task {task_name!r} has no start_noise parameter")
+        task = type(task)(replace(params, start_noise=start_noise))  # type: ignore[call-arg]
     grid = RBFGrid.for_task(task.spec)
     config = SearchConfig.for_method("pibb-cma")
     rng = np.random.default_rng(seed)
@@ -134,17 +142,21 @@ def train_rbf_teacher(
         dist = tell(config, dist, thetas, batch.costs.reshape(n_candidates, config.n_samples))
     means = dist.mean.reshape(n_candidates, n_features, n_action)
     final = run_batch(task, grid, means, rng=rng).costs
-    best = int(np.argmin(final))
-    theta = means[best]
-    cost = float(_run_policy(task, grid, rbf_teacher(theta, task))[0])
+    order = np.argsort(final, kind="stable")
+    chosen = int({"best": order[0], "median": order[len(order) // 2], "worst": order[-1]}[pick])
+    theta = means[chosen]
+    cost = float(_run_policy(eval_task, grid, rbf_teacher(theta, eval_task))[0])
     return {
         "task": task_name,
-        "made_by": "coachlab.teaching.teachers.train_rbf_teacher (PI^BB-CMA, best of "
+        "made_by": f"coachlab.teaching.teachers.train_rbf_teacher (PI^BB-CMA, {pick} of "
         f"{n_candidates} runs)",
+        "command": f"python -m coachlab.teaching.teachers {task_name} --rollouts {n_rollouts} "
+        f"--candidates {n_candidates} --pick {pick} --start-noise {start_noise} --seed {seed}",
         "coachlab_version": __version__,
         "seed": seed,
         "n_rollouts": n_updates * config.n_samples,
         "candidate_costs": final.tolist(),
+        "start_noise": start_noise,
         "search_config": asdict(config),
         "cost": cost,
         "theta": theta.tolist(),
@@ -159,10 +171,17 @@ def main() -> None:
     parser.add_argument("task", nargs="?", default="cartpole")
     parser.add_argument("--rollouts", type=int, default=1500)
     parser.add_argument("--candidates", type=int, default=10)
+    parser.add_argument("--pick", choices=("best", "median", "worst"), default="median")
+    parser.add_argument("--start-noise", type=float, default=0.0)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     data = train_rbf_teacher(
-        args.task, n_rollouts=args.rollouts, n_candidates=args.candidates, seed=args.seed
+        args.task,
+        n_rollouts=args.rollouts,
+        n_candidates=args.candidates,
+        pick=args.pick,
+        start_noise=args.start_noise,
+        seed=args.seed,
     )
     DATA_DIR.mkdir(exist_ok=True)
     teacher_file(args.task).write_text(json.dumps(data, indent=1))

@@ -14,19 +14,44 @@ from coachlab.cli import UsageError
 
 #: Presets, one per figure of the paper (Celemin et al. 2019) that uses simulated teachers.
 PRESETS: dict[str, dict[str, Any]] = {
-    "fig4": {"task": "cartpole", "agents": ("cem", "pibb", "pibb-cma"), "etas": (0.0,),
-             "n_rollouts": 1000},
-    "fig5": {"task": "cartpole", "agents": ("coach", "sequential", "simultaneous", "pibb-cma",
-             "teacher"), "etas": (0.0,), "n_rollouts": 300},
-    "fig6": {"task": "cartpole", "agents": ("coach", "sequential", "simultaneous", "pibb-cma",
-             "teacher"), "etas": (0.2,), "n_rollouts": 300},
-    "fig7": {"task": "cartpole", "agents": ("coach", "sequential", "simultaneous", "pibb-cma",
-             "teacher"), "etas": (0.4,), "n_rollouts": 300},
-    "fig10": {"task": "pendulum", "agents": ("coach", "sequential", "simultaneous", "pibb-cma",
-              "teacher"), "etas": (0.0,), "n_rollouts": 300},
-    "fig12": {"task": "arm", "agents": ("coach", "sequential", "simultaneous", "pibb-cma",
-              "teacher"), "etas": (0.0,), "n_rollouts": 100, "advice_rollouts": 5,
-              "n_coach_episodes": 5},
+    "fig4": {
+        "task": "cartpole",
+        "agents": ("cem", "pibb", "pibb-cma"),
+        "etas": (0.0,),
+        "n_rollouts": 1000,
+    },
+    "fig5": {
+        "task": "cartpole",
+        "agents": ("coach", "sequential", "simultaneous", "pibb-cma", "teacher"),
+        "etas": (0.0,),
+        "n_rollouts": 300,
+    },
+    "fig6": {
+        "task": "cartpole",
+        "agents": ("coach", "sequential", "simultaneous", "pibb-cma", "teacher"),
+        "etas": (0.2,),
+        "n_rollouts": 300,
+    },
+    "fig7": {
+        "task": "cartpole",
+        "agents": ("coach", "sequential", "simultaneous", "pibb-cma", "teacher"),
+        "etas": (0.4,),
+        "n_rollouts": 300,
+    },
+    "fig10": {
+        "task": "pendulum",
+        "agents": ("coach", "sequential", "simultaneous", "pibb-cma", "teacher"),
+        "etas": (0.0,),
+        "n_rollouts": 300,
+    },
+    "fig12": {
+        "task": "arm",
+        "agents": ("coach", "sequential", "simultaneous", "pibb-cma", "teacher"),
+        "etas": (0.0,),
+        "n_rollouts": 100,
+        "advice_rollouts": 5,
+        "n_coach_episodes": 5,
+    },
 }
 
 
@@ -47,21 +72,43 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     p.add_argument("task", nargs="?", help="cartpole, pendulum, wedge or arm (omit with --preset)")
     p.add_argument("--preset", help=f"a paper figure: {', '.join(PRESETS)} or all")
-    p.add_argument("--agents", help="comma-separated: cem, pibb, pibb-cma, coach, sequential, "
-                   "simultaneous, teacher (the teacher's own cost as a reference line)")
+    p.add_argument(
+        "--agents",
+        help="comma-separated: cem, pibb, pibb-cma, coach, sequential, "
+        "simultaneous, teacher (the teacher's own cost as a reference line)",
+    )
     p.add_argument("--eta", help="comma-separated mistake probabilities in [0, 1] (default 0)")
     p.add_argument("--runs", type=int, help="independent runs per agent and eta (default 50)")
     p.add_argument("--rollouts", type=int, help="rollouts per run (default: preset's, else 500)")
     p.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
     p.add_argument("--sigma0", type=float, help="PS exploration std [action units] (task default)")
     p.add_argument("--coach-episodes", type=int, help="Sequential: COACH rollouts before PS (50)")
-    p.add_argument("--delay", type=int, default=0,
-                   help="simulated reaction delay [steps]; the credit window follows it (0)")
-    p.add_argument("--teacher", choices=("auto", "rbf", "expert"), default="auto",
-                   help="teacher policy: shipped PS-trained RBF file or the task's expert")
+    p.add_argument(
+        "--delay",
+        type=int,
+        default=0,
+        help="simulated reaction delay [steps]; the credit window follows it (0)",
+    )
+    p.add_argument(
+        "--teacher",
+        choices=("auto", "rbf", "expert"),
+        default="auto",
+        help="teacher policy: shipped PS-trained RBF file or the task's expert",
+    )
+    p.add_argument(
+        "--block-runs",
+        type=int,
+        default=25,
+        help="runs batched per work unit (default 25); part of the experiment's "
+        "identity: changing it changes the random streams",
+    )
     p.add_argument("--out", required=True, type=Path, help="output folder (created)")
-    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
-                   help="worker processes (default: all cores); results do not depend on it")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="worker processes (default: all cores); results do not depend on it",
+    )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
 
@@ -97,11 +144,20 @@ def _specs(args: argparse.Namespace) -> list[tuple[str, Any]]:
             base["agents"] = agents
         if etas:
             base["etas"] = etas
-        for field, value in (("n_runs", args.runs), ("n_rollouts", args.rollouts),
-                             ("sigma0", args.sigma0), ("n_coach_episodes", args.coach_episodes)):
+        for field, value in (
+            ("n_runs", args.runs),
+            ("n_rollouts", args.rollouts),
+            ("sigma0", args.sigma0),
+            ("n_coach_episodes", args.coach_episodes),
+        ):
             if value is not None:
                 base[field] = value
-        base.update(seed=args.seed, delay_steps=args.delay, teacher=args.teacher)
+        base.update(
+            seed=args.seed,
+            delay_steps=args.delay,
+            teacher=args.teacher,
+            runs_per_block=args.block_runs,
+        )
         try:
             out.append((name, ExperimentSpec(**base)))
         except ValueError as exc:

@@ -1,0 +1,72 @@
+"""COACH update rule (paper Algorithm 3) on hand-computed numbers."""
+
+import numpy as np
+import pytest
+
+from coachlab.learners.coach import Coach, CoachConfig
+from coachlab.learners.credit import CreditAssigner
+
+LOW, HIGH = np.array([-10.0]), np.array([10.0])
+
+
+def make(n_runs=1, n_features=2, credit=None):
+    cfg = CoachConfig(beta=0.3, credit=credit or CreditAssigner.immediate())
+    return Coach(cfg, np.zeros((n_runs, n_features, 1)), LOW, HIGH)
+
+
+def test_first_correction_matches_algorithm_3_by_hand():
+    coach = make()
+    coach.observe(np.array([[1.0, 0.0]]))
+    coach.correct(np.array([[1.0]]))
+    # psi = 0 + 0.3 (1 - 0) f = [0.3, 0];  alpha = |f.psi| = 0.3;  theta += 0.3 * 1 * e(=10) * f
+    np.testing.assert_allclose(coach.psi[0, :, 0], [0.3, 0.0])
+    np.testing.assert_allclose(coach.theta[0, :, 0], [3.0, 0.0])
+
+
+def test_second_correction_uses_updated_human_model():
+    coach = make()
+    f = np.array([[0.5, 0.5]])
+    coach.observe(f)
+    coach.correct(np.array([[1.0]]))
+    # psi1 = 0.3 * f = [.15, .15]; H1 = f.psi1 = .15 -> alpha = .15; theta1 = .15*10*f = [.75, .75]
+    np.testing.assert_allclose(coach.theta[0, :, 0], [0.75, 0.75])
+    coach.observe(f)
+    coach.correct(np.array([[1.0]]))
+    # H = .15; psi2 = psi1 + .3 (1 - .15) f = [.2775, .2775]; alpha = .2775; theta += 2.775 f
+    np.testing.assert_allclose(coach.psi[0, :, 0], [0.2775, 0.2775])
+    np.testing.assert_allclose(coach.theta[0, :, 0], [0.75 + 1.3875, 0.75 + 1.3875])
+
+
+def test_zero_feedback_changes_nothing_and_rows_are_independent():
+    coach = make(n_runs=2)
+    coach.observe(np.array([[1.0, 0.0], [0.0, 1.0]]))
+    coach.correct(np.array([[0.0], [-1.0]]))
+    np.testing.assert_allclose(coach.theta[0], 0.0)
+    np.testing.assert_allclose(coach.theta[1, :, 0], [0.0, -3.0])
+    assert coach.n_corrections.tolist() == [0, 1]
+
+
+def test_delayed_credit_goes_to_past_features():
+    coach = make(credit=CreditAssigner((0.0, 1.0)))
+    coach.observe(np.array([[1.0, 0.0]]))  # what the person saw
+    coach.observe(np.array([[0.0, 1.0]]))  # when the key arrives
+    coach.correct(np.array([[1.0]]))
+    assert coach.theta[0, 0, 0] > 0 and coach.theta[0, 1, 0] == 0
+
+
+def test_error_magnitude_defaults_to_half_range_and_validates():
+    assert CoachConfig().errors(LOW, HIGH).tolist() == [10.0]
+    assert CoachConfig(error_magnitude=(2.0,)).errors(LOW, HIGH).tolist() == [2.0]
+    with pytest.raises(ValueError):
+        CoachConfig(beta=0.0)
+    with pytest.raises(ValueError):
+        CoachConfig(error_magnitude=(-1.0,))
+
+
+def test_human_model_saturates_at_one():
+    coach = make()
+    for _ in range(200):
+        coach.observe(np.array([[1.0, 0.0]]))
+        coach.correct(np.array([[1.0]]))
+    h_model = coach.psi[0, 0, 0]
+    assert h_model == pytest.approx(1.0, abs=1e-6)

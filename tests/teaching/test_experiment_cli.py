@@ -1,0 +1,171 @@
+"""End-to-end runs of `coachlab experiment` / `coachlab plot` with tiny budgets."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from coachlab.cli import main
+
+AGENTS = "cem,pibb,pibb-cma,coach,sequential,simultaneous,teacher"
+
+
+def _read(path: Path) -> list[dict[str, str]]:
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def _mean_cost(rows, agent, first, last):
+    values = [
+        float(r["cost"]) for r in rows if r["agent"] == agent and first <= int(r["rollout"]) < last
+    ]
+    return float(np.mean(values))
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tiny")
+    argv = [
+        "experiment",
+        "cartpole",
+        "--agents",
+        AGENTS,
+        "--eta",
+        "0,0.2",
+        "--runs",
+        "3",
+        "--rollouts",
+        "40",
+        "--coach-episodes",
+        "10",
+        "--out",
+        str(out),
+        "--jobs",
+        "1",
+        "--no-progress",
+    ]
+    assert main(argv) == 0
+    return out
+
+
+def test_outputs_exist_and_are_complete(tiny):
+    rows = _read(tiny / "curves.csv")
+    assert set(rows[0]) >= {"agent", "eta", "run", "rollout", "cost"}
+    agents = {r["agent"] for r in rows}
+    assert agents == set(AGENTS.split(",")) - {"teacher"}
+    # 6 agents x 2 etas x 3 runs x 40 rollouts
+    assert len(rows) == 6 * 2 * 3 * 40
+    summary = json.loads((tiny / "summary.json").read_text())
+    assert summary["spec"]["seed"] == 0 and summary["coachlab_version"]
+    assert summary["teacher_cost"] < -1000
+    assert "threshold" in summary["results"]["0"]
+    assert (tiny / "curves_eta0.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("agent", ["pibb", "pibb-cma", "coach", "simultaneous"])
+def test_costs_improve(tiny, agent):
+    rows = [r for r in _read(tiny / "curves.csv") if r["eta"] == "0"]
+    assert _mean_cost(rows, agent, 30, 40) < _mean_cost(rows, agent, 0, 10) - 20
+
+
+def test_same_seed_same_curves_with_one_or_two_jobs(tmp_path):
+    outs = []
+    for jobs in (1, 2):
+        out = tmp_path / f"j{jobs}"
+        argv = [
+            "experiment",
+            "cartpole",
+            "--agents",
+            "pibb-cma,coach",
+            "--runs",
+            "4",
+            "--block-runs",
+            "2",
+            "--rollouts",
+            "20",
+            "--out",
+            str(out),
+            "--jobs",
+            str(jobs),
+            "--no-progress",
+        ]
+        assert main(argv) == 0
+        outs.append((out / "curves.csv").read_bytes())
+    assert outs[0] == outs[1]
+
+
+def test_resume_after_kill_matches_uninterrupted(tmp_path):
+    args = [
+        "experiment",
+        "cartpole",
+        "--agents",
+        "pibb,coach",
+        "--runs",
+        "4",
+        "--block-runs",
+        "1",
+        "--rollouts",
+        "30",
+        "--jobs",
+        "1",
+        "--no-progress",
+    ]
+    full = tmp_path / "full"
+    assert main([*args, "--out", str(full)]) == 0
+
+    part = tmp_path / "part"
+    cmd = [sys.executable, "-m", "coachlab.cli", *args, "--out", str(part)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if len(list(part.glob("parts/*/*.npz"))) >= 2:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    n_done = len(list(part.glob("parts/*/*.npz")))
+    assert 2 <= n_done < 8, "the kill should land mid-experiment"
+    assert not (part / "curves.csv").exists()
+    assert main([*args, "--out", str(part)]) == 0
+    assert (part / "curves.csv").read_bytes() == (full / "curves.csv").read_bytes()
+
+
+def test_plot_redraws_and_overlays(tiny, tmp_path):
+    assert main(["plot", str(tiny), str(tiny), "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "curves_eta0.2.png").exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["experiment", "nosuchtask", "--out", "{tmp}"], "unknown task"),
+        (["experiment", "cartpole", "--agents", "coach,magic", "--out", "{tmp}"], "unknown agent"),
+        (["experiment", "--preset", "fig99", "--out", "{tmp}"], "unknown preset"),
+        (["experiment", "cartpole", "--eta", "1.5", "--out", "{tmp}"], "eta"),
+        (["experiment", "cartpole", "--eta", "x", "--out", "{tmp}"], "comma-separated"),
+        (["experiment", "cartpole", "--runs", "0", "--out", "{tmp}"], "n_runs"),
+        (["experiment", "cartpole", "--rollouts", "-3", "--out", "{tmp}"], "n_rollouts"),
+        (["experiment", "cartpole", "--out", "/proc/forbidden/out"], "cannot write"),
+        (["plot", "{tmp}"], "no curves.csv"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path):
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    proc = subprocess.run(
+        [sys.executable, "-m", "coachlab.cli", *argv],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONWARNINGS": "ignore"},
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert message in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
