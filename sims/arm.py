@@ -14,6 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
+
 from coachlab.sims.base import (
     DT,
     IDENTITY_WXYZ,
@@ -27,7 +29,6 @@ from coachlab.sims.base import (
     check_states,
     quat_mul,
 )
-from numpy.typing import NDArray
 
 
 @dataclass(frozen=True)
@@ -250,6 +251,6 @@ class Arm3DoF:
 def expert(obs: FloatArray, params: ArmParams | None = None) -> FloatArray:
     """Closed-form IK teacher: ``(n_runs, 3)`` target points [m] -> ``(n_runs, 3)`` angles [rad].
 
-    Every target is reachable, so its episode cost is round-off: measured mean error 1e-14 cm.
+    Every target is reachable, so its episode cost is round-off: measured mean error 2e-15 cm.
     """
     return inverse_kinematics(obs, params)

@@ -9,6 +9,7 @@ input, inputs left unmodified, and scene poses that are finite with unit quatern
 from __future__ import annotations
 
 import numpy as np
+
 from coachlab.sims.base import FloatArray, Task, TaskSpec
 
 

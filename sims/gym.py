@@ -14,9 +14,10 @@ from typing import Any
 
 import gymnasium
 import numpy as np
+from gymnasium import spaces
+
 from coachlab.sims.base import FloatArray, Task
 from coachlab.sims.registry import make
-from gymnasium import spaces
 
 #: Gymnasium id -> registry task name.
 ENV_IDS: dict[str, str] = {

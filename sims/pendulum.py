@@ -17,6 +17,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
+
 from coachlab.sims.base import (
     DT,
     IDENTITY_WXYZ,
@@ -29,7 +31,6 @@ from coachlab.sims.base import (
     check_actions,
     check_states,
 )
-from numpy.typing import NDArray
 
 
 @dataclass(frozen=True)

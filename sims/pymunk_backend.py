@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
 from coachlab.sims.base import FloatArray, check_actions, check_states
 from coachlab.sims.cartpole import CartPole, CartPoleParams
 from coachlab.sims.wedge import Wedge, WedgeParams, motor_torque

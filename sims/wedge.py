@@ -26,6 +26,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
+
 from coachlab.sims.base import (
     DT,
     Body,
@@ -38,7 +40,6 @@ from coachlab.sims.base import (
     check_states,
     quat_mul,
 )
-from numpy.typing import NDArray
 
 
 @dataclass(frozen=True)
