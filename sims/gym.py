@@ -28,11 +28,12 @@ ENV_IDS: dict[str, str] = {
 }
 
 #: Known observation bounds per task, (low, high) per observed variable: the pendulum's wrap and
-#: velocity clip, the arm's target box (its feature grid). Others are unbounded (float64 max).
+#: velocity clip. The arm observes its targets, which lie inside its feature grid. Others are
+#: unbounded (float64 max).
 _OBS_BOUNDS: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
     "pendulum": ((-np.pi, -30.0), (np.pi, 30.0)),
-    "arm": ((0.10, -0.45, 0.0), (0.55, 0.45, 0.65)),
 }
+_OBS_IN_FEATURE_BOX = frozenset({"arm"})
 _BIG = float(np.finfo(np.float64).max)
 
 
@@ -55,6 +56,8 @@ class TaskEnv(gymnasium.Env[FloatArray, FloatArray]):
         self.action_space = spaces.Box(low, high, dtype=np.float64)
         n_obs = len(spec.feature_low)
         obs_low, obs_high = _OBS_BOUNDS.get(spec.name, ((-_BIG,) * n_obs, (_BIG,) * n_obs))
+        if spec.name in _OBS_IN_FEATURE_BOX:
+            obs_low, obs_high = spec.feature_low, spec.feature_high
         self.observation_space = spaces.Box(
             np.asarray(obs_low, dtype=np.float64),
             np.asarray(obs_high, dtype=np.float64),
