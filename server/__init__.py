@@ -1,0 +1,1 @@
+"""The web server: FastAPI app factory, teach websocket, realtime session loop, viser view."""

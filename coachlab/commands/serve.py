@@ -1,0 +1,69 @@
+"""``coachlab serve``: run the web server (teach page, websocket, REST) with uvicorn."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from coachlab.cli import UsageError
+
+
+def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register the sub-command."""
+    p = subparsers.add_parser(
+        "serve",
+        help="serve the teach page and API",
+        description="Serve the live teaching page, its websocket and the REST API. Settings not "
+        "given here come from COACHLAB_* environment variables.",
+    )
+    p.add_argument("--host", default=None, help="interface (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=None, help="HTTP port (default 8000)")
+    p.add_argument(
+        "--db",
+        default=None,
+        help="SQLAlchemy URL or SQLite file path (default: ./data/coachlab.db)",
+    )
+    p.add_argument("--data-dir", type=Path, default=None, help="data folder (default ./data)")
+    p.add_argument("--no-viser", action="store_true", help="no 3-D view (2-D canvas only)")
+    p.add_argument("--viser-port", type=int, default=None, help="first viser port (8080)")
+    p.add_argument("--log-level", default="info", help="uvicorn log level")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Build the settings, print the URL and serve until interrupted."""
+    import uvicorn  # noqa: PLC0415 - keep `coachlab --help` fast
+
+    from coachlab.server.app import create_app  # noqa: PLC0415
+    from coachlab.server.settings import Settings  # noqa: PLC0415
+    from coachlab.storage.db import sqlite_url  # noqa: PLC0415
+
+    overrides: dict[str, object] = {}
+    if args.host is not None:
+        overrides["host"] = args.host
+    if args.port is not None:
+        if not 0 < args.port < 65536:
+            raise UsageError(f"--port must be 1..65535, got {args.port}")
+        overrides["port"] = args.port
+    if args.data_dir is not None:
+        overrides["data_dir"] = args.data_dir
+    if args.db is not None:
+        overrides["database_url"] = args.db if "://" in args.db else sqlite_url(args.db)
+    if args.no_viser:
+        overrides["viser"] = False
+    if args.viser_port is not None:
+        overrides["viser_port"] = args.viser_port
+    settings = Settings(**overrides)  # type: ignore[arg-type]
+    app = create_app(settings)
+    shown = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
+    database = settings.resolved_database_url()
+    print(f"coachlab: open http://{shown}:{settings.port}/  (database {database})", flush=True)
+    uvicorn.run(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level=args.log_level,
+        ws_max_size=max(65536, settings.max_message_bytes * 4),
+        timeout_graceful_shutdown=5,
+    )
+    return 0

@@ -1,0 +1,397 @@
+"""FastAPI app factory: REST for sessions, the teach websocket, the pages, and the lifespan.
+
+The lifespan opens the database (and its background writer), the 3-D view hub and the session
+manager, and on shutdown stops the sessions and flushes every queued row to disk.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import secrets
+import time
+from collections import deque
+from collections.abc import AsyncIterator
+from pathlib import Path
+from typing import Any, Literal
+
+from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, HTMLResponse
+from fastapi.staticfiles import StaticFiles
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from sqlalchemy import Engine
+
+import coachlab.web
+from coachlab import __version__
+from coachlab.server.manager import MAX_OUTBOX, Connection, LiveSession, SessionManager
+from coachlab.server.protocol import (
+    CLOSE_POLICY,
+    CLOSE_TOO_BIG,
+    CLOSE_UNKNOWN_SESSION,
+    ControlMsg,
+    ErrorMsg,
+    KeyMsg,
+    PingMsg,
+    PongMsg,
+    client_adapter,
+)
+from coachlab.server.settings import Settings
+from coachlab.server.view import ViewHub
+from coachlab.sims.registry import task_names
+from coachlab.storage.db import open_engine
+from coachlab.storage.recorder import load_session
+from coachlab.storage.writer import BatchWriter
+from coachlab.teaching.events import Control, KeyDown, KeyUp
+from coachlab.teaching.session import AGENTS, SessionConfig
+
+log = logging.getLogger(__name__)
+
+WEB_DIR = Path(coachlab.web.__file__).parent
+
+
+def available_tasks() -> list[str]:
+    """Registered tasks whose module is importable (others land later)."""
+    import importlib  # noqa: PLC0415
+
+    from coachlab.sims.registry import _TASKS  # noqa: PLC0415
+
+    out = []
+    for name in task_names():
+        module_name = _TASKS[name].split(":")[0]
+        try:
+            importlib.import_module(module_name)
+        except ImportError:
+            continue
+        out.append(name)
+    return out
+
+
+class SessionCreate(BaseModel):
+    """Body of ``POST /api/sessions``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    task: str = "cartpole"
+    agent: Literal["coach", "sequential", "simultaneous"] = "coach"
+    mode: Literal["teach", "teleop"] = "teach"
+    seed: int | None = Field(default=None, description="Random seed; None picks one.")
+    max_episodes: int | None = Field(default=None, ge=1)
+    max_steps: int | None = Field(default=None, ge=1, description="Episode horizon override.")
+    n_coach_episodes: int | None = Field(default=None, ge=0)
+
+
+class SessionCreated(BaseModel):
+    """Answer of ``POST /api/sessions``."""
+
+    session_id: str
+    ws_path: str
+    teach_url: str
+
+
+class SessionPublic(BaseModel):
+    """Answer of ``GET /api/sessions/{id}``."""
+
+    session_id: str
+    task: str
+    agent: str
+    mode: str
+    seed: int
+    status: str
+    is_live: bool
+    episode: int
+    step: int | None
+    is_paused: bool | None
+    n_connections: int
+    costs: list[float]
+    config: dict[str, Any]
+
+
+def _check_token(request: Request, settings: Settings) -> None:
+    """Enforce ``free_sessions`` for session creation."""
+    if settings.free_sessions == "on":
+        return
+    if settings.free_sessions == "off":
+        raise HTTPException(403, "free sessions are disabled on this server")
+    given = request.headers.get("x-admin-token") or request.query_params.get("token") or ""
+    auth = request.headers.get("authorization", "")
+    if auth.lower().startswith("bearer "):
+        given = auth[7:]
+    expected = settings.admin_token or ""
+    if not expected or not secrets.compare_digest(given.encode(), expected.encode()):
+        raise HTTPException(401, "an admin token is required to create sessions")
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the application (settings default to the environment's)."""
+    settings = settings or Settings()
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        engine: Engine = await asyncio.to_thread(open_engine, settings.resolved_database_url())
+        writer = BatchWriter(engine)
+        view = ViewHub(
+            enabled=settings.viser,
+            host=settings.viser_host,
+            first_port=settings.viser_port,
+            max_servers=settings.viser_max_servers,
+        )
+        view.start()
+        manager = SessionManager(settings, writer, view)
+        manager.start()
+        app.state.engine, app.state.writer = engine, writer
+        app.state.view, app.state.manager = view, manager
+        try:
+            yield
+        finally:
+            await manager.close_all()
+            await asyncio.to_thread(writer.close)
+            await asyncio.to_thread(view.stop)
+            engine.dispose()
+
+    app = FastAPI(title="coachlab", version=__version__, lifespan=lifespan)
+    app.state.settings = settings
+    app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
+
+    @app.get("/", response_class=HTMLResponse, include_in_schema=False)
+    async def landing() -> FileResponse:
+        return FileResponse(WEB_DIR / "index.html")
+
+    @app.get("/teach/{session_id}", response_class=HTMLResponse, include_in_schema=False)
+    async def teach_page(session_id: str) -> FileResponse:
+        return FileResponse(WEB_DIR / "teach.html")
+
+    @app.get("/api/health")
+    async def health() -> dict[str, Any]:
+        manager: SessionManager = app.state.manager
+        writer: BatchWriter = app.state.writer
+        return {
+            "status": "ok",
+            "version": __version__,
+            "live_sessions": len(manager.sessions),
+            "db_backlog": writer.backlog,
+            "db_errors": writer.n_errors,
+            "viser": settings.viser and app.state.view.error is None,
+        }
+
+    @app.get("/api/tasks")
+    async def tasks() -> dict[str, Any]:
+        return {
+            "tasks": available_tasks(),
+            "agents": list(AGENTS),
+            "modes": ["teach", "teleop"],
+            "free_sessions": settings.free_sessions,
+        }
+
+    @app.post("/api/sessions", status_code=201)
+    async def create_session(body: SessionCreate, request: Request) -> SessionCreated:
+        _check_token(request, settings)
+        if body.task not in available_tasks():
+            raise HTTPException(422, f"unknown task {body.task!r}; known: {available_tasks()}")
+        extra: dict[str, Any] = {}
+        if body.n_coach_episodes is not None:
+            extra["n_coach_episodes"] = body.n_coach_episodes
+        config = SessionConfig(
+            task=body.task,
+            agent=body.agent,
+            mode=body.mode,
+            seed=secrets.randbelow(2**31) if body.seed is None else body.seed,
+            max_episodes=body.max_episodes,
+            max_steps=body.max_steps,
+            sample_every=settings.sample_every,
+            **extra,
+        )
+        manager: SessionManager = app.state.manager
+        try:
+            live = await manager.create(config)
+        except RuntimeError as exc:
+            raise HTTPException(503, str(exc)) from exc
+        return SessionCreated(
+            session_id=live.id,
+            ws_path=f"/ws/teach/{live.id}",
+            teach_url=str(request.url_for("teach_page", session_id=live.id)),
+        )
+
+    @app.get("/api/sessions/{session_id}")
+    async def get_session(session_id: str) -> SessionPublic:
+        manager: SessionManager = app.state.manager
+        live = manager.get(session_id)
+        if live is not None:
+            s = live.session
+            return SessionPublic(
+                session_id=live.id,
+                task=live.config.task,
+                agent=live.config.agent,
+                mode=s.mode,
+                seed=live.config.seed,
+                status="finished" if s.is_finished else "live",
+                is_live=True,
+                episode=s.i_episode,
+                step=s.step,
+                is_paused=s.is_paused,
+                n_connections=len(live.connections),
+                costs=list(s.costs),
+                config=live.config.to_dict(),
+            )
+        logged = await asyncio.to_thread(load_session, app.state.engine, session_id)
+        if logged is None:
+            raise HTTPException(404, f"no session {session_id!r}")
+        return SessionPublic(
+            session_id=logged.session_id,
+            task=logged.config.task,
+            agent=logged.config.agent,
+            mode=logged.config.mode,
+            seed=logged.config.seed,
+            status=logged.status,
+            is_live=False,
+            episode=len(logged.episodes),
+            step=None,
+            is_paused=None,
+            n_connections=0,
+            costs=[c for _, c, _ in logged.episodes],
+            config=logged.config.to_dict(),
+        )
+
+    @app.websocket("/ws/teach/{session_id}")
+    async def teach_socket(ws: WebSocket, session_id: str) -> None:
+        manager: SessionManager = app.state.manager
+        live = manager.get(session_id)
+        await ws.accept()
+        if live is None:
+            await ws.close(CLOSE_UNKNOWN_SESSION, "unknown session")
+            return
+        await serve_connection(ws, live, settings)
+
+    return app
+
+
+async def _sender(conn: Connection) -> None:
+    """Send a connection's reliable messages, then its newest state, whenever woken."""
+    while not conn.is_closed:
+        await conn.wake.wait()
+        conn.wake.clear()
+        while conn.outbox and not conn.is_closed:
+            await conn.ws.send_text(conn.outbox.popleft())
+        if conn.latest is not None and not conn.is_closed:
+            text, conn.latest = conn.latest, None
+            await conn.ws.send_text(text)
+            conn.n_sent_states += 1
+
+
+class _RateLimiter:
+    """Token bucket (burst 2 s worth) plus a one-second window to detect floods."""
+
+    def __init__(self, rate: float, flood_factor: float) -> None:
+        self.rate = rate
+        self.tokens = 2 * rate
+        self.last = time.monotonic()
+        self.window: deque[float] = deque()
+        self.flood_limit = rate * flood_factor
+
+    def allow(self) -> tuple[bool, bool]:
+        """(allowed, is_flood) for one more message now."""
+        now = time.monotonic()
+        self.tokens = min(2 * self.rate, self.tokens + (now - self.last) * self.rate)
+        self.last = now
+        self.window.append(now)
+        while self.window and self.window[0] < now - 1.0:
+            self.window.popleft()
+        if len(self.window) > self.flood_limit:
+            return False, True
+        if self.tokens < 1.0:
+            return False, False
+        self.tokens -= 1.0
+        return True, False
+
+
+def _error(conn: Connection, code: str, message: str) -> None:
+    conn.send_reliable(ErrorMsg(code=code, message=message).model_dump_json())
+
+
+def _dispatch(live: LiveSession, conn: Connection, text: str) -> None:
+    """Parse one text frame and feed it to the session (errors go back to the client)."""
+    try:
+        data = json.loads(text)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        _error(conn, "bad_json", "frames must be JSON text")
+        return
+    if not isinstance(data, dict) or data.get("type") not in ("key", "control", "ping"):
+        kind = data.get("type") if isinstance(data, dict) else None
+        _error(conn, "unknown_type", f"unknown message type {kind!r}; expected key, control, ping")
+        return
+    try:
+        msg = client_adapter.validate_python(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"][1:]) or "message"
+        _error(conn, "invalid", f"{data['type']}: {where}: {first['msg']}")
+        return
+    now = time.time()
+    if isinstance(msg, KeyMsg):
+        cls = KeyDown if msg.action == "down" else KeyUp
+        live.handle(cls(msg.key, msg.client_time, msg.frame_id, now), origin=conn)
+    elif isinstance(msg, ControlMsg):
+        live.handle(Control(msg.action, msg.value, now, "client"), origin=conn)
+    elif isinstance(msg, PingMsg):
+        conn.send_reliable(PongMsg(client_time=msg.client_time, server_time=now).model_dump_json())
+
+
+async def serve_connection(ws: WebSocket, live: LiveSession, settings: Settings) -> None:
+    """Run one viewer: receive frames into events until it leaves; the session carries on."""
+    conn = Connection(ws)
+    live.attach(conn)
+    sender = asyncio.get_running_loop().create_task(_sender(conn))
+    limiter = _RateLimiter(settings.max_messages_per_second, settings.flood_factor)
+    close_code: int | None = None
+    reason = ""
+    try:
+        while True:
+            receive = asyncio.ensure_future(ws.receive())
+            done, _ = await asyncio.wait({receive, sender}, return_when=asyncio.FIRST_COMPLETED)
+            if sender in done:
+                receive.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await receive
+                if not sender.cancelled() and sender.exception() is not None:
+                    log.info("session %s: send failed: %s", live.id, sender.exception())
+                break
+            message = receive.result()
+            if message["type"] == "websocket.disconnect":
+                break
+            text = message.get("text")
+            if text is None:
+                data = message.get("bytes") or b""
+                if len(data) > settings.max_message_bytes:
+                    close_code, reason = CLOSE_TOO_BIG, "frame too large"
+                    break
+                _error(conn, "binary", "binary frames are not supported; send JSON text")
+                continue
+            if len(text) > settings.max_message_bytes or (
+                len(text.encode()) > settings.max_message_bytes
+            ):
+                close_code, reason = CLOSE_TOO_BIG, "frame too large"
+                break
+            allowed, is_flood = limiter.allow()
+            if is_flood:
+                close_code, reason = CLOSE_POLICY, "message flood"
+                break
+            if not allowed:
+                _error(conn, "rate_limited", "too many messages; slow down")
+                continue
+            _dispatch(live, conn, text)
+            if len(conn.outbox) > MAX_OUTBOX:
+                close_code, reason = CLOSE_POLICY, "client does not read its messages"
+                break
+    except WebSocketDisconnect:
+        pass
+    except RuntimeError as exc:  # starlette raises this once the socket is gone
+        log.info("session %s: connection ended: %s", live.id, exc)
+    finally:
+        live.detach(conn)
+        sender.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await sender
+        if close_code is not None:
+            with contextlib.suppress(Exception):
+                await ws.close(close_code, reason)

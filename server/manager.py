@@ -1,0 +1,409 @@
+"""The realtime loop: live sessions, each ticking in its own asyncio task, and their viewers.
+
+A :class:`LiveSession` wraps one sans-I/O :class:`~coachlab.teaching.session.TeachingSession`.
+Its task ticks every dt (0.02 s) against absolute deadlines (``next += dt``; never
+``sleep(dt)``), so sleep overshoot does not accumulate as drift; after a long stall (more than
+``MAX_LAG``) it re-anchors instead of bursting to catch up. Key and control frames are turned
+into events as they arrive and handled at once (the correction acts in the next tick). Effects go
+to the log (a background writer: nothing here waits on the disk), to the 3-D view (a state hand-
+over) and to the connections: reliable messages (acks, episode ends, errors) through a bounded
+outbox, states through a one-slot mailbox that a slow client simply overwrites.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import secrets
+import time
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+from fastapi import WebSocket
+
+from coachlab.server.protocol import (
+    BodyInfo,
+    EpisodeEndMsg,
+    ErrorMsg,
+    FeedbackAckMsg,
+    HelloMsg,
+    KeyBindingInfo,
+)
+from coachlab.server.settings import Settings
+from coachlab.server.view import ViewHub
+from coachlab.sims.base import Scene
+from coachlab.storage.recorder import SessionRecorder
+from coachlab.storage.writer import BatchWriter
+from coachlab.teaching.events import (
+    Control,
+    ControlLogged,
+    Effect,
+    EpisodeEnded,
+    ErrorRaised,
+    Event,
+    FeedbackLogged,
+    Frame,
+    KeyDown,
+    PublishState,
+    SessionFinished,
+    StepSampled,
+    Tick,
+)
+from coachlab.teaching.session import SessionConfig, TeachingSession
+
+log = logging.getLogger(__name__)
+
+#: Re-anchor the tick schedule after falling this far behind [s] (e.g. the process was stopped).
+MAX_LAG = 0.25
+#: Reliable messages a connection may have unsent before it is closed as not reading.
+MAX_OUTBOX = 1000
+
+
+@dataclass(eq=False)
+class Connection:
+    """One websocket viewer of a session.
+
+    Attributes:
+        ws: The socket.
+        latest: The newest state frame not yet sent (coalesced: later frames overwrite it).
+        outbox: Reliable messages not yet sent.
+        wake: Set when there is something to send.
+    """
+
+    ws: WebSocket
+    latest: str | None = None
+    outbox: deque[str] = field(default_factory=deque)
+    wake: asyncio.Event = field(default_factory=asyncio.Event)
+    is_closed: bool = False
+    n_sent_states: int = 0
+    n_coalesced: int = 0
+
+    def send_reliable(self, text: str) -> None:
+        """Queue a message that must arrive (never dropped; too many unsent closes the socket)."""
+        self.outbox.append(text)
+        self.wake.set()
+
+    def send_state(self, text: str) -> None:
+        """Offer the newest state (replacing an unsent older one)."""
+        if self.latest is not None:
+            self.n_coalesced += 1
+        self.latest = text
+        self.wake.set()
+
+
+def _r(values: Iterable[float]) -> list[float]:
+    return [round(float(v), 6) for v in values]
+
+
+class LiveSession:
+    """A teaching session being run live (see the module docstring).
+
+    Attributes:
+        id: Session id (32 hex digits, unguessable: the link is the access).
+        session: The sans-I/O teaching session.
+        connections: Its viewers.
+        tick_lateness: Recent tick start times minus their deadlines [s].
+        key_latency: Recent times from a correction's arrival to the tick that applied it [s].
+    """
+
+    def __init__(
+        self,
+        session_id: str,
+        config: SessionConfig,
+        *,
+        recorder: SessionRecorder | None,
+        view: ViewHub | None,
+        pause_when_disconnected: bool,
+    ) -> None:
+        self.id = session_id
+        self.config = config
+        self.session = TeachingSession(config)
+        self.recorder = recorder
+        self.view = view
+        self.viser_port: int | None = None
+        self.pause_when_disconnected = pause_when_disconnected
+        self.connections: set[Connection] = set()
+        self.created_at = time.time()
+        self.last_connected = time.monotonic()
+        self.is_auto_paused = False
+        self.tick_lateness: deque[float] = deque(maxlen=20_000)
+        self.key_latency: deque[float] = deque(maxlen=5_000)
+        self.n_ticks = 0
+        self._awaiting: list[float] = []
+        self._running = asyncio.Event()
+        self._task: asyncio.Task[None] | None = None
+        self._scene: Scene = self.session.task.scene()
+        self.n_feedback = 0
+        if recorder is not None:
+            recorder.start(config, created_at=self.created_at)
+        if pause_when_disconnected:
+            self.handle(Control("pause", server_time=time.time(), source="server"))
+            self.is_auto_paused = True
+        self._update_running()
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> None:
+        """Start the tick task on the running loop."""
+        self._task = asyncio.get_running_loop().create_task(self._run(), name=f"session-{self.id}")
+
+    async def stop(self) -> None:
+        """Cancel the tick task and close the viewers (the log is closed by the manager)."""
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+        for conn in list(self.connections):
+            conn.is_closed = True
+            conn.wake.set()
+
+    async def _run(self) -> None:
+        loop = asyncio.get_running_loop()
+        dt = self.session.task.spec.dt
+        next_t = loop.time()
+        while True:
+            if not self._running.is_set():
+                await self._running.wait()
+                next_t = loop.time()
+            next_t += dt
+            delay = next_t - loop.time()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            now = loop.time()
+            late = now - next_t
+            if late > MAX_LAG:
+                next_t = now
+            self.tick_lateness.append(late)
+            self.n_ticks += 1
+            try:
+                self.handle(Tick())
+            except Exception:  # noqa: BLE001 - a bug in one session must not take the loop down
+                log.exception("session %s: tick failed; pausing it", self.id)
+                self.session.is_paused = True
+                self._broadcast(ErrorMsg(code="internal", message="internal error; paused"))
+                self._update_running()
+
+    def _update_running(self) -> None:
+        if self.session.is_paused or self.session.is_finished:
+            self._running.clear()
+        else:
+            self._running.set()
+
+    # ------------------------------------------------------------------ events and effects
+
+    def handle(self, event: Event, origin: Connection | None = None) -> None:
+        """Feed an event to the session and carry out its effects."""
+        effects = self.session.handle(event)
+        self._carry_out(effects, origin, event)
+        if not isinstance(event, Tick):
+            self._update_running()
+
+    def _carry_out(self, effects: list[Effect], origin: Connection | None, event: Event) -> None:
+        for effect in effects:
+            if self.recorder is not None and isinstance(
+                effect,
+                FeedbackLogged | ControlLogged | EpisodeEnded | StepSampled | SessionFinished,
+            ):
+                self.recorder.record(effect)
+            if isinstance(effect, PublishState):
+                self._publish(effect.frame)
+            elif isinstance(effect, FeedbackLogged):
+                self.n_feedback += 1
+                if effect.is_applied and effect.reason is None and isinstance(event, KeyDown):
+                    self._awaiting.append(time.perf_counter())
+                if origin is not None:
+                    origin.send_reliable(
+                        FeedbackAckMsg(
+                            key=effect.key,
+                            action=effect.kind,
+                            frame_id=effect.frame_id,
+                            seen_frame_id=effect.seen_frame_id,
+                            h=list(effect.h),
+                            applied=effect.is_applied,
+                            reason=effect.reason,
+                        ).model_dump_json()
+                    )
+            elif isinstance(effect, EpisodeEnded):
+                self._broadcast(
+                    EpisodeEndMsg(
+                        episode=effect.i_episode,
+                        cost=effect.cost,
+                        steps=effect.n_steps,
+                        reason=effect.reason,
+                        mode=effect.mode,
+                        phase=effect.phase,
+                        n_feedback=effect.n_feedback,
+                    )
+                )
+            elif isinstance(effect, ErrorRaised):
+                msg = ErrorMsg(code=effect.code, message=effect.message)
+                if origin is not None:
+                    origin.send_reliable(msg.model_dump_json())
+
+    def _broadcast(self, msg: EpisodeEndMsg | ErrorMsg) -> None:
+        text = msg.model_dump_json()
+        for conn in self.connections:
+            conn.send_reliable(text)
+
+    def _publish(self, frame: Frame) -> None:
+        if frame.n_applied and self._awaiting:
+            now = time.perf_counter()
+            self.key_latency.extend(now - t for t in self._awaiting)
+            self._awaiting.clear()
+        if self.view is not None and self.viser_port is not None:
+            self.view.push(self.id, self.session.state)
+        if not self.connections:
+            return
+        text = self.state_json(frame)
+        for conn in self.connections:
+            conn.send_state(text)
+
+    def state_json(self, frame: Frame) -> str:
+        """The ``state`` message of a frame (hot path: plain json, shape checked by a test)."""
+        poses = self._scene.poses(self.session.state)
+        return json.dumps(
+            {
+                "type": "state",
+                "frame_id": frame.frame_id,
+                "episode": frame.i_episode,
+                "step": frame.step,
+                "state": _r(frame.state),
+                "poses": {
+                    name: {"position": _r(pos), "wxyz": _r(q)} for name, (pos, q) in poses.items()
+                },
+                "action": _r(frame.action),
+                "h": _r(frame.h),
+                "cost_so_far": round(frame.cost_so_far, 6),
+                "held": list(frame.held),
+                "mode": frame.mode,
+                "phase": frame.phase,
+                "paused": frame.is_paused,
+                "finished": frame.is_finished,
+                "speed": frame.speed,
+                "selection": frame.selection,
+                "n_corrections": frame.n_corrections,
+            },
+            separators=(",", ":"),
+        )
+
+    def hello(self) -> HelloMsg:
+        """The ``hello`` message for a (re)connecting viewer."""
+        spec = self.session.task.spec
+        scene = self._scene
+        return HelloMsg(
+            session_id=self.id,
+            task=spec.name,
+            agent=self.config.agent,
+            mode=self.session.mode,
+            dt=spec.dt,
+            keymap=[KeyBindingInfo(key=b.key, label=b.label) for b in self.session.keymap.bindings],
+            action_names=list(spec.action_names),
+            action_low=list(spec.action_low),
+            action_high=list(spec.action_high),
+            bodies=[
+                BodyInfo(name=b.name, shape=b.shape, size=list(b.size), color=list(b.color))
+                for b in scene.bodies
+            ],
+            camera_position=list(scene.camera_position),
+            camera_look_at=list(scene.camera_look_at),
+            viser_port=self.viser_port,
+            costs=list(self.session.costs),
+            max_episodes=self.config.max_episodes,
+        )
+
+    # ------------------------------------------------------------------ viewers
+
+    def attach(self, conn: Connection) -> None:
+        """A viewer connected: greet it, show the current state, resume an auto-pause."""
+        self.connections.add(conn)
+        self.last_connected = time.monotonic()
+        conn.send_reliable(self.hello().model_dump_json())
+        conn.send_state(self.state_json(self.session.frame()))
+        if self.is_auto_paused:
+            self.is_auto_paused = False
+            self.handle(Control("resume", server_time=time.time(), source="server"))
+
+    def detach(self, conn: Connection) -> None:
+        """A viewer left: pause when nobody is watching (if configured)."""
+        self.connections.discard(conn)
+        conn.is_closed = True
+        conn.wake.set()
+        self.last_connected = time.monotonic()
+        if not self.connections and self.pause_when_disconnected and not self.session.is_paused:
+            self.handle(Control("pause", server_time=time.time(), source="server"))
+            self.is_auto_paused = True
+
+
+class SessionManager:
+    """All live sessions of the process."""
+
+    def __init__(self, settings: Settings, writer: BatchWriter | None, view: ViewHub | None):
+        self.settings = settings
+        self.writer = writer
+        self.view = view
+        self.sessions: dict[str, LiveSession] = {}
+        self._janitor: asyncio.Task[None] | None = None
+
+    def start(self) -> None:
+        """Start the idle-session janitor."""
+        self._janitor = asyncio.get_running_loop().create_task(self._sweep(), name="janitor")
+
+    async def create(self, config: SessionConfig) -> LiveSession:
+        """Create, log and start a session (its 3-D view starts in a worker thread).
+
+        Raises:
+            RuntimeError: When ``max_sessions`` sessions are live.
+        """
+        if len(self.sessions) >= self.settings.max_sessions:
+            raise RuntimeError(f"too many live sessions ({self.settings.max_sessions})")
+        session_id = secrets.token_hex(16)
+        recorder = SessionRecorder(self.writer, session_id) if self.writer is not None else None
+        live = LiveSession(
+            session_id,
+            config,
+            recorder=recorder,
+            view=self.view,
+            pause_when_disconnected=self.settings.pause_when_disconnected,
+        )
+        if self.view is not None and self.view.enabled:
+            live.viser_port = await asyncio.to_thread(self.view.open, session_id, live._scene)
+        self.sessions[session_id] = live
+        live.start()
+        return live
+
+    def get(self, session_id: str) -> LiveSession | None:
+        """A live session by id."""
+        return self.sessions.get(session_id)
+
+    async def close(self, session_id: str, status: str = "closed") -> None:
+        """Stop a session, close its view and mark it in the log."""
+        live = self.sessions.pop(session_id, None)
+        if live is None:
+            return
+        await live.stop()
+        if self.view is not None:
+            await asyncio.to_thread(self.view.close, session_id)
+        if live.recorder is not None:
+            live.recorder.close("finished" if live.session.is_finished else status)
+
+    async def close_all(self) -> None:
+        """Stop every session (graceful shutdown)."""
+        if self._janitor is not None:
+            self._janitor.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._janitor
+        for session_id in list(self.sessions):
+            await self.close(session_id)
+
+    async def _sweep(self) -> None:
+        while True:
+            await asyncio.sleep(min(30.0, self.settings.idle_timeout))
+            now = time.monotonic()
+            for session_id, live in list(self.sessions.items()):
+                idle = now - live.last_connected
+                if not live.connections and idle > self.settings.idle_timeout:
+                    log.info("closing idle session %s", session_id)
+                    await self.close(session_id, "idle")

@@ -1,0 +1,283 @@
+"""The teach websocket protocol: every message, both directions, as pydantic models.
+
+JSON text frames, one message each, discriminated by ``type``. The server opens with ``hello``
+(which carries ``protocol``, the version below); a client that speaks another version should
+reload. ``docs/protocol.md`` is generated from these models (:func:`render_markdown`; run
+``python -m coachlab.server.protocol > docs/protocol.md``) and a test checks it is current.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+
+PROTOCOL_VERSION = 1
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# ---------------------------------------------------------------------- client -> server
+
+
+class KeyMsg(_Message):
+    """A key went down or up (the page suppresses key repeat and sends each change once)."""
+
+    type: Literal["key"] = "key"
+    key: str = Field(max_length=32, description="KeyboardEvent.key, e.g. 'ArrowLeft'.")
+    action: Literal["down", "up"] = Field(description="Pressed or released.")
+    client_time: float | None = Field(
+        default=None, description="performance.now() of the key event [ms]."
+    )
+    frame_id: int | None = Field(
+        default=None, description="frame_id of the last state the person had seen."
+    )
+
+
+class ControlMsg(_Message):
+    """A session control."""
+
+    type: Literal["control"] = "control"
+    action: Literal["pause", "resume", "reset", "speed", "mode", "end_episode"] = Field(
+        description="reset restarts the current episode (undoing its corrections); end_episode "
+        "finishes it now (it counts)."
+    )
+    value: float | str | None = Field(
+        default=None, description="speed: 0.25 ... 4; mode: 'teach' or 'teleop'."
+    )
+
+
+class PingMsg(_Message):
+    """Latency probe; the server answers with ``pong`` echoing ``client_time``."""
+
+    type: Literal["ping"] = "ping"
+    client_time: float = Field(description="performance.now() when sent [ms].")
+
+
+ClientMessage = Annotated[KeyMsg | ControlMsg | PingMsg, Field(discriminator="type")]
+client_adapter: TypeAdapter[KeyMsg | ControlMsg | PingMsg] = TypeAdapter(ClientMessage)
+
+
+# ---------------------------------------------------------------------- server -> client
+
+
+class KeyBindingInfo(_Message):
+    """One key of the task's key map."""
+
+    key: str
+    label: str
+
+
+class BodyInfo(_Message):
+    """One shape of the task's scene (for the 2-D fallback drawing)."""
+
+    name: str
+    shape: Literal["box", "cylinder", "sphere"]
+    size: list[float]
+    color: list[int]
+
+
+class HelloMsg(_Message):
+    """First message on every connection (and after a reconnect): what the session is."""
+
+    type: Literal["hello"] = "hello"
+    protocol: int = Field(default=PROTOCOL_VERSION, description="Protocol version.")
+    session_id: str
+    task: str
+    agent: str
+    mode: Literal["teach", "teleop"]
+    dt: float = Field(description="Control period [s].")
+    keymap: list[KeyBindingInfo]
+    action_names: list[str]
+    action_low: list[float]
+    action_high: list[float]
+    bodies: list[BodyInfo]
+    camera_position: list[float]
+    camera_look_at: list[float]
+    viser_port: int | None = Field(description="Port of the 3-D view, None if unavailable.")
+    costs: list[float] = Field(description="Costs of the episodes so far.")
+    max_episodes: int | None
+
+
+class Pose(_Message):
+    """World pose of one body."""
+
+    position: list[float] = Field(description="x, y, z [m].")
+    wxyz: list[float] = Field(description="Unit quaternion.")
+
+
+class StateMsg(_Message):
+    """The session now (sent at the tick rate; a slow client only gets the latest)."""
+
+    type: Literal["state"] = "state"
+    frame_id: int = Field(description="Steps since the session started.")
+    episode: int
+    step: int
+    state: list[float]
+    poses: dict[str, Pose]
+    action: list[float]
+    h: list[float] = Field(description="Corrections applied since the previous frame.")
+    cost_so_far: float
+    held: list[str]
+    mode: Literal["teach", "teleop"]
+    phase: str
+    paused: bool
+    finished: bool
+    speed: float
+    selection: int = Field(description="Selected action dimension (joint) of the key map.")
+    n_corrections: int = Field(description="Corrections applied in this episode.")
+
+
+class EpisodeEndMsg(_Message):
+    """An episode finished."""
+
+    type: Literal["episode_end"] = "episode_end"
+    episode: int
+    cost: float
+    steps: int
+    reason: str = Field(description="failed, max_steps, ended or mode.")
+    mode: Literal["teach", "teleop"]
+    phase: str
+    n_feedback: int
+
+
+class FeedbackAckMsg(_Message):
+    """A key message was logged."""
+
+    type: Literal["feedback_ack"] = "feedback_ack"
+    key: str
+    action: Literal["down", "up"]
+    frame_id: int = Field(description="Server step at arrival (it acts in the next step).")
+    seen_frame_id: int | None
+    h: list[float]
+    applied: bool
+    reason: str | None = Field(
+        description="Why not applied (paused, ps_phase, repeat, finished) or what it did."
+    )
+
+
+class PongMsg(_Message):
+    """Answer to ``ping``."""
+
+    type: Literal["pong"] = "pong"
+    client_time: float
+    server_time: float = Field(description="Server wall clock [s since the epoch].")
+
+
+class ErrorMsg(_Message):
+    """A frame was refused; the session and the connection carry on."""
+
+    type: Literal["error"] = "error"
+    code: str = Field(
+        description="bad_json, binary, invalid, unknown_type, rate_limited, unknown_key, "
+        "bad_value, bad_control, finished."
+    )
+    message: str
+
+
+ServerMessage = Annotated[
+    HelloMsg | StateMsg | EpisodeEndMsg | FeedbackAckMsg | PongMsg | ErrorMsg,
+    Field(discriminator="type"),
+]
+server_adapter: TypeAdapter[
+    HelloMsg | StateMsg | EpisodeEndMsg | FeedbackAckMsg | PongMsg | ErrorMsg
+] = TypeAdapter(ServerMessage)
+
+CLIENT_MESSAGES: tuple[type[_Message], ...] = (KeyMsg, ControlMsg, PingMsg)
+SERVER_MESSAGES: tuple[type[_Message], ...] = (
+    HelloMsg,
+    StateMsg,
+    EpisodeEndMsg,
+    FeedbackAckMsg,
+    PongMsg,
+    ErrorMsg,
+)
+
+#: Close codes (RFC 6455) the server uses.
+CLOSE_UNKNOWN_SESSION = 4404
+CLOSE_POLICY = 1008
+CLOSE_TOO_BIG = 1009
+CLOSE_GOING_AWAY = 1001
+
+
+def _type_name(schema: dict[str, object], defs: dict[str, object]) -> str:
+    if "$ref" in schema:
+        return str(schema["$ref"]).rsplit("/", 1)[-1]
+    if "anyOf" in schema:
+        options = schema["anyOf"]
+        assert isinstance(options, list)
+        return " | ".join(_type_name(o, defs) for o in options)
+    if "enum" in schema:
+        return " | ".join(json.dumps(v) for v in schema["enum"])  # type: ignore[union-attr]
+    if "const" in schema:
+        return json.dumps(schema["const"])
+    kind = str(schema.get("type", "any"))
+    if kind == "array":
+        items = schema.get("items", {})
+        assert isinstance(items, dict)
+        return f"list[{_type_name(items, defs)}]"
+    if kind == "object" and isinstance(schema.get("additionalProperties"), dict):
+        value = schema["additionalProperties"]
+        assert isinstance(value, dict)
+        return f"dict[str, {_type_name(value, defs)}]"
+    return {"number": "float", "integer": "int", "string": "str", "boolean": "bool"}.get(kind, kind)
+
+
+def _table(model: type[_Message]) -> list[str]:
+    schema = model.model_json_schema()
+    defs = schema.get("$defs", {})
+    required = set(schema.get("required", []))
+    lines = [
+        f"### `{model.__name__}`",
+        "",
+        (model.__doc__ or "").strip(),
+        "",
+        "| field | type | required | description |",
+        "|---|---|---|---|",
+    ]
+    for name, prop in schema["properties"].items():
+        desc = str(prop.get("description", "")).replace("|", "\\|")
+        typ = _type_name(prop, defs).replace("|", "\\|")
+        lines.append(f"| `{name}` | {typ} | {'yes' if name in required else 'no'} | {desc} |")
+    lines.append("")
+    return lines
+
+
+def render_markdown() -> str:
+    """The protocol document, generated from the models (kept in docs/protocol.md)."""
+    lines = [
+        "# Teach websocket protocol",
+        "",
+        f"Version **{PROTOCOL_VERSION}**. Generated from `server/protocol.py` by "
+        "`python -m coachlab.server.protocol > docs/protocol.md`; a test checks it is current.",
+        "",
+        "Endpoint: `/ws/teach/{session_id}`. JSON text frames, one message each, discriminated "
+        "by `type`. The server sends `hello` first (also after a reconnect, which continues the "
+        "session), then `state` at the tick rate (50 Hz at speed x1; a slow client gets only the "
+        "latest state), `episode_end` after each episode, `feedback_ack` for each key message, "
+        "`pong` for each `ping` and `error` for a refused frame. A refused frame never ends the "
+        "session.",
+        "",
+        "Close codes: 4404 unknown session; 1009 frame larger than the limit; 1008 flood "
+        "(far more messages per second than the limit) or a backlog the client does not read; "
+        "1001 server shutting down.",
+        "",
+        "## Client to server",
+        "",
+    ]
+    for model in CLIENT_MESSAGES:
+        lines.extend(_table(model))
+    lines += ["## Server to client", ""]
+    for model in SERVER_MESSAGES:
+        lines.extend(_table(model))
+    lines += ["## Nested objects", ""]
+    for model in (KeyBindingInfo, BodyInfo, Pose):
+        lines.extend(_table(model))
+    return "\n".join(lines).rstrip() + "\n"
+
+
+if __name__ == "__main__":
+    print(render_markdown(), end="")

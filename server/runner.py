@@ -1,0 +1,81 @@
+"""Run the app with uvicorn in a background thread (tests, benchmarks, notebooks)."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from types import TracebackType
+
+from coachlab.server.app import create_app
+from coachlab.server.settings import Settings
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that is free right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+class ServerThread:
+    """uvicorn serving ``create_app(settings)`` in a daemon thread; a context manager.
+
+    Attributes:
+        settings: The app's settings (``port`` 0 is replaced by a free port).
+        url: ``http://host:port``.
+    """
+
+    def __init__(self, settings: Settings, *, log_level: str = "warning") -> None:
+        import uvicorn  # noqa: PLC0415
+
+        if settings.port == 0:
+            settings = settings.model_copy(update={"port": free_port(settings.host)})
+        self.settings = settings
+        self.app = create_app(settings)
+        config = uvicorn.Config(
+            self.app,
+            host=settings.host,
+            port=settings.port,
+            log_level=log_level,
+            ws_max_size=max(65536, settings.max_message_bytes * 4),
+            lifespan="on",
+        )
+        self.server = uvicorn.Server(config)
+        self._thread = threading.Thread(target=self.server.run, name="uvicorn", daemon=True)
+        self.url = f"http://{settings.host}:{settings.port}"
+
+    @property
+    def ws_url(self) -> str:
+        """``ws://host:port``."""
+        return self.url.replace("http://", "ws://", 1)
+
+    def start(self, timeout: float = 20.0) -> ServerThread:
+        """Start and wait until the server accepts connections.
+
+        Raises:
+            RuntimeError: If it did not start within ``timeout`` seconds.
+        """
+        self._thread.start()
+        deadline = time.monotonic() + timeout
+        while not self.server.started:
+            if not self._thread.is_alive() or time.monotonic() > deadline:
+                raise RuntimeError("uvicorn did not start")
+            time.sleep(0.02)
+        return self
+
+    def stop(self, timeout: float = 20.0) -> None:
+        """Shut down gracefully (runs the lifespan's shutdown: sessions stop, the log flushes)."""
+        self.server.should_exit = True
+        self._thread.join(timeout)
+
+    def __enter__(self) -> ServerThread:
+        return self.start()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()

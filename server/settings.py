@@ -1,0 +1,60 @@
+"""Application settings (pydantic-settings): environment variables prefixed ``COACHLAB_``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Server settings; build with ``Settings()`` (reads the environment) or pass fields.
+
+    Every field can be set as ``COACHLAB_<FIELD>``, e.g. ``COACHLAB_DATABASE_URL``.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="COACHLAB_", extra="ignore")
+
+    host: str = "127.0.0.1"
+    """Interface to listen on."""
+    port: int = 8000
+    """HTTP port."""
+    data_dir: Path = Path("data")
+    """Folder for the default SQLite file and other data."""
+    database_url: str | None = None
+    """Any SQLAlchemy URL; None = SQLite file ``<data_dir>/coachlab.db`` in WAL mode."""
+    admin_token: str | None = None
+    """Token for admin actions (and for free sessions when ``free_sessions`` = token)."""
+    free_sessions: Literal["on", "off", "token"] = "on"
+    """Who may create sessions from the landing page / REST: anyone, nobody, admin token."""
+    viser: bool = True
+    """Run the viser 3-D view (the page falls back to a 2-D canvas without it)."""
+    viser_host: str = "127.0.0.1"
+    """Interface the viser servers listen on."""
+    viser_port: int = 8080
+    """First port of the viser servers (one per live session: viser_port, viser_port + 1, ...)."""
+    viser_max_servers: int = 8
+    """Most sessions with a 3-D view at once; further sessions use the 2-D canvas."""
+    pause_when_disconnected: bool = True
+    """Stop a session's clock while nobody is connected to it."""
+    max_sessions: int = 200
+    """Most live sessions at once."""
+    idle_timeout: float = 3600.0
+    """Close a live session nobody was connected to for this long [s]."""
+    max_message_bytes: int = Field(default=4096, ge=64)
+    """Largest client frame; bigger frames close the connection with code 1009."""
+    max_messages_per_second: float = Field(default=60.0, gt=0)
+    """Sustained client message rate allowed (token bucket); excess gets rate_limited errors."""
+    flood_factor: float = 5.0
+    """Close with 1008 when a client exceeds the rate by this factor over one second."""
+    sample_every: int = 10
+    """Log one step sample every this many steps."""
+
+    def resolved_database_url(self) -> str:
+        """The database URL to use (creating the data folder for the default SQLite file)."""
+        if self.database_url:
+            return self.database_url
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        return f"sqlite:///{(self.data_dir / 'coachlab.db').resolve()}"
