@@ -241,7 +241,8 @@ def _table(model: type[_Message]) -> list[str]:
     for name, prop in schema["properties"].items():
         desc = str(prop.get("description", "")).replace("|", "\\|")
         typ = _type_name(prop, defs).replace("|", "\\|")
-        lines.append(f"| `{name}` | {typ} | {'yes' if name in required else 'no'} | {desc} |")
+        is_required = name in required or name == "type"  # the discriminator is always sent
+        lines.append(f"| `{name}` | {typ} | {'yes' if is_required else 'no'} | {desc} |")
     lines.append("")
     return lines
 

@@ -221,7 +221,10 @@ class TeachingSession:
         if sigma0 is None:
             sigma0 = _SIGMA0.get(spec.name, float(np.max(0.5 * (self._high - self._low))))
         self._search = SearchConfig.for_method(
-            config.search_method, sigma0=sigma0, n_samples=config.n_samples
+            config.search_method,
+            sigma0=sigma0,
+            n_samples=config.n_samples,
+            n_elite=max(1, min(5, config.n_samples // 2)),
         )
         self._hybrid: Simultaneous | None = None
         if config.agent == "simultaneous":

@@ -1,0 +1,309 @@
+"""TeachingSession: keys -> h -> policy change, teleop, pause, reset, hybrids, replay."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from coachlab.teaching.events import (
+    Control,
+    ControlLogged,
+    EpisodeEnded,
+    ErrorRaised,
+    FeedbackLogged,
+    KeyDown,
+    KeyUp,
+    PublishState,
+    SessionFinished,
+    Tick,
+)
+from coachlab.teaching.keymaps import AxisKeyMap, JointKeyMap, keymap_for
+from coachlab.teaching.session import LoggedInput, SessionConfig, TeachingSession, replay
+
+# Near-optimal LQR gains on the cart-pole's Euler linearisation (DESIGN.md): u = -K s.
+LQR_K = np.array([-0.91, -2.13, -30.6, -7.84])
+
+
+def ticks(session: TeachingSession, n: int) -> list:
+    out = []
+    for _ in range(n):
+        out.extend(session.handle(Tick()))
+    return out
+
+
+def of_type(effects, cls):
+    return [e for e in effects if isinstance(e, cls)]
+
+
+def test_key_gives_correction_that_changes_the_policy_in_the_next_tick():
+    s = TeachingSession(SessionConfig(seed=1))
+    ticks(s, 40)  # fill the 0.2-0.6 s credit window
+    theta0 = s.theta
+    before = s.policy_action()
+    [logged] = s.handle(KeyDown("ArrowRight", client_time=12.5, frame_id=39, server_time=100.0))
+    assert isinstance(logged, FeedbackLogged)
+    assert logged.h == (1.0,) and logged.is_applied and logged.reason is None
+    assert logged.frame_id == 40 and logged.seen_frame_id == 39 and logged.client_time == 12.5
+    assert np.array_equal(s.theta, theta0), "a correction acts in the next step, not at arrival"
+    [pub] = of_type(s.handle(Tick()), PublishState)
+    assert pub.frame.h == (1.0,) and pub.frame.n_applied == 1
+    assert np.sum(s.theta - theta0) > 0, "h = +1 must raise the force weights"
+    assert s.policy_action()[0] > before[0] or before[0] >= 10.0
+
+
+def test_left_lowers_the_force():
+    s = TeachingSession(SessionConfig(seed=1))
+    ticks(s, 40)
+    theta0 = s.theta
+    s.handle(KeyDown("ArrowLeft"))
+    ticks(s, 1)
+    assert np.sum(s.theta - theta0) < 0
+
+
+def test_held_key_repeat_is_suppressed_and_logged():
+    s = TeachingSession(SessionConfig(seed=1))
+    ticks(s, 40)
+    s.handle(KeyDown("ArrowRight"))
+    [again] = s.handle(KeyDown("ArrowRight"))
+    assert not again.is_applied and again.reason == "repeat"
+    ticks(s, 1)
+    assert s.frame().n_corrections == 1
+    [up] = s.handle(KeyUp("ArrowRight"))
+    assert up.kind == "up" and up.is_applied
+
+
+def test_unknown_key_is_an_error_and_changes_nothing():
+    s = TeachingSession(SessionConfig())
+    [err] = s.handle(KeyDown("KeyQ"))
+    assert isinstance(err, ErrorRaised) and err.code == "unknown_key"
+    assert s.frame().held == ()
+
+
+def test_pause_stops_time_and_refuses_corrections():
+    s = TeachingSession(SessionConfig(seed=2))
+    ticks(s, 10)
+    effects = s.handle(Control("pause"))
+    assert of_type(effects, ControlLogged)[0].action == "pause"
+    assert of_type(effects, PublishState)[0].frame.is_paused
+    state = s.state
+    assert ticks(s, 20) == []
+    assert np.array_equal(s.state, state) and s.frame_id == 10
+    [fb] = s.handle(KeyDown("ArrowRight"))
+    assert not fb.is_applied and fb.reason == "paused"
+    s.handle(Control("resume"))
+    ticks(s, 1)
+    assert s.frame_id == 11
+
+
+def test_speed_changes_steps_per_tick():
+    s = TeachingSession(SessionConfig(seed=2))
+    s.handle(Control("speed", 4))
+    ticks(s, 5)
+    assert s.frame_id == 20
+    s.handle(Control("speed", 0.25))
+    ticks(s, 8)
+    assert s.frame_id == 22
+    [err] = s.handle(Control("speed", 10))
+    assert isinstance(err, ErrorRaised) and err.code == "bad_value"
+
+
+def test_reset_restarts_the_episode_and_undoes_its_corrections():
+    s = TeachingSession(SessionConfig(seed=3))
+    ticks(s, 40)
+    theta0 = s.theta
+    s.handle(KeyDown("ArrowRight"))
+    ticks(s, 5)
+    assert not np.array_equal(s.theta, theta0)
+    effects = s.handle(Control("reset"))
+    assert of_type(effects, ControlLogged) and not of_type(effects, EpisodeEnded)
+    assert s.step == 0 and s.i_episode == 0
+    assert np.array_equal(s.theta, theta0)
+    assert s.frame().n_corrections == 0
+
+
+def test_end_episode_counts_and_is_logged():
+    s = TeachingSession(SessionConfig(seed=3))
+    ticks(s, 30)
+    effects = s.handle(Control("end_episode"))
+    [ended] = of_type(effects, EpisodeEnded)
+    assert ended.reason == "ended" and ended.n_steps == 30 and ended.i_episode == 0
+    assert ended.theta.shape == (256, 1)
+    assert s.i_episode == 1 and s.step == 0 and s.costs == [ended.cost]
+
+
+def test_teleop_keys_drive_the_actuator_and_leave_the_policy_alone():
+    s = TeachingSession(SessionConfig(mode="teleop", seed=4))
+    ticks(s, 3)
+    s.handle(KeyDown("ArrowRight"))
+    ticks(s, 1)
+    assert s.frame().action == (10.0,)
+    s.handle(KeyUp("ArrowRight"))
+    s.handle(KeyDown("ArrowLeft"))
+    ticks(s, 1)
+    assert s.frame().action == (-10.0,)
+    s.handle(KeyUp("ArrowLeft"))
+    ticks(s, 1)
+    assert s.frame().action == (0.0,)
+    assert not np.any(s.theta), "tele-operation must not teach"
+
+
+def test_mode_switch_ends_the_episode():
+    s = TeachingSession(SessionConfig(seed=4))
+    ticks(s, 10)
+    effects = s.handle(Control("mode", "teleop"))
+    [ended] = of_type(effects, EpisodeEnded)
+    assert ended.reason == "mode" and ended.mode == "teach"
+    assert s.mode == "teleop"
+
+
+def test_episode_ends_on_failure_with_the_paper_cost():
+    s = TeachingSession(SessionConfig(seed=5))
+    effects = ticks(s, 500)
+    ended = of_type(effects, EpisodeEnded)
+    assert ended, "an untaught cart-pole with start noise falls"
+    first = ended[0]
+    assert first.reason == "failed"
+    # C = sum(|x| - 1): close to -n_steps for a pole that falls near the centre.
+    assert -first.n_steps <= first.cost < -0.9 * first.n_steps
+
+
+def test_max_episodes_finishes_the_session():
+    s = TeachingSession(SessionConfig(seed=5, max_episodes=2, max_steps=20))
+    effects = ticks(s, 60)
+    assert len(of_type(effects, EpisodeEnded)) == 2
+    assert of_type(effects, SessionFinished)
+    assert s.is_finished and ticks(s, 5) == []
+
+
+def lqr_teacher_session(config: SessionConfig, n_ticks: int, seed: int = 0) -> TeachingSession:
+    """Drive a session with a simulated teacher through the same events a browser sends."""
+    rng = np.random.default_rng(seed)
+    s = TeachingSession(config)
+    for _ in range(n_ticks):
+        if rng.random() < 0.3:
+            teacher = float(np.clip(-LQR_K @ s.state, -10, 10))
+            diff = teacher - s.policy_action()[0]
+            if abs(diff) > 0.5:
+                key = "ArrowRight" if diff > 0 else "ArrowLeft"
+                s.handle(KeyDown(key))
+                s.handle(KeyUp(key))
+        s.handle(Tick())
+    return s
+
+
+def test_simulated_teacher_through_events_teaches_coach():
+    config = SessionConfig(seed=7, immediate_credit=True, max_steps=500)
+    s = lqr_teacher_session(config, 3000)
+    assert len(s.costs) >= 3
+    # Untaught episodes last ~60 steps (cost ~ -55); taught ones balance for the whole horizon.
+    assert min(s.costs[-2:]) < -400, s.costs
+
+
+def test_simultaneous_runs_ps_updates_between_rollouts():
+    config = SessionConfig(
+        agent="simultaneous", seed=8, max_steps=30, n_samples=3, immediate_credit=True
+    )
+    s = TeachingSession(config)
+    ticks(s, 30 * 7)
+    assert s._hybrid is not None and s._hybrid.n_updates >= 2
+    assert s.phase == "simultaneous"
+
+
+def test_sequential_switches_to_policy_search_and_ignores_keys():
+    config = SessionConfig(agent="sequential", seed=9, max_steps=20, n_coach_episodes=2)
+    s = TeachingSession(config)
+    ticks(s, 20 * 2)
+    assert s.phase == "ps"
+    [fb] = s.handle(KeyDown("ArrowRight"))
+    assert not fb.is_applied and fb.reason == "ps_phase"
+    theta_a = s.theta
+    ticks(s, 20)
+    assert not np.array_equal(theta_a, s.theta), "each PS rollout runs a fresh sample"
+
+
+def test_replay_reproduces_costs_and_thetas_bit_for_bit():
+    config = SessionConfig(agent="simultaneous", seed=11, max_steps=80, n_samples=3)
+    s = TeachingSession(config)
+    rng = np.random.default_rng(0)
+    inputs: list[LoggedInput] = []
+    ended: list[EpisodeEnded] = []
+
+    def feed(event):
+        for e in s.handle(event):
+            if isinstance(e, FeedbackLogged | ControlLogged):
+                inputs.append(LoggedInput(e.seq, e.frame_id, event))
+            if isinstance(e, EpisodeEnded):
+                ended.append(e)
+
+    for i in range(1500):
+        if rng.random() < 0.1:
+            key = "ArrowRight" if rng.random() < 0.5 else "ArrowLeft"
+            feed(KeyDown(key))
+            feed(KeyUp(key))
+        if i == 300:
+            feed(Control("pause"))
+            feed(KeyDown("ArrowLeft"))
+            feed(KeyUp("ArrowLeft"))
+            feed(Control("resume"))
+        if i == 500:
+            feed(Control("speed", 2.0))
+        if i == 700:
+            feed(Control("reset"))
+        if i == 900:
+            feed(Control("mode", "teleop"))
+        if i == 1000:
+            feed(Control("mode", "teach"))
+        feed(Tick())
+    assert len(ended) > 10
+    result = replay(config, inputs, len(ended))
+    assert result.costs == tuple(e.cost for e in ended)
+    assert all(np.array_equal(a, e.theta) for a, e in zip(result.thetas, ended, strict=True))
+
+
+def test_config_round_trips_through_a_dict():
+    config = SessionConfig(agent="sequential", error_magnitude=(5.0,), task_params={"x": 1.0})
+    assert SessionConfig.from_dict(config.to_dict()) == config
+    with pytest.raises(ValueError, match="unknown"):
+        SessionConfig.from_dict({"bogus": 1})
+
+
+class _FakeSpec:
+    def __init__(self, name, n_action):
+        self.name, self.n_action = name, n_action
+
+
+class _FakeTask:
+    def __init__(self, name, n_action):
+        self.spec = _FakeSpec(name, n_action)
+
+
+def test_arm_keys_select_a_joint_and_give_its_sign():
+    km = keymap_for(_FakeTask("arm", 3))
+    assert isinstance(km, JointKeyMap)
+    state = np.zeros(6)
+    assert km.select("ArrowDown", 0) == 1 and km.select("ArrowUp", 0) == 2
+    assert km.select("3", 0) == 2 and km.select("ArrowLeft", 0) is None
+    assert km.correction("ArrowLeft", state, 1).tolist() == [0.0, -1.0, 0.0]
+    assert km.correction("ArrowRight", state, 2).tolist() == [0.0, 0.0, 1.0]
+
+
+def test_wedge_and_cartpole_use_left_right():
+    for name in ("wedge", "cartpole"):
+        km = keymap_for(_FakeTask(name, 1))
+        assert isinstance(km, AxisKeyMap) and km.keys == ("ArrowLeft", "ArrowRight")
+
+
+def test_pendulum_effector_rule():
+    from coachlab.sims.registry import make
+
+    try:
+        task = make("pendulum")
+    except ImportError:
+        pytest.skip("pendulum task not available")
+    km = keymap_for(task)
+    down = np.array([0.0, 0.0])  # hanging: right pushes +, up is a dead point
+    assert km.correction("ArrowRight", down, 0).tolist() == [1.0]
+    assert km.correction("ArrowLeft", down, 0).tolist() == [-1.0]
+    side = np.array([np.pi / 2, 0.0])  # weight to the side: up pushes +
+    assert km.correction("ArrowUp", side, 0).tolist() == [1.0]
+    assert km.correction("ArrowDown", side, 0).tolist() == [-1.0]
