@@ -98,6 +98,12 @@ class ViewHub:
 
     @staticmethod
     def _draw(server: Any, scene: Scene) -> dict[str, Any]:
+        try:  # keep the iframe uncluttered: the teach page has its own controls
+            server.gui.configure_theme(
+                control_layout="collapsed", show_logo=False, show_share_button=False
+            )
+        except (AttributeError, TypeError):
+            log.debug("this viser version cannot configure its theme")
         server.scene.set_up_direction("+z")
         server.initial_camera.position = scene.camera_position
         server.initial_camera.look_at = scene.camera_look_at

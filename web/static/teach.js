@@ -170,7 +170,11 @@ function buildKeys(keymap) {
     btn.dataset.key = b.key;
     btn.textContent = ARROWS[b.key] || b.key;
     btn.title = b.label;
-    btn.addEventListener('pointerdown', (e) => { e.preventDefault(); btn.setPointerCapture(e.pointerId); press(b.key); });
+    btn.addEventListener('pointerdown', (e) => {
+      e.preventDefault();
+      press(b.key);
+      try { btn.setPointerCapture(e.pointerId); } catch (err) { /* synthetic or stale pointer */ }
+    });
     for (const ev of ['pointerup', 'pointercancel', 'lostpointercapture']) {
       btn.addEventListener(ev, () => release(b.key));
     }
