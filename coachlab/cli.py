@@ -8,6 +8,9 @@ import sys
 from collections.abc import Sequence
 
 from coachlab import __version__
+from coachlab.errors import UsageError
+
+__all__ = ["UsageError", "build_parser", "main"]
 
 #: Sub-command name -> module defining ``add_parser(subparsers)`` and ``run(args) -> int``.
 COMMANDS: dict[str, str] = {
@@ -17,10 +20,6 @@ COMMANDS: dict[str, str] = {
     "serve": "coachlab.commands.serve",
     "replay": "coachlab.commands.replay",
 }
-
-
-class UsageError(Exception):
-    """Bad command-line input: printed as one line on stderr, exit code 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:

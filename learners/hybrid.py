@@ -22,12 +22,23 @@ class SequentialConfig:
 
     n_coach_episodes: int = 50
     """Episodes taught with COACH before PS takes over (paper: 50 simulated, 30 real users)."""
+    sigma_fraction: float = 0.03
+    """PS-phase exploration std as a fraction of the search sigma0 (measured: the sigma0 that
+    explores from scratch, 30 N on cart-pole, wrecks a taught policy; 0.3-3 N refines it)."""
     sigma0: float | None = None
-    """Exploration std of the PS phase [action units]; None uses the search config's sigma0."""
+    """Absolute PS-phase exploration std [action units]; overrides sigma_fraction."""
 
     def __post_init__(self) -> None:
         if self.n_coach_episodes < 0:
             raise ValueError(f"n_coach_episodes must be >= 0, got {self.n_coach_episodes}")
+        if not 0 < self.sigma_fraction <= 1:
+            raise ValueError(f"sigma_fraction must be in (0, 1], got {self.sigma_fraction}")
+        if self.sigma0 is not None and self.sigma0 <= 0:
+            raise ValueError(f"sigma0 must be positive, got {self.sigma0}")
+
+    def phase_sigma0(self, search_sigma0: float) -> float:
+        """Exploration std of the PS phase [action units]."""
+        return self.sigma0 if self.sigma0 is not None else self.sigma_fraction * search_sigma0
 
 
 class Simultaneous:

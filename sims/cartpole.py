@@ -10,6 +10,7 @@ the cost C = sum_t (|x_t| - 1) is the paper's (Sect. 4.1, -5000 is perfect).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -169,3 +170,46 @@ class CartPole:
             }
 
         return Scene(bodies, poses, camera_position=(0.0, -5.0, 1.5), camera_look_at=(0, 0, 0.6))
+
+
+@lru_cache(maxsize=4)
+def lqr_gain(params: CartPoleParams = CartPoleParams()) -> FloatArray:
+    """Discrete LQR gain ``(4,)`` on the Euler linearisation about upright (Q = I, R = 1).
+
+    u = -K s. Solved by iterating the discrete Riccati equation; DESIGN.md's calibration gives
+    K ~ [-0.91, -2.13, -30.6, -7.84] for the default constants.
+    """
+    eps = 1e-6
+    zero = np.zeros((1, 4))
+    base = step(params, zero, np.zeros(1))[0]
+    a = np.column_stack(
+        [(step(params, zero + eps * np.eye(4)[i], np.zeros(1))[0] - base) / eps for i in range(4)]
+    )
+    b = ((step(params, zero, np.full(1, eps))[0] - base) / eps)[:, None]
+    q, r = np.eye(4), np.eye(1)
+    p = q.copy()
+    for _ in range(10_000):
+        gain = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+        p_next = q + a.T @ p @ (a - b @ gain)
+        if np.max(np.abs(p_next - p)) < 1e-10:
+            p = p_next
+            break
+        p = p_next
+    gain = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+    return np.asarray(gain[0], dtype=np.float64)
+
+
+def expert_gain() -> FloatArray:
+    """The LQR gain of :func:`expert` for the default constants ``(4,)``."""
+    return lqr_gain(CartPoleParams())
+
+
+def expert(obs: FloatArray) -> FloatArray:
+    """Near-optimal LQR teacher ``(n_runs, 1)`` [N], clipped to +-10 N (-5000 from rest upright).
+
+    Args:
+        obs: ``(n_runs, 4)`` states [m, m/s, rad, rad/s].
+    """
+    params = CartPoleParams()
+    force = -(np.asarray(obs, dtype=np.float64) @ lqr_gain(params))
+    return np.clip(force, -params.force_max, params.force_max)[:, None]

@@ -229,9 +229,7 @@ def run_agent(
         run_coach(
             task, grid, config, teacher, eta, coach, n_coach, rng=rng, out=out, progress=progress
         )
-        search = config.search
-        if config.sequential.sigma0 is not None:
-            search = replace(search, sigma0=config.sequential.sigma0)
+        search = replace(config.search, sigma0=config.sequential.phase_sigma0(config.search.sigma0))
         run_ps(
             task,
             grid,

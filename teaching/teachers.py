@@ -19,11 +19,11 @@ from tqdm import tqdm
 
 from coachlab import __version__
 from coachlab.learners.features import RBFGrid
-from coachlab.learners.policy import act
 from coachlab.learners.search import Gaussian, SearchConfig, ask, tell
 from coachlab.sims.base import FloatArray, Task
 from coachlab.sims.registry import make
 from coachlab.teaching.episodes import TeacherPolicy, run_batch
+from coachlab.teaching.policies import LinearTeacher, RBFTeacher
 
 DATA_DIR = Path(__file__).parent / "data"
 
@@ -33,15 +33,10 @@ def teacher_file(task_name: str) -> Path:
     return DATA_DIR / f"{task_name}_teacher.json"
 
 
-def rbf_teacher(theta: FloatArray, task: Task) -> TeacherPolicy:
+def rbf_teacher(theta: FloatArray, task: Task) -> RBFTeacher:
     """A teacher that acts with fixed RBF weights ``theta`` ``(n_features, n_action)``."""
     low, high = task.spec.action_bounds
-    weights = np.asarray(theta, dtype=np.float64)
-
-    def policy(obs: FloatArray, feats: FloatArray) -> FloatArray:
-        return act(feats, weights, low, high)
-
-    return policy
+    return RBFTeacher(np.asarray(theta, dtype=np.float64), low, high)
 
 
 def load_teacher(task_name: str, kind: str = "auto") -> tuple[TeacherPolicy, dict[str, Any]]:
@@ -66,6 +61,13 @@ def load_teacher(task_name: str, kind: str = "auto") -> tuple[TeacherPolicy, dic
     if kind == "rbf":
         raise ValueError(f"no pre-trained teacher file for {task_name!r} at {path}")
     module = importlib.import_module(type(task).__module__)
+    gain = getattr(module, "expert_gain", None)
+    if gain is not None:
+        low, high = task.spec.action_bounds
+        return LinearTeacher(np.asarray(gain(), dtype=np.float64), low, high), {
+            "kind": "expert",
+            "source": f"{module.__name__}.expert_gain (linear state feedback)",
+        }
     expert = getattr(module, "expert", None)
     if expert is None:
         raise ValueError(f"task {task_name!r} has neither a teacher file nor an expert()")
@@ -171,7 +173,7 @@ def main() -> None:
     parser.add_argument("task", nargs="?", default="cartpole")
     parser.add_argument("--rollouts", type=int, default=1500)
     parser.add_argument("--candidates", type=int, default=10)
-    parser.add_argument("--pick", choices=("best", "median", "worst"), default="median")
+    parser.add_argument("--pick", choices=("best", "median", "worst"), default="best")
     parser.add_argument("--start-noise", type=float, default=0.0)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
