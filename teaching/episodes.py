@@ -129,12 +129,16 @@ def run_batch(
     if choice not in ("auto", "numpy", "numba"):
         raise ValueError(f"backend must be auto, numpy or numba, got {choice!r}")
     if choice != "numpy":
-        from coachlab.teaching import fastkernel
-
-        if fastkernel.applies(task, coach, teacher):
-            return fastkernel.run(task, grid, weights, states, coach, teacher, draws, horizon)
-        if choice == "numba":
-            raise ValueError(f"the compiled kernel does not apply here: {fastkernel.why_not()}")
+        try:
+            from coachlab.teaching import fastkernel
+        except ImportError as exc:
+            if choice == "numba":
+                raise ValueError(f"the numba backend needs numba ({exc})") from exc
+        else:
+            if fastkernel.applies(task, coach, teacher):
+                return fastkernel.run(task, grid, weights, states, coach, teacher, draws, horizon)
+            if choice == "numba":
+                raise ValueError(f"the compiled kernel does not apply here: {fastkernel.why_not()}")
     return _run_numpy(task, grid, weights, states, coach, teacher, draws, horizon)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,3 +47,18 @@ class LinearTeacher:
     def __call__(self, obs: FloatArray, feats: FloatArray) -> FloatArray:
         """Teacher actions ``(n_rows, 1)``."""
         return np.clip(-(obs @ self.gain), self.low[0], self.high[0])[:, None]
+
+
+@dataclass(frozen=True, eq=False)
+class ExpertTeacher:
+    """A task's analytic controller ``expert(obs) -> (n_rows, n_action)`` as a teacher.
+
+    Attributes:
+        expert: The controller (e.g. :func:`coachlab.sims.pendulum.expert`).
+    """
+
+    expert: Callable[[FloatArray], FloatArray]
+
+    def __call__(self, obs: FloatArray, feats: FloatArray) -> FloatArray:
+        """Teacher actions ``(n_rows, n_action)``."""
+        return np.asarray(self.expert(obs), dtype=np.float64).reshape(obs.shape[0], -1)

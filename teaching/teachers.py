@@ -23,7 +23,7 @@ from coachlab.learners.search import Gaussian, SearchConfig, ask, tell
 from coachlab.sims.base import FloatArray, Task
 from coachlab.sims.registry import make
 from coachlab.teaching.episodes import TeacherPolicy, run_batch
-from coachlab.teaching.policies import LinearTeacher, RBFTeacher
+from coachlab.teaching.policies import ExpertTeacher, LinearTeacher, RBFTeacher
 
 DATA_DIR = Path(__file__).parent / "data"
 
@@ -71,11 +71,7 @@ def load_teacher(task_name: str, kind: str = "auto") -> tuple[TeacherPolicy, dic
     expert = getattr(module, "expert", None)
     if expert is None:
         raise ValueError(f"task {task_name!r} has neither a teacher file nor an expert()")
-
-    def policy(obs: FloatArray, feats: FloatArray) -> FloatArray:
-        return np.asarray(expert(obs), dtype=np.float64).reshape(obs.shape[0], -1)
-
-    return policy, {"kind": "expert", "source": f"{module.__name__}.expert"}
+    return ExpertTeacher(expert), {"kind": "expert", "source": f"{module.__name__}.expert"}
 
 
 def teacher_cost(task_name: str, kind: str = "auto") -> float:

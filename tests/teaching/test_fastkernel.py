@@ -56,8 +56,38 @@ def test_backends_agree_without_learning():
     np.testing.assert_allclose(a.costs, b.costs, rtol=1e-12)
 
 
-def test_numba_backend_refuses_tasks_it_cannot_run():
+def test_pendulum_backends_agree_with_expert_teacher():
     task = make("pendulum")
+    grid = RBFGrid.for_task(task.spec)
+    low, high = task.spec.action_bounds
+    teacher, _ = load_teacher("pendulum", "expert")
+    out = {}
+    for backend in ("numpy", "numba"):
+        coach = Coach(
+            CoachConfig(credit=CreditAssigner.immediate()),
+            np.zeros((4, grid.n_features, 1)),
+            low,
+            high,
+        )
+        run = TeacherRun(teacher, np.full(4, 0.6), np.full(4, 0.2))
+        batch = run_batch(
+            task,
+            grid,
+            None,
+            rng=np.random.default_rng(3),
+            coach=coach,
+            teacher=run,
+            backend=backend,
+        )
+        out[backend] = (batch, coach.theta.copy())
+    np.testing.assert_array_equal(out["numpy"][0].n_feedback, out["numba"][0].n_feedback)
+    np.testing.assert_allclose(out["numpy"][0].costs, out["numba"][0].costs, rtol=1e-9)
+    np.testing.assert_allclose(out["numpy"][1], out["numba"][1], atol=1e-9)
+    assert out["numpy"][0].n_feedback.min() > 100
+
+
+def test_numba_backend_refuses_tasks_it_cannot_run():
+    task = make("arm")
     grid = RBFGrid.for_task(task.spec)
     with pytest.raises(ValueError, match="cart-pole"):
         run_batch(
