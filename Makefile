@@ -7,7 +7,7 @@ HOST ?= 127.0.0.1
 PORT ?= 8000
 PACKAGES := sims learners teaching storage server web bench
 
-.PHONY: run test check bench install clean demo
+.PHONY: run test check bench install clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -21,9 +21,6 @@ install: $(STAMP)
 
 run: $(STAMP)
 	$(BIN)/coachlab serve --host $(HOST) --port $(PORT)
-
-demo: $(STAMP)
-	$(BIN)/coachlab demo
 
 check: $(STAMP)
 	$(BIN)/ruff check sims learners teaching storage server bench coachlab tests

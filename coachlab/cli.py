@@ -14,7 +14,6 @@ __all__ = ["UsageError", "build_parser", "main"]
 
 #: Sub-command name -> module defining ``add_parser(subparsers)`` and ``run(args) -> int``.
 COMMANDS: dict[str, str] = {
-    "demo": "coachlab.commands.demo",
     "experiment": "coachlab.commands.experiment",
     "plot": "coachlab.commands.plot",
     "serve": "coachlab.commands.serve",

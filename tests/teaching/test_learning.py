@@ -1,0 +1,49 @@
+"""Learning sanity: every agent improves the cart-pole cost within a small, seeded budget."""
+
+import numpy as np
+import pytest
+
+from coachlab.learners.hybrid import SequentialConfig
+from coachlab.sims.registry import make
+from coachlab.teaching.agents import AgentConfig, run_agent
+from coachlab.teaching.teachers import load_teacher
+
+
+def _run(agent, n_rollouts, **cfg):
+    task = make("cartpole")
+    teacher, _ = load_teacher("cartpole")
+    return run_agent(
+        task,
+        agent,
+        0.0,
+        8,
+        n_rollouts,
+        config=AgentConfig(**cfg),
+        teacher=teacher,
+        rng=np.random.default_rng(42),
+    )
+
+
+@pytest.mark.parametrize("agent", ["cem", "pibb", "pibb-cma"])
+def test_policy_search_improves_the_mean_policy(agent):
+    curves = _run(agent, 150)
+    policy = curves.policy_cost[:, ~np.all(np.isnan(curves.policy_cost), axis=0)]
+    first, last = policy[:, 0].mean(), policy[:, -3:].mean()
+    assert last < first - 100, (first, last)
+
+
+@pytest.mark.parametrize("agent", ["coach", "simultaneous"])
+def test_advised_agents_learn_to_balance_within_twenty_rollouts(agent):
+    curves = _run(agent, 20)
+    assert curves.cost[:, :3].mean() > -500
+    assert curves.cost[:, -5:].mean() < -3000
+    assert curves.n_feedback[:, 0].mean() > 10
+
+
+def test_sequential_hands_over_to_search_and_keeps_improving():
+    curves = _run("sequential", 60, sequential=SequentialConfig(n_coach_episodes=20))
+    assert np.all(curves.n_feedback[:, 20:] == 0), "no advice after the COACH phase"
+    assert curves.n_feedback[:, :20].sum() > 0
+    policy = curves.policy_cost[:, 20:]
+    policy = policy[:, ~np.all(np.isnan(policy), axis=0)]
+    assert policy[:, -1].mean() < -3000
