@@ -161,18 +161,19 @@ class LiveSession:
             conn.wake.set()
 
     async def _run(self) -> None:
-        loop = asyncio.get_running_loop()
+        # Deadlines on perf_counter: uvloop's loop.time() is cached per iteration in whole ms.
+        clock = time.perf_counter
         dt = self.session.task.spec.dt
-        next_t = loop.time()
+        next_t = clock()
         while True:
             if not self._running.is_set():
                 await self._running.wait()
-                next_t = loop.time()
+                next_t = clock()
             next_t += dt
-            delay = next_t - loop.time()
+            delay = next_t - clock()
             if delay > 0:
                 await asyncio.sleep(delay)
-            now = loop.time()
+            now = clock()
             late = now - next_t
             if late > MAX_LAG:
                 next_t = now

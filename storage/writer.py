@@ -17,8 +17,9 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from typing import Any
 
-from coachlab.storage.models import TABLE_ORDER, Base, TeachingSessionRow
 from sqlalchemy import Engine, insert, update
+
+from coachlab.storage.models import TABLE_ORDER, Base, TeachingSessionRow
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +53,7 @@ class BatchWriter:
         n_errors: Batches that failed (logged; the rows of a failed batch are dropped).
     """
 
-    def __init__(self, engine: Engine, *, max_batch: int = 2000, max_delay: float = 0.05) -> None:
+    def __init__(self, engine: Engine, *, max_batch: int = 2000, max_delay: float = 0.25) -> None:
         """Start the writer thread on ``engine``."""
         self.engine = engine
         self.max_batch = max_batch
@@ -104,24 +105,16 @@ class BatchWriter:
 
     def _run(self) -> None:
         while True:
-            first = self._queue.get()
-            batch = [first]
-            deadline = time.monotonic() + self.max_delay
+            batch = [self._queue.get()]
+            if not isinstance(batch[0], _Flush) and batch[0] is not _STOP:
+                # Let a batch accumulate with one sleep instead of waking on every row: each
+                # wake-up competes for the GIL with the realtime loop.
+                time.sleep(self.max_delay)
             while len(batch) < self.max_batch and batch[-1] is not _STOP:
-                if isinstance(batch[-1], _Flush):
-                    break
-                remaining = deadline - time.monotonic()
                 try:
-                    item = self._queue.get(timeout=remaining) if remaining > 0 else None
+                    batch.append(self._queue.get_nowait())
                 except queue.Empty:
-                    item = None
-                if item is None:
-                    # Drain what is already there without waiting.
-                    try:
-                        item = self._queue.get_nowait()
-                    except queue.Empty:
-                        break
-                batch.append(item)
+                    break
             self._write([op for op in batch if isinstance(op, _Insert | _UpdateSession)])
             for op in batch:
                 if isinstance(op, _Flush):
