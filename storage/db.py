@@ -5,9 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from coachlab.storage.models import SCHEMA_VERSION, Base, SchemaInfo
 from sqlalchemy import Engine, create_engine, event, select
 from sqlalchemy.orm import Session, sessionmaker
+
+from coachlab.storage.models import SCHEMA_VERSION, Base, SchemaInfo
 
 
 def sqlite_url(path: str | Path) -> str:

@@ -7,6 +7,10 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from sqlalchemy import Engine, select
+from sqlalchemy.orm import Session
+
+from coachlab import __version__
 from coachlab.storage.models import (
     ControlEventRow,
     EpisodeRow,
@@ -27,10 +31,6 @@ from coachlab.teaching.events import (
     StepSampled,
 )
 from coachlab.teaching.session import LoggedInput, SessionConfig
-from sqlalchemy import Engine, select
-from sqlalchemy.orm import Session
-
-from coachlab import __version__
 
 
 class SessionRecorder:

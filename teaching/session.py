@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
+
 from coachlab.learners.coach import Coach, CoachConfig
 from coachlab.learners.credit import CreditAssigner
 from coachlab.learners.features import RBFGrid
