@@ -25,10 +25,12 @@ run: $(STAMP)
 check: $(STAMP)
 	$(BIN)/ruff check sims learners teaching storage server bench coachlab tests
 	$(BIN)/ruff format --check sims learners teaching storage server bench coachlab tests
-	$(BIN)/mypy sims learners teaching
-	@# grimp walks the file system of the root package, so lint a copy laid out as installed.
+	@# mypy and grimp walk the file system of the root package, so check a copy laid out as
+	@# installed (the folders sims/, learners/ ... become coachlab/sims/, coachlab/learners/ ...).
 	@rm -rf build/lint && mkdir -p build/lint/coachlab && cp -r coachlab/. build/lint/coachlab/
 	@for d in $(PACKAGES); do cp -r $$d build/lint/coachlab/$$d; done
+	cd build/lint && ../../$(BIN)/mypy --config-file ../../pyproject.toml \
+		-p coachlab.sims -p coachlab.learners -p coachlab.teaching
 	cd build/lint && PYTHONPATH=. ../../$(BIN)/lint-imports --config ../../pyproject.toml
 
 test: $(STAMP) check

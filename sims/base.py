@@ -8,7 +8,7 @@ A task is a set of pure, vectorised functions over a leading run axis: ``reset``
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
@@ -27,7 +27,7 @@ class Body:
 
     Attributes:
         name: Unique path-like name ("/cart", "/cart/pole"); a child moves with its parent.
-        shape: "box" (dimensions x, y, z), "cylinder" (radius, height along +Z) or "sphere" (radius).
+        shape: "box" (dimensions x, y, z), "cylinder" (radius, height on +Z) or "sphere" (radius).
         size: Shape dimensions [m].
         color: RGB in 0..255.
     """

@@ -18,8 +18,8 @@ from numpy.typing import NDArray
 from coachlab.sims.base import (
     DT,
     IDENTITY_WXYZ,
-    BoolArray,
     Body,
+    BoolArray,
     FloatArray,
     Scene,
     TaskSpec,

@@ -218,7 +218,7 @@ def lqr_gain(params: WedgeParams, q: FloatArray | None = None, r: float = 1.0) -
             p = p_new
             break
         p = p_new
-    out: FloatArray = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+    out: FloatArray = np.asarray(np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a), dtype=np.float64)
     return out
 
 

@@ -1,0 +1,1 @@
+"""Teaching: episode kernels, experiment runner, the sans-I/O teaching session."""

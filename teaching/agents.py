@@ -262,6 +262,15 @@ def _search_overrides(search: SearchConfig) -> dict[str, float | int | bool]:
     defaults = SearchConfig()
     return {
         name: getattr(search, name)
-        for name in ("n_samples", "n_elite", "eliteness", "sigma0", "decay", "full_covariance")
+        for name in (
+            "n_samples",
+            "n_elite",
+            "eliteness",
+            "sigma0",
+            "decay",
+            "adapt_rate",
+            "floor",
+            "full_covariance",
+        )
         if getattr(search, name) != getattr(defaults, name)
     }

@@ -286,6 +286,50 @@ def _pendulum_expert(phys: FloatArray, th: float, om: float) -> float:
 
 
 @numba.njit(cache=True)  # type: ignore[misc]
+def _teacher_action(
+    kind: int,
+    phys: FloatArray,
+    s: FloatArray,
+    f: FloatArray,
+    t_theta: FloatArray,
+    t_gain: FloatArray,
+    low: float,
+    high: float,
+) -> float:
+    if kind == 1:
+        ut = 0.0
+        for k in range(f.shape[0]):
+            ut += f[k] * t_theta[k]
+    elif kind == 2:
+        ut = 0.0
+        for k in range(s.shape[0]):
+            ut -= s[k] * t_gain[k]
+    else:
+        ut = _pendulum_expert(phys, s[0], s[1])
+    return min(max(ut, low), high)
+
+
+@numba.njit(cache=True)  # type: ignore[misc]
+def _coach_update(
+    r: int, h: float, fc: FloatArray, theta: FloatArray, psi: FloatArray, e: float, beta: float
+) -> None:
+    """COACH (paper Alg. 3) for row r, one action dimension; same algebra as learners.coach."""
+    n_f = fc.shape[0]
+    big_h = 0.0
+    for q in range(n_f):
+        big_h += fc[q] * psi[r, q]
+    big_h = min(max(big_h, -1.0), 1.0)
+    step_psi = beta * (h - big_h)
+    alpha = 0.0
+    for q in range(n_f):
+        psi[r, q] += step_psi * fc[q]
+        alpha += fc[q] * psi[r, q]
+    alpha = abs(min(max(alpha, -1.0), 1.0))
+    for q in range(n_f):
+        theta[r, q] += alpha * h * e * fc[q]
+
+
+@numba.njit(cache=True)  # type: ignore[misc]
 def _rows(  # noqa: C901 - one flat compiled loop is the point
     task: int,
     phys: FloatArray,
@@ -336,33 +380,26 @@ def _rows(  # noqa: C901 - one flat compiled loop is the point
             for k in range(n_f):
                 a += f[k] * theta[r, k]
             a = min(max(a, low), high)
-            if learn:
+            if learn and n_taps > 1:
                 newest = (newest + 1) % n_taps
                 hist[newest, :] = f
             if kind != 0:
-                if kind == 1:
-                    ut = 0.0
-                    for k in range(n_f):
-                        ut += f[k] * t_theta[k]
-                elif kind == 2:
-                    ut = 0.0
-                    for k in range(n_state):
-                        ut -= s[k] * t_gain[k]
-                else:
-                    ut = _pendulum_expert(phys, s[0], s[1])
-                ut = min(max(ut, low), high)
                 slot = t % (delay + 1)
-                past_t[slot] = ut
-                past_l[slot] = a
-                if t >= delay:
+                # With no delay the teacher only needs to act when it advises (lazy); with a
+                # delay its action on the state seen `delay` steps ago must have been kept.
+                asks = give[t, r] < eps[r]
+                if delay > 0 or asks:
+                    past_t[slot] = _teacher_action(kind, phys, s, f, t_theta, t_gain, low, high)
+                    past_l[slot] = a
+                if t >= delay and asks:
                     seen = (t - delay) % (delay + 1)
                     diff = past_t[seen] - past_l[seen]
                     h = 1.0 if diff > 0 else (-1.0 if diff < 0 else 0.0)
-                    if give[t, r] < eps[r] and h != 0.0:
+                    if h != 0.0:
                         if flip[t, r] < eta[r]:
                             h = -h
                         if n_taps == 1:
-                            fc[:] = hist[0]
+                            fc[:] = f
                         else:
                             fc[:] = 0.0
                             for k in range(n_taps):
@@ -371,18 +408,7 @@ def _rows(  # noqa: C901 - one flat compiled loop is the point
                                     row = (newest - k) % n_taps
                                     for q in range(n_f):
                                         fc[q] += w * hist[row, q]
-                        big_h = 0.0
-                        for q in range(n_f):
-                            big_h += fc[q] * psi[r, q]
-                        big_h = min(max(big_h, -1.0), 1.0)
-                        step_psi = beta * (h - big_h)
-                        alpha = 0.0
-                        for q in range(n_f):
-                            psi[r, q] += step_psi * fc[q]
-                            alpha += fc[q] * psi[r, q]
-                        alpha = abs(min(max(alpha, -1.0), 1.0))
-                        for q in range(n_f):
-                            theta[r, q] += alpha * h * e * fc[q]
+                        _coach_update(r, h, fc, theta, psi, e, beta)
                         n_feedback[r] += 1
             if task == 0:
                 totals[r] += abs(s[0]) - 1.0
