@@ -17,7 +17,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from dataclasses import asdict, dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -168,6 +168,42 @@ def blocks(spec: ExperimentSpec) -> list[Block]:
     return out
 
 
+Finish = Callable[[Block, Curves], None]
+"""Called by an executor with each finished block's curves (in any order)."""
+
+
+class ExperimentCancelled(Exception):
+    """An executor stopped before every block was done (the finished ones were reported)."""
+
+
+class BlockExecutor(Protocol):
+    """Where an experiment's blocks run: this process, a local process pool, a cluster, ...
+
+    Blocks carry their own random streams (:meth:`Block.seed`), so any executor that runs
+    :func:`run_block` on every block gives bit-for-bit the same results.
+    """
+
+    def run_blocks(
+        self,
+        spec: ExperimentSpec,
+        todo: Sequence[Block],
+        finish: Finish,
+        progress: Callable[[int], None],
+    ) -> None:
+        """Run every block of ``todo``.
+
+        Args:
+            spec: The experiment.
+            todo: Blocks still to run.
+            finish: Call with each block and its curves as soon as it is done.
+            progress: Call with the number of rollouts (runs x rollouts) done since the last call.
+
+        Raises:
+            ExperimentCancelled: If stopped early.
+        """
+        ...
+
+
 def run_block(
     spec: ExperimentSpec, block: Block, progress: Callable[[int], None] | None = None
 ) -> Curves:
@@ -274,14 +310,17 @@ def run_experiment(
     *,
     jobs: int = 1,
     progress: bool = True,
+    executor: BlockExecutor | None = None,
 ) -> Results:
     """Run (or resume) an experiment.
 
     Args:
         spec: What to run.
         out_dir: Where block checkpoints go (``out_dir/parts``); None keeps everything in memory.
-        jobs: Worker processes (1 runs in this process).
+        jobs: Worker processes of the default executor (1 runs in this process).
         progress: Show a progress bar of rollouts done (runs x rollouts) with an ETA.
+        executor: Where the blocks run; None is a :class:`LocalPool` of ``jobs`` processes.
+            Results do not depend on it.
 
     Returns:
         The assembled results.
@@ -316,12 +355,10 @@ def run_experiment(
         if parts_dir is not None:
             _save_part(parts_dir / f"{block.name}.npz", curves)
 
+    runner: BlockExecutor = executor if executor is not None else LocalPool(jobs)
     try:
-        if jobs <= 1 or len(remaining) <= 1:
-            for block in remaining:
-                finish(block, run_block(spec, block, bar.update))
-        else:
-            _run_pool(spec, remaining, jobs, bar, finish)
+        if remaining:
+            runner.run_blocks(spec, remaining, finish, bar.update)
     finally:
         bar.close()
     curves = _assemble(spec, done)
@@ -329,12 +366,33 @@ def run_experiment(
     return Results(spec, curves, tcost, time.monotonic() - start)
 
 
+@dataclass(frozen=True)
+class LocalPool:
+    """The default executor: this process for one job, else a spawn process pool of ``jobs``."""
+
+    jobs: int = 1
+
+    def run_blocks(
+        self,
+        spec: ExperimentSpec,
+        todo: Sequence[Block],
+        finish: Finish,
+        progress: Callable[[int], None],
+    ) -> None:
+        """Run every block of ``todo`` (see :class:`BlockExecutor`)."""
+        if self.jobs <= 1 or len(todo) <= 1:
+            for block in todo:
+                finish(block, run_block(spec, block, progress))
+        else:
+            _run_pool(spec, todo, self.jobs, progress, finish)
+
+
 def _run_pool(
     spec: ExperimentSpec,
     remaining: Sequence[Block],
     jobs: int,
-    bar: Any,
-    finish: Callable[[Block, Curves], None],
+    progress: Callable[[int], None],
+    finish: Finish,
 ) -> None:
     ctx = get_context("spawn")
     with ctx.Manager() as manager:
@@ -349,7 +407,7 @@ def _run_pool(
                 while futures:
                     finished, futures = wait(futures, timeout=0.3, return_when=FIRST_COMPLETED)
                     while not queue.empty():
-                        bar.update(queue.get())
+                        progress(queue.get())
                     for fut in finished:
                         block, curves = fut.result()
                         finish(block, curves)
