@@ -99,10 +99,15 @@ class ViewHub:
     @staticmethod
     def _draw(server: Any, scene: Scene) -> dict[str, Any]:
         try:  # keep the iframe uncluttered: the teach page has its own controls
+            # viser 1.1 accepts floating / collapsible / fixed; a small floating panel covers
+            # the least of the scene.
             server.gui.configure_theme(
-                control_layout="collapsed", show_logo=False, show_share_button=False
+                control_layout="floating",
+                control_width="small",
+                show_logo=False,
+                show_share_button=False,
             )
-        except (AttributeError, TypeError):
+        except (AttributeError, TypeError, ValueError):
             log.debug("this viser version cannot configure its theme")
         server.scene.set_up_direction("+z")
         server.initial_camera.position = scene.camera_position
