@@ -109,6 +109,18 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         default=os.cpu_count() or 1,
         help="worker processes (default: all cores); results do not depend on it",
     )
+    p.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="where blocks run: local process pool (default) or a Ray cluster "
+        "(pip install 'coachlab[ray]'); results do not depend on it",
+    )
+    p.add_argument(
+        "--address",
+        help="Ray cluster address (auto, host:6379, ray://host:10001); "
+        "omit to start a local Ray instance (--executor ray only)",
+    )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
 
@@ -165,10 +177,24 @@ def _specs(args: argparse.Namespace) -> list[tuple[str, Any]]:
     return out
 
 
+def _executor(args: argparse.Namespace) -> Any:
+    """The block executor chosen by --executor / --address (None = the local pool)."""
+    if args.executor == "local":
+        if args.address:
+            raise UsageError("--address needs --executor ray")
+        return None
+    from coachlab.teaching.ray_executor import RayExecutor, ray_available
+
+    if not ray_available():
+        raise UsageError("--executor ray needs Ray: pip install 'coachlab[ray]'")
+    return RayExecutor(address=args.address, num_cpus=None if args.address else args.jobs)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the experiment(s) and write the outputs."""
     if args.jobs < 1:
         raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
+    executor = _executor(args)
     specs = _specs(args)
     try:
         args.out.mkdir(parents=True, exist_ok=True)
@@ -186,7 +212,9 @@ def run(args: argparse.Namespace) -> int:
         out = args.out / name if name and len(specs) > 1 else args.out
         out.mkdir(parents=True, exist_ok=True)
         try:
-            results = run_experiment(spec, out, jobs=args.jobs, progress=not args.no_progress)
+            results = run_experiment(
+                spec, out, jobs=args.jobs, progress=not args.no_progress, executor=executor
+            )
         except ValueError as exc:
             raise UsageError(str(exc)) from exc
         write_curves(results, out / "curves.csv")
