@@ -1,145 +1,268 @@
-"""Live-loop benchmark: tick jitter at 50 Hz with 1 and 10 sessions, key-to-policy latency.
+"""Live-loop benchmark: tick jitter, missed ticks, key latency, message rate and CPU per session.
 
-Runs the real app (uvicorn in a thread, SQLite log in a temp folder, viser off) with one
-websocket client per session that reads every frame, and reports:
+Runs the real app (uvicorn in a thread of this process, SQLite log in a temp folder) and drives
+it from a *separate* client process (one asyncio websocket client per session that reads every
+frame and presses a key about three times a second), so the clients never compete with the server
+for its GIL. For every case (1, 10 and 50 sessions; the 3-D view off, and on with a viser client
+connected to every view) it reports:
 
-- tick lateness (tick start minus its deadline) p50 / p99 / max, against the 2 ms p99 target;
-- drift: wall time of N ticks against N * dt (deadline scheduling), next to a naive
-  ``sleep(dt)`` loop measured in the same run (the reference);
-- key-to-policy latency: a key frame's arrival to the tick that applies the correction
-  (target: within one tick, 20 ms), and the client-side round trip key -> state with h != 0;
-- state messages per second per client and CPU per session (process CPU / wall / sessions;
-  the clients run in this process too, so this is an upper bound).
+- tick lateness (tick start minus its deadline) p50 / p99 / max, and as ratios against a
+  *reference* measured at the same time in its own process: an empty asyncio loop (same loop type
+  as the server) sleeping until 50 Hz deadlines. The machine's scheduling noise (other processes
+  on the two cores) shows in both, so the ratio is what the server adds;
+- missed ticks: ticks that started more than one period late, and ticks short of wall / dt;
+- key-to-policy latency: a key frame's arrival to the tick that applied the correction (target:
+  within one tick), and the client's round trip key -> a state showing the correction;
+- state messages per second per client (target 50);
+- CPU per session: server process CPU / wall / sessions (the clients are not in it), and the
+  log writer process's CPU.
+
+``python -m coachlab.bench.live [seconds]`` (default 6 s per case).
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import multiprocessing as mp
+import os
+import sys
 import tempfile
-import threading
 import time
+from multiprocessing.connection import Connection
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from websockets.sync.client import connect
-
-from coachlab.server.runner import ServerThread
-from coachlab.server.settings import Settings
 
 DT = 0.02
+#: Session counts measured (DESIGN.md targets: 10 with p99 < 2 ms, 50 without missed ticks).
+CASES: tuple[tuple[int, bool], ...] = ((1, False), (10, False), (50, False), (1, True), (10, True))
 
 
-def _client(url: str, stop: threading.Event, counts: list[int], rtts: list[float]) -> None:
-    with connect(url, max_size=2**20) as ws:
-        n = 0
-        sent_at: float | None = None
-        next_key = time.monotonic() + 0.5
+def _new_loop() -> asyncio.AbstractEventLoop:
+    """The loop type uvicorn picks (uvloop when installed), so the reference is like for like."""
+    try:
+        import uvloop  # noqa: PLC0415
+
+        return uvloop.new_event_loop()
+    except ImportError:
+        return asyncio.new_event_loop()
+
+
+async def _deadline_loop(seconds: float) -> list[float]:
+    clock = time.perf_counter
+    late: list[float] = []
+    next_t = clock()
+    end = next_t + seconds
+    while next_t < end:
+        next_t += DT
+        delay = next_t - clock()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        late.append(clock() - next_t)
+    return late
+
+
+def _reference_main(seconds: float, out: Connection) -> None:
+    """Reference process: an empty loop sleeping until 50 Hz deadlines; sends its lateness."""
+    loop = _new_loop()
+    out.send(loop.run_until_complete(_deadline_loop(seconds)))
+    loop.close()
+
+
+async def _client(
+    url: str, stop_at: float, key_every: float, viser_url: str | None
+) -> tuple[int, list[float]]:
+    from websockets.asyncio.client import connect  # noqa: PLC0415
+
+    n_states = 0
+    rtts: list[float] = []
+    viser_task = None
+    if viser_url is not None:
+        viser_task = asyncio.ensure_future(_viser_client(viser_url, stop_at))
+    async with connect(url, max_size=2**20) as ws:
         key = "ArrowRight"
-        while not stop.is_set():
-            now = time.monotonic()
+        sent_at: float | None = None
+        next_key = time.perf_counter() + key_every * (0.5 + np.random.random())
+        while (now := time.perf_counter()) < stop_at:
             if sent_at is None and now >= next_key:
-                ws.send(json.dumps({"type": "key", "key": key, "action": "down"}))
-                ws.send(json.dumps({"type": "key", "key": key, "action": "up"}))
+                await ws.send(json.dumps({"type": "key", "key": key, "action": "down"}))
+                await ws.send(json.dumps({"type": "key", "key": key, "action": "up"}))
                 sent_at = time.perf_counter()
                 key = "ArrowLeft" if key == "ArrowRight" else "ArrowRight"
             try:
-                msg = json.loads(ws.recv(timeout=0.5))
+                text = await asyncio.wait_for(ws.recv(), timeout=0.2)
             except TimeoutError:
                 continue
-            if msg["type"] == "state":
-                n += 1
-                if sent_at is not None and any(msg["h"]):
+            if text.startswith('{"type":"state"'):
+                n_states += 1
+                if sent_at is not None and '"h":[0.0]' not in text:
                     rtts.append(time.perf_counter() - sent_at)
                     sent_at = None
-                    next_key = time.monotonic() + 0.25
-        counts.append(n)
+                    next_key = time.perf_counter() + key_every
+    if viser_task is not None:
+        await viser_task
+    return n_states, rtts
 
 
-async def _naive_drift(n_ticks: int) -> float:
-    """Reference: wall time of n_ticks ``await sleep(dt)`` minus n_ticks * dt [s]."""
-    t0 = time.perf_counter()
-    for _ in range(n_ticks):
-        await asyncio.sleep(DT)
-    return time.perf_counter() - t0 - n_ticks * DT
+async def _viser_client(url: str, stop_at: float) -> None:
+    """Stand in for a browser's 3-D view: a viser websocket client that reads every frame."""
+    import viser  # noqa: PLC0415
+    from websockets.asyncio.client import connect  # noqa: PLC0415
+
+    async with connect(url, max_size=2**24, subprotocols=[f"viser-v{viser.__version__}"]) as ws:
+        while time.perf_counter() < stop_at:
+            try:
+                await asyncio.wait_for(ws.recv(), timeout=0.2)
+            except TimeoutError:
+                continue
 
 
-def run_case(n_sessions: int, seconds: float) -> dict[str, float]:
+def _clients_main(
+    urls: list[str], viser_urls: list[str | None], seconds: float, out: Connection
+) -> None:
+    """Client process: one websocket client per session; sends (counts, rtts) back."""
+
+    async def run() -> list[tuple[int, list[float]]]:
+        stop_at = time.perf_counter() + seconds
+        return list(
+            await asyncio.gather(
+                *(_client(u, stop_at, 0.3, v) for u, v in zip(urls, viser_urls, strict=True))
+            )
+        )
+
+    loop = _new_loop()
+    out.send(loop.run_until_complete(run()))
+    loop.close()
+
+
+def _proc_cpu(pid: int) -> float:
+    """CPU seconds (user + system) of a process, from /proc (0 where unavailable)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _pct(values: np.ndarray, q: float) -> float:
+    return float(np.percentile(values, q) * 1e3) if values.size else float("nan")
+
+
+def run_case(n_sessions: int, seconds: float, *, viser: bool = False) -> dict[str, Any]:
     """Measure one configuration; returns the numbers printed by :func:`main`."""
-    with tempfile.TemporaryDirectory() as tmp:
-        settings = Settings(port=0, data_dir=Path(tmp), viser=False, max_sessions=1000)
-        with ServerThread(settings) as srv:
-            import httpx  # noqa: PLC0415
+    import httpx  # noqa: PLC0415
 
+    from coachlab.server.runner import ServerThread  # noqa: PLC0415
+    from coachlab.server.settings import Settings  # noqa: PLC0415
+
+    ctx = mp.get_context("spawn")
+    warmup = 1.0
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = Settings(
+            port=0,
+            data_dir=Path(tmp),
+            viser=viser,
+            viser_port=18080,
+            viser_max_servers=max(8, n_sessions),
+            max_sessions=1000,
+        )
+        with ServerThread(settings) as srv:
+            manager = srv.app.state.manager
             ids = [
-                httpx.post(srv.url + "/api/sessions", json={"task": "cartpole", "seed": i}).json()[
-                    "session_id"
-                ]
+                httpx.post(
+                    srv.url + "/api/sessions", json={"task": "cartpole", "seed": i}, timeout=30
+                ).json()["session_id"]
                 for i in range(n_sessions)
             ]
-            stop = threading.Event()
-            counts: list[int] = []
-            rtts: list[float] = []
-            threads = [
-                threading.Thread(
-                    target=_client, args=(f"{srv.ws_url}/ws/teach/{sid}", stop, counts, rtts)
-                )
-                for sid in ids
-            ]
-            for t in threads:
-                t.start()
-            time.sleep(0.5)  # let connections settle; then measure
-            manager = srv.app.state.manager
+            urls = [f"{srv.ws_url}/ws/teach/{sid}" for sid in ids]
+            ports = [manager.get(sid).viser_port for sid in ids]
+            viser_urls = [None if p is None else f"ws://127.0.0.1:{p}" for p in ports]
+            cli_rx, cli_tx = ctx.Pipe(duplex=False)
+            ref_rx, ref_tx = ctx.Pipe(duplex=False)
+            clients = ctx.Process(
+                target=_clients_main, args=(urls, viser_urls, warmup + seconds + 0.5, cli_tx)
+            )
+            reference = ctx.Process(target=_reference_main, args=(seconds, ref_tx))
+            clients.start()
+            time.sleep(warmup + 1.0)  # the client process starts (spawn) and connects
             for sid in ids:
                 manager.get(sid).tick_lateness.clear()
                 manager.get(sid).key_latency.clear()
+            reference.start()
+            time.sleep(0.3)  # reference process start-up
+            writer = srv.app.state.writer
+            writer_pid = getattr(writer, "pid", None)
             cpu0, wall0 = time.process_time(), time.perf_counter()
-            ticks0 = {sid: manager.get(sid).n_ticks for sid in ids}
-            time.sleep(seconds)
+            wcpu0 = _proc_cpu(writer_pid) if writer_pid else 0.0
+            ticks0 = [manager.get(sid).n_ticks for sid in ids]
+            for sid in ids:
+                manager.get(sid).tick_lateness.clear()
+            time.sleep(seconds - 0.6)
             cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
-            n_ticks = [manager.get(sid).n_ticks - ticks0[sid] for sid in ids]
+            wcpu = (_proc_cpu(writer_pid) - wcpu0) if writer_pid else float("nan")
+            n_ticks = np.array([manager.get(sid).n_ticks for sid in ids]) - np.array(ticks0)
             late = np.concatenate([np.array(manager.get(sid).tick_lateness) for sid in ids])
             key_lat = np.concatenate(
                 [np.array(manager.get(sid).key_latency) for sid in ids] + [np.zeros(0)]
             )
-            stop.set()
-            for t in threads:
-                t.join(5)
+            ref = np.array(ref_rx.recv())
+            results = cli_rx.recv()
+            clients.join(10)
+            reference.join(10)
+    counts = np.array([c for c, _ in results], float)
+    rtts = np.array([r for _, rs in results for r in rs])
     expected = wall / DT
     return {
         "sessions": n_sessions,
-        "p50_ms": float(np.percentile(late, 50) * 1e3),
-        "p99_ms": float(np.percentile(late, 99) * 1e3),
+        "viser": viser,
+        "p50_ms": _pct(late, 50),
+        "p99_ms": _pct(late, 99),
         "max_ms": float(late.max() * 1e3),
-        "missed_tick_frac": float(1 - np.mean(n_ticks) / expected),
-        "key_p50_ms": float(np.percentile(key_lat, 50) * 1e3) if key_lat.size else float("nan"),
+        "ref_p50_ms": _pct(ref, 50),
+        "ref_p99_ms": _pct(ref, 99),
+        "ref_max_ms": float(ref.max() * 1e3),
+        "missed_late": int((late > DT).sum()),
+        "missed_short": int(max(0.0, float(np.sum(expected - n_ticks - 1)))),
+        "n_ticks": int(n_ticks.sum()),
+        "key_p50_ms": _pct(key_lat, 50),
+        "key_p99_ms": _pct(key_lat, 99),
         "key_max_ms": float(key_lat.max() * 1e3) if key_lat.size else float("nan"),
-        "rtt_p50_ms": float(np.median(rtts) * 1e3) if rtts else float("nan"),
-        "msgs_per_s": float(np.mean(counts) / (wall + 0.5)) if counts else 0.0,
+        "n_keys": int(key_lat.size),
+        "rtt_p50_ms": _pct(rtts, 50),
+        "msgs_per_s": float(counts.mean() / (warmup + seconds + 0.5)),
         "cpu_per_session": cpu / wall / n_sessions,
+        "writer_cpu": wcpu / wall,
     }
 
 
-def main(seconds: float = 5.0) -> None:
-    """Print the live-loop numbers for 1 and 10 sessions."""
-    naive = asyncio.run(_naive_drift(int(seconds / DT)))
-    print(f"live loop at 50 Hz, {seconds:.0f} s per case (viser off, SQLite log on)")
-    print(f"reference naive sleep(dt) loop: drift {naive * 1e3:.1f} ms over {seconds:.0f} s")
-    header = (
-        f"{'sessions':>8} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} {'p99/2ms':>8} "
-        f"{'missed':>7} {'key p50':>8} {'key max':>8} {'key/tick':>8} {'rtt p50':>8} "
-        f"{'msg/s':>6} {'cpu/sess':>8}"
+def _row(r: dict[str, Any]) -> str:
+    return (
+        f"{r['sessions']:>4} {'on' if r['viser'] else 'off':>5} "
+        f"{r['p50_ms']:>6.2f} {r['p99_ms']:>6.2f} {r['max_ms']:>6.1f} "
+        f"{r['ref_p99_ms']:>6.2f} {r['ref_max_ms']:>6.1f} "
+        f"{r['p99_ms'] / max(r['ref_p99_ms'], 1e-3):>6.1f} {r['p99_ms'] / 2.0:>6.2f} "
+        f"{r['missed_late']:>4}/{r['n_ticks']:<6} {r['key_p50_ms']:>6.2f} {r['key_max_ms']:>6.2f} "
+        f"{r['key_max_ms'] / (DT * 1e3):>5.2f} {r['rtt_p50_ms']:>6.1f} "
+        f"{r['msgs_per_s']:>5.1f} {r['cpu_per_session']:>6.1%} {r['writer_cpu']:>6.1%}"
     )
-    print(header)
-    for n in (1, 10):
-        r = run_case(n, seconds)
-        print(
-            f"{n:>8} {r['p50_ms']:>7.2f} {r['p99_ms']:>7.2f} {r['max_ms']:>7.2f} "
-            f"{r['p99_ms'] / 2.0:>8.2f} {r['missed_tick_frac']:>7.1%} {r['key_p50_ms']:>8.2f} "
-            f"{r['key_max_ms']:>8.2f} {r['key_max_ms'] / (DT * 1e3):>8.2f} "
-            f"{r['rtt_p50_ms']:>8.2f} {r['msgs_per_s']:>6.1f} {r['cpu_per_session']:>8.1%}"
-        )
+
+
+HEADER = (
+    "sess viser p50 ms p99 ms max ms ref99  refmax  p99/r p99/2ms missed/ticks key50  keymax "
+    "key/dt rtt50  msg/s cpu/s  writer"
+)
+
+
+def main(seconds: float = 6.0) -> None:
+    """Print the live-loop table for every case in :data:`CASES`."""
+    print(f"live loop at 50 Hz, {seconds:.0f} s per case, SQLite log on, clients in a process")
+    print("ref = empty asyncio loop sleeping to 50 Hz deadlines in its own process, same time")
+    print(HEADER)
+    for n, viser in CASES:
+        print(_row(run_case(n, seconds, viser=viser)), flush=True)
 
 
 if __name__ == "__main__":
-    main()
+    main(float(sys.argv[1]) if len(sys.argv) > 1 else 6.0)
