@@ -1,11 +1,11 @@
-"""SQLAlchemy 2 models of the session log: sessions, episodes, feedback, controls, step samples.
+"""SQLAlchemy 2 models: the session log (sessions, episodes, feedback, step samples) and studies.
 
-The schema leaves room for the studies issue: ``teaching_sessions`` has nullable ``study_id``,
-``condition`` and ``participant_id`` columns (no foreign keys yet) that the studies, conditions
-and participants tables will point at, and every child table hangs off ``teaching_sessions`` by
-its string id, so questionnaires and experiment runs can be added as new tables without touching
-these. All times are wall-clock seconds since the epoch (server) or the page's milliseconds
-(client), as stamped by the transport.
+``teaching_sessions`` has nullable ``study_id``, ``condition`` and ``participant_id`` columns
+(no foreign keys: the background writer inserts session rows on its own schedule) filled for the
+sessions of a user study; the study tables (studies, participants, study runs, questionnaire
+responses and answers, the study audit log) are written directly, not through the writer. Every
+child table hangs off ``teaching_sessions`` by its string id. All times are wall-clock seconds
+since the epoch (server) or the page's milliseconds (client), as stamped by the transport.
 """
 
 from __future__ import annotations
@@ -137,6 +137,120 @@ class StepSampleRow(Base):
     action: Mapped[list[Any]] = mapped_column(JSON)
     h: Mapped[list[Any]] = mapped_column(JSON)
     cost_so_far: Mapped[float] = mapped_column(Float)
+
+
+class StudyRow(Base):
+    """A user study: its validated definition (conditions, questionnaires, consent) and seed."""
+
+    __tablename__ = "studies"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    name: Mapped[str] = mapped_column(String(120), unique=True)
+    created_at: Mapped[float] = mapped_column(Float)
+    updated_at: Mapped[float] = mapped_column(Float)
+    status: Mapped[str] = mapped_column(String(16), default="open")
+    """open (invite links work) or closed."""
+    seed: Mapped[int] = mapped_column(Integer)
+    definition: Mapped[dict[str, Any]] = mapped_column(JSON)
+    code_version: Mapped[str] = mapped_column(String(64))
+
+
+class ParticipantRow(Base):
+    """A participant of a study: hashed invite token, condition order, progress through the flow."""
+
+    __tablename__ = "participants"
+    __table_args__ = (Index("ix_participants_study_index", "study_id", "i_participant"),)
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    study_id: Mapped[str] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"))
+    i_participant: Mapped[int] = mapped_column(Integer)
+    """0-based index within the study (its counterbalancing row)."""
+    label: Mapped[str] = mapped_column(String(64))
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    """sha256 (hex) of the invite token; the token itself is never stored."""
+    created_at: Mapped[float] = mapped_column(Float)
+    expires_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    order: Mapped[list[Any]] = mapped_column(JSON)
+    """Condition names in the participant's presentation order."""
+    seed: Mapped[int] = mapped_column(Integer)
+    status: Mapped[str] = mapped_column(String(16), default="invited")
+    """invited, active (consented), completed."""
+    i_step: Mapped[int] = mapped_column(Integer, default=0)
+    """Index into the participant's flow (consent, practice, conditions, questionnaires, done)."""
+    consented_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    completed_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+
+
+class StudyRunRow(Base):
+    """One teaching session a participant ran for a condition (or the practice) of a study."""
+
+    __tablename__ = "study_runs"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    study_id: Mapped[str] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"))
+    participant_id: Mapped[str] = mapped_column(
+        ForeignKey("participants.id", ondelete="CASCADE"), index=True
+    )
+    session_id: Mapped[str] = mapped_column(String(32), unique=True)
+    """Id of the ``teaching_sessions`` row (written by the background writer, maybe later)."""
+    condition: Mapped[str] = mapped_column(String(64))
+    i_step: Mapped[int] = mapped_column(Integer)
+    position: Mapped[int] = mapped_column(Integer)
+    """Position of the condition in the participant's order (-1 for the practice)."""
+    is_practice: Mapped[bool] = mapped_column(Boolean, default=False)
+    seed: Mapped[int] = mapped_column(Integer)
+    started_at: Mapped[float] = mapped_column(Float)
+    ended_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    status: Mapped[str] = mapped_column(String(16), default="running")
+    """running, done, or interrupted (the server stopped; a new run resumes the condition)."""
+
+
+class QuestionnaireResponseRow(Base):
+    """A submitted questionnaire with its score (SUS 0-100, raw NASA-TLX 0-100, custom: null)."""
+
+    __tablename__ = "questionnaire_responses"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    study_id: Mapped[str] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"))
+    participant_id: Mapped[str] = mapped_column(
+        ForeignKey("participants.id", ondelete="CASCADE"), index=True
+    )
+    questionnaire: Mapped[str] = mapped_column(String(64))
+    kind: Mapped[str] = mapped_column(String(16))
+    condition: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    i_step: Mapped[int] = mapped_column(Integer)
+    score: Mapped[float | None] = mapped_column(Float, nullable=True)
+    submitted_at: Mapped[float] = mapped_column(Float)
+
+
+class QuestionnaireAnswerRow(Base):
+    """One item's answer of a questionnaire response (JSON-encoded number or text)."""
+
+    __tablename__ = "questionnaire_answers"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    response_id: Mapped[int] = mapped_column(
+        ForeignKey("questionnaire_responses.id", ondelete="CASCADE"), index=True
+    )
+    participant_id: Mapped[str] = mapped_column(
+        ForeignKey("participants.id", ondelete="CASCADE"), index=True
+    )
+    item: Mapped[str] = mapped_column(String(64))
+    value: Mapped[str] = mapped_column(Text)
+
+
+class StudyEventRow(Base):
+    """Audit log of a study: participants added, withdrawn or deleted (no personal data)."""
+
+    __tablename__ = "study_events"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    study_id: Mapped[str] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"))
+    at: Mapped[float] = mapped_column(Float)
+    kind: Mapped[str] = mapped_column(String(16))
+    """added, withdrawn (by the participant), deleted (by the researcher), link_reissued."""
+    participant_label: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    detail: Mapped[dict[str, Any]] = mapped_column(JSON)
 
 
 #: Insert order within a batch, so children never precede their session row.
