@@ -8,12 +8,19 @@ into events as they arrive and handled at once (the correction acts in the next 
 to the log (a background writer: nothing here waits on the disk), to the 3-D view (a state hand-
 over) and to the connections: reliable messages (acks, episode ends, errors) through a bounded
 outbox, states through a one-slot mailbox that a slow client simply overwrites.
+
+Garbage collection: a full (generation 2) collection walks every tracked object, and the
+libraries a server imports (FastAPI, pydantic, SQLAlchemy, numpy, uvicorn) leave ~100k of them:
+measured 30-110 ms per full collection, a stall of every session's tick. The manager therefore
+moves everything alive at start-up, and each new session's long-lived objects, into the
+permanent generation (:func:`gc.freeze`), so the collector only ever walks what ticks allocate.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import json
 import logging
 import secrets
@@ -22,6 +29,7 @@ from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
+import numpy as np
 from fastapi import WebSocket
 
 from coachlab.server.protocol import (
@@ -95,6 +103,8 @@ class Connection:
 
 
 def _r(values: Iterable[float]) -> list[float]:
+    if isinstance(values, np.ndarray):  # Python floats in one C call, not a scalar per value
+        return [round(v, 6) for v in values.tolist()]
     return [round(float(v), 6) for v in values]
 
 
@@ -349,7 +359,9 @@ class SessionManager:
         self._janitor: asyncio.Task[None] | None = None
 
     def start(self) -> None:
-        """Start the idle-session janitor."""
+        """Freeze the start-up heap out of the collector's way, start the idle-session janitor."""
+        gc.collect()
+        gc.freeze()
         self._janitor = asyncio.get_running_loop().create_task(self._sweep(), name="janitor")
 
     async def create(self, config: SessionConfig) -> LiveSession:
@@ -372,6 +384,7 @@ class SessionManager:
         if self.view is not None and self.view.enabled:
             live.viser_port = await asyncio.to_thread(self.view.open, session_id, live._scene)
         self.sessions[session_id] = live
+        gc.freeze()  # the session's task, learner and buffers live as long as it: never walk them
         live.start()
         return live
 
