@@ -25,6 +25,8 @@ from sqlalchemy import Engine
 
 import coachlab.web
 from coachlab import __version__
+from coachlab.server.experiments import ExperimentService
+from coachlab.server.experiments import build_router as build_experiments_router
 from coachlab.server.manager import MAX_OUTBOX, Connection, LiveSession, SessionManager
 from coachlab.server.protocol import (
     CLOSE_POLICY,
@@ -140,11 +142,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         view.start()
         manager = SessionManager(settings, writer, view)
         manager.start()
+        experiments = ExperimentService(engine, settings)
+        await asyncio.to_thread(experiments.start)
         app.state.engine, app.state.writer = engine, writer
         app.state.view, app.state.manager = view, manager
+        app.state.experiments = experiments
         try:
             yield
         finally:
+            await asyncio.to_thread(experiments.close)
             await manager.close_all()
             await asyncio.to_thread(writer.close)
             await asyncio.to_thread(view.stop)
@@ -153,6 +159,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="coachlab", version=__version__, lifespan=lifespan)
     app.state.settings = settings
     app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
+    app.include_router(build_experiments_router())
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     async def landing() -> FileResponse:

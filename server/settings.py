@@ -51,6 +51,18 @@ class Settings(BaseSettings):
     """Close with 1008 when a client exceeds the rate by this factor over one second."""
     sample_every: int = 10
     """Log one step sample every this many steps."""
+    max_concurrent_experiments: int = Field(default=1, ge=1)
+    """Headless experiments (``/api/experiments``) running at once; the rest wait in the queue."""
+    max_queued_experiments: int = Field(default=16, ge=1)
+    """Most experiments queued or running; further submissions get 429."""
+    experiment_workers: int = Field(default=1, ge=1)
+    """Worker processes for experiment blocks (keep a core free for the live loop)."""
+    max_experiment_rollouts: int = Field(default=200_000, ge=1)
+    """Budget cap of one experiment: runs x rollouts summed over its (agent, eta) pairs."""
+    resume_experiments: bool = True
+    """On start, resume experiments a previous server left unfinished (else mark them)."""
+    ray_address: str | None = None
+    """Default Ray address for experiments with executor "ray" (None = a local Ray instance)."""
 
     def resolved_database_url(self) -> str:
         """The database URL to use (creating the data folder for the default SQLite file)."""
