@@ -17,11 +17,12 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any, Literal
 
-from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi import Depends, FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, HTMLResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from sqlalchemy import Engine
+from starlette.requests import HTTPConnection
 
 import coachlab.web
 from coachlab import __version__
@@ -40,6 +41,7 @@ from coachlab.server.protocol import (
     client_adapter,
 )
 from coachlab.server.settings import Settings
+from coachlab.server.studies import install_studies
 from coachlab.server.view import ViewHub
 from coachlab.sims.registry import task_names
 from coachlab.storage.db import open_engine
@@ -159,6 +161,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="coachlab", version=__version__, lifespan=lifespan)
     app.state.settings = settings
     app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
+    # Studies; sets app.state.session_guard, which the session endpoints below consult.
+    install_studies(app, settings)
     app.include_router(build_experiments_router())
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
@@ -220,7 +224,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             teach_url=str(request.url_for("teach_page", session_id=live.id)),
         )
 
-    @app.get("/api/sessions/{session_id}")
+    @app.get("/api/sessions/{session_id}", dependencies=[Depends(_session_access)])
     async def get_session(session_id: str) -> SessionPublic:
         manager: SessionManager = app.state.manager
         live = manager.get(session_id)
@@ -263,7 +267,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.websocket("/ws/teach/{session_id}")
     async def teach_socket(ws: WebSocket, session_id: str) -> None:
         manager: SessionManager = app.state.manager
-        live = manager.get(session_id)
+        live = manager.get(session_id) if await _may_reach(app, ws, session_id) else None
         await ws.accept()
         if live is None:
             await ws.close(CLOSE_UNKNOWN_SESSION, "unknown session")
@@ -271,6 +275,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await serve_connection(ws, live, settings)
 
     return app
+
+
+async def _may_reach(app: FastAPI, conn: HTTPConnection, session_id: str) -> bool:
+    """Ask the access hook (``app.state.session_guard``, set by the studies) about a session."""
+    guard = getattr(app.state, "session_guard", None)
+    return True if guard is None else bool(await guard(conn, session_id))
+
+
+async def _session_access(request: Request, session_id: str) -> None:
+    """Dependency: 404 for a session the caller may not reach (the same answer as unknown)."""
+    if not await _may_reach(request.app, request, session_id):
+        raise HTTPException(404, f"no session {session_id!r}")
 
 
 async def _sender(conn: Connection) -> None:

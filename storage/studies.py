@@ -1149,3 +1149,55 @@ def episode_costs(engine: Engine, study_id: str) -> dict[str, dict[str, list[flo
     for condition, label, cost in rows:
         out.setdefault(condition, {}).setdefault(label, []).append(float(cost))
     return out
+
+
+def study_runs(engine: Engine, study_id: str) -> list[StudyRunRow]:
+    """Every run of a study, oldest first."""
+    with Session(engine, expire_on_commit=False) as db:
+        return list(
+            db.scalars(
+                select(StudyRunRow).where(StudyRunRow.study_id == study_id).order_by(StudyRunRow.id)
+            )
+        )
+
+
+def costs_by_session(engine: Engine, session_ids: Sequence[str]) -> dict[str, list[float]]:
+    """Logged episode costs of each session, in episode order."""
+    out: dict[str, list[float]] = {sid: [] for sid in session_ids}
+    ids = list(session_ids)
+    with Session(engine) as db:
+        for i in range(0, len(ids), 500):
+            rows = db.execute(
+                select(EpisodeRow.session_id, EpisodeRow.cost)
+                .where(EpisodeRow.session_id.in_(ids[i : i + 500]))
+                .order_by(EpisodeRow.session_id, EpisodeRow.i_episode)
+            )
+            for sid, cost in rows:
+                out[sid].append(float(cost))
+    return out
+
+
+def aggregate_curves(
+    curves: Mapping[str, Mapping[str, Sequence[float]]],
+) -> dict[str, dict[str, list[float]]]:
+    """Per condition, mean and std (population) of the cost per episode across participants.
+
+    Args:
+        curves: ``{condition: {participant label: [cost per episode]}}``.
+
+    Returns:
+        ``{condition: {"episode": [1..], "mean": [...], "std": [...], "n": [...]}}``; an episode
+        index averages the participants that reached it.
+    """
+    out: dict[str, dict[str, list[float]]] = {}
+    for condition, by_label in curves.items():
+        longest = max((len(c) for c in by_label.values()), default=0)
+        mean, std, n = [], [], []
+        for i in range(longest):
+            values = np.array([c[i] for c in by_label.values() if len(c) > i], dtype=float)
+            mean.append(float(values.mean()))
+            std.append(float(values.std()))
+            n.append(float(len(values)))
+        out[condition] = {"episode": [float(i + 1) for i in range(longest)], "mean": mean,
+                          "std": std, "n": n}  # fmt: skip
+    return out

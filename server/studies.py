@@ -1,0 +1,968 @@
+"""Study routers: researcher REST and pages, the participant flow, exports, the live dashboard.
+
+:func:`install_studies` adds everything to an app built by
+:func:`~coachlab.server.app.create_app` and sets ``app.state.session_guard``, the hook the teach
+websocket and the session REST call before serving a session: sessions of a study are reachable
+only with the researcher's credentials or the invite token of the participant who runs them
+(anything else looks exactly like an unknown session). Free sessions are not affected.
+
+Status codes: 401 no or bad researcher credentials, 403 a participant token on a researcher
+endpoint or a closed study, 404 unknown ids (only after authentication, so nobody learns which
+ids exist), 409 a request that contradicts the current state (duplicate name, running sessions,
+wrong step), 410 an expired invite, 413 an oversized body, 422 invalid input naming the field.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import json
+import logging
+import tempfile
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+from fastapi import APIRouter, FastAPI, HTTPException, Request
+from fastapi.responses import (
+    FileResponse,
+    HTMLResponse,
+    JSONResponse,
+    RedirectResponse,
+    Response,
+    StreamingResponse,
+)
+from pydantic import BaseModel, ConfigDict, Field
+from starlette.requests import HTTPConnection
+
+import coachlab.web
+from coachlab.server.auth import ADMIN_COOKIE, PARTICIPANT_COOKIE, AdminAuth, participant_token
+from coachlab.server.settings import Settings
+from coachlab.storage import export as exports
+from coachlab.storage import studies as st
+from coachlab.storage.models import ParticipantRow, StudyRow, StudyRunRow
+from coachlab.teaching.latin import participant_seed
+
+log = logging.getLogger(__name__)
+
+WEB_DIR = Path(coachlab.web.__file__).parent
+#: Largest request body accepted by the study endpoints [bytes].
+MAX_BODY = 256 * 1024
+#: Largest questionnaire submission [bytes].
+MAX_ANSWERS_BODY = 64 * 1024
+#: A participant counts as online for this long after their page last polled [s].
+ONLINE_WINDOW = 10.0
+#: Seed salt of the practice session (conditions use their position + 1).
+PRACTICE_SALT = 1000
+
+T = TypeVar("T")
+
+
+# --------------------------------------------------------------------------- API models
+
+
+class ParticipantsCreate(BaseModel):
+    """Body of ``POST /api/studies/{id}/participants``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    n: int = Field(default=1, ge=1, le=st.MAX_NEW_PARTICIPANTS)
+    labels: list[str] | None = None
+
+
+class StudyPatch(BaseModel):
+    """Body of ``PATCH /api/studies/{id}``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    status: Literal["open", "closed"]
+
+
+class Login(BaseModel):
+    """Body of ``POST /api/auth/login``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    token: str = Field(max_length=256)
+
+
+class Consent(BaseModel):
+    """Body of ``POST /api/participant/consent``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    agree: bool
+
+
+class Advance(BaseModel):
+    """Body of ``POST /api/participant/advance``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    skip: bool = False
+    """Skip the practice (when the study allows it)."""
+
+
+class Withdraw(BaseModel):
+    """Body of ``POST /api/participant/withdraw``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    confirm: bool
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _study_public(row: StudyRow, counts: dict[str, int] | None = None) -> dict[str, Any]:
+    d = st.definition_of(row)
+    return {
+        "id": row.id,
+        "name": row.name,
+        "status": row.status,
+        "created_at": row.created_at,
+        "updated_at": row.updated_at,
+        "seed": row.seed,
+        "tasks": d.tasks,
+        "conditions": [c.name for c in d.conditions],
+        "counterbalance": d.counterbalance,
+        "participants": counts if counts is not None else None,
+        "definition": row.definition,
+    }
+
+
+def _participant_public(p: ParticipantRow, d: st.StudyDefinition) -> dict[str, Any]:
+    step = st.current_step(d, p)
+    return {
+        "id": p.id,
+        "label": p.label,
+        "i_participant": p.i_participant,
+        "order": p.order,
+        "status": p.status,
+        "i_step": p.i_step,
+        "n_steps": len(st.flow(d, p.order)),
+        "step": step.to_dict(),
+        "created_at": p.created_at,
+        "expires_at": p.expires_at,
+        "consented_at": p.consented_at,
+        "completed_at": p.completed_at,
+    }
+
+
+async def _db(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    """Run a blocking storage call in a worker thread, mapping study errors to HTTP errors."""
+    try:
+        return await asyncio.to_thread(fn, *args, **kwargs)
+    except st.DefinitionError as exc:
+        raise _DefinitionHTTP(exc) from None
+    except st.StudyError as exc:
+        raise HTTPException(exc.status, str(exc)) from None
+
+
+class _DefinitionHTTP(HTTPException):
+    def __init__(self, exc: st.DefinitionError) -> None:
+        super().__init__(422, str(exc))
+        self.errors = [{"path": e.path, "message": e.message, "line": e.line} for e in exc.errors]
+
+
+async def _body(request: Request, limit: int = MAX_BODY) -> bytes:
+    """The request body, refusing more than ``limit`` bytes with 413."""
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit:
+        raise HTTPException(413, f"request body too large (at most {limit // 1024} KiB)")
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit:
+            raise HTTPException(413, f"request body too large (at most {limit // 1024} KiB)")
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+async def _json_body(request: Request, model: type[T], limit: int = MAX_BODY) -> T:
+    raw = await _body(request, limit)
+    try:
+        data = json.loads(raw or b"{}")
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise HTTPException(422, "body must be JSON") from None
+    try:
+        return model.model_validate(data)  # type: ignore[attr-defined, no-any-return]
+    except Exception as exc:  # pydantic.ValidationError
+        errors = getattr(exc, "errors", lambda: [])()
+        if errors:
+            first = errors[0]
+            where = ".".join(str(p) for p in first["loc"]) or "body"
+            raise HTTPException(422, f"{where}: {first['msg']}") from None
+        raise HTTPException(422, str(exc)) from None
+
+
+def _zip_response(
+    write: Callable[[Any], Any], filename: str, *, prelude: Callable[[], Awaitable[None]]
+) -> Callable[[], Awaitable[StreamingResponse]]:
+    async def respond() -> StreamingResponse:
+        await prelude()
+        spool = tempfile.SpooledTemporaryFile(max_size=32 * 2**20)  # noqa: SIM115 - closed below
+        try:
+            await asyncio.to_thread(write, spool)
+        except Exception:
+            spool.close()
+            raise
+        spool.seek(0)
+
+        async def chunks() -> AsyncIterator[bytes]:
+            try:
+                while True:
+                    data = await asyncio.to_thread(spool.read, 2**20)
+                    if not data:
+                        break
+                    yield data
+            finally:
+                spool.close()
+
+        return StreamingResponse(
+            chunks(),
+            media_type="application/zip",
+            headers={"Content-Disposition": f'attachment; filename="{filename}"'},
+        )
+
+    return respond
+
+
+def _safe_name(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+
+# --------------------------------------------------------------------------- service
+
+
+class StudyService:
+    """The study side of a running app: access checks, the participant flow, live state.
+
+    The engine, writer and session manager are the app's (opened by its lifespan), looked up on
+    ``app.state`` when needed.
+    """
+
+    def __init__(self, app: FastAPI, settings: Settings, auth: AdminAuth) -> None:
+        self.app = app
+        self.settings = settings
+        self.auth = auth
+        self.last_seen: dict[str, float] = {}
+        self._owners: dict[str, str] = {}
+        self._locks: dict[str, asyncio.Lock] = {}
+
+    # ------------------------------------------------------------------ app resources
+
+    @property
+    def engine(self) -> Any:
+        """The database engine."""
+        return self.app.state.engine
+
+    @property
+    def manager(self) -> Any:
+        """The live session manager."""
+        return self.app.state.manager
+
+    def _lock(self, participant_id: str) -> asyncio.Lock:
+        # One participant's requests run one at a time (double clicks, two tabs).
+        return self._locks.setdefault(participant_id, asyncio.Lock())
+
+    # ------------------------------------------------------------------ access
+
+    async def session_guard(self, conn: HTTPConnection, session_id: str) -> bool:
+        """Whether ``conn`` may reach session ``session_id`` (the app's hook; see module doc)."""
+        owner = self._owners.get(session_id)
+        if owner is None:
+            run = await asyncio.to_thread(st.run_for_session, self.engine, session_id)
+            if run is None:
+                return True  # not a study session
+            owner = self._owners[session_id] = run.participant_id
+        if self.auth.is_admin(conn):
+            return True
+        token = participant_token(conn)
+        if not token:
+            return False
+        try:
+            p = await asyncio.to_thread(st.participant_by_token, self.engine, token)
+        except st.StudyError:
+            return False
+        return p.id == owner
+
+    async def participant(self, conn: HTTPConnection) -> tuple[ParticipantRow, StudyRow]:
+        """The participant a request comes from, and their study.
+
+        Raises:
+            HTTPException: 401 without a token, 404 for an unknown one, 410 expired, 403 closed.
+        """
+        token = participant_token(conn)
+        if not token:
+            raise HTTPException(401, "open your personal invite link to take part")
+        p = await _db(st.participant_by_token, self.engine, token)
+        study = await _db(st.get_study, self.engine, p.study_id)
+        if study.status != "open" and p.status != "completed":
+            raise HTTPException(403, "this study is closed; thank you for your interest")
+        self.last_seen[p.id] = time.monotonic()
+        return p, study
+
+    # ------------------------------------------------------------------ live sessions
+
+    def _live(self, session_id: str | None) -> Any:
+        return None if session_id is None else self.manager.get(session_id)
+
+    def running_sessions(self, runs: list[StudyRunRow]) -> list[StudyRunRow]:
+        """Runs whose session is live and not finished."""
+        out = []
+        for run in runs:
+            live = self._live(run.session_id)
+            if live is not None and not live.session.is_finished:
+                out.append(run)
+        return out
+
+    async def close_sessions(self, session_ids: list[str]) -> None:
+        """Stop live sessions and wait until the writer has put their rows on disk."""
+        for sid in session_ids:
+            if self._live(sid) is not None:
+                await self.manager.close(sid)
+        writer = getattr(self.app.state, "writer", None)
+        if writer is not None:
+            await asyncio.to_thread(writer.flush)
+
+    async def flush(self) -> None:
+        """Wait until queued log rows are written (before exports and curves)."""
+        writer = getattr(self.app.state, "writer", None)
+        if writer is not None:
+            await asyncio.to_thread(writer.flush)
+
+    # ------------------------------------------------------------------ participant flow
+
+    def _teaching_def(self, d: st.StudyDefinition, step: st.Step) -> st.TeachingDef:
+        if step.kind == "practice":
+            assert d.practice is not None
+            return d.practice
+        assert step.condition is not None
+        return d.condition(step.condition)
+
+    def _step_runs(self, runs: list[StudyRunRow], i_step: int) -> list[StudyRunRow]:
+        return [r for r in runs if r.i_step == i_step]
+
+    def _teaching_state(self, tdef: st.TeachingDef, step_runs: list[StudyRunRow]) -> dict[str, Any]:
+        current = step_runs[-1] if step_runs else None
+        live = self._live(current.session_id if current else None)
+        n_done = len(live.session.costs) if live is not None else 0
+        started = step_runs[0].started_at if step_runs else None
+        elapsed = time.time() - started if started else 0.0
+        if tdef.episodes is not None:
+            is_complete = live is not None and (live.session.is_finished or n_done >= tdef.episodes)
+        else:
+            is_complete = started is not None and elapsed >= (tdef.minutes or 0) * 60
+        return {
+            "session_id": current.session_id if current and live is not None else None,
+            "teach_url": f"/study/teach/{current.session_id}" if current and live else None,
+            "episodes": tdef.episodes,
+            "minutes": tdef.minutes,
+            "episodes_done": n_done,
+            "elapsed": elapsed,
+            "is_complete": bool(is_complete),
+            "instructions": tdef.instructions,
+            "task": tdef.task,
+            "mode": tdef.mode,
+        }
+
+    async def state(self, p: ParticipantRow, study: StudyRow) -> dict[str, Any]:
+        """What the participant page shows now."""
+        d = st.definition_of(study)
+        steps = st.flow(d, p.order)
+        step = st.current_step(d, p)
+        out: dict[str, Any] = {
+            "study": {"name": study.name, "description": d.description},
+            "participant": {"label": p.label, "status": p.status},
+            "step": step.to_dict(),
+            "i_step": p.i_step,
+            "n_steps": len(steps),
+            "n_conditions": len(p.order),
+        }
+        if step.kind == "consent":
+            out["consent"] = d.consent
+        elif step.kind in ("practice", "condition"):
+            runs = await _db(st.runs_of, self.engine, p.id)
+            out["teaching"] = self._teaching_state(
+                self._teaching_def(d, step), self._step_runs(runs, p.i_step)
+            )
+            if step.kind == "practice":
+                assert d.practice is not None
+                out["teaching"]["is_skippable"] = d.practice.is_skippable
+        elif step.kind == "questionnaire":
+            assert step.questionnaire is not None
+            q = d.questionnaire(step.questionnaire)
+            out["questionnaire"] = {
+                "name": q.name,
+                "kind": q.kind,
+                "title": q.display_title(),
+                "items": [i.model_dump() for i in q.resolved_items()],
+            }
+        else:
+            out["thanks"] = d.thanks
+            out["completion_code"] = d.completion_code
+        return out
+
+    async def start(self, p: ParticipantRow, study: StudyRow) -> dict[str, Any]:
+        """Start (or resume) the session of the participant's current teaching step.
+
+        Raises:
+            HTTPException: 409 if the step is not a teaching step, 503 if the server is full.
+        """
+        d = st.definition_of(study)
+        step = st.current_step(d, p)
+        if step.kind not in ("practice", "condition"):
+            raise HTTPException(409, f"nothing to teach now (current step: {step.kind})")
+        runs = self._step_runs(await _db(st.runs_of, self.engine, p.id), p.i_step)
+        if runs and runs[-1].status == "running":
+            if self._live(runs[-1].session_id) is not None:
+                sid = runs[-1].session_id
+                return {"session_id": sid, "teach_url": f"/study/teach/{sid}", "resumed": True}
+            # The server restarted (or the idle janitor closed it): keep the run, start anew.
+            await _db(st.end_run, self.engine, runs[-1].session_id, "interrupted")
+        tdef = self._teaching_def(d, step)
+        salt = PRACTICE_SALT if step.kind == "practice" else step.position + 1
+        seed = participant_seed(study.seed, p.i_participant, salt)
+        config = tdef.session_config(seed, sample_every=self.settings.sample_every)
+        try:
+            live = await self.manager.create(config)
+        except RuntimeError as exc:
+            raise HTTPException(503, f"the server is busy, please retry shortly ({exc})") from exc
+        condition = "practice" if step.kind == "practice" else step.condition
+        self._owners[live.id] = p.id
+        writer = getattr(self.app.state, "writer", None)
+        if writer is not None:
+            writer.update_session(
+                live.id, study_id=study.id, condition=condition, participant_id=p.id
+            )
+        run = StudyRunRow(
+            study_id=study.id,
+            participant_id=p.id,
+            session_id=live.id,
+            condition=condition,
+            i_step=p.i_step,
+            position=step.position,
+            is_practice=step.kind == "practice",
+            seed=seed,
+            started_at=time.time(),
+            status="running",
+        )
+        await _db(st.add_run, self.engine, run)
+        return {"session_id": live.id, "teach_url": f"/study/teach/{live.id}", "resumed": False}
+
+    async def advance(self, p: ParticipantRow, study: StudyRow, skip: bool) -> None:
+        """Finish the current teaching step (when complete, or skipping an optional practice).
+
+        Raises:
+            HTTPException: 409 when the step is not finished yet or is not a teaching step.
+        """
+        d = st.definition_of(study)
+        step = st.current_step(d, p)
+        if step.kind == "consent":
+            raise HTTPException(409, "give consent first")
+        if step.kind not in ("practice", "condition"):
+            raise HTTPException(409, f"the current step is a {step.kind}, not teaching")
+        tdef = self._teaching_def(d, step)
+        runs = self._step_runs(await _db(st.runs_of, self.engine, p.id), p.i_step)
+        state = self._teaching_state(tdef, runs)
+        may_skip = skip and step.kind == "practice" and d.practice is not None
+        if may_skip and not d.practice.is_skippable:  # type: ignore[union-attr]
+            raise HTTPException(409, "this study's practice cannot be skipped")
+        if not may_skip and not state["is_complete"]:
+            if tdef.episodes is not None:
+                raise HTTPException(
+                    409,
+                    f"finish the {tdef.episodes} episodes first "
+                    f"({state['episodes_done']} done so far)",
+                )
+            left = (tdef.minutes or 0) * 60 - state["elapsed"]
+            raise HTTPException(409, f"keep teaching for {left:.0f} more seconds")
+        await self.close_sessions([r.session_id for r in runs if self._live(r.session_id)])
+        for r in runs:
+            await _db(st.end_run, self.engine, r.session_id, "done")
+        await _db(st.advance, self.engine, p.id, p.i_step)
+
+
+def install_studies(app: FastAPI, settings: Settings) -> StudyService:
+    """Add the study routers and pages to ``app`` and set ``app.state.session_guard``."""
+    auth = AdminAuth(settings.admin_token)
+    service = StudyService(app, settings, auth)
+    app.state.admin_auth = auth
+    app.state.studies = service
+    app.state.session_guard = service.session_guard
+
+    @app.exception_handler(_DefinitionHTTP)
+    async def _definition_error(request: Request, exc: _DefinitionHTTP) -> JSONResponse:
+        return JSONResponse({"detail": exc.detail, "errors": exc.errors}, status_code=422)
+
+    app.include_router(_auth_router(service))
+    app.include_router(_admin_router(service))
+    app.include_router(_participant_router(service))
+    app.include_router(_pages_router(service))
+    return service
+
+
+# --------------------------------------------------------------------------- routers
+
+
+def _auth_router(service: StudyService) -> APIRouter:
+    router = APIRouter(prefix="/api/auth", tags=["auth"])
+
+    @router.post("/login")
+    async def login(request: Request) -> JSONResponse:
+        body = await _json_body(request, Login, 4096)
+        cookie = service.auth.login(body.token)
+        if cookie is None:
+            raise HTTPException(401, "wrong admin token")
+        response = JSONResponse({"ok": True})
+        response.set_cookie(
+            ADMIN_COOKIE,
+            cookie,
+            httponly=True,
+            samesite="strict",
+            secure=request.url.scheme == "https",
+            max_age=12 * 3600,
+        )
+        return response
+
+    @router.post("/logout")
+    async def logout(request: Request) -> JSONResponse:
+        service.auth.logout(request.cookies.get(ADMIN_COOKIE))
+        response = JSONResponse({"ok": True})
+        response.delete_cookie(ADMIN_COOKIE)
+        return response
+
+    @router.get("/status")
+    async def status(request: Request) -> dict[str, Any]:
+        return {"is_admin": service.auth.is_admin(request)}
+
+    return router
+
+
+def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closure per endpoint
+    router = APIRouter(prefix="/api", tags=["studies"])
+    eng = lambda: service.engine  # noqa: E731
+
+    async def study_of(request: Request, study_id: str) -> StudyRow:
+        service.auth.require(request)
+        return await _db(st.get_study, eng(), study_id)
+
+    async def definition_from(request: Request) -> st.StudyDefinition:
+        raw = await _body(request)
+        ctype = request.headers.get("content-type", "")
+        try:
+            text = raw.decode()
+        except UnicodeDecodeError:
+            raise HTTPException(422, "the study must be UTF-8 text") from None
+        fmt = "yaml" if "yaml" in ctype else "json"
+        return await _db(st.load_definition_text, text, source="", fmt=fmt)
+
+    @router.get("/studies")
+    async def list_studies(request: Request) -> dict[str, Any]:
+        service.auth.require(request)
+        rows = await _db(st.list_studies, eng())
+        return {"studies": [_study_public(r, c) for r, c in rows]}
+
+    @router.post("/studies", status_code=201)
+    async def create_study(request: Request) -> dict[str, Any]:
+        service.auth.require(request)
+        definition = await definition_from(request)
+        row = await _db(st.create_study, eng(), definition)
+        return _study_public(row, {})
+
+    @router.get("/studies/{study_id}")
+    async def get_study(request: Request, study_id: str) -> dict[str, Any]:
+        row = await study_of(request, study_id)
+        participants = await _db(st.list_participants, eng(), study_id)
+        counts: dict[str, int] = {}
+        for p in participants:
+            counts[p.status] = counts.get(p.status, 0) + 1
+        return _study_public(row, counts)
+
+    @router.put("/studies/{study_id}")
+    async def replace_study(request: Request, study_id: str) -> dict[str, Any]:
+        await study_of(request, study_id)
+        definition = await definition_from(request)
+        return _study_public(await _db(st.update_study, eng(), study_id, definition))
+
+    @router.patch("/studies/{study_id}")
+    async def patch_study(request: Request, study_id: str) -> dict[str, Any]:
+        await study_of(request, study_id)
+        body = await _json_body(request, StudyPatch)
+        return _study_public(await _db(st.update_study, eng(), study_id, status=body.status))
+
+    @router.delete("/studies/{study_id}")
+    async def delete_study(request: Request, study_id: str) -> dict[str, Any]:
+        row = await study_of(request, study_id)
+        runs = await _db(st.study_runs, eng(), study_id)
+        running = service.running_sessions(runs)
+        if running:
+            labels = {p.id: p.label for p in await _db(st.list_participants, eng(), study_id)}
+            who = ", ".join(f"{labels.get(r.participant_id, '?')} ({r.condition})" for r in running)
+            raise HTTPException(
+                409,
+                f"study {row.name!r} has {len(running)} running session(s): {who}; wait until "
+                "they finish, or delete those participants first",
+            )
+        await service.close_sessions([r.session_id for r in runs])
+        counts = await _db(st.delete_study, eng(), study_id)
+        return {"deleted": row.name, "rows_removed": counts}
+
+    @router.get("/studies/{study_id}/participants")
+    async def list_participants(request: Request, study_id: str) -> dict[str, Any]:
+        row = await study_of(request, study_id)
+        d = st.definition_of(row)
+        ps = await _db(st.list_participants, eng(), study_id)
+        return {"participants": [_participant_public(p, d) for p in ps]}
+
+    @router.post("/studies/{study_id}/participants", status_code=201)
+    async def add_participants(request: Request, study_id: str) -> dict[str, Any]:
+        row = await study_of(request, study_id)
+        body = await _json_body(request, ParticipantsCreate)
+        new = await _db(st.add_participants, eng(), study_id, body.n, labels=body.labels)
+        d = st.definition_of(row)
+        base = str(request.base_url).rstrip("/")
+        return {
+            "participants": [
+                {**_participant_public(n.row, d), "token": n.token, "link": f"{base}/p/{n.token}"}
+                for n in new
+            ],
+            "note": "links are shown once: only a hash of each token is stored",
+        }
+
+    @router.get("/studies/{study_id}/participants/{participant_id}")
+    async def get_participant(request: Request, study_id: str, participant_id: str) -> Any:
+        row = await study_of(request, study_id)
+        p = await _db(st.get_participant, eng(), study_id, participant_id)
+        runs = await _db(st.runs_of, eng(), participant_id)
+        out = _participant_public(p, st.definition_of(row))
+        out["runs"] = [
+            {"session_id": r.session_id, "condition": r.condition, "position": r.position,
+             "status": r.status, "seed": r.seed, "started_at": r.started_at,
+             "ended_at": r.ended_at}
+            for r in runs
+        ]  # fmt: skip
+        return out
+
+    @router.delete("/studies/{study_id}/participants/{participant_id}")
+    async def delete_participant(request: Request, study_id: str, participant_id: str) -> Any:
+        await study_of(request, study_id)
+        p = await _db(st.get_participant, eng(), study_id, participant_id)
+        async with service._lock(p.id):
+            await service.close_sessions(await _db(st.participant_session_ids, eng(), p.id))
+            counts = await _db(st.delete_participant, eng(), p.id, kind="deleted")
+        return {"deleted": p.label, "rows_removed": counts}
+
+    @router.post("/studies/{study_id}/participants/{participant_id}/link")
+    async def reissue_link(request: Request, study_id: str, participant_id: str) -> Any:
+        await study_of(request, study_id)
+        token = await _db(st.reissue_token, eng(), study_id, participant_id)
+        base = str(request.base_url).rstrip("/")
+        return {"token": token, "link": f"{base}/p/{token}"}
+
+    @router.get("/studies/{study_id}/export")
+    async def export_study(request: Request, study_id: str) -> StreamingResponse:
+        row = await study_of(request, study_id)
+        stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+        respond = _zip_response(
+            lambda f: exports.export_study(eng(), study_id, f),
+            f"{_safe_name(row.name)}-{stamp}.zip",
+            prelude=service.flush,
+        )
+        return await respond()
+
+    @router.get("/studies/{study_id}/sessions/{session_id}/export")
+    async def export_study_session(request: Request, study_id: str, session_id: str) -> Any:
+        await study_of(request, study_id)
+        run = await _db(st.run_for_session, eng(), session_id)
+        if run is None or run.study_id != study_id:
+            raise HTTPException(404, "no such session in this study")
+        return await _session_zip(service, session_id)
+
+    @router.get("/sessions/{session_id}/export")
+    async def export_session(request: Request, session_id: str) -> Any:
+        if not await service.session_guard(request, session_id):
+            raise HTTPException(404, "no such session")
+        return await _session_zip(service, session_id)
+
+    @router.get("/studies/{study_id}/dashboard")
+    async def dashboard(request: Request, study_id: str) -> dict[str, Any]:
+        row = await study_of(request, study_id)
+        return await _dashboard(service, row)
+
+    @router.get("/studies/{study_id}/curves")
+    async def curves(request: Request, study_id: str) -> dict[str, Any]:
+        await study_of(request, study_id)
+        await service.flush()
+        raw = await _db(st.episode_costs, eng(), study_id)
+        return {"per_participant": raw, "aggregate": st.aggregate_curves(raw)}
+
+    @router.get("/studies/{study_id}/curves.png")
+    async def curves_png(request: Request, study_id: str) -> Response:
+        row = await study_of(request, study_id)
+        await service.flush()
+        raw = await _db(st.episode_costs, eng(), study_id)
+        png = await asyncio.to_thread(_plot_curves, row.name, raw)
+        return Response(png, media_type="image/png", headers={"Cache-Control": "no-store"})
+
+    return router
+
+
+async def _session_zip(service: StudyService, session_id: str) -> StreamingResponse:
+    await service.flush()
+
+    def write(f: Any) -> None:
+        try:
+            exports.export_session(service.engine, session_id, f)
+        except KeyError:
+            raise HTTPException(404, "no such session") from None
+
+    respond = _zip_response(write, f"session-{session_id}.zip", prelude=_noop)
+    return await respond()
+
+
+async def _noop() -> None:
+    return None
+
+
+async def _dashboard(service: StudyService, row: StudyRow) -> dict[str, Any]:
+    d = st.definition_of(row)
+    participants = await _db(st.list_participants, service.engine, row.id)
+    runs = await _db(st.study_runs, service.engine, row.id)
+    stored = await _db(
+        st.costs_by_session,
+        service.engine,
+        [r.session_id for r in runs if service._live(r.session_id) is None],
+    )
+    now = time.monotonic()
+    by_participant: dict[str, list[StudyRunRow]] = {}
+    for r in runs:
+        by_participant.setdefault(r.participant_id, []).append(r)
+    out = []
+    for p in participants:
+        curves: dict[str, list[float]] = {}
+        live_info = None
+        for r in by_participant.get(p.id, []):
+            live = service._live(r.session_id)
+            costs = list(live.session.costs) if live is not None else stored.get(r.session_id, [])
+            curves.setdefault(r.condition, []).extend(costs)
+            if live is not None and r.i_step == p.i_step:
+                s = live.session
+                live_info = {
+                    "session_id": r.session_id,
+                    "condition": r.condition,
+                    "episode": s.i_episode,
+                    "step": s.step,
+                    "n_feedback": live.n_feedback,
+                    "n_connections": len(live.connections),
+                    "is_paused": s.is_paused,
+                    "is_finished": s.is_finished,
+                    "mode": s.mode,
+                    "phase": s.phase,
+                }
+        seen = service.last_seen.get(p.id)
+        is_online = bool(live_info and live_info["n_connections"]) or (
+            seen is not None and now - seen < ONLINE_WINDOW
+        )
+        out.append(
+            {
+                **_participant_public(p, d),
+                "is_online": is_online,
+                "live": live_info,
+                "curves": curves,
+            }
+        )
+    return {
+        "study": {"id": row.id, "name": row.name, "status": row.status},
+        "conditions": [c.name for c in d.conditions],
+        "participants": out,
+        "n_online": sum(1 for p in out if p["is_online"]),
+        "server_time": time.time(),
+    }
+
+
+def _plot_curves(title: str, raw: dict[str, dict[str, list[float]]]) -> bytes:
+    """Mean ± std of the cost per episode for each condition, as a PNG."""
+    import matplotlib  # noqa: PLC0415 - heavy, only for this endpoint
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    agg = st.aggregate_curves(raw)
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
+    try:
+        for condition, c in agg.items():
+            if not c["episode"]:
+                continue
+            mean = [float(v) for v in c["mean"]]
+            std = [float(v) for v in c["std"]]
+            n_max = int(max(c["n"]))
+            ax.plot(c["episode"], mean, marker="o", ms=3, label=f"{condition} (n={n_max})")
+            ax.fill_between(
+                c["episode"],
+                [m - s for m, s in zip(mean, std, strict=True)],
+                [m + s for m, s in zip(mean, std, strict=True)],
+                alpha=0.2,
+            )
+        if not agg:
+            ax.text(0.5, 0.5, "no episodes yet", ha="center", va="center", transform=ax.transAxes)
+        ax.set_xlabel("episode")
+        ax.set_ylabel("cost (lower is better)")
+        ax.set_title(f"{title}: cost per episode, mean ± std across participants")
+        if agg:
+            ax.legend()
+        ax.grid(alpha=0.3)
+        buf = io.BytesIO()
+        fig.tight_layout()
+        fig.savefig(buf, format="png")
+        return buf.getvalue()
+    finally:
+        plt.close(fig)
+
+
+def _participant_router(service: StudyService) -> APIRouter:  # noqa: C901 - closures
+    router = APIRouter(prefix="/api/participant", tags=["participant"])
+
+    @router.get("")
+    async def state(request: Request) -> dict[str, Any]:
+        p, study = await service.participant(request)
+        return await service.state(p, study)
+
+    @router.post("/consent")
+    async def consent(request: Request) -> dict[str, Any]:
+        p, study = await service.participant(request)
+        body = await _json_body(request, Consent, 4096)
+        async with service._lock(p.id):
+            p, study = await service.participant(request)
+            step = st.current_step(st.definition_of(study), p)
+            if step.kind != "consent":
+                raise HTTPException(409, "consent was already given")
+            if not body.agree:
+                raise HTTPException(
+                    422, "agree: consent is required to take part (you may close this page)"
+                )
+            p = await _db(st.advance, service.engine, p.id, p.i_step)
+        return await service.state(p, study)
+
+    @router.post("/start")
+    async def start(request: Request) -> dict[str, Any]:
+        async with service._lock((await service.participant(request))[0].id):
+            p, study = await service.participant(request)
+            return await service.start(p, study)
+
+    @router.post("/advance")
+    async def advance(request: Request) -> dict[str, Any]:
+        body = await _json_body(request, Advance, 4096)
+        async with service._lock((await service.participant(request))[0].id):
+            p, study = await service.participant(request)
+            await service.advance(p, study, body.skip)
+            p, study = await service.participant(request)
+        return await service.state(p, study)
+
+    @router.post("/questionnaire")
+    async def questionnaire(request: Request) -> dict[str, Any]:
+        raw = await _body(request, MAX_ANSWERS_BODY)
+        try:
+            data = json.loads(raw or b"{}")
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise HTTPException(422, "body must be JSON") from None
+        if not isinstance(data, dict) or set(data) - {"questionnaire", "answers"}:
+            raise HTTPException(422, "body must be {questionnaire, answers}")
+        async with service._lock((await service.participant(request))[0].id):
+            p, study = await service.participant(request)
+            d = st.definition_of(study)
+            step = st.current_step(d, p)
+            if step.kind != "questionnaire" or step.questionnaire != data.get("questionnaire"):
+                raise HTTPException(409, f"no such questionnaire now (current step: {step.kind})")
+            assert step.questionnaire is not None
+            q = d.questionnaire(step.questionnaire)
+            try:
+                answers = st.validate_answers(q, data.get("answers"))
+            except st.InvalidInput as exc:
+                raise HTTPException(422, str(exc)) from None
+            await _db(st.submit_questionnaire, service.engine, p, step, q, answers)
+            p = await _db(st.advance, service.engine, p.id, p.i_step)
+        return await service.state(p, study)
+
+    @router.post("/withdraw")
+    async def withdraw(request: Request) -> JSONResponse:
+        token = participant_token(request)
+        if not token:
+            raise HTTPException(401, "open your personal invite link to withdraw")
+        body = await _json_body(request, Withdraw, 4096)
+        if not body.confirm:
+            raise HTTPException(422, "confirm: set to true to withdraw and delete your data")
+        try:
+            p = await _db(st.participant_by_token, service.engine, token)
+        except HTTPException as exc:
+            if exc.status_code != 410:
+                raise
+            # An expired link may still withdraw: look it up ignoring the expiry.
+            p = await _db(st.participant_by_token, service.engine, token, now=0.0)
+        async with service._lock(p.id):
+            sessions = await _db(st.participant_session_ids, service.engine, p.id)
+            await service.close_sessions(sessions)
+            counts = await _db(st.delete_participant, service.engine, p.id, kind="withdrawn")
+        service.last_seen.pop(p.id, None)
+        response = JSONResponse(
+            {"withdrawn": True, "rows_removed": counts,
+             "message": "You have withdrawn. Everything recorded about you has been deleted."}
+        )  # fmt: skip
+        response.delete_cookie(PARTICIPANT_COOKIE)
+        return response
+
+    return router
+
+
+def _pages_router(service: StudyService) -> APIRouter:
+    router = APIRouter(include_in_schema=False)
+
+    def admin_page(request: Request, name: str) -> Response:
+        if not service.auth.is_admin(request):
+            target = request.url.path
+            return RedirectResponse(f"/admin/login?next={target}", status_code=303)
+        return FileResponse(WEB_DIR / name)
+
+    @router.get("/admin/login", response_class=HTMLResponse)
+    async def login_page() -> FileResponse:
+        return FileResponse(WEB_DIR / "study_login.html")
+
+    @router.get("/admin", response_class=HTMLResponse)
+    async def admin_home(request: Request) -> Response:
+        return admin_page(request, "study_admin.html")
+
+    @router.get("/admin/studies/{study_id}", response_class=HTMLResponse)
+    async def admin_study(request: Request, study_id: str) -> Response:
+        return admin_page(request, "study_detail.html")
+
+    @router.get("/p/{token}", response_class=HTMLResponse)
+    async def invite(request: Request, token: str) -> Response:
+        response = FileResponse(WEB_DIR / "study_participant.html")
+        if 0 < len(token) <= 128:
+            response.set_cookie(
+                PARTICIPANT_COOKIE,
+                token,
+                httponly=True,
+                samesite="lax",
+                secure=request.url.scheme == "https",
+                max_age=90 * 86400,
+            )
+        response.headers["Referrer-Policy"] = "no-referrer"
+        return response
+
+    @router.get("/study", response_class=HTMLResponse)
+    async def flow_page() -> FileResponse:
+        return FileResponse(WEB_DIR / "study_participant.html")
+
+    @router.get("/study/teach/{session_id}", response_class=HTMLResponse)
+    async def study_teach(session_id: str) -> HTMLResponse:
+        html = (WEB_DIR / "teach.html").read_text()
+        inject = (
+            '<link rel="stylesheet" href="/static/study.css">\n'
+            '<script src="/static/study_teach.js"></script>\n'
+        )
+        return HTMLResponse(html.replace("</body>", inject + "</body>"))
+
+    return router
