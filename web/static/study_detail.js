@@ -1,0 +1,151 @@
+// coachlab study page: participants and invite links, live dashboard (polled), aggregate curves,
+// export, open/close, deletion.
+'use strict';
+
+const $ = (id) => document.getElementById(id);
+const studyId = decodeURIComponent(location.pathname.split('/').filter(Boolean).pop());
+let study = null;
+let pollTimer = null;
+let nPolls = 0;
+window.coachlabStudy = {polls: () => nPolls};
+
+function esc(s) { return String(s ?? '').replace(/[&<>"']/g, (c) => ({'&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;', "'": '&#39;'}[c])); }
+
+async function api(path, opts = {}) {
+  const r = await fetch(path, opts);
+  if (r.status === 401) { location.href = '/admin/login?next=' + encodeURIComponent(location.pathname); throw new Error('login'); }
+  const body = r.headers.get('content-type')?.includes('json') ? await r.json() : null;
+  if (!r.ok) throw new Error(body?.detail || r.statusText);
+  return body;
+}
+
+function say(text) { $('message').textContent = text; }
+
+async function loadStudy() {
+  study = await api(`/api/studies/${encodeURIComponent(studyId)}`);
+  document.title = `coachlab — ${study.name}`;
+  $('title').textContent = study.name;
+  $('status').textContent = study.status;
+  $('toggle').textContent = study.status === 'open' ? 'Close study' : 'Reopen study';
+  const d = study.definition;
+  $('summary').textContent = `${d.conditions.length} conditions (${study.conditions.join(', ')}), ` +
+    `${study.counterbalance} order, tasks ${study.tasks.join(', ')}, seed ${study.seed}.`;
+  $('definition').textContent = JSON.stringify(d, null, 2);
+  $('export').href = `/api/studies/${encodeURIComponent(studyId)}/export`;
+  $('curvesjson').href = `/api/studies/${encodeURIComponent(studyId)}/curves`;
+}
+
+function sparkline(canvas, costs) {
+  const g = canvas.getContext('2d');
+  const w = canvas.width, h = canvas.height;
+  g.clearRect(0, 0, w, h);
+  if (!costs.length) { g.fillStyle = '#999'; g.font = '10px system-ui'; g.fillText('no episodes', 4, h / 2 + 3); return; }
+  const lo = Math.min(...costs), hi = Math.max(...costs), span = hi - lo || 1;
+  const x = (i) => 4 + (costs.length === 1 ? 0 : (i / (costs.length - 1)) * (w - 8));
+  const y = (v) => 4 + (1 - (v - lo) / span) * (h - 8);
+  g.strokeStyle = '#2a6ad0'; g.lineWidth = 1.5; g.beginPath();
+  costs.forEach((v, i) => (i ? g.lineTo(x(i), y(v)) : g.moveTo(x(i), y(v))));
+  g.stroke();
+  g.fillStyle = '#2a6ad0';
+  costs.forEach((v, i) => g.fillRect(x(i) - 1.5, y(v) - 1.5, 3, 3));
+}
+
+function nowText(p) {
+  const s = p.step;
+  if (s.kind === 'condition') return `condition ${esc(s.condition)} (${s.position + 1}/${p.order.length})`;
+  if (s.kind === 'questionnaire') return `questionnaire ${esc(s.questionnaire)}${s.condition ? ' after ' + esc(s.condition) : ''}`;
+  return esc(s.kind);
+}
+
+async function poll() {
+  try {
+    const d = await api(`/api/studies/${encodeURIComponent(studyId)}/dashboard`);
+    nPolls++;
+    $('online').textContent = `${d.n_online} online`;
+    const tbody = $('dash').querySelector('tbody');
+    const keep = new Set();
+    for (const p of d.participants) {
+      keep.add(p.id);
+      let tr = tbody.querySelector(`tr[data-id="${p.id}"]`);
+      if (!tr) {
+        tr = document.createElement('tr');
+        tr.dataset.id = p.id;
+        tr.innerHTML = `<td class="label"></td><td class="online"></td><td class="pstatus"></td><td class="order"></td>
+          <td class="now"></td><td class="episode"></td><td><canvas width="220" height="44"></canvas></td>
+          <td><button class="relink" title="replace the invite link (the old one stops working)">New link</button>
+          <button class="del danger">Delete data</button></td>`;
+        tr.querySelector('.relink').addEventListener('click', () => relink(p.id, p.label));
+        tr.querySelector('.del').addEventListener('click', () => removeParticipant(p.id, p.label));
+        tbody.append(tr);
+      }
+      tr.querySelector('.label').textContent = p.label;
+      tr.querySelector('.online').innerHTML = p.is_online ? '<span class="dot on"></span> online' : '<span class="dot"></span>';
+      tr.querySelector('.pstatus').textContent = p.status;
+      tr.querySelector('.order').textContent = p.order.join(' → ');
+      tr.querySelector('.now').innerHTML = nowText(p);
+      const live = p.live;
+      tr.querySelector('.episode').textContent = live ? `${live.episode + 1}${live.is_paused ? ' (paused)' : ''}${live.is_finished ? ' (done)' : ''}, step ${live.step}, ${live.n_feedback} keys` : '–';
+      const current = live ? live.condition : p.step.condition;
+      sparkline(tr.querySelector('canvas'), (current && p.curves[current]) || []);
+    }
+    for (const tr of [...tbody.children]) if (!keep.has(tr.dataset.id)) tr.remove();
+    if (nPolls % 10 === 1) $('plot').src = `/api/studies/${encodeURIComponent(studyId)}/curves.png?t=${Date.now()}`;
+  } catch (e) { say(e.message); }
+}
+
+async function relink(id, label) {
+  if (!confirm(`Replace ${label}'s invite link? The old link stops working.`)) return;
+  const r = await api(`/api/studies/${encodeURIComponent(studyId)}/participants/${id}/link`, {method: 'POST'});
+  showLinks([{label, link: r.link}]);
+}
+
+async function removeParticipant(id, label) {
+  if (!confirm(`Delete every row of ${label} (sessions, key presses, answers)? This cannot be undone.`)) return;
+  try {
+    const r = await api(`/api/studies/${encodeURIComponent(studyId)}/participants/${id}`, {method: 'DELETE'});
+    const n = Object.values(r.rows_removed).reduce((a, b) => a + b, 0);
+    say(`Deleted ${label}: ${n} rows removed.`);
+    poll();
+  } catch (e) { say(e.message); }
+}
+
+function showLinks(items) {
+  $('links').hidden = false;
+  const ul = $('linklist');
+  for (const p of items) {
+    const li = document.createElement('li');
+    li.innerHTML = `<b>${esc(p.label)}</b> <input readonly size="70" value="${esc(p.link)}"> <button>Copy</button>`;
+    li.querySelector('button').addEventListener('click', () => navigator.clipboard?.writeText(p.link));
+    ul.append(li);
+  }
+}
+
+$('add').addEventListener('click', async () => {
+  try {
+    const r = await api(`/api/studies/${encodeURIComponent(studyId)}/participants`, {method: 'POST',
+      headers: {'content-type': 'application/json'}, body: JSON.stringify({n: Number($('n').value)})});
+    showLinks(r.participants);
+    poll();
+  } catch (e) { say(e.message); }
+});
+$('copyall').addEventListener('click', () => {
+  const text = [...$('linklist').querySelectorAll('li')].map((li) => `${li.querySelector('b').textContent}\t${li.querySelector('input').value}`).join('\n');
+  navigator.clipboard?.writeText(text);
+});
+$('toggle').addEventListener('click', async () => {
+  try {
+    await api(`/api/studies/${encodeURIComponent(studyId)}`, {method: 'PATCH', headers: {'content-type': 'application/json'},
+      body: JSON.stringify({status: study.status === 'open' ? 'closed' : 'open'})});
+    loadStudy();
+  } catch (e) { say(e.message); }
+});
+$('delete').addEventListener('click', async () => {
+  if (!confirm(`Delete the study ${study.name} and all its data?`)) return;
+  try {
+    await api(`/api/studies/${encodeURIComponent(studyId)}`, {method: 'DELETE'});
+    location.href = '/admin';
+  } catch (e) { say(e.message); }
+});
+$('logout').addEventListener('click', async () => { await fetch('/api/auth/logout', {method: 'POST'}); location.href = '/admin/login'; });
+
+loadStudy().then(() => { poll(); pollTimer = setInterval(poll, 1000); }).catch((e) => say(e.message));
