@@ -225,7 +225,9 @@ def test_participants_get_counterbalanced_orders_and_hashed_tokens(server, engin
     orders = [tuple(p["order"]) for p in ps]
     assert orders == [("coach", "seq"), ("seq", "coach")] * 2
     with Session(engine) as db:
-        rows = list(db.scalars(select(ParticipantRow).where(ParticipantRow.study_id == study["id"])))
+        rows = list(
+            db.scalars(select(ParticipantRow).where(ParticipantRow.study_id == study["id"]))
+        )
     hashes = {r.token_hash for r in rows}
     for p in ps:
         assert p["link"].endswith("/p/" + p["token"])
