@@ -1,0 +1,52 @@
+"""``coachlab study``: validation errors point at the field; create, invite, list, export."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+from coachlab.cli import main
+
+GOOD = """name: cli-study
+consent: I agree.
+conditions:
+  - {name: a, agent: coach, episodes: 3}
+  - {name: b, agent: sequential, episodes: 3, params: {n_coach_episodes: 1}}
+  - {name: c, agent: simultaneous, minutes: 2}
+"""
+
+
+def test_study_cli_round_trip(tmp_path, capsys):
+    db = str(tmp_path / "c.db")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(GOOD.replace("minutes: 2", "minutes: -1").replace("name: b", "name: a"))
+    assert main(["study", "--db", db, "validate", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "conditions[2].minutes (line 6): Input should be greater than 0" in err
+    bad.write_text(GOOD.replace("name: b", "name: a"))
+    assert main(["study", "--db", db, "create", str(bad)]) == 2
+    assert "duplicate condition names: a" in capsys.readouterr().err
+    assert main(["study", "--db", db, "create", str(tmp_path / "missing.yaml")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    good = tmp_path / "good.yaml"
+    good.write_text(GOOD)
+    assert main(["study", "--db", db, "create", str(good)]) == 0
+    assert "created study 'cli-study'" in capsys.readouterr().out
+    assert main(["study", "--db", db, "create", str(good)]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert main(["study", "--db", db, "invite", "cli-study", "-n", "6"]) == 0
+    lines = [x for x in capsys.readouterr().out.splitlines() if not x.startswith("#")]
+    orders = [line.split("\t")[1] for line in lines]
+    # Three conditions: a Williams design of 6 rows, each condition once per position per block.
+    for block in (orders[:3], orders[3:]):
+        for position in range(3):
+            assert sorted(o.split(" > ")[position] for o in block) == ["a", "b", "c"]
+    assert all("/p/" in line for line in lines)
+    assert main(["study", "--db", db, "list"]) == 0
+    assert "6 participants  cli-study" in capsys.readouterr().out
+    out = tmp_path / "x.zip"
+    assert main(["study", "--db", db, "export", "cli-study", "-o", str(out)]) == 0
+    manifest = json.loads(zipfile.ZipFile(out).read("manifest.json"))
+    assert manifest["row_counts"]["assignments"] == 6
+    assert main(["study", "--db", db, "export", "nope"]) == 2
+    assert "no study 'nope'" in capsys.readouterr().err
