@@ -18,6 +18,7 @@ COMMANDS: dict[str, str] = {
     "plot": "coachlab.commands.plot",
     "serve": "coachlab.commands.serve",
     "replay": "coachlab.commands.replay",
+    "study": "coachlab.commands.study",
 }
 
 
