@@ -19,6 +19,7 @@ COMMANDS: dict[str, str] = {
     "serve": "coachlab.commands.serve",
     "replay": "coachlab.commands.replay",
     "study": "coachlab.commands.study",
+    "teacher": "coachlab.commands.teacher",
 }
 
 

@@ -238,6 +238,7 @@ class SimulatedTeacherIn(BaseModel):
     delay_ms: float = Field(default=0.0, ge=0, le=5000, description="Reaction delay [ms].")
     jitter_ms: float = Field(default=0.0, ge=0, le=5000, description="Delay jitter [ms].")
     max_rate: float = Field(default=10.0, gt=0, le=50, description="Most presses per second.")
+    hold_ms: float = Field(default=40.0, ge=0, le=1000, description="Key hold time [ms].")
     teacher: str = Field(default="auto", max_length=32, description="Teacher policy kind.")
     seed: int | None = Field(default=None, description="Seed of the teacher's randomness.")
 

@@ -1,0 +1,160 @@
+"""The live simulated teacher (eq. 12-13) driving a real server session over the websocket."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import httpx
+import numpy as np
+import pytest
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from coachlab.client import CoachlabClient, TeacherError, teach
+from coachlab.server.runner import ServerThread, free_port
+from coachlab.server.settings import Settings
+from coachlab.storage.db import open_engine
+from coachlab.storage.experiments import simulated_session_ids
+from coachlab.storage.models import EpisodeRow, FeedbackEventRow
+from coachlab.teaching.live_teacher import LiveTeacher, LiveTeacherConfig
+
+#: Calibrated with a sans-I/O prototype: at speed x2 the session's 0.2-0.6 s credit window is
+#: 0.1-0.3 s of wall time, so a 150 ms reaction delay falls inside it.
+TEACHER = LiveTeacherConfig(eta=0.0, delay_ms=150, jitter_ms=30, max_rate=25, hold_ms=20)
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    settings = Settings(
+        port=0, data_dir=tmp_path_factory.mktemp("data"), viser=False, sample_every=25
+    )
+    srv = ServerThread(settings).start()
+    yield srv
+    srv.stop()
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "coachlab.cli", "teacher", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+def test_simulated_teacher_improves_a_live_policy_and_is_logged(server):
+    with CoachlabClient(server.url) as api:
+        sid = api.create_session("cartpole", "coach", seed=1, max_steps=300).session_id
+    report = teach(server.ws_url, sid, TEACHER, episodes=8, speed=2, seed=0)
+    assert report.reason == "episodes" and len(report.costs) == 8
+    assert report.n_presses > 50 and report.n_applied == report.n_presses
+    assert sum(e["n_feedback"] for e in report.episodes) >= report.n_presses - 5
+    first, last = np.mean(report.costs[:3]), np.mean(report.costs[-3:])
+    # Cart-pole cost is sum(|x| - 1): lower = balanced longer.
+    assert last < first - 10, f"no improvement: {report.costs}"
+    with CoachlabClient(server.url) as api:
+        marks = api.simulated_teachers(sid)
+        assert marks[0]["config"]["delay_ms"] == 150 and marks[0]["client"].startswith(
+            "coachlab-teacher/"
+        )
+        assert api.session(sid)["costs"][:8] == pytest.approx(report.costs)
+    time.sleep(0.6)  # the background writer commits every 0.25 s
+    engine = open_engine(server.settings.resolved_database_url())
+    try:
+        assert sid in simulated_session_ids(engine)
+        with Session(engine) as db:
+            feedback = db.scalars(
+                select(FeedbackEventRow).where(FeedbackEventRow.session_id == sid)
+            ).all()
+            downs = [f for f in feedback if f.kind == "down"]
+            assert len(downs) >= report.n_presses - 2
+            assert all(f.is_applied and f.seen_frame_id is not None for f in downs)
+            assert all(f.client_time is not None and f.server_time for f in downs)
+            # The teacher judged a frame, then pressed ~150 ms later: arrival is after the frame.
+            assert np.median([f.frame_id - f.seen_frame_id for f in downs]) >= 5
+            n_episodes = len(
+                db.scalars(select(EpisodeRow).where(EpisodeRow.session_id == sid)).all()
+            )
+            assert n_episodes >= 8
+    finally:
+        engine.dispose()
+
+
+def test_person_sessions_are_not_marked(server):
+    with CoachlabClient(server.url) as api:
+        sid = api.create_session("cartpole", seed=3).session_id
+        with pytest.raises(Exception) as info:
+            api.simulated_teachers(sid)
+        assert getattr(info.value, "status", None) == 404
+
+
+def test_cli_teacher_runs_episodes_and_reports(server):
+    with CoachlabClient(server.url) as api:
+        sid = api.create_session("cartpole", seed=4, max_steps=60).session_id
+    out = run_cli(
+        "--url", server.ws_url, "--session", sid, "--eta", "0.2", "--episodes", "2",
+        "--speed", "4", "--delay-ms", "100", "--seed", "1",
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.count("episode ") == 2 and "2 episodes (episodes)" in out.stderr
+    marks = httpx.get(f"{server.url}/api/sessions/{sid}/simulated-teacher").json()
+    assert marks[0]["config"]["eta"] == 0.2
+
+
+def test_unknown_closed_and_finished_sessions_exit_with_a_clear_message(server):
+    out = run_cli("--url", server.ws_url, "--session", "doesnotexist")
+    assert out.returncode == 3
+    assert "no live session doesnotexist" in out.stderr and "Traceback" not in out.stderr
+    # Unmarked, the websocket's 4404 close gives the same answer.
+    with pytest.raises(TeacherError) as info:
+        teach(server.ws_url, "doesnotexist", TEACHER, mark=False)
+    assert info.value.exit_code == 3
+    # A finished session.
+    with CoachlabClient(server.url) as api:
+        sid = api.create_session("cartpole", seed=5, max_steps=20, max_episodes=1).session_id
+    report = teach(server.ws_url, sid, TEACHER, speed=4, seed=0)
+    assert report.reason in ("finished", "episodes") and len(report.costs) == 1
+    out = run_cli("--url", server.ws_url, "--session", sid)
+    assert out.returncode == 3 and "already finished" in out.stderr
+    # Nothing listening.
+    out = run_cli("--url", f"ws://127.0.0.1:{free_port()}", "--session", "x")
+    assert out.returncode == 4 and "cannot reach" in out.stderr
+    out = run_cli("--url", "ftp://x", "--session", "x")
+    assert out.returncode == 2
+    out = run_cli("--url", server.ws_url, "--session", sid, "--eta", "1.5")
+    assert out.returncode == 2 and "eta must be in [0, 1]" in out.stderr
+
+
+def test_live_teacher_advice_follows_eq_12_13():
+    rng = np.random.default_rng(0)
+    teacher = LiveTeacher(
+        "cartpole", LiveTeacherConfig(epsilon0=1.0, delay_ms=0, jitter_ms=0), rng=rng
+    )
+    state = [0.0, 0.0, 0.05, 0.0]
+    want = np.sign(teacher.teacher_action(np.array(state)) - 0.0)[0]
+    frame = {"frame_id": 5, "episode": 0, "step": 5, "state": state, "action": [0.0]}
+    frame |= {"mode": "teach", "phase": "coach", "paused": False, "finished": False}
+    presses = teacher.on_state(frame, now=10.0)
+    assert [p.action for p in presses] == ["down", "up"]
+    assert presses[0].key == ("ArrowRight" if want > 0 else "ArrowLeft")
+    assert presses[0].at == 10.0 and presses[1].at == pytest.approx(10.04)
+    # The rate limit drops advice a person could not give in time.
+    assert teacher.on_state({**frame, "frame_id": 6, "step": 6}, now=10.01) == []
+    assert teacher.n_dropped == 1
+    # eta = 1 flips every advice.
+    wrong = LiveTeacher(
+        "cartpole", LiveTeacherConfig(epsilon0=1.0, eta=1.0, delay_ms=0, jitter_ms=0), rng=rng
+    )
+    assert wrong.on_state(frame, now=0.0)[0].key != presses[0].key
+    # Paused, finished or PS-phase frames get no advice.
+    for change in ({"paused": True}, {"finished": True}, {"phase": "ps"}, {"mode": "teleop"}):
+        assert (
+            LiveTeacher("cartpole", LiveTeacherConfig(epsilon0=1.0), rng=rng).on_state(
+                {**frame, **change}, now=0.0
+            )
+            == []
+        )
+    with pytest.raises(ValueError, match="eta"):
+        LiveTeacherConfig(eta=2)
