@@ -543,7 +543,9 @@ def _auth_router(service: StudyService) -> APIRouter:
 
 def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closure per endpoint
     router = APIRouter(prefix="/api", tags=["studies"])
-    eng = lambda: service.engine  # noqa: E731
+
+    def eng() -> Any:
+        return service.engine
 
     async def study_of(request: Request, study_id: str) -> StudyRow:
         service.auth.require(request)
