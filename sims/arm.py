@@ -49,8 +49,10 @@ class ArmParams:
         target_q_low: Lower corner of the joint box the targets are drawn from [rad].
         target_q_high: Upper corner of that box [rad] (inside the limits, so every target is
             reachable with an elbow-up pose and stays above the table).
-        n_targets: Targets per episode (= steps per episode).
-        dt: Step period [s] (one target per step).
+        n_targets: Targets per episode.
+        steps_per_target: Control steps each target is held (25 = 0.5 s at 50 Hz), so a
+            teacher - a person or the simulated one - can correct the arm at every target.
+        dt: Step period [s].
     """
 
     base_height: float = 0.20
@@ -62,6 +64,7 @@ class ArmParams:
     target_q_low: tuple[float, float, float] = (-1.0, 0.2, -2.0)
     target_q_high: tuple[float, float, float] = (1.0, 1.2, -0.6)
     n_targets: int = 20
+    steps_per_target: int = 25
     dt: float = DT
 
 
@@ -130,11 +133,12 @@ def target_points(params: ArmParams | None = None) -> FloatArray:
 class Arm3DoF:
     """The arm IK task (see module docstring). Features: 5 x 5 x 5 RBFs on the target = 125.
 
-    State ``(n_runs, 7)`` = [target x, y, z m, q1, q2, q3 rad, target index]: the requested point,
-    the joint angles of the last action and the index of the current target (a float holding an
-    integer). Actions are the 3 joint angles [rad], clipped to the joint limits. ``step`` sets the
-    joints and advances to the next target; the step cost is the end-effector error of the action
-    in cm, averaged over the 20 targets (aggregate "mean"). No failure.
+    State ``(n_runs, 7)`` = [target x, y, z m, q1, q2, q3 rad, step index]: the requested point,
+    the joint angles of the last action and the step counter (a float holding an integer; the
+    target is ``targets[(index // steps_per_target) % n_targets]``). Actions are the 3 joint
+    angles [rad], clipped to the joint limits. ``step`` sets the joints and advances the counter;
+    the step cost is the end-effector error of the action in cm, averaged over the episode's
+    20 x 25 steps (aggregate "mean"). No failure.
 
     The feature grid covers the bounding box of everything the target joint box can reach:
     x 0.10..0.55 m, y -0.45..0.45 m, z 0.0..0.65 m (measured 0.13..0.53, -0.44..0.44,
@@ -156,7 +160,7 @@ class Arm3DoF:
             action_units=("rad", "rad", "rad"),
             action_low=tuple(float(v) for v in p.q_low),
             action_high=tuple(float(v) for v in p.q_high),
-            max_steps=p.n_targets,
+            max_steps=p.n_targets * p.steps_per_target,
             feature_low=(0.10, -0.45, 0.0),
             feature_high=(0.55, 0.45, 0.65),
             n_centres=(5, 5, 5),
@@ -167,7 +171,8 @@ class Arm3DoF:
 
     def _states_at(self, index: NDArray[np.int64], q: FloatArray) -> FloatArray:
         out = np.empty((index.shape[0], 7))
-        out[:, :3] = self.targets[index % self.params.n_targets]
+        target = (index // self.params.steps_per_target) % self.params.n_targets
+        out[:, :3] = self.targets[target]
         out[:, 3:6] = q
         out[:, 6] = index
         return out
@@ -178,9 +183,9 @@ class Arm3DoF:
         return self._states_at(np.zeros(n_runs, dtype=np.int64), q)
 
     def step(self, states: FloatArray, actions: FloatArray) -> FloatArray:
-        """Set the joints to the clipped actions ``(n_runs, 3)`` [rad]; move to the next target.
+        """Set the joints to the clipped actions ``(n_runs, 3)`` [rad]; advance the step counter.
 
-        After the last target the index keeps counting and the target wraps to the first one.
+        After the last target the counter keeps counting and the target wraps to the first one.
         """
         states = check_states(states, self.spec)
         q = check_actions(actions, self.spec, states.shape[0])

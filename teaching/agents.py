@@ -41,6 +41,11 @@ class AgentConfig:
     """Simulated teacher (eta is set per block)."""
     sequential: SequentialConfig = field(default_factory=SequentialConfig)
     """When the Sequential hybrid hands over from COACH to PS."""
+    simultaneous_floor: float = 0.01
+    """Simultaneous: std floor as a fraction of sigma0. Eq. 6 then tracks the spread of COACH's
+    corrected theta' (measured: floor 0.01 keeps executed cost near COACH's after the advice
+    stops; the pure-PS floor of 1.0 makes uncorrected rollouts explore with sigma0 = 30 N and
+    the executed cost collapses from -4745 to -849)."""
     advice_rollouts: int | None = None
     """Teacher advises only in the first this-many rollouts (Fig. 12: 5); None = always."""
 
@@ -169,7 +174,7 @@ def run_simultaneous(
     """Simultaneous COACH+PS (paper Algorithm 4) with the simulated teacher."""
     n_features, n_action = grid.n_features, task.spec.n_action
     low, high = task.spec.action_bounds
-    search = config.search
+    search = replace(config.search, floor=config.simultaneous_floor)
     dist = Gaussian.isotropic(
         np.zeros((n_runs, n_features * n_action)), search.sigma0, full=search.full_covariance
     )

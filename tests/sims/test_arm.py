@@ -59,10 +59,15 @@ def test_step_sets_joints_and_advances_targets() -> None:
     np.testing.assert_array_equal(states[:, :3], task.targets[[0, 0]])
     q = np.array([[0.1, 0.5, -1.0], [9.0, 9.0, 9.0]])
     new = task.step(states, q)
-    np.testing.assert_array_equal(new[:, :3], task.targets[[1, 1]])
+    hold = task.params.steps_per_target
+    np.testing.assert_array_equal(new[:, :3], task.targets[[0, 0]])  # target held for `hold`
     np.testing.assert_array_equal(new[0, 3:6], q[0])
     np.testing.assert_array_equal(new[1, 3:6], task.spec.action_high)  # clipped
     np.testing.assert_array_equal(new[:, 6], [1, 1])
+    for _ in range(hold - 1):
+        new = task.step(new, q)
+    np.testing.assert_array_equal(new[:, :3], task.targets[[1, 1]])
+    assert task.spec.max_steps == task.params.n_targets * hold
 
 
 def test_cost_is_error_in_cm() -> None:
