@@ -61,4 +61,4 @@ def test_truncates_at_max_steps() -> None:
         _, _, terminated, truncated, _ = env.step(np.array([0.0, 0.8, -1.6]))
         assert not terminated
         steps += 1
-    assert steps == 20
+    assert steps == env.unwrapped.task.spec.max_steps == 20 * 25
