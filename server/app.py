@@ -183,6 +183,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "live_sessions": len(manager.sessions),
             "db_backlog": writer.backlog,
             "db_errors": writer.n_errors,
+            "db_writer_alive": writer.is_alive,
+            "db_writer_deaths": writer.n_deaths,
             "viser": settings.viser and app.state.view.error is None,
         }
 
@@ -360,6 +362,29 @@ def _dispatch(live: LiveSession, conn: Connection, text: str) -> None:
         conn.send_reliable(PongMsg(client_time=msg.client_time, server_time=now).model_dump_json())
 
 
+async def _drain(
+    ws: WebSocket,
+    receive: asyncio.Future[Any],
+    live: LiveSession,
+    conn: Connection,
+    settings: Settings,
+) -> None:
+    """Handle the frames a departing client sent before it went (its keys must not be lost)."""
+    try:
+        while True:
+            message = await asyncio.wait_for(receive, 1.0)
+            if message["type"] == "websocket.disconnect":
+                return
+            text = message.get("text")
+            if text is not None and len(text) <= settings.max_message_bytes:
+                _dispatch(live, conn, text)
+            receive = asyncio.ensure_future(ws.receive())
+    except Exception:  # noqa: BLE001 - the socket is gone: whatever arrived has been handled
+        receive.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await receive
+
+
 async def serve_connection(ws: WebSocket, live: LiveSession, settings: Settings) -> None:
     """Run one viewer: receive frames into events until it leaves; the session carries on."""
     conn = Connection(ws)
@@ -373,11 +398,9 @@ async def serve_connection(ws: WebSocket, live: LiveSession, settings: Settings)
             receive = asyncio.ensure_future(ws.receive())
             done, _ = await asyncio.wait({receive, sender}, return_when=asyncio.FIRST_COMPLETED)
             if sender in done:
-                receive.cancel()
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await receive
                 if not sender.cancelled() and sender.exception() is not None:
                     log.info("session %s: send failed: %s", live.id, sender.exception())
+                await _drain(ws, receive, live, conn, settings)
                 break
             message = receive.result()
             if message["type"] == "websocket.disconnect":
