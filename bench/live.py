@@ -122,7 +122,12 @@ async def _viser_client(url: str, stop_at: float) -> None:
 def _clients_main(
     urls: list[str], viser_urls: list[str | None], seconds: float, out: Connection
 ) -> None:
-    """Client process: one websocket client per session; sends (counts, rtts) back."""
+    """Client process: one websocket client per session; sends (counts, rtts) back.
+
+    It runs at a lower CPU priority (nice 10): the clients stand in for browsers on other
+    machines, so on a two-core box they should not take the server's core away from it.
+    """
+    os.nice(10)
 
     async def run() -> list[tuple[int, list[float]]]:
         stop_at = time.perf_counter() + seconds
