@@ -22,9 +22,9 @@ class SequentialConfig:
 
     n_coach_episodes: int = 50
     """Episodes taught with COACH before PS takes over (paper: 50 simulated, 30 real users)."""
-    sigma_fraction: float = 0.03
-    """PS-phase exploration std as a fraction of the search sigma0 (measured: the sigma0 that
-    explores from scratch, 30 N on cart-pole, wrecks a taught policy; 0.3-3 N refines it)."""
+    sigma_fraction: float = 0.01
+    """PS-phase exploration std as a fraction of the search sigma0 (measured on cart-pole, 20 runs:
+    30 N wrecks a taught policy; 0.3 N keeps the executed cost best, -4064 vs -3712 at 1 N)."""
     sigma0: float | None = None
     """Absolute PS-phase exploration std [action units]; overrides sigma_fraction."""
 

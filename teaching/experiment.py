@@ -54,6 +54,7 @@ class ExperimentSpec:
         n_coach_episodes: Sequential hybrid's COACH phase length [rollouts].
         advice_rollouts: Teacher advises only in the first this-many rollouts (None = always).
         epsilon0: Teacher's initial advice probability.
+        epsilon_decay: Factor on epsilon after each rollout (paper: 0.95).
         delay_steps: Simulated reaction delay [steps]; with a delay the credit window matches it.
         teacher: "auto", "rbf" or "expert" (see :func:`coachlab.teaching.teachers.load_teacher`).
     """
@@ -69,6 +70,7 @@ class ExperimentSpec:
     n_coach_episodes: int = 50
     advice_rollouts: int | None = None
     epsilon0: float = 0.6
+    epsilon_decay: float = 0.95
     delay_steps: int = 0
     teacher: str = "auto"
 
@@ -91,6 +93,8 @@ class ExperimentSpec:
             raise ValueError(f"sigma0 must be positive, got {self.sigma0}")
         if not 0 <= self.epsilon0 <= 1:
             raise ValueError(f"epsilon0 must be in [0, 1], got {self.epsilon0}")
+        if not 0 < self.epsilon_decay <= 1:
+            raise ValueError(f"epsilon_decay must be in (0, 1], got {self.epsilon_decay}")
         if self.delay_steps < 0 or self.n_coach_episodes < 0:
             raise ValueError("delay_steps and n_coach_episodes must be >= 0")
         if self.teacher not in ("auto", "rbf", "expert"):
@@ -122,7 +126,11 @@ class ExperimentSpec:
         return AgentConfig(
             coach=CoachConfig(credit=credit),
             search=SearchConfig(sigma0=self.resolved_sigma0()),
-            teacher=TeacherConfig(epsilon0=self.epsilon0, delay_steps=self.delay_steps),
+            teacher=TeacherConfig(
+                epsilon0=self.epsilon0,
+                epsilon_decay=self.epsilon_decay,
+                delay_steps=self.delay_steps,
+            ),
             sequential=SequentialConfig(n_coach_episodes=self.n_coach_episodes),
             advice_rollouts=self.advice_rollouts,
         )

@@ -84,6 +84,18 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--sigma0", type=float, help="PS exploration std [action units] (task default)")
     p.add_argument("--coach-episodes", type=int, help="Sequential: COACH rollouts before PS (50)")
     p.add_argument(
+        "--epsilon0",
+        type=float,
+        default=0.6,
+        help="teacher's initial advice probability per step (0.6)",
+    )
+    p.add_argument(
+        "--epsilon-decay",
+        type=float,
+        default=0.95,
+        help="factor on the advice probability after each rollout (paper: 0.95)",
+    )
+    p.add_argument(
         "--delay",
         type=int,
         default=0,
@@ -165,6 +177,8 @@ def _specs(args: argparse.Namespace) -> list[tuple[str, Any]]:
             if value is not None:
                 base[field] = value
         base.update(
+            epsilon0=args.epsilon0,
+            epsilon_decay=args.epsilon_decay,
             seed=args.seed,
             delay_steps=args.delay,
             teacher=args.teacher,
