@@ -169,3 +169,42 @@ def speedup_table(summary: dict[str, Any]) -> str:
             speed_text = "-" if speed is None else f"{speed:.1f}x"
             lines.append(f"{eta:>5} {agent:<13} {final} {reach_text:>13} {speed_text:>9}")
     return "\n".join(lines)
+
+
+def markdown_summary(summary: dict[str, Any]) -> str:
+    """A Markdown table per eta: final executed and mean-policy costs, reach, speed-up."""
+    spec = summary["spec"]
+    lines = [
+        f"**{spec['task']}**, {spec['n_runs']} runs x {spec['n_rollouts']} rollouts, "
+        f"seed {spec['seed']}; teacher cost: "
+        + ("-" if summary.get("teacher_cost") is None else f"{summary['teacher_cost']:.4g}")
+        + f"; wall time {summary['wall_time_s']:.0f} s",
+        "",
+    ]
+    for eta, entry in summary["results"].items():
+        threshold = entry.get("threshold", {})
+        ref = threshold.get("reference_agent")
+        value = threshold.get("value")
+        lines.append(
+            f"eta = {eta}; threshold = {ref}'s final cost "
+            + ("-" if value is None else f"{value:.4g}")
+        )
+        lines.append("")
+        lines.append(
+            "| agent | final cost (mean ± std) | final mean-policy cost | rollouts to threshold "
+            "| speed-up |"
+        )
+        lines.append("|---|---|---|---|---|")
+        for agent, info in entry["agents"].items():
+            reach = info.get("rollouts_to_threshold")
+            speed = info.get(f"speedup_vs_{ref}") if ref else None
+            policy = info.get("final_policy_cost_mean")
+            lines.append(
+                f"| {agent} | {info['final_cost_mean']:.4g} ± {info['final_cost_std']:.3g} | "
+                + ("-" if policy is None else f"{policy:.4g}")
+                + f" | {'-' if reach is None else reach} | "
+                + ("-" if speed is None else f"{speed:.1f}x")
+                + " |"
+            )
+        lines.append("")
+    return "\n".join(lines)

@@ -219,7 +219,12 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"cannot write to --out {args.out}: {exc.strerror or exc}") from exc
     from coachlab.teaching.experiment import run_experiment
     from coachlab.teaching.plots import write_plots
-    from coachlab.teaching.report import speedup_table, write_curves, write_summary
+    from coachlab.teaching.report import (
+        markdown_summary,
+        speedup_table,
+        write_curves,
+        write_summary,
+    )
 
     timings = {}
     for name, spec in specs:
@@ -233,6 +238,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(str(exc)) from exc
         write_curves(results, out / "curves.csv")
         summary = write_summary(results, out / "summary.json")
+        (out / "summary.md").write_text(markdown_summary(summary) + "\n")
         write_plots([("", results.curves, summary)], out)
         timings[name or spec.task] = results.wall_time
         print(f"\n{name or spec.task}: {results.wall_time:.1f} s -> {out}", file=sys.stderr)
