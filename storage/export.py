@@ -24,6 +24,7 @@ from sqlalchemy import Engine, Select, select
 from sqlalchemy.orm import Session
 
 from coachlab import __version__
+from coachlab.storage.experiments import SimulatedTeacherRow
 from coachlab.storage.models import (
     SCHEMA_VERSION,
     Base,
@@ -162,10 +163,19 @@ def _now() -> tuple[float, str]:
     return now.timestamp(), now.isoformat(timespec="seconds")
 
 
-def _session_tables(out: _ZipTables, db: Session, session_ids: list[str]) -> None:
-    """Write the log tables of ``session_ids`` (in chunks of ids: SQL parameter limits)."""
+def _session_tables(out: _ZipTables, db: Session, session_ids: list[str]) -> list[str]:
+    """Write the log tables of ``session_ids`` (in chunks of ids: SQL parameter limits).
+
+    Returns:
+        The ids among ``session_ids`` that a simulated teacher drove (``coachlab teacher``).
+    """
     children: tuple[tuple[str, Any, Any], ...] = (
         ("episodes", EpisodeRow, (EpisodeRow.session_id, EpisodeRow.i_episode)),
+        (
+            "simulated_teachers",
+            SimulatedTeacherRow,
+            (SimulatedTeacherRow.session_id, SimulatedTeacherRow.id),
+        ),
         ("feedback_events", FeedbackEventRow, (FeedbackEventRow.session_id, FeedbackEventRow.seq)),
         ("control_events", ControlEventRow, (ControlEventRow.session_id, ControlEventRow.seq)),
         ("step_samples", StepSampleRow, (StepSampleRow.session_id, StepSampleRow.frame_id)),
@@ -180,15 +190,18 @@ def _session_tables(out: _ZipTables, db: Session, session_ids: list[str]) -> Non
                 yield from db.execute(query.execution_options(yield_per=5000)).mappings()
 
         out.table(name, cols, rows())
+    wanted = set(session_ids)
+    return sorted(wanted & set(db.scalars(select(SimulatedTeacherRow.session_id).distinct())))
 
 
 def export_study(engine: Engine, study_id: str, target: IO[bytes]) -> dict[str, Any]:
     """Write a study's zip to ``target``.
 
-    Tables: ``sessions``, ``episodes``, ``feedback_events``, ``control_events``,
-    ``step_samples``, ``questionnaire_responses``, ``questionnaire_answers``, ``assignments``
-    (participants and their condition orders), ``runs`` (which session ran which condition at
-    which position), ``events`` (the study's audit log), each as CSV and JSONL.
+    Tables: ``sessions``, ``episodes``, ``simulated_teachers``, ``feedback_events``,
+    ``control_events``, ``step_samples``, ``questionnaire_responses``,
+    ``questionnaire_answers``, ``assignments`` (participants and their condition orders),
+    ``runs`` (which session ran which condition at which position), ``events`` (the study's
+    audit log), each as CSV and JSONL. The manifest lists ``simulated_session_ids``.
 
     Returns:
         The manifest.
@@ -230,7 +243,7 @@ def export_study(engine: Engine, study_id: str, target: IO[bytes]) -> dict[str, 
         cols = _columns(TeachingSessionRow)
         ordered = [sessions[sid] for sid in session_ids if sid in sessions]
         out.table("sessions", cols, ({c: getattr(s, c) for c in cols} for s in ordered))
-        _session_tables(out, db, [s.id for s in ordered])
+        simulated = _session_tables(out, db, [s.id for s in ordered])
         out.orm(
             db,
             "questionnaire_responses",
@@ -280,6 +293,7 @@ def export_study(engine: Engine, study_id: str, target: IO[bytes]) -> dict[str, 
         out.table("events", ev_cols, ({c: getattr(e, c) for c in ev_cols} for e in events))
         manifest: dict[str, Any] = {
             "kind": "study",
+            "simulated_session_ids": simulated,
             "export_version": EXPORT_VERSION,
             "schema_version": SCHEMA_VERSION,
             "code_version": __version__,
@@ -334,9 +348,10 @@ def export_session(engine: Engine, session_id: str, target: IO[bytes]) -> dict[s
         out = _ZipTables(zf)
         cols = _columns(TeachingSessionRow)
         out.table("sessions", cols, iter([{c: getattr(row, c) for c in cols}]))
-        _session_tables(out, db, [session_id])
+        simulated = _session_tables(out, db, [session_id])
         manifest: dict[str, Any] = {
             "kind": "session",
+            "simulated": bool(simulated),
             "export_version": EXPORT_VERSION,
             "schema_version": SCHEMA_VERSION,
             "code_version": __version__,

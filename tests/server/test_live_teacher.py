@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import csv
+import io
 import subprocess
 import sys
 import time
+import zipfile
 
 import httpx
 import numpy as np
@@ -17,6 +20,7 @@ from coachlab.server.runner import ServerThread, free_port
 from coachlab.server.settings import Settings
 from coachlab.storage.db import open_engine
 from coachlab.storage.experiments import simulated_session_ids
+from coachlab.storage.export import export_session
 from coachlab.storage.models import EpisodeRow, FeedbackEventRow
 from coachlab.teaching.live_teacher import LiveTeacher, LiveTeacherConfig
 
@@ -78,6 +82,12 @@ def test_simulated_teacher_improves_a_live_policy_and_is_logged(server):
                 db.scalars(select(EpisodeRow).where(EpisodeRow.session_id == sid)).all()
             )
             assert n_episodes >= 8
+        buffer = io.BytesIO()
+        manifest = export_session(engine, sid, buffer)
+        assert manifest["simulated"] is True
+        with zipfile.ZipFile(buffer) as zf:
+            rows = list(csv.DictReader(io.TextIOWrapper(zf.open("simulated_teachers.csv"))))
+        assert len(rows) == 1 and rows[0]["session_id"] == sid
     finally:
         engine.dispose()
 
