@@ -357,6 +357,9 @@ def _dispatch(live: LiveSession, conn: Connection, text: str) -> None:
         cls = KeyDown if msg.action == "down" else KeyUp
         live.handle(cls(msg.key, msg.client_time, msg.frame_id, now), origin=conn)
     elif isinstance(msg, ControlMsg):
+        if msg.action in live.locked_controls:
+            _error(conn, "forbidden", f"control {msg.action!r} is fixed for this session")
+            return
         live.handle(Control(msg.action, msg.value, now, "client"), origin=conn)
     elif isinstance(msg, PingMsg):
         conn.send_reliable(PongMsg(client_time=msg.client_time, server_time=now).model_dump_json())

@@ -136,6 +136,8 @@ class LiveSession:
         self.viser_port: int | None = None
         self.pause_when_disconnected = pause_when_disconnected
         self.connections: set[Connection] = set()
+        # Control actions clients may not send (a study fixes speed, mode and episode count).
+        self.locked_controls: frozenset[str] = frozenset()
         self.created_at = time.time()
         self.last_connected = time.monotonic()
         self.is_auto_paused = False

@@ -173,7 +173,8 @@ class ErrorMsg(_Message):
     type: Literal["error"] = "error"
     code: str = Field(
         description="bad_json, binary, invalid, unknown_type, rate_limited, unknown_key, "
-        "bad_value, bad_control, finished."
+        "bad_value, bad_control, forbidden (a control the session fixes, e.g. speed in a study), "
+        "finished."
     )
     message: str
 

@@ -431,6 +431,8 @@ class StudyService:
         except RuntimeError as exc:
             raise HTTPException(503, f"the server is busy, please retry shortly ({exc})") from exc
         condition = "practice" if step.kind == "practice" else step.condition
+        # The condition fixes these; the page hides them and the server refuses them.
+        live.locked_controls = frozenset({"speed", "mode", "end_episode"})
         self._owners[live.id] = p.id
         writer = getattr(self.app.state, "writer", None)
         if writer is not None:

@@ -301,6 +301,20 @@ def test_full_flow_over_rest_with_export(server, engine):
             assert info.value.rcvd.code == 4404
     assert c.get(f"/api/sessions/{sid}").status_code == 200
     assert httpx.get(f"{server.url}/api/sessions/{sid}", headers=AUTH).status_code == 200
+    # The condition fixes speed, mode and episode count: the server refuses them.
+    with connect(
+        f"{server.ws_url}/ws/teach/{sid}", additional_headers={"X-Participant-Token": p["token"]}
+    ) as ws:
+        for action, value in (("speed", 4), ("mode", "teleop"), ("end_episode", None)):
+            ws.send(json.dumps({"type": "control", "action": action, "value": value}))
+        errors = []
+        deadline = time.monotonic() + 5
+        while len(errors) < 3 and time.monotonic() < deadline:
+            msg = json.loads(ws.recv(timeout=5))
+            if msg["type"] == "error":
+                errors.append(msg)
+        assert [e["code"] for e in errors] == ["forbidden"] * 3
+        assert "speed" in errors[0]["message"]
     # Deleting a study with a running session is refused with the reason.
     run_episodes(server, sid, p["token"], 1)
     r = httpx.delete(f"{server.url}/api/studies/{study['id']}", headers=AUTH)
