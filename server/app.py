@@ -84,6 +84,16 @@ class SessionCreate(BaseModel):
     max_episodes: int | None = Field(default=None, ge=1)
     max_steps: int | None = Field(default=None, ge=1, description="Episode horizon override.")
     n_coach_episodes: int | None = Field(default=None, ge=0)
+    credit_low: float | None = Field(
+        default=None, ge=0, le=2, description="Shortest assumed reaction delay [s] (0.2)."
+    )
+    credit_high: float | None = Field(
+        default=None, ge=0, le=2, description="Longest assumed reaction delay [s] (0.6)."
+    )
+    immediate_credit: bool = Field(
+        default=False,
+        description="Credit corrections to the current step (a simulated teacher with no delay).",
+    )
 
 
 class SessionCreated(BaseModel):
@@ -205,16 +215,24 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         extra: dict[str, Any] = {}
         if body.n_coach_episodes is not None:
             extra["n_coach_episodes"] = body.n_coach_episodes
-        config = SessionConfig(
-            task=body.task,
-            agent=body.agent,
-            mode=body.mode,
-            seed=secrets.randbelow(2**31) if body.seed is None else body.seed,
-            max_episodes=body.max_episodes,
-            max_steps=body.max_steps,
-            sample_every=settings.sample_every,
-            **extra,
-        )
+        for name in ("credit_low", "credit_high"):
+            if getattr(body, name) is not None:
+                extra[name] = getattr(body, name)
+        if body.immediate_credit:
+            extra["immediate_credit"] = True
+        try:
+            config = SessionConfig(
+                task=body.task,
+                agent=body.agent,
+                mode=body.mode,
+                seed=secrets.randbelow(2**31) if body.seed is None else body.seed,
+                max_episodes=body.max_episodes,
+                max_steps=body.max_steps,
+                sample_every=settings.sample_every,
+                **extra,
+            )
+        except ValueError as exc:
+            raise HTTPException(422, str(exc)) from exc
         manager: SessionManager = app.state.manager
         try:
             live = await manager.create(config)

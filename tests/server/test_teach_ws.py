@@ -298,3 +298,17 @@ def test_every_message_round_trips():
     )
     for m in (err, ack, p.PongMsg(client_time=1.0, server_time=2.0)):
         assert p.server_adapter.validate_json(m.model_dump_json()) == m
+
+
+def test_session_credit_window_is_configurable_and_validated(server):
+    r = httpx.post(
+        f"{server.url}/api/sessions",
+        json={"task": "cartpole", "credit_low": 0.1, "credit_high": 0.3},
+    )
+    assert r.status_code == 201
+    config = httpx.get(f"{server.url}/api/sessions/{r.json()['session_id']}").json()["config"]
+    assert (config["credit_low"], config["credit_high"]) == (0.1, 0.3)
+    r = httpx.post(f"{server.url}/api/sessions", json={"credit_low": 0.5, "credit_high": 0.2})
+    assert r.status_code == 422 and "credit_low" in r.text
+    r = httpx.post(f"{server.url}/api/sessions", json={"immediate_credit": True})
+    assert r.status_code == 201
