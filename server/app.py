@@ -212,27 +212,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         _check_token(request, settings)
         if body.task not in available_tasks():
             raise HTTPException(422, f"unknown task {body.task!r}; known: {available_tasks()}")
-        extra: dict[str, Any] = {}
-        if body.n_coach_episodes is not None:
-            extra["n_coach_episodes"] = body.n_coach_episodes
-        for name in ("credit_low", "credit_high"):
-            if getattr(body, name) is not None:
-                extra[name] = getattr(body, name)
-        if body.immediate_credit:
-            extra["immediate_credit"] = True
-        try:
-            config = SessionConfig(
-                task=body.task,
-                agent=body.agent,
-                mode=body.mode,
-                seed=secrets.randbelow(2**31) if body.seed is None else body.seed,
-                max_episodes=body.max_episodes,
-                max_steps=body.max_steps,
-                sample_every=settings.sample_every,
-                **extra,
-            )
-        except ValueError as exc:
-            raise HTTPException(422, str(exc)) from exc
+        config = _session_config(body, settings)
         manager: SessionManager = app.state.manager
         try:
             live = await manager.create(config)
@@ -295,6 +275,31 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await serve_connection(ws, live, settings)
 
     return app
+
+
+def _session_config(body: SessionCreate, settings: Settings) -> SessionConfig:
+    """The session configuration a ``POST /api/sessions`` body asks for (422 if invalid)."""
+    extra: dict[str, Any] = {}
+    if body.n_coach_episodes is not None:
+        extra["n_coach_episodes"] = body.n_coach_episodes
+    for name in ("credit_low", "credit_high"):
+        if getattr(body, name) is not None:
+            extra[name] = getattr(body, name)
+    if body.immediate_credit:
+        extra["immediate_credit"] = True
+    try:
+        return SessionConfig(
+            task=body.task,
+            agent=body.agent,
+            mode=body.mode,
+            seed=secrets.randbelow(2**31) if body.seed is None else body.seed,
+            max_episodes=body.max_episodes,
+            max_steps=body.max_steps,
+            sample_every=settings.sample_every,
+            **extra,
+        )
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from exc
 
 
 async def _may_reach(app: FastAPI, conn: HTTPConnection, session_id: str) -> bool:
