@@ -277,7 +277,8 @@ class BatchWriter:
                 if left is not None and left <= 0:
                     return False
                 self._cond.wait(0.1 if left is None else min(left, 0.1))
-        return True
+            # Rows dropped after the writer gave up count as acknowledged: still a failure.
+            return self.error is None
 
     def close(self, timeout: float = 30.0) -> None:
         """Flush, stop the writer and refuse further rows (idempotent)."""
