@@ -1,0 +1,108 @@
+"""The whole live path against a real PostgreSQL server (a throwaway cluster per test module).
+
+Skipped with the reason when PostgreSQL's binaries (Debian package ``postgresql``) or the
+``psycopg`` driver are missing; ``.ci/run`` installs both.
+"""
+
+from __future__ import annotations
+
+import glob
+import io
+import json
+import os
+import shutil
+import socket
+import subprocess
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+
+import httpx
+import pytest
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+from websockets.sync.client import connect
+
+from coachlab.server.runner import ServerThread
+from coachlab.server.settings import Settings
+from coachlab.storage.db import open_engine
+from coachlab.storage.export import export_session
+from coachlab.storage.models import EpisodeRow, FeedbackEventRow, TeachingSessionRow
+
+pytest.importorskip("psycopg", reason="the psycopg driver is not installed (coachlab[postgres])")
+BINARIES = sorted(glob.glob("/usr/lib/postgresql/*/bin"))
+pytestmark = pytest.mark.skipif(not BINARIES, reason="PostgreSQL is not installed (apt postgresql)")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def pg_url():
+    bindir = BINARIES[-1]
+    # Not under pytest's tmp dir: that is private to root, and the server runs as `postgres`.
+    root = Path(tempfile.mkdtemp(prefix="coachlab-pg-"))
+    data = root / "data"
+    # PostgreSQL refuses to run as root: run the cluster as the `postgres` system user.
+    as_user = ["runuser", "-u", "postgres", "--"] if os.geteuid() == 0 else []
+    if as_user:
+        shutil.chown(root, "postgres")
+    port = _free_port()
+    subprocess.run(
+        [*as_user, f"{bindir}/initdb", "-D", str(data), "-U", "coachlab", "--auth=trust"],
+        check=True, capture_output=True,
+    )  # fmt: skip
+    opts = f"-p {port} -k {root} -c listen_addresses=127.0.0.1 -c fsync=off"
+    subprocess.run(
+        [*as_user, f"{bindir}/pg_ctl", "-D", str(data), "-o", opts, "-w", "-l",
+         str(root / "log"), "start"],
+        check=True, capture_output=True,
+    )  # fmt: skip
+    try:
+        yield f"postgresql+psycopg://coachlab@127.0.0.1:{port}/postgres"
+    finally:
+        subprocess.run(
+            [*as_user, f"{bindir}/pg_ctl", "-D", str(data), "-m", "fast", "stop"],
+            capture_output=True,
+        )  # fmt: skip
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def test_live_session_logs_and_exports_on_postgres(pg_url, tmp_path):
+    settings = Settings(port=0, data_dir=tmp_path, database_url=pg_url, viser=False)
+    srv = ServerThread(settings).start()
+    try:
+        r = httpx.post(f"{srv.url}/api/sessions", json={"task": "cartpole", "seed": 3,
+                                                        "max_steps": 40})  # fmt: skip
+        assert r.status_code == 201, r.text
+        sid = r.json()["session_id"]
+        with connect(f"{srv.ws_url}/ws/teach/{sid}") as ws:
+            n_end = 0
+            deadline = time.monotonic() + 20
+            while n_end < 2 and time.monotonic() < deadline:
+                msg = json.loads(ws.recv(timeout=5))
+                if msg["type"] == "state" and msg["step"] % 5 == 1:
+                    key = "ArrowRight" if msg["step"] % 10 == 1 else "ArrowLeft"
+                    frame = {"type": "key", "key": key, "action": "down",
+                             "client_time": time.time(), "frame_id": msg["frame_id"]}  # fmt: skip
+                    ws.send(json.dumps(frame))
+                n_end += msg["type"] == "episode_end"
+            assert n_end == 2
+    finally:
+        srv.stop()  # graceful: the writer flushes everything
+    engine = open_engine(pg_url)
+    with Session(engine) as db:
+        assert db.get(TeachingSessionRow, sid) is not None
+        n_episodes = db.scalar(select(func.count()).where(EpisodeRow.session_id == sid))
+        n_feedback = db.scalar(select(func.count()).where(FeedbackEventRow.session_id == sid))
+    assert n_episodes >= 2 and n_feedback >= 4
+    buffer = io.BytesIO()
+    manifest = export_session(engine, sid, buffer)
+    with zipfile.ZipFile(buffer) as zf:
+        assert zf.read("episodes.csv").decode().count("\n") == n_episodes + 1
+    assert manifest["session_id"] == sid
+    engine.dispose()
