@@ -1,34 +1,39 @@
 """Headless speed: batched cart-pole + RBF policy vs. Gymnasium CartPole-v1 stepped one at a time.
 
-Both are measured in this run on this machine; the ratio is what to read (absolute times on a
-shared 2-core box are noisy).
+Both are measured in this run on this machine; the ratios are what to read (absolute times on a
+shared 2-core box are noisy). Ours is measured twice: the numpy reference kernel and the compiled
+(numba) kernel the experiments use; both include the 256 RBF features and the policy, while the
+Gymnasium reference steps the physics alone.
 """
 
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
 
 from coachlab.learners.features import RBFGrid
-from coachlab.learners.policy import act
 from coachlab.sims.registry import make
+from coachlab.teaching.episodes import run_batch
+from coachlab.teaching.teachers import teacher_file
 
 
-def batched_steps_per_second(n_runs: int = 50, n_steps: int = 5000) -> float:
-    """Simulated steps/s of ours: features + policy + dynamics for ``n_runs`` rows per call."""
+def _balancing_theta(n_runs: int) -> np.ndarray:
+    """The shipped teacher's weights: every row balances for the whole 5000 steps."""
+    theta = np.asarray(json.loads(teacher_file("cartpole").read_text())["theta"])
+    return np.repeat(theta[None], n_runs, axis=0)
+
+
+def batched_steps_per_second(backend: str, n_runs: int = 50) -> float:
+    """Simulated steps/s of ``run_batch`` for ``n_runs`` full-length (5000-step) rollouts."""
     task = make("cartpole")
     grid = RBFGrid.for_task(task.spec)
-    rng = np.random.default_rng(0)
-    theta = rng.normal(0.0, 1.0, (n_runs, grid.n_features, 1))
-    low, high = task.spec.action_bounds
-    states = task.reset(n_runs)
+    theta = _balancing_theta(n_runs)
+    run_batch(task, grid, theta[:2], rng=np.random.default_rng(0), max_steps=5, backend=backend)
     start = time.perf_counter()
-    for _ in range(n_steps):
-        actions = act(grid(task.observe(states)), theta, low, high)
-        states = task.step(states, actions)
-        states[task.is_failed(states)] = 0.0  # keep every row alive: measure full-length work
-    return n_runs * n_steps / (time.perf_counter() - start)
+    batch = run_batch(task, grid, theta, rng=np.random.default_rng(0), backend=backend)
+    return float(batch.n_steps.sum()) / (time.perf_counter() - start)
 
 
 def gymnasium_steps_per_second(n_envs: int = 50, n_steps: int = 400) -> float:
@@ -55,16 +60,8 @@ def pibb_cma_run_seconds(n_rollouts: int = 1000) -> tuple[float, float]:
     task = make("cartpole")
     teacher, _ = load_teacher("cartpole")
     start = time.perf_counter()
-    curves = run_agent(
-        task,
-        "pibb-cma",
-        0.0,
-        1,
-        n_rollouts,
-        config=AgentConfig(),
-        teacher=teacher,
-        rng=np.random.default_rng(0),
-    )
+    curves = run_agent(task, "pibb-cma", 0.0, 1, n_rollouts, config=AgentConfig(),
+                       teacher=teacher, rng=np.random.default_rng(0))  # fmt: skip
     elapsed = time.perf_counter() - start
     final = curves.policy_cost[0][~np.isnan(curves.policy_cost[0])][-1]
     return elapsed, float(final)
@@ -72,12 +69,18 @@ def pibb_cma_run_seconds(n_rollouts: int = 1000) -> tuple[float, float]:
 
 def main() -> None:
     """Print the headless benchmark."""
-    ours = batched_steps_per_second()
     ref = gymnasium_steps_per_second()
+    numpy_rate = batched_steps_per_second("numpy")
     print("headless cart-pole, 50 runs x 5000 steps, RBF(256) features + policy + dynamics")
-    print(f"  coachlab batched : {ours:12,.0f} steps/s")
-    print(f"  gymnasium loop   : {ref:12,.0f} steps/s (CartPole-v1 env.step one by one)")
-    print(f"  ratio            : {ours / ref:12.1f}x   (target >= 20x)")
+    print(f"  gymnasium loop     : {ref:12,.0f} steps/s (CartPole-v1, env by env, physics only)")
+    print(f"  coachlab numpy     : {numpy_rate:12,.0f} steps/s   ratio {numpy_rate / ref:5.1f}x")
+    try:
+        fast = batched_steps_per_second("numba")
+    except ValueError as exc:
+        print(f"  coachlab compiled  : unavailable ({exc})")
+    else:
+        ratio = fast / ref
+        print(f"  coachlab compiled  : {fast:12,.0f} steps/s   ratio {ratio:5.1f}x (target >= 20x)")
     seconds, final = pibb_cma_run_seconds()
     print(f"PI^BB-CMA, 1 run x 1000 rollouts: {seconds:.1f} s, final mean-policy cost {final:.0f}")
 

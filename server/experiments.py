@@ -21,6 +21,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import os
 import secrets
 import tempfile
 import threading
@@ -274,6 +275,8 @@ _CANCELLED: Any = None
 def _init_worker(progress: Any, cancelled: Any) -> None:
     global _PROGRESS, _CANCELLED
     _PROGRESS, _CANCELLED = progress, cancelled
+    # Experiments share the cores with the live loop: compiled kernels stay single-threaded.
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 
 def _pool_block(experiment_id: str, spec: ExperimentSpec, block: Block) -> tuple[Block, Curves]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import time
 import zlib
 from collections.abc import Callable, Iterator, Sequence
@@ -239,6 +240,8 @@ _QUEUE: Any = None
 def _init_worker(queue: Any) -> None:
     global _QUEUE
     _QUEUE = queue
+    # The pool already runs one process per core: keep the compiled kernels single-threaded.
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 
 def _worker(spec: ExperimentSpec, block: Block) -> tuple[Block, Curves]:

@@ -329,7 +329,7 @@ def _coach_update(
         theta[r, q] += alpha * h * e * fc[q]
 
 
-@numba.njit(cache=True)  # type: ignore[misc]
+@numba.njit(cache=True, parallel=True)  # type: ignore[misc]
 def _rows(  # noqa: C901 - one flat compiled loop is the point
     task: int,
     phys: FloatArray,
@@ -362,14 +362,16 @@ def _rows(  # noqa: C901 - one flat compiled loop is the point
     n_rows, n_f = theta.shape
     n_state = states.shape[1]
     n_taps = credit.shape[0]
-    fac = np.empty((n_centres.shape[0], centres.shape[1]))
-    f = np.empty(n_f)
-    fc = np.empty(n_f)
-    hist = np.zeros((n_taps, n_f))
-    past_t = np.zeros(delay + 1)
-    past_l = np.zeros(delay + 1)
-    s = np.empty(n_state)
-    for r in range(n_rows):
+    # Rows are independent (each writes only its own row of every output): run them on all
+    # cores; each iteration has its own scratch arrays.
+    for r in numba.prange(n_rows):
+        fac = np.empty((n_centres.shape[0], centres.shape[1]))
+        f = np.empty(n_f)
+        fc = np.empty(n_f)
+        hist = np.zeros((n_taps, n_f))
+        past_t = np.zeros(delay + 1)
+        past_l = np.zeros(delay + 1)
+        s = np.empty(n_state)
         for i in range(n_state):
             s[i] = states[r, i]
         hist[:, :] = 0.0
