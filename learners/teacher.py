@@ -51,18 +51,23 @@ def advice(
     learner_actions: FloatArray,
     epsilon: FloatArray | float,
     eta: FloatArray | float,
+    give_u: FloatArray,
+    flip_u: FloatArray,
     *,
-    rng: np.random.Generator,
     deadband: float = 0.0,
 ) -> FloatArray:
-    """Corrections of eq. 12-13 for a batch.
+    """Corrections of eq. 12-13 for a batch, from pre-drawn uniforms.
+
+    The uniforms are inputs (not an rng) so every kernel that runs the teacher - the numpy
+    reference and the compiled one - consumes the same random stream.
 
     Args:
         teacher_actions: ``(n_runs, n_action)`` what the teacher would do.
         learner_actions: ``(n_runs, n_action)`` what the learner did.
         epsilon: Advice probability, scalar or ``(n_runs,)``.
         eta: Mistake probability, scalar or ``(n_runs,)``.
-        rng: Random source.
+        give_u: ``(n_runs,)`` uniforms in [0, 1): advise where ``give_u < epsilon``.
+        flip_u: ``(n_runs, n_action)`` uniforms: the advice is wrong where ``flip_u < eta``.
         deadband: Advise nothing where the actions differ by at most this much.
 
     Returns:
@@ -72,7 +77,6 @@ def advice(
     diff = teacher_actions - learner_actions
     h = np.sign(diff) * (np.abs(diff) > deadband)
     n_runs = h.shape[0]
-    eps = np.broadcast_to(np.asarray(epsilon, float), (n_runs,))
-    give = rng.random(n_runs) < eps
-    flip = rng.random(h.shape) < np.broadcast_to(np.asarray(eta, float), (n_runs,))[:, None]
+    give = give_u < np.broadcast_to(np.asarray(epsilon, float), (n_runs,))
+    flip = flip_u < np.broadcast_to(np.asarray(eta, float), (n_runs,))[:, None]
     return np.where(give[:, None], np.where(flip, -h, h), 0.0)

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from coachlab.learners.coach import Coach
 from coachlab.learners.features import RBFGrid
 from coachlab.learners.policy import act
+from coachlab.learners.teacher import advice
 from coachlab.sims.base import FloatArray, Task
 
 #: Maps observations ``(n_rows, n_obs)`` and their features ``(n_rows, n_features)`` to the
@@ -179,10 +180,14 @@ def _run_numpy(
             past_learner[slot, rows] = actions
             if t >= delay:
                 seen = (t - delay) % (delay + 1)
-                h = np.sign(past_teacher[seen, rows] - past_learner[seen, rows])
-                give = draws.give[t, rows] < teacher.epsilon[rows]
-                flip = draws.flip[t, rows] < teacher.eta[rows, None]
-                h = np.where(give[:, None], np.where(flip, -h, h), 0.0)
+                h = advice(
+                    past_teacher[seen, rows],
+                    past_learner[seen, rows],
+                    teacher.epsilon[rows],
+                    teacher.eta[rows],
+                    draws.give[t, rows],
+                    draws.flip[t, rows],
+                )
                 coach.correct(h, rows)
                 n_feedback[rows] += np.any(h != 0, axis=1)
         totals[rows] += task.step_cost(s, actions)

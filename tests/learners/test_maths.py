@@ -167,3 +167,14 @@ def test_tell_rejects_nan_costs_and_bad_shapes():
         tell(cfg, dist, thetas, np.full((1, cfg.n_samples), np.nan))
     with pytest.raises(ValueError, match="share"):
         tell(cfg, dist, thetas, np.zeros((1, 3)))
+
+
+def test_advice_follows_eq_12_13():
+    from coachlab.learners.teacher import advice
+
+    teacher = np.array([[1.0, -1.0], [0.0, 0.0], [2.0, 2.0]])
+    learner = np.zeros((3, 2))
+    give = np.array([0.1, 0.1, 0.9])  # epsilon 0.5: rows 0 and 1 are advised, row 2 is not
+    flip = np.array([[0.9, 0.1], [0.0, 0.0], [0.0, 0.0]])  # eta 0.2: row 0 dim 1 is a mistake
+    h = advice(teacher, learner, 0.5, 0.2, give, flip)
+    np.testing.assert_array_equal(h, [[1.0, 1.0], [0.0, 0.0], [0.0, 0.0]])
