@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import time
 import zipfile
 
@@ -25,7 +24,6 @@ from coachlab.storage.models import EpisodeRow, FeedbackEventRow, ParticipantRow
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM = "/usr/bin/chromium"
 ADMIN = "browser-admin-token"
 AUTH = {"Authorization": f"Bearer {ADMIN}"}
 STUDY = {
@@ -45,22 +43,6 @@ STUDY = {
     ],
     "completion_code": "C0DE42",
 }  # fmt: skip
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if not os.path.exists(CHROMIUM):
-        pytest.skip(f"{CHROMIUM} missing (apt-get install -y chromium)")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(
-            executable_path=CHROMIUM,
-            headless=True,
-            args=["--no-sandbox", "--headless=new", "--disable-gpu", "--disable-dev-shm-usage"],
-        )
-        yield b
-        b.close()
 
 
 @pytest.fixture
