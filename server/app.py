@@ -267,7 +267,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.websocket("/ws/teach/{session_id}")
     async def teach_socket(ws: WebSocket, session_id: str) -> None:
         manager: SessionManager = app.state.manager
-        live = manager.get(session_id) if await _may_reach(app, ws, session_id) else None
+        live = None
+        if await _may_reach(app, ws, session_id):
+            live = manager.get(session_id) or await _resumed(app, session_id)
         await ws.accept()
         if live is None:
             await ws.close(CLOSE_UNKNOWN_SESSION, "unknown session")
@@ -300,6 +302,18 @@ def _session_config(body: SessionCreate, settings: Settings) -> SessionConfig:
         )
     except ValueError as exc:
         raise HTTPException(422, str(exc)) from exc
+
+
+async def _resumed(app: FastAPI, session_id: str) -> LiveSession | None:
+    """A logged session that is not live, rebuilt from its log (None: unknown or finished)."""
+    logged = await asyncio.to_thread(load_session, app.state.engine, session_id)
+    if logged is None:
+        return None
+    try:
+        return await app.state.manager.resume(logged)
+    except RuntimeError:
+        log.warning("cannot resume session %s: the server is full", session_id)
+        return None
 
 
 async def _may_reach(app: FastAPI, conn: HTTPConnection, session_id: str) -> bool:

@@ -43,7 +43,7 @@ from coachlab.server.protocol import (
 from coachlab.server.settings import Settings
 from coachlab.server.view import ViewHub
 from coachlab.sims.base import Scene
-from coachlab.storage.recorder import SessionRecorder
+from coachlab.storage.recorder import LoggedSession, SessionRecorder
 from coachlab.storage.writer import BatchWriter
 from coachlab.teaching.events import (
     Control,
@@ -60,7 +60,7 @@ from coachlab.teaching.events import (
     StepSampled,
     Tick,
 )
-from coachlab.teaching.session import SessionConfig, TeachingSession
+from coachlab.teaching.session import SessionConfig, TeachingSession, rebuild
 
 log = logging.getLogger(__name__)
 
@@ -127,10 +127,13 @@ class LiveSession:
         recorder: SessionRecorder | None,
         view: ViewHub | None,
         pause_when_disconnected: bool,
+        session: TeachingSession | None = None,
     ) -> None:
+        """Wrap a new session, or (``session`` given) one rebuilt from its log to resume it."""
         self.id = session_id
         self.config = config
-        self.session = TeachingSession(config)
+        is_resumed = session is not None
+        self.session = session if session is not None else TeachingSession(config)
         self.recorder = recorder
         self.view = view
         self.viser_port: int | None = None
@@ -150,7 +153,10 @@ class LiveSession:
         self._scene: Scene = self.session.task.scene()
         self.n_feedback = 0
         if recorder is not None:
-            recorder.start(config, created_at=self.created_at)
+            if is_resumed:
+                recorder.resume()
+            else:
+                recorder.start(config, created_at=self.created_at)
         if pause_when_disconnected:
             self.handle(Control("pause", server_time=time.time(), source="server"))
             self.is_auto_paused = True
@@ -359,6 +365,7 @@ class SessionManager:
         self.view = view
         self.sessions: dict[str, LiveSession] = {}
         self._janitor: asyncio.Task[None] | None = None
+        self._resume_lock = asyncio.Lock()
 
     def start(self) -> None:
         """Freeze the start-up heap out of the collector's way, start the idle-session janitor."""
@@ -393,6 +400,53 @@ class SessionManager:
     def get(self, session_id: str) -> LiveSession | None:
         """A live session by id."""
         return self.sessions.get(session_id)
+
+    async def resume(self, logged: LoggedSession) -> LiveSession | None:
+        """Bring a logged session that is not live (server restart, idle close) back to life.
+
+        The session is rebuilt from its seed and logged inputs (:func:`rebuild`), so it goes on
+        exactly where its log ends. Finished sessions and study sessions (their flow starts a
+        condition anew) are not resumed.
+
+        Raises:
+            RuntimeError: When ``max_sessions`` sessions are live.
+        """
+        if logged.status == "finished" or logged.meta.get("study_id") is not None:
+            return None
+        async with self._resume_lock:
+            live = self.sessions.get(logged.session_id)
+            if live is not None:
+                return live
+            if len(self.sessions) >= self.settings.max_sessions:
+                raise RuntimeError(f"too many live sessions ({self.settings.max_sessions})")
+            session, rerun = await asyncio.to_thread(
+                rebuild, logged.config, logged.inputs, len(logged.episodes)
+            )
+            if session.is_finished:
+                return None
+            logged_costs = tuple(c for _, c, _ in logged.episodes)
+            if rerun.costs != logged_costs:
+                log.warning("session %s: rebuilt costs differ from the log", logged.session_id)
+            recorder = (
+                SessionRecorder(self.writer, logged.session_id) if self.writer is not None else None
+            )
+            live = LiveSession(
+                logged.session_id,
+                logged.config,
+                recorder=recorder,
+                view=self.view,
+                pause_when_disconnected=self.settings.pause_when_disconnected,
+                session=session,
+            )
+            if self.view is not None and self.view.enabled:
+                live.viser_port = await asyncio.to_thread(
+                    self.view.open, logged.session_id, live._scene
+                )
+            self.sessions[logged.session_id] = live
+            gc.freeze()
+            live.start()
+            log.info("resumed session %s at episode %d", logged.session_id, session.i_episode)
+            return live
 
     async def close(self, session_id: str, status: str = "closed") -> None:
         """Stop a session, close its view and mark it in the log."""

@@ -130,6 +130,10 @@ class SessionRecorder:
         elif isinstance(effect, SessionFinished):
             self.writer.update_session(sid, status="finished", ended_at=time.time())
 
+    def resume(self) -> None:
+        """Mark a session that is being resumed from its log as live again."""
+        self.writer.update_session(self.session_id, status="live", ended_at=None)
+
     def close(self, status: str = "closed") -> None:
         """Mark the session as no longer live (unless it finished)."""
         self.writer.update_session(self.session_id, status=status, ended_at=time.time())
@@ -192,6 +196,7 @@ def load_session(engine: Engine, session_id: str) -> LoggedSession | None:
             "agent": row.agent,
             "mode": row.mode,
             "seed": row.seed,
+            "study_id": row.study_id,
         }
         return LoggedSession(
             session_id=row.id,

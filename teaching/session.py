@@ -643,6 +643,43 @@ def replay(
         n_episodes: How many episodes to reproduce.
         task: Task instance override (defaults to the registry's).
     """
+    return _rerun(config, inputs, n_episodes, task, stop_at_last_episode=True)[1]
+
+
+def rebuild(
+    config: SessionConfig,
+    inputs: Iterable[LoggedInput],
+    n_episodes: int,
+    *,
+    task: Task | None = None,
+) -> tuple[TeachingSession, ReplayResult]:
+    """Re-create a session's exact state from its log, to resume it after a restart.
+
+    Unlike :func:`replay` (which stops once it has reproduced ``n_episodes``), this handles
+    *every* logged input at the step it arrived and runs on until the ``n_episodes`` logged
+    episodes have ended, so the session continues after the last thing the log knows of: its
+    learner, episode, step, pause state and input counter are those of the original there.
+
+    Args:
+        config: The logged session config.
+        inputs: The logged key and control events (any order; sorted by ``seq``).
+        n_episodes: How many episodes the log holds.
+        task: Task instance override (defaults to the registry's).
+
+    Returns:
+        The session, and the episodes it re-ran (to check against the log).
+    """
+    return _rerun(config, inputs, n_episodes, task, stop_at_last_episode=False)
+
+
+def _rerun(
+    config: SessionConfig,
+    inputs: Iterable[LoggedInput],
+    n_episodes: int,
+    task: Task | None,
+    *,
+    stop_at_last_episode: bool,
+) -> tuple[TeachingSession, ReplayResult]:
     session = TeachingSession(config, task)
     ended: list[EpisodeEnded] = []
 
@@ -650,13 +687,13 @@ def replay(
         ended.extend(e for e in effects if isinstance(e, EpisodeEnded))
 
     for item in sorted(inputs, key=lambda i: i.seq):
-        if len(ended) >= n_episodes:
+        if stop_at_last_episode and len(ended) >= n_episodes:
             break
         collect(session.advance_to(item.frame_id))
-        if len(ended) >= n_episodes:
+        if stop_at_last_episode and len(ended) >= n_episodes:
             break
         collect(session.handle(item.event))
     while len(ended) < n_episodes and not session.is_finished:
         collect(session.advance_to(session.frame_id + 1))
     ended = ended[:n_episodes]
-    return ReplayResult(tuple(e.cost for e in ended), tuple(e.theta for e in ended))
+    return session, ReplayResult(tuple(e.cost for e in ended), tuple(e.theta for e in ended))
