@@ -8,7 +8,7 @@ they only see the parameter vector a rollout started with and the one it ended w
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -39,6 +39,29 @@ class SequentialConfig:
     def phase_sigma0(self, search_sigma0: float) -> float:
         """Exploration std of the PS phase [action units]."""
         return self.sigma0 if self.sigma0 is not None else self.sigma_fraction * search_sigma0
+
+    def search(self, base: SearchConfig) -> SearchConfig:
+        """The search config of the PS phase, from the one that explores from scratch."""
+        return replace(base, sigma0=self.phase_sigma0(base.sigma0))
+
+
+@dataclass(frozen=True)
+class SimultaneousConfig:
+    """Simultaneous COACH+PS (paper Alg. 4) parameters beyond the search config."""
+
+    floor: float = 0.01
+    """Std floor as a fraction of sigma0. Eq. 6 then tracks the spread of COACH's corrected
+    theta' (measured on cart-pole: with floor 0.01 the executed cost stays near COACH's after the
+    advice stops; with the pure-PS floor of 1.0 uncorrected rollouts explore with sigma0 = 30 N
+    and the executed cost collapses from -4745 to -849)."""
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.floor <= 1:
+            raise ValueError(f"floor must be in [0, 1], got {self.floor}")
+
+    def search(self, base: SearchConfig) -> SearchConfig:
+        """The search config the hybrid updates with."""
+        return replace(base, floor=self.floor)
 
 
 class Simultaneous:

@@ -8,14 +8,14 @@ so a block gives identical results wherever and in whatever order it is run.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from coachlab.learners.coach import Coach, CoachConfig
 from coachlab.learners.credit import CreditAssigner
 from coachlab.learners.features import RBFGrid
-from coachlab.learners.hybrid import SequentialConfig, Simultaneous
+from coachlab.learners.hybrid import SequentialConfig, Simultaneous, SimultaneousConfig
 from coachlab.learners.search import Gaussian, SearchConfig, ask, tell
 from coachlab.learners.teacher import TeacherConfig
 from coachlab.sims.base import FloatArray, Task
@@ -41,11 +41,8 @@ class AgentConfig:
     """Simulated teacher (eta is set per block)."""
     sequential: SequentialConfig = field(default_factory=SequentialConfig)
     """When the Sequential hybrid hands over from COACH to PS."""
-    simultaneous_floor: float = 0.01
-    """Simultaneous: std floor as a fraction of sigma0. Eq. 6 then tracks the spread of COACH's
-    corrected theta' (measured: floor 0.01 keeps executed cost near COACH's after the advice
-    stops; the pure-PS floor of 1.0 makes uncorrected rollouts explore with sigma0 = 30 N and
-    the executed cost collapses from -4745 to -849)."""
+    simultaneous: SimultaneousConfig = field(default_factory=SimultaneousConfig)
+    """Simultaneous hybrid (its low variance floor)."""
     advice_rollouts: int | None = None
     """Teacher advises only in the first this-many rollouts (Fig. 12: 5); None = always."""
 
@@ -174,7 +171,7 @@ def run_simultaneous(
     """Simultaneous COACH+PS (paper Algorithm 4) with the simulated teacher."""
     n_features, n_action = grid.n_features, task.spec.n_action
     low, high = task.spec.action_bounds
-    search = replace(config.search, floor=config.simultaneous_floor)
+    search = config.simultaneous.search(config.search)
     dist = Gaussian.isotropic(
         np.zeros((n_runs, n_features * n_action)), search.sigma0, full=search.full_covariance
     )
@@ -234,7 +231,7 @@ def run_agent(
         run_coach(
             task, grid, config, teacher, eta, coach, n_coach, rng=rng, out=out, progress=progress
         )
-        search = replace(config.search, sigma0=config.sequential.phase_sigma0(config.search.sigma0))
+        search = config.sequential.search(config.search)
         run_ps(
             task,
             grid,

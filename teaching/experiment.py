@@ -26,15 +26,8 @@ from coachlab import __version__
 from coachlab.learners.search import SearchConfig
 from coachlab.sims.registry import make, task_names
 from coachlab.teaching.agents import AGENTS, PS_AGENTS, AgentConfig, Curves, run_agent
+from coachlab.teaching.defaults import PS_SIGMA0
 from coachlab.teaching.teachers import load_teacher, teacher_cost
-
-#: Per-task calibrated defaults (DESIGN.md "Calibration"; re-measured in docs/reproduction.md).
-TASK_DEFAULTS: dict[str, dict[str, Any]] = {
-    "cartpole": {"sigma0": 30.0},
-    "pendulum": {"sigma0": 2.0},
-    "wedge": {"sigma0": 2.0},
-    "arm": {"sigma0": 0.3},
-}
 
 CURVE_COLUMNS = ("agent", "eta", "run", "rollout", "cost", "policy_cost", "n_feedback")
 
@@ -108,7 +101,7 @@ class ExperimentSpec:
 
     def resolved_sigma0(self) -> float:
         """PS exploration std used."""
-        return self.sigma0 if self.sigma0 is not None else TASK_DEFAULTS[self.task]["sigma0"]
+        return self.sigma0 if self.sigma0 is not None else PS_SIGMA0[self.task]
 
     def agent_config(self) -> AgentConfig:
         """The agents' configuration implied by this spec."""

@@ -30,11 +30,12 @@ import numpy as np
 from coachlab.learners.coach import Coach, CoachConfig
 from coachlab.learners.credit import CreditAssigner
 from coachlab.learners.features import RBFGrid
-from coachlab.learners.hybrid import Simultaneous
+from coachlab.learners.hybrid import SequentialConfig, Simultaneous, SimultaneousConfig
 from coachlab.learners.policy import act
 from coachlab.learners.search import Gaussian, Method, SearchConfig, ask, tell
 from coachlab.sims.base import FloatArray, Task
 from coachlab.sims.registry import make
+from coachlab.teaching.defaults import PS_SIGMA0
 from coachlab.teaching.events import (
     CONTROL_ACTIONS,
     SPEED_MAX,
@@ -67,7 +68,6 @@ LIVE_TASK_PARAMS: dict[str, dict[str, float]] = {"cartpole": {"start_noise": 0.0
 
 #: Policy-search exploration std per task [action units] (DESIGN.md calibration); other tasks use
 #: half their action range.
-_SIGMA0: dict[str, float] = {"cartpole": 30.0, "pendulum": 2.0}
 
 
 @dataclass(frozen=True)
@@ -220,7 +220,7 @@ class TeachingSession:
         )
         sigma0 = config.sigma0
         if sigma0 is None:
-            sigma0 = _SIGMA0.get(spec.name, float(np.max(0.5 * (self._high - self._low))))
+            sigma0 = PS_SIGMA0.get(spec.name, float(np.max(0.5 * (self._high - self._low))))
         self._search = SearchConfig.for_method(
             config.search_method,
             sigma0=sigma0,
@@ -230,7 +230,9 @@ class TeachingSession:
         self._hybrid: Simultaneous | None = None
         if config.agent == "simultaneous":
             start = Gaussian.isotropic(np.zeros((1, n_features * n_action)), sigma0)
-            self._hybrid = Simultaneous(self._search, start)
+            self._hybrid = Simultaneous(SimultaneousConfig().search(self._search), start)
+        # Sequential's PS phase refines the taught policy: it explores with a fraction of sigma0.
+        self._phase_search = SequentialConfig(config.n_coach_episodes).search(self._search)
         self._ps_dist: Gaussian | None = None
         self._ps_samples = np.zeros((0, n_features * n_action))
         self._ps_costs: list[float] = []
@@ -405,15 +407,15 @@ class TeachingSession:
             self._n_taught += 1
             if self._n_taught < self.config.n_coach_episodes:
                 return theta_end
-            self._ps_dist = Gaussian.isotropic(theta_end.reshape(1, -1), self._search.sigma0)
-            self._ps_samples = ask(self._ps_dist, self._search.n_samples, rng=self._rng)[0]
+            self._ps_dist = Gaussian.isotropic(theta_end.reshape(1, -1), self._phase_search.sigma0)
+            self._ps_samples = ask(self._ps_dist, self._phase_search.n_samples, rng=self._rng)[0]
             self._ps_costs = []
             return self._ps_samples[0].reshape(self._shape)
         self._ps_costs.append(cost)
-        if len(self._ps_costs) == self._search.n_samples:
+        if len(self._ps_costs) == self._phase_search.n_samples:
             costs = np.array(self._ps_costs)[None]
-            self._ps_dist = tell(self._search, self._ps_dist, self._ps_samples[None], costs)
-            self._ps_samples = ask(self._ps_dist, self._search.n_samples, rng=self._rng)[0]
+            self._ps_dist = tell(self._phase_search, self._ps_dist, self._ps_samples[None], costs)
+            self._ps_samples = ask(self._ps_dist, self._phase_search.n_samples, rng=self._rng)[0]
             self._ps_costs = []
         return self._ps_samples[len(self._ps_costs)].reshape(self._shape)
 

@@ -221,6 +221,17 @@ def test_sequential_switches_to_policy_search_and_ignores_keys():
     assert not np.array_equal(theta_a, s.theta), "each PS rollout runs a fresh sample"
 
 
+def test_sequential_refines_the_taught_policy_with_a_small_exploration():
+    """The PS phase explores with SequentialConfig's fraction of sigma0 (0.3 N, not 30 N)."""
+    config = SessionConfig(agent="sequential", seed=4, max_steps=20, n_coach_episodes=1)
+    s = TeachingSession(config)
+    ended = of_type(ticks(s, 20 * 3), EpisodeEnded)
+    taught, sample_1, sample_2 = (np.asarray(e.theta) for e in ended)
+    for sample in (sample_1, sample_2):
+        std = float(np.std(sample - taught))
+        assert 0.2 < std < 0.4, std
+
+
 def test_replay_reproduces_costs_and_thetas_bit_for_bit():
     config = SessionConfig(agent="simultaneous", seed=11, max_steps=80, n_samples=3)
     s = TeachingSession(config)
