@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 
 from coachlab.sims.base import FloatArray, TaskSpec
 
@@ -32,6 +33,9 @@ class RBFGrid:
     n_centres: tuple[int, ...]
     centres: tuple[FloatArray, ...] = field(init=False, repr=False, compare=False)
     widths: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _padded_centres: FloatArray = field(init=False, repr=False, compare=False)
+    _pad_mask: NDArray[np.bool_] = field(init=False, repr=False, compare=False)
+    _widths: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not (len(self.low) == len(self.high) == len(self.n_centres)):
@@ -50,6 +54,15 @@ class RBFGrid:
         )
         object.__setattr__(self, "centres", centres)
         object.__setattr__(self, "widths", widths)
+        n_max = max(self.n_centres)
+        padded = np.zeros((len(centres), n_max))
+        for d, c in enumerate(centres):
+            padded[d, : c.size] = c
+        object.__setattr__(self, "_padded_centres", padded)
+        object.__setattr__(
+            self, "_pad_mask", np.arange(n_max)[None, :] >= np.array(self.n_centres)[:, None]
+        )
+        object.__setattr__(self, "_widths", np.asarray(widths, dtype=np.float64))
 
     @classmethod
     def for_task(cls, spec: TaskSpec) -> RBFGrid:
@@ -70,14 +83,14 @@ class RBFGrid:
         Returns:
             One ``(n_runs, n_d)`` array per variable; each row sums to 1.
         """
-        out = []
-        for d, (c, w) in enumerate(zip(self.centres, self.widths, strict=True)):
-            z = (obs[:, d : d + 1] - c[None, :]) / w
-            # Subtract the row minimum of z^2 so far-away states do not underflow to 0/0.
-            z2 = z * z
-            g = np.exp(-0.5 * (z2 - z2.min(axis=1, keepdims=True)))
-            out.append(g / g.sum(axis=1, keepdims=True))
-        return out
+        # All variables in one padded (n_runs, n_obs, max_centres) array: a handful of numpy
+        # calls per step instead of a handful per variable (this runs every live tick).
+        z = (obs[:, :, None] - self._padded_centres[None]) / self._widths[None, :, None]
+        z2 = np.where(self._pad_mask, np.inf, z * z)
+        # Subtract the row minimum of z^2 so far-away states do not underflow to 0/0.
+        g = np.exp(-0.5 * (z2 - z2.min(axis=2, keepdims=True)))
+        g /= g.sum(axis=2, keepdims=True)
+        return [g[:, d, :n] for d, n in enumerate(self.n_centres)]
 
     def __call__(self, obs: FloatArray) -> FloatArray:
         """Feature vectors ``(n_runs, n_features)`` (C order over variables), rows sum to 1."""
