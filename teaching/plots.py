@@ -28,6 +28,13 @@ LABELS = {
 }
 
 
+def _perfect_cost(task: str) -> float | None:
+    """The task's best possible episode cost (None for an unknown task)."""
+    from coachlab.sims.registry import make, task_names
+
+    return make(task).spec.perfect_cost if task in task_names() else None
+
+
 def plot_curves(
     sets: Sequence[tuple[str, dict[tuple[str, float], Curves], dict[str, Any]]],
     eta: float,
@@ -54,6 +61,7 @@ def plot_curves(
     for i_set, (label, curves, summary) in enumerate(sets):
         spec = summary.get("spec", {})
         task = spec.get("task", task)
+        best = _perfect_cost(task)
         prefix = f"{label}: " if len(sets) > 1 else ""
         for (agent, e), c in sorted(curves.items()):
             if e != eta and not (
@@ -78,7 +86,9 @@ def plot_curves(
                 lw=1.4,
                 label=prefix + LABELS.get(agent, agent),
             )
-            ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.15, lw=0)
+            # Costs are bounded below by the task's perfect cost: do not draw the band past it.
+            lower = mean - std if best is None else np.maximum(mean - std, best)
+            ax.fill_between(x, lower, mean + std, color=color, alpha=0.15, lw=0)
         if "sequential" in {a for a, _ in curves} and spec.get("n_coach_episodes"):
             ax.axvline(spec["n_coach_episodes"], color=COLORS["sequential"], ls=":", lw=1)
         tcost = summary.get("teacher_cost")
