@@ -61,6 +61,7 @@ from coachlab.teaching.experiment import (
     ExperimentSpec,
     Finish,
     Results,
+    ThrottledProgress,
     blocks,
     run_block,
     run_experiment,
@@ -281,22 +282,15 @@ def _init_worker(progress: Any, cancelled: Any) -> None:
 
 def _pool_block(experiment_id: str, spec: ExperimentSpec, block: Block) -> tuple[Block, Curves]:
     """Run one block in a worker; report progress and stop when the experiment is cancelled."""
-    pending = [0]
-    last = [time.monotonic()]
 
-    def progress(n: int) -> None:
-        pending[0] += n
-        now = time.monotonic()
-        if now - last[0] < 0.2:
-            return
-        last[0] = now
+    def emit(n: int) -> None:
         if _PROGRESS is not None:
-            _PROGRESS.put((experiment_id, block.name, pending[0]))
-            pending[0] = 0
+            _PROGRESS.put((experiment_id, block.name, n))
+        # Checked as often as progress is sent: cancellation stops a block within ~0.2 s.
         if _CANCELLED is not None and _CANCELLED.get(experiment_id):
             raise ExperimentCancelled(f"{experiment_id} cancelled")
 
-    return block, run_block(spec, block, progress)
+    return block, run_block(spec, block, ThrottledProgress(emit, 0.2))
 
 
 def _postprocess(results: Results) -> ExperimentResults:

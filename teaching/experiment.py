@@ -237,21 +237,39 @@ def _init_worker(queue: Any) -> None:
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 
-def _worker(spec: ExperimentSpec, block: Block) -> tuple[Block, Curves]:
-    pending = [0]
-    last = [time.monotonic()]
+class ThrottledProgress:
+    """Adds up a worker's progress counts and hands them on at most every ``interval`` seconds.
 
-    def progress(n: int) -> None:
-        pending[0] += n
+    Workers report after every rollout; sending each count across processes would cost more
+    than the counting.
+    """
+
+    def __init__(self, emit: Callable[[int], None], interval: float) -> None:
+        self.emit = emit
+        self.interval = interval
+        self.pending = 0
+        self._last = time.monotonic()
+
+    def __call__(self, n: int) -> None:
+        """Count ``n`` more rollouts; emit the total if ``interval`` has passed."""
+        self.pending += n
         now = time.monotonic()
-        if _QUEUE is not None and now - last[0] > 0.25:
-            _QUEUE.put(pending[0])
-            pending[0] = 0
-            last[0] = now
+        if now - self._last >= self.interval:
+            self._last = now
+            self.flush()
 
+    def flush(self) -> None:
+        """Emit what is pending (if anything)."""
+        if self.pending:
+            count, self.pending = self.pending, 0
+            self.emit(count)
+
+
+def _worker(spec: ExperimentSpec, block: Block) -> tuple[Block, Curves]:
+    queue = _QUEUE
+    progress = ThrottledProgress(lambda n: None if queue is None else queue.put(n), 0.25)
     curves = run_block(spec, block, progress)
-    if _QUEUE is not None and pending[0]:
-        _QUEUE.put(pending[0])
+    progress.flush()
     return block, curves
 
 
