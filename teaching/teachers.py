@@ -22,7 +22,7 @@ from coachlab.learners.features import RBFGrid
 from coachlab.learners.search import Gaussian, SearchConfig, ask, tell
 from coachlab.sims.base import FloatArray, Task
 from coachlab.sims.registry import make
-from coachlab.teaching.episodes import TeacherPolicy, run_batch
+from coachlab.teaching.episodes import TeacherPolicy, finish, run_batch
 from coachlab.teaching.policies import ExpertTeacher, LinearTeacher, RBFTeacher
 
 DATA_DIR = Path(__file__).parent / "data"
@@ -83,25 +83,22 @@ def teacher_cost(task_name: str, kind: str = "auto") -> float:
 
 
 def _run_policy(task: Task, grid: RBFGrid, policy: TeacherPolicy) -> FloatArray:
+    """Episode cost ``(1,)`` of ``policy`` acting alone from the task's start state."""
     spec = task.spec
     states = task.reset(1)
     total = np.zeros(1)
-    n = 0
-    failed = False
+    n_steps = np.zeros(1, dtype=np.int64)
+    failed = np.zeros(1, dtype=bool)
     for _ in range(spec.max_steps):
         obs = task.observe(states)
         actions = policy(obs, grid(obs))
         total += task.step_cost(states, actions)
-        n += 1
+        n_steps += 1
         states = task.step(states, actions)
         if task.is_failed(states)[0]:
-            failed = True
+            failed[0] = True
             break
-    if failed:
-        total += task.fail_cost(states, np.array([n]))
-    if spec.aggregate == "mean":
-        return total / (spec.max_steps if failed else n)
-    return total
+    return finish(task, total, states, n_steps, failed, np.zeros(1, np.int64), spec.max_steps).costs
 
 
 def train_rbf_teacher(
