@@ -28,8 +28,6 @@ class TeacherConfig:
     """Probability that a given advice is wrong (flipped); paper: 0, 0.2, 0.4."""
     delay_steps: int = 0
     """Reaction delay [steps]: the teacher judges the state it saw this many steps ago."""
-    deadband: float = 0.0
-    """No advice when |P_teacher - P| <= deadband [action units] (0 = the paper's sign rule)."""
 
     def __post_init__(self) -> None:
         for name in ("epsilon0", "eta"):
@@ -53,8 +51,6 @@ def advice(
     eta: FloatArray | float,
     give_u: FloatArray,
     flip_u: FloatArray,
-    *,
-    deadband: float = 0.0,
 ) -> FloatArray:
     """Corrections of eq. 12-13 for a batch, from pre-drawn uniforms.
 
@@ -68,14 +64,12 @@ def advice(
         eta: Mistake probability, scalar or ``(n_runs,)``.
         give_u: ``(n_runs,)`` uniforms in [0, 1): advise where ``give_u < epsilon``.
         flip_u: ``(n_runs, n_action)`` uniforms: the advice is wrong where ``flip_u < eta``.
-        deadband: Advise nothing where the actions differ by at most this much.
 
     Returns:
         h ``(n_runs, n_action)`` in {-1, 0, +1}; one advice decision per run and step covers all
         action dimensions.
     """
-    diff = teacher_actions - learner_actions
-    h = np.sign(diff) * (np.abs(diff) > deadband)
+    h = np.sign(teacher_actions - learner_actions)
     n_runs = h.shape[0]
     give = give_u < np.broadcast_to(np.asarray(epsilon, float), (n_runs,))
     flip = flip_u < np.broadcast_to(np.asarray(eta, float), (n_runs,))[:, None]
