@@ -218,7 +218,7 @@ def run_agent(
     out = Curves.empty(n_runs, n_rollouts)
     zeros = np.zeros((n_runs, n_features * n_action))
     if agent in PS_AGENTS:
-        search = SearchConfig.for_method(agent, **_search_overrides(config.search))  # type: ignore[arg-type]
+        search = search_for(agent, config.search)
         run_ps(task, grid, search, zeros, n_rollouts, rng=rng, out=out, progress=progress)
     elif agent == "coach":
         coach = Coach(config.coach, zeros.reshape(n_runs, n_features, n_action), low, high)
@@ -259,20 +259,14 @@ def run_agent(
     return out
 
 
-def _search_overrides(search: SearchConfig) -> dict[str, float | int | bool]:
-    """The fields of a search config that differ from the class defaults (kept across methods)."""
-    defaults = SearchConfig()
-    return {
-        name: getattr(search, name)
-        for name in (
-            "n_samples",
-            "n_elite",
-            "eliteness",
-            "sigma0",
-            "decay",
-            "adapt_rate",
-            "floor",
-            "full_covariance",
-        )
-        if getattr(search, name) != getattr(defaults, name)
-    }
+def search_for(agent: str, search: SearchConfig) -> SearchConfig:
+    """The search config a pure-PS agent runs with.
+
+    ``search`` (the hybrids' config) is used as it is when it already names this method;
+    otherwise its shared fields carry over and the method-specific covariance settings take
+    the method's own defaults (CEM: plain eq. 3).
+    """
+    if search.method == agent:
+        return search
+    shared = ("n_samples", "n_elite", "eliteness", "sigma0", "decay", "full_covariance")
+    return SearchConfig.for_method(agent, **{name: getattr(search, name) for name in shared})  # type: ignore[arg-type]
