@@ -136,7 +136,7 @@ def run_batch(
             if choice == "numba":
                 raise ValueError(f"the numba backend needs numba ({exc})") from exc
         else:
-            if fastkernel.applies(task, coach, teacher):
+            if fastkernel.applies(task, teacher):
                 return fastkernel.run(task, grid, weights, states, coach, teacher, draws, horizon)
             if choice == "numba":
                 raise ValueError(f"the compiled kernel does not apply here: {fastkernel.why_not()}")

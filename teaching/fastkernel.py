@@ -44,7 +44,7 @@ def _task_id(task: Task) -> int:
     return -1
 
 
-def applies(task: Task, coach: Coach | None, teacher: TeacherRun | None) -> bool:
+def applies(task: Task, teacher: TeacherRun | None) -> bool:
     """Whether a compiled kernel can run this batch."""
     global _REASON
     if _task_id(task) < 0:
