@@ -19,13 +19,22 @@ How it works:
   acknowledgement, so :meth:`flush` means "on disk".
 - If the writer process dies, the supervisor logs it, counts it in :attr:`n_deaths`, starts a
   new one and re-sends the unacknowledged messages (up to ``max_restarts`` times; after that
-  :attr:`error` says why logging stopped). A batch that fails on a duplicate (a message re-sent
-  after a death between commit and acknowledgement) is retried row by row, skipping duplicates.
+  :attr:`error` says why logging stopped).
+- Rows share batches across sessions, so a batch that the database refuses because of its rows
+  (a value the driver cannot bind, a constraint, a duplicate re-sent after a writer death) is
+  written again with the bad rows isolated by bisection in savepoints: one poison row never
+  costs another row. A batch that fails because the database is unreachable or busy is retried,
+  with back-off, until it gets through: rows are never dropped for that (:attr:`retrying` says
+  so meanwhile).
+- Every operation has a sequence number (returned by :meth:`insert`); :attr:`stored_seq` and
+  :meth:`is_stored` say which ones are in the database, so a client can be told its input is
+  stored only once it is (see ``server/manager.py``).
 
 Durability: a graceful shutdown (:meth:`close`) writes everything. If the server process is
 killed (SIGKILL), the writer process still writes every message it has received, so what is lost
 is what was queued but not yet sent: at most ``max_delay`` (0.25 s) of rows. If both processes are
-killed at once, the transaction in flight goes too: at most about two batches (0.5 s). The writer
+killed at once, the transaction in flight goes too: at most about two batches (0.5 s). None of
+what is lost was reported stored (:meth:`is_stored`). The writer
 process ignores SIGINT/SIGTERM and exits when its pipe closes, so a Ctrl-C to the process group
 does not cut the flush short.
 
@@ -44,12 +53,16 @@ import subprocess
 import sys
 import threading
 import time
+from bisect import bisect_right
 from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
+from sqlalchemy import Connection as Connection_
 from sqlalchemy import Engine, insert, update
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import DBAPIError, DisconnectionError, OperationalError
 
 from coachlab.storage.models import Base, TeachingSessionRow
 
@@ -68,60 +81,183 @@ def _table_rank() -> dict[Any, int]:
     return {t: i for i, t in enumerate(Base.metadata.sorted_tables)}
 
 
-def write_ops(engine: Engine, ops: list[Op]) -> tuple[int, int]:
-    """Write operations in one transaction; returns ``(n_written, n_failed)``.
+class TransientWriteError(Exception):
+    """The database could not be reached or was busy: nothing was written; retry the batch."""
+
+
+def _is_transient(exc: BaseException) -> bool:
+    """Whether an error is about the database connection (retry) rather than a row (isolate).
+
+    ``OperationalError`` is what the drivers raise for an unreachable, restarting or locked
+    database (PEP 249); a connection SQLAlchemy found broken is flagged ``connection_invalidated``.
+    Everything else — a value the driver cannot bind (``OverflowError``), a constraint
+    (``IntegrityError``), a value the column type refuses (``DataError``, ``StatementError``) —
+    belongs to the rows at hand.
+    """
+    if isinstance(exc, OperationalError | DisconnectionError):
+        return True
+    return isinstance(exc, DBAPIError) and bool(exc.connection_invalidated)
+
+
+@dataclass
+class _Insert:
+    table: Any
+    rows: list[dict[str, Any]]
+    index: list[int]  # each row's position in the batch
+
+
+def _write_isolating(conn: Connection_, job: _Insert, failed: list[int]) -> None:
+    """Insert a group of rows in a savepoint; on a row error, bisect until the bad rows are alone.
+
+    k bad rows among n cost O(k log n) statements, so one poison row does not turn a batch of
+    2000 into 2000 statements. The bad rows' batch positions are appended to ``failed``.
+
+    Raises:
+        TransientWriteError: The connection failed (nothing of this batch may be trusted).
+    """
+    try:
+        with conn.begin_nested():
+            conn.execute(insert(job.table), job.rows)
+        return
+    except Exception as exc:  # noqa: BLE001 - classify below: retry, bisect or give up the row
+        if _is_transient(exc):
+            raise TransientWriteError(str(exc)) from exc
+        if len(job.rows) == 1:
+            log.error(
+                "dropped one %s row that the database refused (%s: %s): %r",
+                job.table.__tablename__,
+                type(exc).__name__,
+                str(exc).splitlines()[0][:200] if str(exc) else "",
+                _describe(job.rows[0]),
+            )
+            failed.extend(job.index)
+            return
+    half = len(job.rows) // 2
+    for lo, hi in ((0, half), (half, len(job.rows))):
+        _write_isolating(conn, _Insert(job.table, job.rows[lo:hi], job.index[lo:hi]), failed)
+
+
+def _describe(row: dict[str, Any]) -> dict[str, Any]:
+    """A short view of a refused row for the log (ids and the offending kinds of value)."""
+    return {
+        k: (v if isinstance(v, int | float | str | None) else type(v).__name__)
+        for k, v in row.items()
+    }
+
+
+def write_ops(engine: Engine, ops: list[Op]) -> tuple[int, list[int]]:
+    """Write operations in one transaction; returns ``(n_written, failed)``.
 
     Inserts go first, grouped per table in foreign-key order (one executemany each), then the
-    session updates in arrival order. On an integrity error (typically a re-sent duplicate) the
-    batch is retried one row at a time in savepoints, so one bad row does not drop the others.
+    session updates in arrival order. If the batch fails because of its rows (a value the
+    driver cannot bind, a constraint, a duplicate re-sent after a writer death), it is written
+    again in savepoints that isolate the bad rows (:func:`_write_isolating`): every other row —
+    other sessions' rows above all — is written. ``failed`` lists the positions in ``ops`` of
+    the operations that were not written.
+
+    Raises:
+        TransientWriteError: The database is unreachable or busy; nothing was written and the
+            caller should retry the same batch later (rows are never dropped for this).
     """
-    rows: dict[Any, list[dict[str, Any]]] = {}
-    updates: list[tuple[str, dict[str, Any]]] = []
-    for kind, target, values in ops:
+    groups: dict[Any, _Insert] = {}
+    updates: list[tuple[int, str, dict[str, Any]]] = []
+    for i, (kind, target, values) in enumerate(ops):
         if kind == "i":
-            rows.setdefault(target, []).append(values)
+            group = groups.setdefault(target, _Insert(target, [], []))
+            group.rows.append(values)
+            group.index.append(i)
         else:
-            updates.append((target, values))
+            updates.append((i, target, values))
     rank = _table_rank()
-    tables = sorted(rows, key=lambda t: rank.get(t.__table__, len(rank)))
+    jobs = sorted(groups.values(), key=lambda g: rank.get(g.table.__table__, len(rank)))
     try:
         with engine.begin() as conn:
-            for table in tables:
-                conn.execute(insert(table), rows[table])
-            for session_id, values in updates:
-                conn.execute(
-                    update(TeachingSessionRow)
-                    .where(TeachingSessionRow.id == session_id)
-                    .values(**values)
-                )
-        return len(ops), 0
-    except IntegrityError:
-        log.warning("batch of %d operations hit an integrity error; writing row by row", len(ops))
-    n_ok = n_bad = 0
-    with engine.begin() as conn:
-        for table in tables:
-            for row in rows[table]:
+            for job in jobs:
+                conn.execute(insert(job.table), job.rows)
+            for _, session_id, values in updates:
+                conn.execute(_session_update(session_id, values))
+        return len(ops), []
+    except Exception as exc:  # noqa: BLE001 - classify: retry the batch or isolate its bad rows
+        if _is_transient(exc):
+            raise TransientWriteError(str(exc)) from exc
+        log.warning(
+            "batch of %d operations failed (%s); isolating the bad rows",
+            len(ops),
+            type(exc).__name__,
+        )
+    failed: list[int] = []
+    try:
+        with engine.begin() as conn:
+            for job in jobs:
+                _write_isolating(conn, job, failed)
+            for i, session_id, values in updates:
                 try:
                     with conn.begin_nested():
-                        conn.execute(insert(table), [row])
-                    n_ok += 1
-                except IntegrityError:
-                    n_bad += 1
-        for session_id, values in updates:
-            conn.execute(
-                update(TeachingSessionRow)
-                .where(TeachingSessionRow.id == session_id)
-                .values(**values)
-            )
-            n_ok += 1
-    return n_ok, n_bad
+                        conn.execute(_session_update(session_id, values))
+                except Exception as exc:  # noqa: BLE001 - same classification as the inserts
+                    if _is_transient(exc):
+                        raise TransientWriteError(str(exc)) from exc
+                    log.error("dropped an update of session %s: %s", session_id, type(exc).__name__)
+                    failed.append(i)
+    except TransientWriteError:
+        raise
+    except Exception as exc:  # the commit itself
+        if _is_transient(exc):
+            raise TransientWriteError(str(exc)) from exc
+        raise
+    return len(ops) - len(failed), sorted(failed)
+
+
+def _session_update(session_id: str, values: dict[str, Any]) -> Any:
+    return update(TeachingSessionRow).where(TeachingSessionRow.id == session_id).values(**values)
+
+
+#: Waits between retries of a batch while the database is unreachable [s] (the last repeats).
+RETRY_DELAYS = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0)
+
+
+def write_until_done(
+    engine: Engine,
+    ops: list[Op],
+    *,
+    on_retry: Callable[[str], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> tuple[int, list[int]]:
+    """:func:`write_ops`, retried while the database is unreachable (rows are never dropped for it).
+
+    Args:
+        engine: The database.
+        ops: The batch.
+        on_retry: Called with the error text before each wait.
+        should_stop: Polled before each wait; True gives up (the error is raised).
+
+    Raises:
+        TransientWriteError: ``should_stop`` said stop while the database was still unreachable.
+    """
+    attempt = 0
+    while True:
+        try:
+            return write_ops(engine, ops)
+        except TransientWriteError as exc:
+            if should_stop is not None and should_stop():
+                raise
+            log.warning("database unreachable (%s); retrying", str(exc).splitlines()[0][:200])
+            if on_retry is not None:
+                on_retry(str(exc).splitlines()[0][:500])
+            time.sleep(RETRY_DELAYS[min(attempt, len(RETRY_DELAYS) - 1)])
+            attempt += 1
+            with contextlib.suppress(Exception):
+                engine.dispose()  # drop broken pooled connections; the next try reconnects
 
 
 def _writer_main(read_fd: int, write_fd: int) -> None:
-    """Writer process: write each message, acknowledge ``(last_seq, n_ok, n_bad, error)``.
+    """Writer process: write each message, then acknowledge it.
 
-    The first message is the database URL (sent over the pipe, not the command line, so a
-    password never shows in ``ps``). An empty message or the pipe's end stops the process.
+    Acknowledgement: ``("ack", last_seq, n_ok, failed_seqs)``; while the database is
+    unreachable the batch is retried (never dropped) and ``("retry", last_seq, error)`` is sent
+    before each wait, so the server can report itself degraded. The first message is the
+    database URL (sent over the pipe, not the command line, so a password never shows in
+    ``ps``). An empty message or the pipe's end stops the process.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop (pipe EOF)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -142,13 +278,17 @@ def _writer_main(read_fd: int, write_fd: int) -> None:
             if not message:  # stop request
                 return
             last_seq, blobs = pickle.loads(message)
+            first_seq = last_seq - len(blobs) + 1
             try:
-                n_ok, n_bad = write_ops(engine, [pickle.loads(b) for b in blobs])
-                error = None
-            except Exception as exc:  # noqa: BLE001 - report the batch, keep the process
+                n_ok, failed = write_until_done(
+                    engine,
+                    [pickle.loads(b) for b in blobs],
+                    on_retry=lambda error, seq=last_seq: outbox.send(("retry", seq, error)),
+                )
+            except Exception:  # noqa: BLE001 - a bug here must not stop the logging of others
                 log.exception("database batch of %d operations failed", len(blobs))
-                n_ok, n_bad, error = 0, len(blobs), f"{type(exc).__name__}: {exc}"
-            outbox.send((last_seq, n_ok, n_bad, error))
+                n_ok, failed = 0, list(range(len(blobs)))
+            outbox.send(("ack", last_seq, n_ok, [first_seq + i for i in failed]))
     finally:
         engine.dispose()
 
@@ -174,9 +314,14 @@ class BatchWriter:
         max_delay: Longest time an operation waits in this process before it is sent [s].
         n_written: Rows written (and acknowledged) so far.
         n_batches: Transactions committed so far.
-        n_errors: Rows that could not be written (failed batches, duplicates, lost on give-up).
+        n_errors: Rows that could not be written (refused rows, duplicates, lost on give-up).
         n_deaths: Times the writer process died and was restarted.
         error: Why logging stopped for good, or None.
+        retrying: The database error a batch is being retried for (the database is unreachable
+            or busy), or None once a batch got through.
+        last_failure_at: ``time.time()`` of the last row that could not be written, or None.
+        on_ack: Called (from the writer's thread) after every acknowledged batch; for waking an
+            event loop that tells clients their input is stored.
     """
 
     def __init__(
@@ -187,6 +332,7 @@ class BatchWriter:
         max_delay: float = 0.25,
         in_process: bool | None = None,
         max_restarts: int = 3,
+        on_ack: Callable[[], None] | None = None,
     ) -> None:
         """Start the writer process (or thread) on ``engine``.
 
@@ -197,6 +343,7 @@ class BatchWriter:
             in_process: Write from a thread of this process instead of a writer process; None
                 picks the process unless the database is in-memory SQLite.
             max_restarts: Writer process deaths tolerated before giving up.
+            on_ack: See the attribute.
         """
         self.engine = engine
         self.max_batch = max_batch
@@ -208,6 +355,12 @@ class BatchWriter:
         self.n_errors = 0
         self.n_deaths = 0
         self.error: str | None = None
+        self.retrying: str | None = None
+        self.last_failure_at: float | None = None
+        self.on_ack = on_ack
+        # Sequence numbers of operations that were not written, as merged closed intervals.
+        self._failed_lo: list[int] = []
+        self._failed_hi: list[int] = []
         self._queue: deque[bytes] = deque()
         self._seq = 0  # operations queued (the last one's sequence number)
         self._sent_seq = 0
@@ -228,25 +381,54 @@ class BatchWriter:
 
     # ------------------------------------------------------------------ producer API
 
-    def insert(self, table: type[Base], row: dict[str, Any]) -> None:
-        """Queue one row for ``table`` (never blocks).
+    def insert(self, table: type[Base], row: dict[str, Any]) -> int:
+        """Queue one row for ``table`` (never blocks); returns its sequence number.
 
         Raises:
             RuntimeError: After :meth:`close`.
         """
-        self._put(("i", table, row))
+        return self._put(("i", table, row))
 
-    def update_session(self, session_id: str, **values: Any) -> None:
-        """Queue an update of a teaching session's row (never blocks)."""
-        self._put(("u", session_id, values))
+    def update_session(self, session_id: str, **values: Any) -> int:
+        """Queue an update of a teaching session's row (never blocks); returns its sequence no."""
+        return self._put(("u", session_id, values))
 
-    def _put(self, op: Op) -> None:
+    def _put(self, op: Op) -> int:
         if self._closed:
             raise RuntimeError("the writer is closed")
         blob = pickle.dumps(op, _PROTOCOL)
         with self._cond:  # uncontended: a few hundred nanoseconds
             self._seq += 1
             self._queue.append(blob)
+            return self._seq
+
+    @property
+    def stored_seq(self) -> int:
+        """Every operation up to this sequence number is settled: written, or known failed."""
+        return self._acked_seq
+
+    def is_stored(self, seq: int) -> bool | None:
+        """Whether operation ``seq`` is in the database.
+
+        Returns:
+            True when written, False when it was not (refused, or lost after a give-up), None
+            while it is not settled yet.
+        """
+        if seq > self._acked_seq:
+            return None
+        with self._cond:
+            i = bisect_right(self._failed_lo, seq) - 1
+            return not (i >= 0 and self._failed_hi[i] >= seq)
+
+    def _mark_failed(self, lo: int, hi: int) -> None:
+        """Record operations ``lo..hi`` as not written (caller holds ``_cond``)."""
+        self.last_failure_at = time.time()
+        if self._failed_hi and self._failed_hi[-1] >= lo - 1 and self._failed_lo[-1] <= lo:
+            self._failed_hi[-1] = max(self._failed_hi[-1], hi)
+            return
+        i = bisect_right(self._failed_lo, lo)
+        self._failed_lo.insert(i, lo)
+        self._failed_hi.insert(i, hi)
 
     @property
     def backlog(self) -> int:
@@ -264,9 +446,15 @@ class BatchWriter:
         return self.error is None and not self._closed and self._thread.is_alive()
 
     def flush(self, timeout: float | None = 10.0) -> bool:
-        """Wait until everything queued before this call is written; False on timeout/failure."""
+        """Wait until everything queued before this call is written.
+
+        Returns:
+            True when every operation queued before the call is in the database; False on a
+            timeout, when the writer gave up, or when one of them was refused.
+        """
         with self._cond:
             target = self._seq
+            settled = self._acked_seq
         self._wake()
         deadline = None if timeout is None else time.monotonic() + timeout
         with self._cond:
@@ -277,8 +465,11 @@ class BatchWriter:
                 if left is not None and left <= 0:
                     return False
                 self._cond.wait(0.1 if left is None else min(left, 0.1))
-            # Rows dropped after the writer gave up count as acknowledged: still a failure.
-            return self.error is None
+            # Rows dropped after the writer gave up count as settled: still a failure.
+            if self.error is not None:
+                return False
+            i = bisect_right(self._failed_lo, target) - 1
+            return not (i >= 0 and self._failed_hi[i] > settled)
 
     def close(self, timeout: float = 30.0) -> None:
         """Flush, stop the writer and refuse further rows (idempotent)."""
@@ -380,34 +571,58 @@ class BatchWriter:
                 self._send.send_bytes(message)
             except OSError:
                 self._on_death()  # re-sends everything pending, this message included
+                continue
+            if self._conn is not None and self._conn.poll():
+                self._read_acks()  # keep the acknowledgement pipe from filling up
 
     def _write_here(self, last_seq: int, message: bytes) -> None:
         _, blobs = pickle.loads(message)
+        first_seq = last_seq - len(blobs) + 1
         try:
-            n_ok, n_bad = write_ops(self.engine, [pickle.loads(b) for b in blobs])
+            n_ok, failed = write_until_done(
+                self.engine,
+                [pickle.loads(b) for b in blobs],
+                on_retry=self._on_retry,
+                should_stop=lambda: self._stopping,
+            )
         except Exception:  # noqa: BLE001 - a failed batch must not kill the writer
             log.exception("database batch of %d operations failed", len(blobs))
-            n_ok, n_bad = 0, len(blobs)
-        self._ack(last_seq, n_ok, n_bad)
+            n_ok, failed = 0, list(range(len(blobs)))
+        self._ack(last_seq, n_ok, [first_seq + i for i in failed])
 
-    def _ack(self, last_seq: int, n_ok: int, n_bad: int) -> None:
+    def _on_retry(self, error: str) -> None:
+        self.retrying = error
+
+    def _ack(self, last_seq: int, n_ok: int, failed: list[int]) -> None:
         with self._cond:
+            for seq in failed:
+                self._mark_failed(seq, seq)
             self._acked_seq = max(self._acked_seq, last_seq)
             self.n_written += n_ok
-            self.n_errors += n_bad
+            self.n_errors += len(failed)
             self.n_batches += 1
+            self.retrying = None
             self._cond.notify_all()
+        if self.on_ack is not None:
+            try:
+                self.on_ack()
+            except Exception:  # noqa: BLE001 - a listener's bug must not stop the writing
+                log.exception("writer on_ack callback failed")
 
     def _read_acks(self) -> None:
         assert self._conn is not None
         try:
             while self._conn.poll():
-                last_seq, n_ok, n_bad, error = self._conn.recv()
+                message = self._conn.recv()
+                if message[0] == "retry":
+                    self._on_retry(message[2])
+                    continue
+                _, last_seq, n_ok, failed = message
                 while self._pending and self._pending[0][0] <= last_seq:
                     self._pending.popleft()
-                if error is not None:
-                    log.error("database batch failed in the writer process: %s", error)
-                self._ack(last_seq, n_ok, n_bad)
+                if failed:
+                    log.error("%d operations up to #%d were not written", len(failed), last_seq)
+                self._ack(last_seq, n_ok, failed)
         except (EOFError, OSError):
             self._on_death()
 
@@ -443,6 +658,8 @@ class BatchWriter:
     def _drop_all(self) -> None:
         with self._cond:
             lost = self._seq - self._acked_seq
+            if lost:
+                self._mark_failed(self._acked_seq + 1, self._seq)
             self._queue.clear()
             self._pending.clear()
             self.n_errors += lost
@@ -450,6 +667,9 @@ class BatchWriter:
             self._cond.notify_all()
         if lost:
             log.error("dropped %d operations: %s", lost, self.error)
+            if self.on_ack is not None:
+                with contextlib.suppress(Exception):
+                    self.on_ack()
 
 
 if __name__ == "__main__":  # the writer process: python -m coachlab.storage.writer R W

@@ -7,13 +7,21 @@ import signal
 import time
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from sqlalchemy import create_engine, func, select
 from sqlalchemy.orm import Session
 from sqlalchemy.pool import StaticPool
 
 from coachlab.storage.db import open_engine
-from coachlab.storage.models import Base, EpisodeRow, StepSampleRow, TeachingSessionRow
-from coachlab.storage.writer import BatchWriter
+from coachlab.storage.models import (
+    Base,
+    EpisodeRow,
+    FeedbackEventRow,
+    StepSampleRow,
+    TeachingSessionRow,
+)
+from coachlab.storage.writer import BatchWriter, write_ops
 
 
 def session_row(sid: str) -> dict:
@@ -158,3 +166,98 @@ def test_in_memory_sqlite_is_written_in_process():
     writer.insert(TeachingSessionRow, session_row("s1"))
     writer.close()
     assert writer.n_written == 1
+
+
+def feedback_row(sid: str, seq: int, frame_id: int) -> dict:
+    return {
+        "session_id": sid,
+        "seq": seq,
+        "frame_id": frame_id,
+        "i_episode": 0,
+        "step": seq,
+        "server_time": 1.0,
+        "client_time": None,
+        "seen_frame_id": None,
+        "key": "ArrowLeft",
+        "kind": "down",
+        "h": [-1.0],
+        "is_applied": True,
+        "reason": None,
+    }
+
+
+def test_a_poison_row_costs_no_other_sessions_row_and_is_reported(engine):
+    """Defect: one unbindable number (2**70 overflows SQLite's INTEGER) dropped a whole batch."""
+    writer = BatchWriter(engine, max_delay=10.0)  # everything below goes in one batch
+    seqs: dict[str, list[int]] = {}
+    for sid in ("good1", "bad", "good2"):
+        seqs[sid] = [writer.insert(TeachingSessionRow, session_row(sid))]
+        for i in range(50):
+            frame = 2**70 if (sid == "bad" and i == 7) else i
+            seqs[sid].append(writer.insert(FeedbackEventRow, feedback_row(sid, i, frame)))
+    writer.update_session("good1", status="closed")
+    assert not writer.flush(30)  # one row was refused: flush must not say "all written"
+    # By hand: 2 good sessions x (1 session row + 50 feedback rows) + 1 update are written,
+    # the bad session's 50 good rows too; exactly one row (frame 2**70) is refused.
+    assert writer.n_errors == 1 and writer.n_written == 2 * 51 + 1 + 50
+    for sid in ("good1", "good2"):
+        assert count(engine, FeedbackEventRow, sid) == 50
+        assert all(writer.is_stored(s) for s in seqs[sid])
+    assert count(engine, FeedbackEventRow, "bad") == 49
+    assert [writer.is_stored(s) for s in seqs["bad"]].count(False) == 1
+    assert writer.is_stored(seqs["bad"][8]) is False  # position 0 is the session row
+    with Session(engine) as db:
+        assert db.get(TeachingSessionRow, "good1").status == "closed"
+    writer.close()
+
+
+def test_a_refused_parent_fails_only_its_own_children(engine):
+    writer = BatchWriter(engine, max_delay=10.0)
+    bad = session_row("bad") | {"seed": 2**70}
+    writer.insert(TeachingSessionRow, bad)
+    for i in range(5):
+        writer.insert(StepSampleRow, sample_row("bad", i))  # foreign key to the refused row
+    writer.insert(TeachingSessionRow, session_row("ok"))
+    for i in range(7):
+        writer.insert(StepSampleRow, sample_row("ok", i))
+    writer.close()
+    assert writer.n_errors == 6 and writer.n_written == 8
+    assert count(engine, StepSampleRow, "ok") == 7 and count(engine, StepSampleRow, "bad") == 0
+
+
+@settings(max_examples=25, deadline=None)
+@given(n=st.integers(1, 300), data=st.data())
+def test_bisection_refuses_exactly_the_bad_rows(n, data):
+    bad = data.draw(st.sets(st.integers(0, n - 1), max_size=min(n, 8)))
+    engine = create_engine(
+        "sqlite://", poolclass=StaticPool, connect_args={"check_same_thread": False}
+    )
+    Base.metadata.create_all(engine)
+    ops = [("i", TeachingSessionRow, session_row("s1"))]
+    ops += [("i", StepSampleRow, sample_row("s1", 2**70 if i in bad else i)) for i in range(n)]
+    n_ok, failed = write_ops(engine, ops)
+    assert failed == sorted(1 + i for i in bad) and n_ok == 1 + n - len(bad)
+    assert count(engine, StepSampleRow) == n - len(bad)
+
+
+def test_an_unreachable_database_is_retried_not_dropped(engine):
+    """A locked database (busy) is a reason to wait, never to drop rows."""
+    writer = BatchWriter(engine, max_delay=0.05)
+    writer.insert(TeachingSessionRow, session_row("s1"))
+    assert writer.flush(20)
+    locker = engine.raw_connection()
+    locker.execute("BEGIN EXCLUSIVE")  # holds off every writer past its 5 s busy timeout
+    try:
+        seqs = [writer.insert(StepSampleRow, sample_row("s1", i)) for i in range(20)]
+        deadline = time.monotonic() + 20
+        while writer.retrying is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert writer.retrying is not None and "locked" in writer.retrying
+        assert writer.is_stored(seqs[-1]) is None  # not settled, and certainly not "stored"
+    finally:
+        locker.rollback()
+        locker.close()
+    assert writer.flush(30)
+    assert writer.retrying is None and writer.n_errors == 0
+    assert all(writer.is_stored(s) for s in seqs) and count(engine, StepSampleRow) == 20
+    writer.close()
