@@ -17,10 +17,18 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any, Literal
 
-from fastapi import Depends, FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi import (
+    Depends,
+    FastAPI,
+    HTTPException,
+    Request,
+    Response,
+    WebSocket,
+    WebSocketDisconnect,
+)
 from fastapi.responses import FileResponse, HTMLResponse
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError
 from sqlalchemy import Engine
 from starlette.requests import HTTPConnection
 
@@ -33,6 +41,7 @@ from coachlab.server.protocol import (
     CLOSE_POLICY,
     CLOSE_TOO_BIG,
     CLOSE_UNKNOWN_SESSION,
+    MAX_CLIENT_INT,
     ControlMsg,
     ErrorMsg,
     KeyMsg,
@@ -72,6 +81,55 @@ def available_tasks() -> list[str]:
     return out
 
 
+#: How long a row the database refused keeps ``/api/health`` at "degraded" [s].
+DEGRADED_FOR = 600.0
+
+
+def health_report(writer: BatchWriter, now: float | None = None) -> tuple[str, list[str]]:
+    """How the session log is doing.
+
+    Returns:
+        ``(status, problems)``: ok, degraded (rows refused lately, database unreachable) or
+        failing (logging stopped), and what is wrong, in words.
+    """
+    now = time.time() if now is None else now
+    problems = []
+    if writer.error is not None:
+        problems.append(f"session logging stopped: {writer.error}")
+    if writer.retrying is not None:
+        problems.append(f"database unreachable, retrying ({writer.backlog} rows waiting)")
+    if writer.last_failure_at is not None and now - writer.last_failure_at < DEGRADED_FOR:
+        problems.append(
+            f"{writer.n_errors} rows could not be written; the last "
+            f"{now - writer.last_failure_at:.0f} s ago (see the server log)"
+        )
+    if not writer.is_alive:
+        return "failing", problems
+    return ("degraded" if problems else "ok"), problems
+
+
+async def health(request: Request, response: Response) -> dict[str, Any]:
+    """``GET /api/health``: the server and its session log (503 once logging has stopped)."""
+    manager: SessionManager = request.app.state.manager
+    writer: BatchWriter = request.app.state.writer
+    status, problems = health_report(writer)
+    if status == "failing":
+        response.status_code = 503  # logging has stopped: take this server out of service
+    return {
+        "status": status,
+        "problems": problems,
+        "version": __version__,
+        "live_sessions": len(manager.sessions),
+        "db_backlog": writer.backlog,
+        "db_errors": writer.n_errors,
+        "db_last_error_at": writer.last_failure_at,
+        "db_retrying": writer.retrying,
+        "db_writer_alive": writer.is_alive,
+        "db_writer_deaths": writer.n_deaths,
+        "viser": request.app.state.settings.viser and request.app.state.view.error is None,
+    }
+
+
 class SessionCreate(BaseModel):
     """Body of ``POST /api/sessions``."""
 
@@ -80,7 +138,12 @@ class SessionCreate(BaseModel):
     task: str = "cartpole"
     agent: Literal["coach", "sequential", "simultaneous"] = "coach"
     mode: Literal["teach", "teleop"] = "teach"
-    seed: int | None = Field(default=None, description="Random seed; None picks one.")
+    seed: StrictInt | None = Field(
+        default=None,
+        ge=0,
+        le=MAX_CLIENT_INT,
+        description="Random seed (0 ... 2**31 - 1, the log's integer range); None picks one.",
+    )
     max_episodes: int | None = Field(default=None, ge=1)
     max_steps: int | None = Field(default=None, ge=1, description="Episode horizon override.")
     n_coach_episodes: int | None = Field(default=None, ge=0)
@@ -183,20 +246,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def teach_page(session_id: str) -> FileResponse:
         return FileResponse(WEB_DIR / "teach.html")
 
-    @app.get("/api/health")
-    async def health() -> dict[str, Any]:
-        manager: SessionManager = app.state.manager
-        writer: BatchWriter = app.state.writer
-        return {
-            "status": "ok",
-            "version": __version__,
-            "live_sessions": len(manager.sessions),
-            "db_backlog": writer.backlog,
-            "db_errors": writer.n_errors,
-            "db_writer_alive": writer.is_alive,
-            "db_writer_deaths": writer.n_deaths,
-            "viser": settings.viser and app.state.view.error is None,
-        }
+    app.add_api_route("/api/health", health, methods=["GET"])
 
     @app.get("/api/tasks")
     async def tasks() -> dict[str, Any]:

@@ -39,6 +39,7 @@ from coachlab.server.protocol import (
     FeedbackAckMsg,
     HelloMsg,
     KeyBindingInfo,
+    StoredMsg,
 )
 from coachlab.server.settings import Settings
 from coachlab.server.view import ViewHub
@@ -128,8 +129,12 @@ class LiveSession:
         view: ViewHub | None,
         pause_when_disconnected: bool,
         session: TeachingSession | None = None,
+        stored_seq: int = 0,
     ) -> None:
-        """Wrap a new session, or (``session`` given) one rebuilt from its log to resume it."""
+        """Wrap a new session, or (``session`` given) one rebuilt from its log to resume it.
+
+        ``stored_seq`` is the last input ``seq`` already in the log (a resumed session's).
+        """
         self.id = session_id
         self.config = config
         is_resumed = session is not None
@@ -152,6 +157,9 @@ class LiveSession:
         self._task: asyncio.Task[None] | None = None
         self._scene: Scene = self.session.task.scene()
         self.n_feedback = 0
+        # Logged inputs not yet confirmed on disk: (writer sequence number, input seq).
+        self.unstored: deque[tuple[int, int]] = deque()
+        self.stored_seq = stored_seq
         if recorder is not None:
             if is_resumed:
                 recorder.resume()
@@ -226,7 +234,9 @@ class LiveSession:
                 effect,
                 FeedbackLogged | ControlLogged | EpisodeEnded | StepSampled | SessionFinished,
             ):
-                self.recorder.record(effect)
+                writer_seq = self.recorder.record(effect)
+                if writer_seq is not None and isinstance(effect, FeedbackLogged | ControlLogged):
+                    self.unstored.append((writer_seq, effect.seq))
             if isinstance(effect, PublishState):
                 self._publish(effect.frame)
             elif isinstance(effect, FeedbackLogged):
@@ -236,6 +246,7 @@ class LiveSession:
                 if origin is not None:
                     origin.send_reliable(
                         FeedbackAckMsg(
+                            seq=effect.seq,
                             key=effect.key,
                             action=effect.kind,
                             frame_id=effect.frame_id,
@@ -262,7 +273,25 @@ class LiveSession:
                 if origin is not None:
                     origin.send_reliable(msg.model_dump_json())
 
-    def _broadcast(self, msg: EpisodeEndMsg | ErrorMsg) -> None:
+    def confirm_stored(self, writer: BatchWriter) -> None:
+        """Tell the viewers which logged inputs are now on disk (a ``stored`` message).
+
+        Called whenever the writer settles a batch. Inputs are settled in the order they were
+        queued, so a cumulative ``seq`` (plus the rare refused ones) says it all.
+        """
+        settled = writer.stored_seq
+        failed = []
+        n_confirmed = 0
+        while self.unstored and self.unstored[0][0] <= settled:
+            writer_seq, input_seq = self.unstored.popleft()
+            if not writer.is_stored(writer_seq):
+                failed.append(input_seq)
+            self.stored_seq = input_seq
+            n_confirmed += 1
+        if n_confirmed:
+            self._broadcast(StoredMsg(seq=self.stored_seq, failed=failed))
+
+    def _broadcast(self, msg: EpisodeEndMsg | ErrorMsg | StoredMsg) -> None:
         text = msg.model_dump_json()
         for conn in self.connections:
             conn.send_reliable(text)
@@ -331,6 +360,7 @@ class LiveSession:
             viser_port=self.viser_port,
             costs=list(self.session.costs),
             max_episodes=self.config.max_episodes,
+            stored_seq=self.stored_seq,
         )
 
     # ------------------------------------------------------------------ viewers
@@ -365,13 +395,31 @@ class SessionManager:
         self.view = view
         self.sessions: dict[str, LiveSession] = {}
         self._janitor: asyncio.Task[None] | None = None
+        self._confirmer: asyncio.Task[None] | None = None
         self._resume_lock = asyncio.Lock()
+        self._settled = asyncio.Event()
 
     def start(self) -> None:
-        """Freeze the start-up heap out of the collector's way, start the idle-session janitor."""
+        """Start the realtime side.
+
+        Freezes the start-up heap out of the collector's way and starts the idle-session janitor
+        and the task that tells clients when their input is stored.
+        """
         gc.collect()
         gc.freeze()
-        self._janitor = asyncio.get_running_loop().create_task(self._sweep(), name="janitor")
+        loop = asyncio.get_running_loop()
+        self._janitor = loop.create_task(self._sweep(), name="janitor")
+        if self.writer is not None:
+            self.writer.on_ack = lambda: loop.call_soon_threadsafe(self._settled.set)
+            self._confirmer = loop.create_task(self._confirm(self.writer), name="confirmer")
+
+    async def _confirm(self, writer: BatchWriter) -> None:
+        while True:
+            await self._settled.wait()
+            self._settled.clear()
+            for live in list(self.sessions.values()):
+                if live.unstored:
+                    live.confirm_stored(writer)
 
     async def create(self, config: SessionConfig) -> LiveSession:
         """Create, log and start a session (its 3-D view starts in a worker thread).
@@ -437,6 +485,7 @@ class SessionManager:
                 view=self.view,
                 pause_when_disconnected=self.settings.pause_when_disconnected,
                 session=session,
+                stored_seq=max((i.seq for i in logged.inputs), default=0),
             )
             if self.view is not None and self.view.enabled:
                 live.viser_port = await asyncio.to_thread(
@@ -461,10 +510,13 @@ class SessionManager:
 
     async def close_all(self) -> None:
         """Stop every session (graceful shutdown)."""
-        if self._janitor is not None:
-            self._janitor.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._janitor
+        if self.writer is not None:
+            self.writer.on_ack = None  # the loop may be gone when the last batches settle
+        for task in (self._janitor, self._confirmer):
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
         for session_id in list(self.sessions):
             await self.close(session_id)
 

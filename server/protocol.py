@@ -11,13 +11,20 @@ from __future__ import annotations
 import json
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
+
+#: Largest integer a client may send: the log's integer columns are 32-bit on PostgreSQL
+#: (``Integer``), and a frame id is a step count (2**31 steps at 50 Hz is 497 days).
+MAX_CLIENT_INT = 2**31 - 1
+#: Largest magnitude of a client clock value [ms] (performance.now() or epoch milliseconds).
+MAX_CLIENT_TIME = 1e15
 
 
 class _Message(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # Numbers from clients end up in database columns: no NaN or infinity, integers bounded.
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 # ---------------------------------------------------------------------- client -> server
@@ -30,10 +37,17 @@ class KeyMsg(_Message):
     key: str = Field(max_length=32, description="KeyboardEvent.key, e.g. 'ArrowLeft'.")
     action: Literal["down", "up"] = Field(description="Pressed or released.")
     client_time: float | None = Field(
-        default=None, description="performance.now() of the key event [ms]."
+        default=None,
+        ge=-MAX_CLIENT_TIME,
+        le=MAX_CLIENT_TIME,
+        description="performance.now() of the key event [ms].",
     )
     frame_id: int | None = Field(
-        default=None, description="frame_id of the last state the person had seen."
+        default=None,
+        ge=0,
+        le=MAX_CLIENT_INT,
+        strict=True,
+        description="frame_id of the last state the person had seen.",
     )
 
 
@@ -49,12 +63,21 @@ class ControlMsg(_Message):
         default=None, description="speed: 0.25 ... 4; mode: 'teach' or 'teleop'."
     )
 
+    @field_validator("value")
+    @classmethod
+    def _short(cls, value: float | str | None) -> float | str | None:
+        if isinstance(value, str) and len(value) > 32:
+            raise ValueError("at most 32 characters")
+        return value
+
 
 class PingMsg(_Message):
     """Latency probe; the server answers with ``pong`` echoing ``client_time``."""
 
     type: Literal["ping"] = "ping"
-    client_time: float = Field(description="performance.now() when sent [ms].")
+    client_time: float = Field(
+        ge=-MAX_CLIENT_TIME, le=MAX_CLIENT_TIME, description="performance.now() when sent [ms]."
+    )
 
 
 ClientMessage = Annotated[KeyMsg | ControlMsg | PingMsg, Field(discriminator="type")]
@@ -100,6 +123,10 @@ class HelloMsg(_Message):
     viser_port: int | None = Field(description="Port of the 3-D view, None if unavailable.")
     costs: list[float] = Field(description="Costs of the episodes so far.")
     max_episodes: int | None
+    stored_seq: int = Field(
+        description="Every logged input (key or control) of the session up to this `seq` is "
+        "settled: in the database, or listed as failed in a `stored` message."
+    )
 
 
 class Pose(_Message):
@@ -145,9 +172,14 @@ class EpisodeEndMsg(_Message):
 
 
 class FeedbackAckMsg(_Message):
-    """A key message was logged."""
+    """A key message was received and applied (or not) and is queued for the log.
+
+    Received is not stored: a ``stored`` message with a ``seq`` at least this ack's says when it
+    is in the database. Until then the key can still be lost with the server.
+    """
 
     type: Literal["feedback_ack"] = "feedback_ack"
+    seq: int = Field(description="The key's number among the session's logged inputs.")
     key: str
     action: Literal["down", "up"]
     frame_id: int = Field(description="Server step at arrival (it acts in the next step).")
@@ -156,6 +188,20 @@ class FeedbackAckMsg(_Message):
     applied: bool
     reason: str | None = Field(
         description="Why not applied (paused, ps_phase, repeat, finished) or what it did."
+    )
+
+
+class StoredMsg(_Message):
+    """The session's log is on disk up to ``seq`` (sent to every viewer as batches commit)."""
+
+    type: Literal["stored"] = "stored"
+    seq: int = Field(
+        description="Every logged input (key or control) of the session with a `seq` up to "
+        "this one is settled: in the database, unless listed in `failed`."
+    )
+    failed: list[int] = Field(
+        description="`seq` of inputs settled since the previous `stored` that the database "
+        "refused (lost; the server log says why). Normally empty."
     )
 
 
@@ -180,11 +226,11 @@ class ErrorMsg(_Message):
 
 
 ServerMessage = Annotated[
-    HelloMsg | StateMsg | EpisodeEndMsg | FeedbackAckMsg | PongMsg | ErrorMsg,
+    HelloMsg | StateMsg | EpisodeEndMsg | FeedbackAckMsg | StoredMsg | PongMsg | ErrorMsg,
     Field(discriminator="type"),
 ]
 server_adapter: TypeAdapter[
-    HelloMsg | StateMsg | EpisodeEndMsg | FeedbackAckMsg | PongMsg | ErrorMsg
+    HelloMsg | StateMsg | EpisodeEndMsg | FeedbackAckMsg | StoredMsg | PongMsg | ErrorMsg
 ] = TypeAdapter(ServerMessage)
 
 CLIENT_MESSAGES: tuple[type[_Message], ...] = (KeyMsg, ControlMsg, PingMsg)
@@ -193,6 +239,7 @@ SERVER_MESSAGES: tuple[type[_Message], ...] = (
     StateMsg,
     EpisodeEndMsg,
     FeedbackAckMsg,
+    StoredMsg,
     PongMsg,
     ErrorMsg,
 )
@@ -259,7 +306,9 @@ def render_markdown() -> str:
         "Endpoint: `/ws/teach/{session_id}`. JSON text frames, one message each, discriminated "
         "by `type`. The server sends `hello` first (also after a reconnect, which continues the "
         "session), then `state` at the tick rate (50 Hz at speed x1; a slow client gets only the "
-        "latest state), `episode_end` after each episode, `feedback_ack` for each key message, "
+        "latest state), `episode_end` after each episode, `feedback_ack` for each key message "
+        "(received), `stored` as the log reaches the disk (a key is safe once a `stored` "
+        "message's `seq` covers its ack's), "
         "`pong` for each `ping` and `error` for a refused frame. A refused frame never ends the "
         "session.",
         "",

@@ -58,11 +58,16 @@ class SessionRecorder:
             },
         )
 
-    def record(self, effect: Effect) -> None:
-        """Queue the rows an effect means (effects that are not logged are ignored)."""
+    def record(self, effect: Effect) -> int | None:
+        """Queue the rows an effect means (effects that are not logged are ignored).
+
+        Returns:
+            The writer's sequence number of a logged input's row (key or control), so the
+            caller can tell when it is stored (:meth:`BatchWriter.is_stored`); else None.
+        """
         sid = self.session_id
         if isinstance(effect, FeedbackLogged):
-            self.writer.insert(
+            return self.writer.insert(
                 FeedbackEventRow,
                 {
                     "session_id": sid,
@@ -80,8 +85,8 @@ class SessionRecorder:
                     "reason": effect.reason,
                 },
             )
-        elif isinstance(effect, ControlLogged):
-            self.writer.insert(
+        if isinstance(effect, ControlLogged):
+            return self.writer.insert(
                 ControlEventRow,
                 {
                     "session_id": sid,
@@ -95,7 +100,7 @@ class SessionRecorder:
                     "server_time": effect.server_time,
                 },
             )
-        elif isinstance(effect, EpisodeEnded):
+        if isinstance(effect, EpisodeEnded):
             self.writer.insert(
                 EpisodeRow,
                 {
@@ -129,6 +134,7 @@ class SessionRecorder:
             )
         elif isinstance(effect, SessionFinished):
             self.writer.update_session(sid, status="finished", ended_at=time.time())
+        return None
 
     def resume(self) -> None:
         """Mark a session that is being resumed from its log as live again."""

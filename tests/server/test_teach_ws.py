@@ -114,6 +114,64 @@ def test_keys_reach_the_policy_and_are_acknowledged(server):
         assert recv_until(ws, "pong")["client_time"] == 5.0
 
 
+def test_a_key_is_reported_stored_only_once_it_is_in_the_database(server):
+    sid = new_session(server, seed=12)
+    with connect(f"{server.ws_url}/ws/teach/{sid}") as ws:
+        hello = json.loads(ws.recv(timeout=5))
+        recv_until(ws, "state")
+        acks = []
+        for key in ("ArrowLeft", "ArrowRight", "ArrowLeft"):
+            for action in ("down", "up"):
+                ws.send(json.dumps({"type": "key", "key": key, "action": action}))
+                acks.append(recv_until(ws, "feedback_ack"))
+        first = acks[0]["seq"]
+        assert first > hello["stored_seq"]  # (the server's own pause/resume controls came first)
+        assert [a["seq"] for a in acks] == list(range(first, first + 6))
+        stored = recv_until(ws, "stored", pred=lambda m: m["seq"] >= first + 5)
+        assert stored["failed"] == []
+        # What "stored" promised is in the database now, before any flush or shutdown.
+        engine = open_engine(str(server.settings.data_dir / "coachlab.db"))
+        with Session(engine) as db:
+            seqs = db.scalars(
+                select(FeedbackEventRow.seq).where(FeedbackEventRow.session_id == sid)
+            ).all()
+        engine.dispose()
+        assert sorted(seqs) == list(range(first, first + 6))
+    with connect(f"{server.ws_url}/ws/teach/{sid}") as ws:  # a reconnect learns what is stored
+        assert json.loads(ws.recv(timeout=5))["stored_seq"] >= first + 5
+
+
+@pytest.mark.parametrize(
+    "field,value",
+    [("frame_id", 2**70), ("frame_id", -1), ("frame_id", 1.5), ("client_time", 1e300)],
+)
+def test_numbers_a_database_cannot_hold_are_refused_at_the_edge(server, field, value):
+    """Defect: frame_id 2**70 was acked, then made SQLite raise OverflowError in the writer."""
+    sid = new_session(server, seed=13)
+    with connect(f"{server.ws_url}/ws/teach/{sid}") as ws:
+        recv_until(ws, "state")
+        ws.send(json.dumps({"type": "key", "key": "ArrowLeft", "action": "down", field: value}))
+        err = recv_until(ws, "error")
+        assert err["code"] == "invalid" and field in err["message"]
+    for frame in ('{"type":"ping","client_time":NaN}', '{"type":"ping","client_time":Infinity}'):
+        with connect(f"{server.ws_url}/ws/teach/{sid}") as ws:
+            recv_until(ws, "state")
+            ws.send(frame)
+            assert recv_until(ws, "error")["code"] == "invalid"
+
+
+@pytest.mark.parametrize("seed", [2**64, 2**31, -1, True, 1.5, "7"])
+def test_session_seeds_outside_the_logs_range_are_refused(server, seed):
+    r = httpx.post(f"{server.url}/api/sessions", json={"task": "cartpole", "seed": seed})
+    assert r.status_code == 422 and "seed" in r.text
+
+
+def test_health_reports_the_log(server):
+    health = httpx.get(f"{server.url}/api/health").json()
+    assert health["status"] == "ok" and health["problems"] == []
+    assert health["db_writer_alive"] and health["db_retrying"] is None
+
+
 def test_malformed_frames_get_errors_and_the_session_carries_on(server):
     sid = new_session(server, seed=3)
     with connect(f"{server.ws_url}/ws/teach/{sid}") as ws:
@@ -294,9 +352,17 @@ def test_every_message_round_trips():
         assert p.client_adapter.validate_json(m.model_dump_json()) == m
     err = p.ErrorMsg(code="bad_json", message="x")
     ack = p.FeedbackAckMsg(
-        key="k", action="up", frame_id=1, seen_frame_id=None, h=[0.0], applied=True, reason=None
+        seq=4,
+        key="k",
+        action="up",
+        frame_id=1,
+        seen_frame_id=None,
+        h=[0.0],
+        applied=True,
+        reason=None,
     )
-    for m in (err, ack, p.PongMsg(client_time=1.0, server_time=2.0)):
+    stored = p.StoredMsg(seq=4, failed=[2])
+    for m in (err, ack, stored, p.PongMsg(client_time=1.0, server_time=2.0)):
         assert p.server_adapter.validate_json(m.model_dump_json()) == m
 
 

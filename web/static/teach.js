@@ -2,7 +2,7 @@
 // learning curve. Protocol: docs/protocol.md (server/protocol.py).
 'use strict';
 
-const PROTOCOL = 1;
+const PROTOCOL = 2;
 const sessionId = decodeURIComponent(location.pathname.split('/').filter(Boolean).pop());
 const $ = (id) => document.getElementById(id);
 const iframe = $('viser');
@@ -21,7 +21,25 @@ let use3d = false;
 let viewBounds = null;
 let nFramesSeen = 0;
 let flashTimer = null;
-window.coachlab = {frames: () => nFramesSeen, costs: () => costs, state: () => lastState, held: () => [...held]};
+// Keys are safe only once the server says they are stored: sent -> acked (seq) -> stored.
+let nUnacked = 0;              // key messages sent on this connection, not yet acknowledged
+let unstored = [];             // seq of acknowledged keys not yet stored
+let nUnconfirmed = 0;          // keys whose fate a dropped connection hid
+let nLost = 0;                 // keys the server reported it could not store
+window.coachlab = {
+  frames: () => nFramesSeen, costs: () => costs, state: () => lastState, held: () => [...held],
+  unsaved: () => nUnacked + unstored.length + nUnconfirmed, lost: () => nLost,
+};
+
+function showSaved() {
+  const el = $('saved');
+  if (!el) return;
+  const pending = nUnacked + unstored.length;
+  if (nLost) { el.className = 'saved lost'; el.textContent = `${nLost} keys not saved`; }
+  else if (nUnconfirmed) { el.className = 'saved pending'; el.textContent = `${nUnconfirmed} keys sent as the connection dropped may not be saved`; }
+  else if (pending) { el.className = 'saved pending'; el.textContent = `saving ${pending} keys…`; }
+  else { el.className = 'saved ok'; el.textContent = 'all keys saved'; }
+}
 
 function setConn(kind, text) {
   const el = $('conn');
@@ -30,7 +48,11 @@ function setConn(kind, text) {
 }
 
 function send(msg) {
-  if (ws && ws.readyState === WebSocket.OPEN) { ws.send(JSON.stringify(msg)); return true; }
+  if (ws && ws.readyState === WebSocket.OPEN) {
+    ws.send(JSON.stringify(msg));
+    if (msg.type === 'key') { nUnacked++; showSaved(); }
+    return true;
+  }
   return false;
 }
 
@@ -51,6 +73,9 @@ function connect() {
   };
   ws.onclose = (ev) => {
     clearInterval(pingTimer);
+    nUnconfirmed += nUnacked;  // their acks went down with the connection
+    nUnacked = 0;
+    showSaved();
     if (ev.code === 4404) { setConn('closed', 'no such session'); $('status').textContent = 'This session does not exist (or has ended).'; return; }
     setConn('closed', `disconnected (${ev.code}) — retrying`);
     releaseAll(false);
@@ -65,6 +90,8 @@ const handlers = {
       $('status').textContent = `Server speaks protocol ${msg.protocol}, this page ${PROTOCOL}: please reload.`;
     }
     hello = msg;
+    unstored = unstored.filter((seq) => seq > msg.stored_seq);
+    showSaved();
     costs = msg.costs.slice();
     $('title').textContent = `${msg.task} · ${msg.agent}`;
     buildKeys(msg.keymap);
@@ -97,9 +124,18 @@ const handlers = {
     $('status').textContent = `Episode ${msg.episode + 1}: cost ${msg.cost.toFixed(2)} (${msg.reason}, ${msg.n_feedback} corrections)`;
   },
   feedback_ack(msg) {
+    nUnacked = Math.max(0, nUnacked - 1);
+    unstored.push(msg.seq);
+    showSaved();
     if (msg.action === 'down' && !msg.applied && msg.reason && msg.reason !== 'repeat') {
       $('status').textContent = `Key ${msg.key} not applied: ${msg.reason.replace('_', ' ')}`;
     }
+  },
+  stored(msg) {
+    const failed = new Set(msg.failed);
+    nLost += unstored.filter((seq) => failed.has(seq)).length;
+    unstored = unstored.filter((seq) => seq > msg.seq);
+    showSaved();
   },
   pong(msg) { $('latency').textContent = `${(performance.now() - msg.client_time).toFixed(0)} ms`; },
   error(msg) { $('status').textContent = `Server: ${msg.message} (${msg.code})`; },

@@ -1,0 +1,182 @@
+"""Nothing is reported stored before it is, and nothing reported stored is lost to a kill -9.
+
+The first test drives :class:`LiveSession` against a real writer held back on purpose; the
+others run ``coachlab serve`` as a real process under load, kill it (and its writer) with
+SIGKILL, and check every key the clients were told was stored against the database.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from websockets.sync.client import connect
+
+from coachlab.server.manager import Connection, LiveSession
+from coachlab.storage.db import open_engine
+from coachlab.storage.recorder import SessionRecorder
+from coachlab.storage.writer import BatchWriter
+from coachlab.teaching.events import KeyDown, KeyUp
+from coachlab.teaching.session import SessionConfig
+
+
+def test_stored_is_sent_only_after_the_writer_settles(tmp_path):
+    engine = open_engine(str(tmp_path / "log.db"))
+    writer = BatchWriter(engine, max_delay=3600.0)  # nothing is written until we flush
+    live = LiveSession(
+        "s" * 32,
+        SessionConfig(task="cartpole", seed=1),
+        recorder=SessionRecorder(writer, "s" * 32),
+        view=None,
+        pause_when_disconnected=False,
+    )
+    conn = Connection(ws=None)  # type: ignore[arg-type]
+    live.connections.add(conn)
+    live.handle(KeyDown("ArrowLeft", None, None, 1.0), origin=conn)
+    live.handle(KeyUp("ArrowLeft", None, None, 1.1), origin=conn)
+    acks = [json.loads(m) for m in conn.outbox]
+    assert [a["type"] for a in acks] == ["feedback_ack", "feedback_ack"]
+    conn.outbox.clear()
+    live.confirm_stored(writer)
+    assert not conn.outbox, "nothing may be reported stored before the writer wrote it"
+    assert writer.flush(20)
+    live.confirm_stored(writer)
+    stored = [json.loads(m) for m in conn.outbox]
+    assert stored == [{"type": "stored", "seq": acks[-1]["seq"], "failed": []}]
+    assert live.hello().stored_seq == acks[-1]["seq"]
+    writer.close()
+    engine.dispose()
+
+
+# ---------------------------------------------------------------------- a real server, killed
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _serve(data: Path, port: int) -> subprocess.Popen[bytes]:
+    env = os.environ | {"COACHLAB_FREE_SESSIONS": "on"}
+    cmd = [sys.executable, "-m", "coachlab.cli", "serve", "--host", "127.0.0.1"]
+    cmd += ["--port", str(port), "--data-dir", str(data), "--no-viser"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=1).status_code == 200:
+                return proc
+        except httpx.HTTPError:
+            time.sleep(0.1)
+    proc.kill()
+    raise AssertionError("the server did not start")
+
+
+class _Client(threading.Thread):
+    """Presses keys on one session at about 20 messages/s; remembers acks and 'stored'."""
+
+    def __init__(self, url: str, stop: threading.Event) -> None:
+        super().__init__(daemon=True)
+        self.url, self.stop = url, stop
+        self.acked: list[int] = []
+        self.stored_seq = 0
+        self.failed: set[int] = set()
+
+    def run(self) -> None:
+        keys = ("ArrowLeft", "ArrowRight")
+        i = 0
+        try:
+            with connect(self.url, open_timeout=10) as ws:
+                while not self.stop.is_set():
+                    action = "down" if i % 2 == 0 else "up"
+                    ws.send(
+                        json.dumps({"type": "key", "key": keys[(i // 2) % 2], "action": action})
+                    )
+                    i += 1
+                    deadline = time.monotonic() + 0.05
+                    while (left := deadline - time.monotonic()) > 0:
+                        try:
+                            msg = json.loads(ws.recv(timeout=left))
+                        except TimeoutError:
+                            break
+                        if msg["type"] == "feedback_ack":
+                            self.acked.append(msg["seq"])
+                        elif msg["type"] == "stored":
+                            self.stored_seq = msg["seq"]
+                            self.failed.update(msg["failed"])
+        except Exception:  # noqa: BLE001 - the server was killed under it: that is the test
+            return
+
+
+def _logged_seqs(db: Path, sid: str) -> set[int]:
+    with sqlite3.connect(db) as con:
+        rows = con.execute("SELECT seq FROM feedback_events WHERE session_id = ?", (sid,))
+        return {r[0] for r in rows}
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("also_the_writer", [False, True], ids=["server", "server+writer"])
+def test_kill_9_loses_no_key_that_was_reported_stored(tmp_path, also_the_writer):
+    port = _free_port()
+    proc = _serve(tmp_path, port)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        sids = [
+            httpx.post(f"{base}/api/sessions", json={"task": "cartpole"}).json()["session_id"]
+            for _ in range(10)
+        ]
+        stop = threading.Event()
+        clients = [_Client(f"ws://127.0.0.1:{port}/ws/teach/{sid}", stop) for sid in sids]
+        for c in clients:
+            c.start()
+        time.sleep(3.0)
+        writer_pids = [
+            int(p)
+            for p in subprocess.run(
+                ["pgrep", "-P", str(proc.pid)], capture_output=True, text=True
+            ).stdout.split()
+        ]
+        assert writer_pids, "the writer runs as a child process of the server"
+        os.kill(proc.pid, signal.SIGKILL)
+        if also_the_writer:
+            for pid in writer_pids:
+                os.kill(pid, signal.SIGKILL)
+        proc.wait(10)
+        stop.set()
+        for c in clients:
+            c.join(10)
+        time.sleep(1.0)  # a surviving writer finishes what it had received
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    db = tmp_path / "coachlab.db"
+    with sqlite3.connect(db) as con:
+        assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    n_stored = 0
+    for sid, client in zip(sids, clients, strict=True):
+        assert client.acked, "the load really ran"
+        promised = {s for s in client.acked if s <= client.stored_seq} - client.failed
+        logged = _logged_seqs(db, sid)
+        assert promised <= logged, f"{len(promised - logged)} keys reported stored were lost"
+        n_stored += len(promised)
+    assert n_stored > 100
+    # The sessions come back after a restart, from their logs.
+    proc = _serve(tmp_path, port)
+    try:
+        with connect(f"ws://127.0.0.1:{port}/ws/teach/{sids[0]}", open_timeout=20) as ws:
+            hello = json.loads(ws.recv(timeout=20))
+            assert hello["type"] == "hello" and hello["stored_seq"] >= clients[0].stored_seq
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(30)
