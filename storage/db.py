@@ -21,12 +21,15 @@ def sqlite_url(path: str | Path) -> str:
 def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
     """Per-connection SQLite settings.
 
-    WAL lets readers (API, exports) run while the writer thread writes; NORMAL sync is safe in
-    WAL mode and much faster; foreign keys are off by default in SQLite.
+    WAL lets readers (API, exports) run while the writer writes. FULL sync makes a commit
+    durable when it returns, power loss included (NORMAL in WAL mode may lose the last commits
+    on power loss, though not on a process kill): the server tells a participant a key is
+    stored after the commit, so the commit must mean it. The writer commits a few batches a
+    second, so the fsyncs cost nothing that matters. Foreign keys are off by default in SQLite.
     """
     cursor = dbapi_connection.cursor()
     cursor.execute("PRAGMA journal_mode=WAL")
-    cursor.execute("PRAGMA synchronous=NORMAL")
+    cursor.execute("PRAGMA synchronous=FULL")
     cursor.execute("PRAGMA foreign_keys=ON")
     cursor.execute("PRAGMA busy_timeout=5000")
     cursor.close()

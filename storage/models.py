@@ -82,7 +82,8 @@ class FeedbackEventRow(Base):
     """A key press or release with every stamp needed to analyse the teacher's delay."""
 
     __tablename__ = "feedback_events"
-    __table_args__ = (Index("ix_feedback_session_seq", "session_id", "seq"),)
+    # Unique: a batch re-sent after a writer death must not log an input twice.
+    __table_args__ = (Index("ix_feedback_session_seq", "session_id", "seq", unique=True),)
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     session_id: Mapped[str] = mapped_column(ForeignKey("teaching_sessions.id", ondelete="CASCADE"))
@@ -107,7 +108,7 @@ class ControlEventRow(Base):
     """A control (pause, resume, reset, speed, mode, end_episode) that took effect."""
 
     __tablename__ = "control_events"
-    __table_args__ = (Index("ix_control_session_seq", "session_id", "seq"),)
+    __table_args__ = (Index("ix_control_session_seq", "session_id", "seq", unique=True),)
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     session_id: Mapped[str] = mapped_column(ForeignKey("teaching_sessions.id", ondelete="CASCADE"))

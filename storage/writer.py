@@ -56,7 +56,7 @@ import time
 from bisect import bisect_right
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
@@ -102,8 +102,9 @@ def _is_transient(exc: BaseException) -> bool:
 @dataclass
 class _Insert:
     table: Any
-    rows: list[dict[str, Any]]
-    index: list[int]  # each row's position in the batch
+    statement: Any
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    index: list[int] = field(default_factory=list)  # each row's position in the batch
 
 
 def _write_isolating(conn: Connection_, job: _Insert, failed: list[int]) -> None:
@@ -117,7 +118,7 @@ def _write_isolating(conn: Connection_, job: _Insert, failed: list[int]) -> None
     """
     try:
         with conn.begin_nested():
-            conn.execute(insert(job.table), job.rows)
+            conn.execute(job.statement, job.rows)
         return
     except Exception as exc:  # noqa: BLE001 - classify below: retry, bisect or give up the row
         if _is_transient(exc):
@@ -134,7 +135,8 @@ def _write_isolating(conn: Connection_, job: _Insert, failed: list[int]) -> None
             return
     half = len(job.rows) // 2
     for lo, hi in ((0, half), (half, len(job.rows))):
-        _write_isolating(conn, _Insert(job.table, job.rows[lo:hi], job.index[lo:hi]), failed)
+        part = _Insert(job.table, job.statement, job.rows[lo:hi], job.index[lo:hi])
+        _write_isolating(conn, part, failed)
 
 
 def _describe(row: dict[str, Any]) -> dict[str, Any]:
@@ -145,7 +147,25 @@ def _describe(row: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def write_ops(engine: Engine, ops: list[Op]) -> tuple[int, list[int]]:
+def _insert_for(engine: Engine, table: Any, *, is_resend: bool) -> Any:
+    """The INSERT for ``table``; for a re-sent batch, one that skips rows already written.
+
+    A batch is re-sent when the writer process died after its commit but before its
+    acknowledgement; its rows are then already in the database, and a unique key (the session
+    id, an input's ``(session_id, seq)``, an episode's number) says which. Only re-sent batches
+    skip conflicts: in a first send a conflict is a real error, isolated and reported.
+    """
+    backend = engine.dialect.name
+    if not is_resend or backend not in ("sqlite", "postgresql"):
+        return insert(table)
+    if backend == "sqlite":
+        from sqlalchemy.dialects.sqlite import insert as dialect_insert  # noqa: PLC0415
+    else:
+        from sqlalchemy.dialects.postgresql import insert as dialect_insert  # noqa: PLC0415
+    return dialect_insert(table).on_conflict_do_nothing()
+
+
+def write_ops(engine: Engine, ops: list[Op], *, is_resend: bool = False) -> tuple[int, list[int]]:
     """Write operations in one transaction; returns ``(n_written, failed)``.
 
     Inserts go first, grouped per table in foreign-key order (one executemany each), then the
@@ -155,6 +175,11 @@ def write_ops(engine: Engine, ops: list[Op]) -> tuple[int, list[int]]:
     other sessions' rows above all — is written. ``failed`` lists the positions in ``ops`` of
     the operations that were not written.
 
+    Args:
+        engine: The database.
+        ops: The batch.
+        is_resend: The batch may have been written before (see :func:`_insert_for`).
+
     Raises:
         TransientWriteError: The database is unreachable or busy; nothing was written and the
             caller should retry the same batch later (rows are never dropped for this).
@@ -163,7 +188,9 @@ def write_ops(engine: Engine, ops: list[Op]) -> tuple[int, list[int]]:
     updates: list[tuple[int, str, dict[str, Any]]] = []
     for i, (kind, target, values) in enumerate(ops):
         if kind == "i":
-            group = groups.setdefault(target, _Insert(target, [], []))
+            if target not in groups:
+                groups[target] = _Insert(target, _insert_for(engine, target, is_resend=is_resend))
+            group = groups[target]
             group.rows.append(values)
             group.index.append(i)
         else:
@@ -173,7 +200,7 @@ def write_ops(engine: Engine, ops: list[Op]) -> tuple[int, list[int]]:
     try:
         with engine.begin() as conn:
             for job in jobs:
-                conn.execute(insert(job.table), job.rows)
+                conn.execute(job.statement, job.rows)
             for _, session_id, values in updates:
                 conn.execute(_session_update(session_id, values))
         return len(ops), []
@@ -222,6 +249,7 @@ def write_until_done(
     *,
     on_retry: Callable[[str], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
+    is_resend: bool = False,
 ) -> tuple[int, list[int]]:
     """:func:`write_ops`, retried while the database is unreachable (rows are never dropped for it).
 
@@ -230,6 +258,7 @@ def write_until_done(
         ops: The batch.
         on_retry: Called with the error text before each wait.
         should_stop: Polled before each wait; True gives up (the error is raised).
+        is_resend: See :func:`write_ops`.
 
     Raises:
         TransientWriteError: ``should_stop`` said stop while the database was still unreachable.
@@ -237,7 +266,7 @@ def write_until_done(
     attempt = 0
     while True:
         try:
-            return write_ops(engine, ops)
+            return write_ops(engine, ops, is_resend=is_resend)
         except TransientWriteError as exc:
             if should_stop is not None and should_stop():
                 raise
@@ -277,13 +306,14 @@ def _writer_main(read_fd: int, write_fd: int) -> None:
                 return
             if not message:  # stop request
                 return
-            last_seq, blobs = pickle.loads(message)
+            last_seq, blobs, is_resend = pickle.loads(message)
             first_seq = last_seq - len(blobs) + 1
             try:
                 n_ok, failed = write_until_done(
                     engine,
                     [pickle.loads(b) for b in blobs],
                     on_retry=lambda error, seq=last_seq: outbox.send(("retry", seq, error)),
+                    is_resend=is_resend,
                 )
             except Exception:  # noqa: BLE001 - a bug here must not stop the logging of others
                 log.exception("database batch of %d operations failed", len(blobs))
@@ -365,7 +395,7 @@ class BatchWriter:
         self._seq = 0  # operations queued (the last one's sequence number)
         self._sent_seq = 0
         self._acked_seq = 0
-        self._pending: deque[tuple[int, bytes]] = deque()  # sent, not yet acknowledged
+        self._pending: deque[tuple[int, list[bytes]]] = deque()  # sent, not yet acknowledged
         self._cond = threading.Condition()
         self._closed = False
         self._stopping = False
@@ -562,21 +592,19 @@ class BatchWriter:
             with self._cond:
                 last_seq = self._sent_seq + len(blobs)
                 self._sent_seq = last_seq
-            message = pickle.dumps((last_seq, blobs), _PROTOCOL)
             if self._send is None:
-                self._write_here(last_seq, message)
+                self._write_here(last_seq, blobs)
                 continue
-            self._pending.append((last_seq, message))
+            self._pending.append((last_seq, blobs))
             try:
-                self._send.send_bytes(message)
+                self._send.send_bytes(pickle.dumps((last_seq, blobs, False), _PROTOCOL))
             except OSError:
                 self._on_death()  # re-sends everything pending, this message included
                 continue
             if self._conn is not None and self._conn.poll():
                 self._read_acks()  # keep the acknowledgement pipe from filling up
 
-    def _write_here(self, last_seq: int, message: bytes) -> None:
-        _, blobs = pickle.loads(message)
+    def _write_here(self, last_seq: int, blobs: list[bytes]) -> None:
         first_seq = last_seq - len(blobs) + 1
         try:
             n_ok, failed = write_until_done(
@@ -648,9 +676,9 @@ class BatchWriter:
         )
         self._spawn()
         assert self._send is not None
-        for _, message in list(self._pending):
-            try:
-                self._send.send_bytes(message)
+        for last_seq, blobs in list(self._pending):
+            try:  # perhaps written already (died before acknowledging): skip what is there
+                self._send.send_bytes(pickle.dumps((last_seq, blobs, True), _PROTOCOL))
             except OSError:
                 self._on_death()
                 return

@@ -261,3 +261,16 @@ def test_an_unreachable_database_is_retried_not_dropped(engine):
     assert writer.retrying is None and writer.n_errors == 0
     assert all(writer.is_stored(s) for s in seqs) and count(engine, StepSampleRow) == 20
     writer.close()
+
+
+def test_a_resent_batch_is_written_once_and_counts_as_stored(engine):
+    """A writer that died after its commit, before its ack, gets the batch again."""
+    ops = [("i", TeachingSessionRow, session_row("s1"))]
+    ops += [("i", FeedbackEventRow, feedback_row("s1", i, i)) for i in range(1, 11)]
+    assert write_ops(engine, ops) == (11, [])
+    assert write_ops(engine, ops, is_resend=True) == (11, [])
+    assert count(engine, FeedbackEventRow) == 10  # (session_id, seq) is unique: no duplicate
+    # In a first send the same conflict is an error, isolated and reported row by row.
+    n_ok, failed = write_ops(engine, ops)
+    assert n_ok == 0 and failed == list(range(11))
+    assert count(engine, FeedbackEventRow) == 10
