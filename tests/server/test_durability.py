@@ -86,12 +86,26 @@ def _serve(data: Path, port: int) -> subprocess.Popen[bytes]:
 class _Client(threading.Thread):
     """Presses keys on one session at about 20 messages/s; remembers acks and 'stored'."""
 
-    def __init__(self, url: str, stop: threading.Event) -> None:
+    def __init__(self, url: str, stop: threading.Event, *, drain: bool = False) -> None:
         super().__init__(daemon=True)
-        self.url, self.stop = url, stop
+        self.url, self.stop, self.drain = url, stop, drain
+        self.n_sent = 0
         self.acked: list[int] = []
         self.stored_seq = 0
         self.failed: set[int] = set()
+        self.error: Exception | None = None
+
+    def _receive(self, ws, left: float) -> bool:
+        try:
+            msg = json.loads(ws.recv(timeout=left))
+        except TimeoutError:
+            return False
+        if msg["type"] == "feedback_ack":
+            self.acked.append(msg["seq"])
+        elif msg["type"] == "stored":
+            self.stored_seq = msg["seq"]
+            self.failed.update(msg["failed"])
+        return True
 
     def run(self) -> None:
         keys = ("ArrowLeft", "ArrowRight")
@@ -99,30 +113,68 @@ class _Client(threading.Thread):
         try:
             with connect(self.url, open_timeout=10) as ws:
                 while not self.stop.is_set():
-                    action = "down" if i % 2 == 0 else "up"
-                    ws.send(
-                        json.dumps({"type": "key", "key": keys[(i // 2) % 2], "action": action})
-                    )
+                    key, action = keys[(i // 2) % 2], "down" if i % 2 == 0 else "up"
+                    ws.send(json.dumps({"type": "key", "key": key, "action": action}))
+                    self.n_sent += 1
                     i += 1
                     deadline = time.monotonic() + 0.05
                     while (left := deadline - time.monotonic()) > 0:
-                        try:
-                            msg = json.loads(ws.recv(timeout=left))
-                        except TimeoutError:
+                        if not self._receive(ws, left):
                             break
-                        if msg["type"] == "feedback_ack":
-                            self.acked.append(msg["seq"])
-                        elif msg["type"] == "stored":
-                            self.stored_seq = msg["seq"]
-                            self.failed.update(msg["failed"])
-        except Exception:  # noqa: BLE001 - the server was killed under it: that is the test
-            return
+                # Wait until every key is acknowledged and stored (a clean end of the load).
+                deadline = time.monotonic() + 15
+                while (
+                    self.drain
+                    and time.monotonic() < deadline
+                    and (
+                        len(self.acked) < self.n_sent
+                        or self.stored_seq < max(self.acked, default=0)
+                    )
+                ):
+                    self._receive(ws, deadline - time.monotonic())
+        except Exception as exc:  # noqa: BLE001 - the server was killed under it: that is the test
+            self.error = exc
 
 
 def _logged_seqs(db: Path, sid: str) -> set[int]:
     with sqlite3.connect(db) as con:
         rows = con.execute("SELECT seq FROM feedback_events WHERE session_id = ?", (sid,))
         return {r[0] for r in rows}
+
+
+@pytest.mark.timeout(180)
+def test_load_30_sessions_every_key_sent_is_acked_and_stored(tmp_path):
+    port = _free_port()
+    proc = _serve(tmp_path, port)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        sids = [
+            httpx.post(f"{base}/api/sessions", json={"task": "cartpole"}).json()["session_id"]
+            for _ in range(30)
+        ]
+        stop = threading.Event()
+        clients = [
+            _Client(f"ws://127.0.0.1:{port}/ws/teach/{sid}", stop, drain=True) for sid in sids
+        ]
+        for c in clients:
+            c.start()
+        time.sleep(5.0)
+        stop.set()
+        for c in clients:
+            c.join(30)
+        health = httpx.get(f"{base}/api/health").json()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(30)
+    assert health["status"] == "ok" and health["db_errors"] == 0
+    db = tmp_path / "coachlab.db"
+    n_sent = sum(c.n_sent for c in clients)
+    n_acked = sum(len(c.acked) for c in clients)
+    n_stored = sum(len({s for s in c.acked if s <= c.stored_seq} - c.failed) for c in clients)
+    n_logged = sum(len(_logged_seqs(db, sid)) for sid in sids)
+    assert [c.error for c in clients] == [None] * 30
+    assert n_sent > 30 * 40, "the load really ran (about 20 keys/s per session)"
+    assert n_sent == n_acked == n_stored == n_logged
 
 
 @pytest.mark.timeout(180)
