@@ -232,3 +232,73 @@ def test_kill_9_loses_no_key_that_was_reported_stored(tmp_path, also_the_writer)
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(30)
+
+
+def _storm(url: str, n_rounds: int, out: dict[str, object]) -> None:
+    """Connect, press, drop the TCP connection without a close frame; again and again."""
+    acked: list[int] = []
+    n_sent = 0
+    try:
+        for r in range(n_rounds):
+            ws = connect(url, open_timeout=10)
+            json.loads(ws.recv(timeout=10))  # hello
+            for i in range(6):
+                key = "ArrowLeft" if (r + i // 2) % 2 else "ArrowRight"
+                action = "down" if i % 2 == 0 else "up"
+                ws.send(json.dumps({"type": "key", "key": key, "action": action}))
+                n_sent += 1
+            deadline = time.monotonic() + 10
+            n_round = 0
+            while n_round < 6 and time.monotonic() < deadline:
+                msg = json.loads(ws.recv(timeout=deadline - time.monotonic()))
+                if msg["type"] == "feedback_ack":
+                    acked.append(msg["seq"])
+                    n_round += 1
+            ws.socket.close()  # abrupt: no close handshake
+        with connect(url, open_timeout=10) as ws:
+            deadline = time.monotonic() + 15
+            stored = json.loads(ws.recv(timeout=10))["stored_seq"]
+            while stored < max(acked) and time.monotonic() < deadline:
+                msg = json.loads(ws.recv(timeout=deadline - time.monotonic()))
+                if msg["type"] == "stored":
+                    stored = msg["seq"]
+        out.update(n_sent=n_sent, acked=acked, stored=stored)
+    except Exception as exc:  # noqa: BLE001 - reported by the test
+        out["error"] = exc
+
+
+@pytest.mark.timeout(180)
+def test_reconnect_storm_loses_and_duplicates_nothing(tmp_path):
+    port = _free_port()
+    proc = _serve(tmp_path, port)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        sids = [
+            httpx.post(f"{base}/api/sessions", json={"task": "cartpole"}).json()["session_id"]
+            for _ in range(10)
+        ]
+        results: list[dict[str, object]] = [{} for _ in sids]
+        threads = [
+            threading.Thread(target=_storm, args=(f"ws://127.0.0.1:{port}/ws/teach/{sid}", 15, out))
+            for sid, out in zip(sids, results, strict=True)
+        ]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(120)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(30)
+    db = tmp_path / "coachlab.db"
+    for sid, out in zip(sids, results, strict=True):
+        assert "error" not in out, out.get("error")
+        acked = out["acked"]
+        assert isinstance(acked, list) and out["n_sent"] == len(acked) == 15 * 6
+        assert len(set(acked)) == len(acked), "every input has its own seq"
+        assert out["stored"] >= max(acked)
+        with sqlite3.connect(db) as con:
+            seqs = [
+                r[0]
+                for r in con.execute("SELECT seq FROM feedback_events WHERE session_id = ?", (sid,))
+            ]
+        assert sorted(seqs) == sorted(acked), "no key lost, none logged twice"
