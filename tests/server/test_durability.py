@@ -142,8 +142,11 @@ def _logged_seqs(db: Path, sid: str) -> set[int]:
         return {r[0] for r in rows}
 
 
+@pytest.mark.reliability
 @pytest.mark.timeout(180)
-def test_load_30_sessions_every_key_sent_is_acked_and_stored(tmp_path):
+def test_load_30_sessions_every_key_sent_is_acked_and_stored(tmp_path, figures):
+    """Load: 30 live sessions through a real server process, each pressing about 20 keys/s
+    for 5 s; at the end every key sent must be acknowledged, reported stored and in the log."""
     port = _free_port()
     proc = _serve(tmp_path, port)
     base = f"http://127.0.0.1:{port}"
@@ -172,14 +175,27 @@ def test_load_30_sessions_every_key_sent_is_acked_and_stored(tmp_path):
     n_acked = sum(len(c.acked) for c in clients)
     n_stored = sum(len({s for s in c.acked if s <= c.stored_seq} - c.failed) for c in clients)
     n_logged = sum(len(_logged_seqs(db, sid)) for sid in sids)
+    figures(
+        sessions=30,
+        seconds=5.0,
+        keys_sent=n_sent,
+        keys_acked=n_acked,
+        keys_reported_stored=n_stored,
+        keys_in_database=n_logged,
+        keys_lost=n_sent - n_logged,
+    )
     assert [c.error for c in clients] == [None] * 30
     assert n_sent > 30 * 40, "the load really ran (about 20 keys/s per session)"
     assert n_sent == n_acked == n_stored == n_logged
 
 
+@pytest.mark.reliability
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize("also_the_writer", [False, True], ids=["server", "server+writer"])
-def test_kill_9_loses_no_key_that_was_reported_stored(tmp_path, also_the_writer):
+def test_kill_9_loses_no_key_that_was_reported_stored(tmp_path, also_the_writer, figures):
+    """Crash: 10 sessions pressing keys, then SIGKILL of the server (and, in the second run,
+    of its writer process too) mid-load. Every key reported stored must be in the database,
+    the SQLite file must pass integrity_check, and the sessions must resume after a restart."""
     port = _free_port()
     proc = _serve(tmp_path, port)
     base = f"http://127.0.0.1:{port}"
@@ -215,13 +231,22 @@ def test_kill_9_loses_no_key_that_was_reported_stored(tmp_path, also_the_writer)
     db = tmp_path / "coachlab.db"
     with sqlite3.connect(db) as con:
         assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
-    n_stored = 0
+    n_stored = n_acked = n_lost = 0
     for sid, client in zip(sids, clients, strict=True):
         assert client.acked, "the load really ran"
         promised = {s for s in client.acked if s <= client.stored_seq} - client.failed
-        logged = _logged_seqs(db, sid)
-        assert promised <= logged, f"{len(promised - logged)} keys reported stored were lost"
+        n_lost += len(promised - _logged_seqs(db, sid))
         n_stored += len(promised)
+        n_acked += len(client.acked)
+    figures(
+        sessions=10,
+        killed="server + writer" if also_the_writer else "server",
+        keys_acked=n_acked,
+        keys_reported_stored=n_stored,
+        keys_reported_stored_lost=n_lost,
+        integrity_check="ok",
+    )
+    assert n_lost == 0, f"{n_lost} keys reported stored were lost"
     assert n_stored > 100
     # The sessions come back after a restart, from their logs.
     proc = _serve(tmp_path, port)
@@ -267,8 +292,12 @@ def _storm(url: str, n_rounds: int, out: dict[str, object]) -> None:
         out["error"] = exc
 
 
+@pytest.mark.reliability
 @pytest.mark.timeout(180)
-def test_reconnect_storm_loses_and_duplicates_nothing(tmp_path):
+def test_reconnect_storm_loses_and_duplicates_nothing(tmp_path, figures):
+    """Reconnect storm: 10 sessions, each reconnecting 15 times and dropping the TCP
+    connection without a close handshake right after 6 key messages; every key must be acked
+    once, stored and logged exactly once."""
     port = _free_port()
     proc = _serve(tmp_path, port)
     base = f"http://127.0.0.1:{port}"
@@ -290,6 +319,12 @@ def test_reconnect_storm_loses_and_duplicates_nothing(tmp_path):
         proc.send_signal(signal.SIGINT)
         proc.wait(30)
     db = tmp_path / "coachlab.db"
+    figures(
+        sessions=10,
+        reconnects=10 * 15,
+        keys_sent=sum(int(out.get("n_sent", 0)) for out in results),  # type: ignore[call-overload]
+        keys_logged=sum(len(_logged_seqs(db, sid)) for sid in sids),
+    )
     for sid, out in zip(sids, results, strict=True):
         assert "error" not in out, out.get("error")
         acked = out["acked"]

@@ -186,8 +186,11 @@ def feedback_row(sid: str, seq: int, frame_id: int) -> dict:
     }
 
 
-def test_a_poison_row_costs_no_other_sessions_row_and_is_reported(engine):
-    """Defect: one unbindable number (2**70 overflows SQLite's INTEGER) dropped a whole batch."""
+@pytest.mark.reliability
+def test_a_poison_row_costs_no_other_sessions_row_and_is_reported(engine, figures):
+    """Poison row: three sessions' rows share one batch; one row holds 2**70, which SQLite
+    cannot bind (it once made the writer drop the whole batch). Only that row may be refused;
+    every other session's rows must be stored, and the refusal reported."""
     writer = BatchWriter(engine, max_delay=10.0)  # everything below goes in one batch
     seqs: dict[str, list[int]] = {}
     for sid in ("good1", "bad", "good2"):
@@ -197,6 +200,13 @@ def test_a_poison_row_costs_no_other_sessions_row_and_is_reported(engine):
             seqs[sid].append(writer.insert(FeedbackEventRow, feedback_row(sid, i, frame)))
     writer.update_session("good1", status="closed")
     assert not writer.flush(30)  # one row was refused: flush must not say "all written"
+    figures(
+        rows_in_batch=3 * 51 + 1,
+        rows_refused=writer.n_errors,
+        other_sessions_rows_lost=100
+        - count(engine, FeedbackEventRow, "good1")
+        - count(engine, FeedbackEventRow, "good2"),
+    )
     # By hand: 2 good sessions x (1 session row + 50 feedback rows) + 1 update are written,
     # the bad session's 50 good rows too; exactly one row (frame 2**70) is refused.
     assert writer.n_errors == 1 and writer.n_written == 2 * 51 + 1 + 50
