@@ -1,0 +1,252 @@
+"""Storage: rows/s the log writer sustains on SQLite (WAL) and PostgreSQL, with no tick blocked.
+
+Two measurements per database, each beside its reference:
+
+- **Throughput**: ``n`` step-sample rows (the live loop's most frequent row) queued on a
+  :class:`~coachlab.storage.writer.BatchWriter` as fast as this process can, then
+  :meth:`~coachlab.storage.writer.BatchWriter.flush` (every row committed); rows/s = n / wall.
+  Reference: the same rows written synchronously in this process, in the writer's batch size,
+  through SQLAlchemy Core on the same database (what the server would do without the writer),
+  measured right before.
+- **No tick blocked**: a 50 Hz asyncio loop (sleep to each deadline, like the live loop) that
+  queues ``ROWS_PER_TICK`` rows on the writer in every tick, against the same loop queuing
+  nothing, run alternately in the same process. Lateness = tick start minus its deadline;
+  the ratio of the p99s is what the writer's load adds to a tick.
+
+PostgreSQL runs in a throwaway cluster (``initdb`` in a temp folder, loopback only, as
+``tests/storage/test_postgres.py`` does); it is skipped, with the reason, when its binaries or
+the ``psycopg`` driver are missing.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import glob
+import os
+import shutil
+import socket
+import subprocess
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coachlab.bench.report import ratio, section
+from coachlab.storage.db import open_engine
+from coachlab.storage.models import StepSampleRow, TeachingSessionRow
+from coachlab.storage.writer import BatchWriter
+
+DT = 0.02
+#: Rows queued per 50 Hz tick in the blocking test: 10,000 rows/s, 20x what 100 live sessions
+#: log (one step sample per 10 steps = 5 rows/s each, plus their keys).
+ROWS_PER_TICK = 200
+
+
+def _session_row(sid: str) -> dict[str, Any]:
+    return {"id": sid, "created_at": 0.0, "task": "cartpole", "agent": "coach", "mode": "teach",
+            "seed": 1, "config": {}, "code_version": "bench", "status": "live", "n_episodes": 0}  # fmt: skip
+
+
+def _sample_row(sid: str, i: int) -> dict[str, Any]:
+    return {"session_id": sid, "frame_id": i, "i_episode": 0, "step": i,
+            "state": [0.01 * i, 0.1, 0.2, 0.3], "action": [1.5], "h": [0.0],
+            "cost_so_far": float(-i)}  # fmt: skip
+
+
+@contextlib.contextmanager
+def throwaway_postgres() -> Iterator[str]:
+    """A PostgreSQL cluster in a temp folder on a free loopback port; yields its URL.
+
+    Raises:
+        RuntimeError: When PostgreSQL's binaries or the psycopg driver are not installed.
+    """
+    try:
+        import psycopg  # noqa: F401
+    except ImportError as exc:
+        raise RuntimeError(f"the psycopg driver is not installed ({exc})") from exc
+    binaries = sorted(glob.glob("/usr/lib/postgresql/*/bin"))
+    if not binaries:
+        raise RuntimeError("PostgreSQL is not installed (apt postgresql)")
+    bindir = binaries[-1]
+    root = Path(tempfile.mkdtemp(prefix="coachlab-bench-pg-"))
+    as_user = ["runuser", "-u", "postgres", "--"] if os.geteuid() == 0 else []
+    if as_user:
+        shutil.chown(root, "postgres")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    data = root / "data"
+    try:
+        subprocess.run([*as_user, f"{bindir}/initdb", "-D", str(data), "-U", "coachlab",
+                        "--auth=trust"], check=True, capture_output=True)  # fmt: skip
+        opts = f"-p {port} -k {root} -c listen_addresses=127.0.0.1"
+        subprocess.run([*as_user, f"{bindir}/pg_ctl", "-D", str(data), "-o", opts, "-w", "-l",
+                        str(root / "log"), "start"], check=True, capture_output=True)  # fmt: skip
+        yield f"postgresql+psycopg://coachlab@127.0.0.1:{port}/postgres"
+    finally:
+        subprocess.run([*as_user, f"{bindir}/pg_ctl", "-D", str(data), "-m", "fast", "stop"],
+                       capture_output=True, check=False)  # fmt: skip
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def direct_rows_per_second(url: str, n_rows: int, batch: int) -> float:
+    """Reference: the rows written synchronously in this process, ``batch`` per transaction."""
+    from sqlalchemy import insert
+
+    engine = open_engine(url)
+    sid = "direct"
+    with engine.begin() as conn:
+        conn.execute(insert(TeachingSessionRow), [_session_row(sid)])
+    rows = [_sample_row(sid, i) for i in range(n_rows)]
+    start = time.perf_counter()
+    for lo in range(0, n_rows, batch):
+        with engine.begin() as conn:
+            conn.execute(insert(StepSampleRow), rows[lo : lo + batch])
+    elapsed = time.perf_counter() - start
+    engine.dispose()
+    return n_rows / elapsed
+
+
+def writer_rows_per_second(url: str, n_rows: int) -> tuple[float, int]:
+    """Rows/s through a BatchWriter (queue all, flush = committed) and its batch size."""
+    engine = open_engine(url)
+    writer = BatchWriter(engine)
+    sid = "writer"
+    writer.insert(TeachingSessionRow, _session_row(sid))
+    if not writer.flush(30):
+        raise RuntimeError(f"the writer did not start: {writer.error}")
+    start = time.perf_counter()
+    for i in range(n_rows):
+        writer.insert(StepSampleRow, _sample_row(sid, i))
+    if not writer.flush(300):
+        raise RuntimeError(f"the writer did not flush: {writer.error}")
+    elapsed = time.perf_counter() - start
+    batch = writer.max_batch
+    writer.close()
+    engine.dispose()
+    if writer.n_errors:
+        raise RuntimeError(f"{writer.n_errors} rows were not written")
+    return n_rows / elapsed, batch
+
+
+async def _ticks(seconds: float, work: Callable[[int], None] | None) -> list[float]:
+    """A 50 Hz loop sleeping to each deadline; lateness [s] of every tick; ``work(tick)`` in it."""
+    clock = time.perf_counter
+    late: list[float] = []
+    next_t = clock()
+    end = next_t + seconds
+    tick = 0
+    while next_t < end:
+        next_t += DT
+        delay = next_t - clock()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        late.append(clock() - next_t)
+        if work is not None:
+            work(tick)
+        tick += 1
+    return late
+
+
+def tick_lateness(url: str, seconds: float, rounds: int) -> dict[str, Any]:
+    """The loop's lateness alone and while queuing ROWS_PER_TICK rows per tick (alternating)."""
+    engine = open_engine(url)
+    writer = BatchWriter(engine)
+    sid = "ticks"
+    writer.insert(TeachingSessionRow, _session_row(sid))
+    writer.flush(30)
+    counter = iter(range(10**9))
+    put_times: list[float] = []
+
+    def queue_rows(_tick: int) -> None:
+        t0 = time.perf_counter()
+        for _ in range(ROWS_PER_TICK):
+            writer.insert(StepSampleRow, _sample_row(sid, next(counter)))
+        put_times.append(time.perf_counter() - t0)
+
+    ref: list[float] = []
+    loaded: list[float] = []
+    for _ in range(rounds):
+        ref += asyncio.run(_ticks(seconds, None))
+        loaded += asyncio.run(_ticks(seconds, queue_rows))
+    backlog_at_end = writer.backlog
+    start = time.perf_counter()
+    writer.flush(120)
+    drain = time.perf_counter() - start
+    n_errors = writer.n_errors
+    writer.close()
+    engine.dispose()
+    r, x = np.asarray(ref), np.asarray(loaded)
+    return {
+        "ref_p99_ms": float(np.percentile(r, 99) * 1e3),
+        "ref_max_ms": float(r.max() * 1e3),
+        "p99_ms": float(np.percentile(x, 99) * 1e3),
+        "max_ms": float(x.max() * 1e3),
+        "missed": int((x > DT).sum()),
+        "ref_missed": int((r > DT).sum()),
+        "n_ticks": int(x.size),
+        "put_p99_ms": float(np.percentile(put_times, 99) * 1e3),
+        "backlog": int(backlog_at_end),
+        "drain_s": drain,
+        "n_errors": int(n_errors),
+    }
+
+
+def measure(name: str, url: str, quick: bool) -> list[dict[str, Any]]:
+    """Both measurements on one database."""
+    n_rows = 4000 if quick else 100_000
+    writer_rate, batch = writer_rows_per_second(url, n_rows)
+    direct_rate = direct_rows_per_second(url, n_rows, batch)
+    ticks = tick_lateness(url, 1.0 if quick else 5.0, 1 if quick else 2)
+    rows_per_s = ROWS_PER_TICK / DT
+    return [
+        {"database": name, "figure": f"writer throughput, {n_rows:,} rows",
+         "value": writer_rate, "unit": "rows/s", "reference": direct_rate,
+         "ref_unit": "rows/s, synchronous SQLAlchemy Core",
+         "ratio": ratio(writer_rate, direct_rate), "extra": f"batch {batch}"},
+        {"database": name, "figure": f"tick lateness p99 while queuing {rows_per_s:,.0f} rows/s",
+         "value": ticks["p99_ms"], "unit": "ms", "reference": ticks["ref_p99_ms"],
+         "ref_unit": "ms, same loop queuing nothing",
+         "ratio": ratio(ticks["p99_ms"], ticks["ref_p99_ms"]),
+         "extra": f"max {ticks['max_ms']:.1f} ms (ref {ticks['ref_max_ms']:.1f}); late > 1 tick: "
+                  f"{ticks['missed']}/{ticks['n_ticks']} (ref {ticks['ref_missed']}); "
+                  f"queuing p99 {ticks['put_p99_ms']:.2f} ms/tick; backlog at end "
+                  f"{ticks['backlog']} rows, drained in {ticks['drain_s']:.2f} s; "
+                  f"{ticks['n_errors']} rows lost"},
+    ]  # fmt: skip
+
+
+def run(quick: bool) -> dict[str, Any]:
+    """SQLite (WAL) and, when available, PostgreSQL."""
+    rows: list[dict[str, Any]] = []
+    notes = []
+    with tempfile.TemporaryDirectory() as tmp:
+        rows += measure("SQLite (WAL, synchronous=FULL)", str(Path(tmp) / "bench.db"), quick)
+    try:
+        with throwaway_postgres() as url:
+            rows += measure("PostgreSQL (throwaway cluster, fsync on)", url, quick)
+    except RuntimeError as exc:
+        notes.append(f"PostgreSQL skipped: {exc}")
+    except subprocess.CalledProcessError as exc:
+        notes.append(f"PostgreSQL skipped: could not start a cluster ({exc})")
+    notes.append(
+        "A tick queues rows with BatchWriter.insert (pickling each row, a few µs); the writer "
+        "process does the database work, so its batches do not hold this process's GIL."
+    )
+    command = "python -m coachlab.bench --only storage" + (" --quick" if quick else "")
+    return section(
+        "Storage: the log writer",
+        command,
+        "throughput: the same rows written synchronously in this process (SQLAlchemy Core, same "
+        "batch size, same database) just after; tick lateness: the same 50 Hz asyncio loop "
+        "queuing nothing, alternating with the loaded runs in this process.",
+        [("database", "database"), ("figure", "figure"), ("value", "value"), ("unit", "unit"),
+         ("reference", "reference"), ("ref_unit", "reference is"), ("ratio", "ratio"),
+         ("extra", "details")],  # fmt: skip
+        rows,
+        notes,
+    )
