@@ -36,8 +36,11 @@ check: $(STAMP)
 test: $(STAMP) check
 	PYTHONASYNCIODEBUG=1 $(BIN)/python -m pytest $(PYTEST_ARGS)
 
+# Every benchmark section -> bench/report.json + bench/report.md, then the generated block of
+# docs/performance.md (BENCH_ARGS=--quick for a seconds-long smoke run into BENCH_OUT).
 bench: $(STAMP)
-	$(BIN)/python -m coachlab.bench
+	$(BIN)/python -m coachlab.bench $(BENCH_ARGS)
+	@if [ -z "$(BENCH_ARGS)" ]; then $(BIN)/python -m coachlab.bench.report --render-docs; fi
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache build *.egg-info

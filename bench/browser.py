@@ -161,9 +161,18 @@ def run(quick: bool) -> dict[str, Any]:
         command,
         f"ping -> pong round trips on the same websocket from the same page, "
         f"interleaved with the presses ({rtt.size} probes; in ticks: the round trip / 20 ms).",
-        [("figure", "figure"), ("unit", "unit"), ("p50", "p50"), ("p99", "p99"), ("max", "max"),
-         ("ref_p50", "ping p50"), ("ref_p99", "ping p99"), ("ratio", "p50 / ping p50"),
-         ("ratio99", "p99 / ping p99"), ("n", "keys")],  # fmt: skip
+        [
+            ("figure", "figure"),
+            ("unit", "unit"),
+            ("p50", "p50"),
+            ("p99", "p99"),
+            ("max", "max"),
+            ("ref_p50", "ping p50"),
+            ("ref_p99", "ping p99"),
+            ("ratio", "p50 / ping p50"),
+            ("ratio99", "p99 / ping p99"),
+            ("n", "keys"),
+        ],  # fmt: skip
         rows,
         [
             f"{len(raw['presses'])} presses, {len(applied)} applied by the server (the others "

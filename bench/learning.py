@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from coachlab.bench.report import ratio, section
+from coachlab.bench.report import fmt, ratio, section
 from coachlab.learners.features import RBFGrid
 from coachlab.sims.registry import make
 from coachlab.teaching.defaults import PS_SIGMA0
@@ -129,6 +129,8 @@ def summarise(costs: np.ndarray, seconds: float, threshold: float) -> dict[str, 
 
 def run(quick: bool) -> dict[str, Any]:
     """Measure every learner on cart-pole and the pendulum (see the module docstring)."""
+    import cma  # noqa: F401 - imported here so its import time is not in CMA-ES's wall time
+
     sizes = QUICK if quick else FULL
     rows = []
     for task_name, (n_runs, n_rollouts) in sizes.items():
@@ -151,8 +153,8 @@ def run(quick: bool) -> dict[str, Any]:
                     "budget": f"{n_runs} x {n_rollouts}",
                     "threshold": threshold,
                     **r,
-                    "reach_ci": f"[{r['reach_lo']:.0f}, {r['reach_hi']:.0f}]",
-                    "final_ci": f"[{r['final_lo']:.0f}, {r['final_hi']:.0f}]",
+                    "reach_ci": f"[{fmt(r['reach_lo'])}, {fmt(r['reach_hi'])}]",
+                    "final_ci": f"[{fmt(r['final_lo'])}, {fmt(r['final_hi'])}]",
                     "ratio": ratio(r["reach_median"], ref["reach_median"]),
                     "time_ratio": ratio(r["seconds_per_run"], ref["seconds_per_run"]),
                 }

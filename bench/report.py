@@ -106,9 +106,15 @@ def fmt(value: Any) -> str:
     return str(value).replace("|", "\\|")
 
 
-def render_section(name: str, sec: Mapping[str, Any]) -> str:
-    """Markdown for one section (an error section says why it has no figures)."""
-    lines = [f"### {sec.get('title', name)}", ""]
+def render_section(name: str, sec: Mapping[str, Any], image_prefix: str = "") -> str:
+    """Markdown for one section (an error section says why it has no figures).
+
+    Args:
+        name: The section's module name (the heading when it has no title).
+        sec: Its result.
+        image_prefix: Path from the document to ``bench/`` (images are stored relative to it).
+    """
+    lines = [f"## {sec.get('title', name)}", ""]
     if "error" in sec:
         lines += [f"Not measured: {sec['error']}", ""]
         if sec.get("command"):
@@ -126,12 +132,12 @@ def render_section(name: str, sec: Mapping[str, Any]) -> str:
     if sec["notes"]:
         lines.append("")
     for image in sec.get("images", []):
-        lines += [f"![{sec['title']}]({image})", ""]
+        lines += [f"![{sec['title']}]({image_prefix}{image})", ""]
     return "\n".join(lines)
 
 
-def render(report: Mapping[str, Any]) -> str:
-    """Markdown for a whole report (deterministic: a function of the JSON alone)."""
+def render(report: Mapping[str, Any], image_prefix: str = "") -> str:
+    """Markdown for a whole report (deterministic: a function of the JSON and the prefix)."""
     machine = report["machine"]
     lines = [
         f"Benchmark report ({report['mode']} run, {report['started_at']} UTC, "
@@ -144,7 +150,7 @@ def render(report: Mapping[str, Any]) -> str:
         "",
     ]
     for name in report["order"]:
-        lines.append(render_section(name, report["sections"][name]))
+        lines.append(render_section(name, report["sections"][name], image_prefix))
     return "\n".join(lines).rstrip() + "\n"
 
 
@@ -170,10 +176,8 @@ def render_docs(report: Mapping[str, Any], doc: str) -> str:
         _, tail = rest.split(END, 1)
     except ValueError:
         raise ValueError(f"the document has no '{BEGIN}' ... '{END}' block") from None
-    # Headings inside the doc sit one level below its "## Latest `make bench` report".
-    body = render(report).replace("\n### ", "\n#### ")
-    if body.startswith("### "):
-        body = "#" + body
+    # Section headings sit one level below the doc's "## Latest `make bench` report".
+    body = render(report, image_prefix="../bench/").replace("\n## ", "\n### ")
     return f"{head}{BEGIN}\n{body}{END}{tail}"
 
 
@@ -182,7 +186,9 @@ def load(path: Path = REPORT_JSON) -> dict[str, Any]:
     return dict(json.loads(path.read_text()))
 
 
-def save(report: Mapping[str, Any], json_path: Path = REPORT_JSON, md_path: Path = REPORT_MD) -> None:
+def save(
+    report: Mapping[str, Any], json_path: Path = REPORT_JSON, md_path: Path = REPORT_MD
+) -> None:
     """Write the report's JSON and its Markdown rendering."""
     json_path.parent.mkdir(parents=True, exist_ok=True)
     json_path.write_text(json.dumps(report, indent=1, sort_keys=True) + "\n")

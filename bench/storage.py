@@ -47,8 +47,10 @@ ROWS_PER_TICK = 200
 
 
 def _session_row(sid: str) -> dict[str, Any]:
-    return {"id": sid, "created_at": 0.0, "task": "cartpole", "agent": "coach", "mode": "teach",
-            "seed": 1, "config": {}, "code_version": "bench", "status": "live", "n_episodes": 0}  # fmt: skip
+    return {
+        "id": sid, "created_at": 0.0, "task": "cartpole", "agent": "coach", "mode": "teach",
+        "seed": 1, "config": {}, "code_version": "bench", "status": "live", "n_episodes": 0,
+    }  # fmt: skip
 
 
 def _sample_row(sid: str, i: int) -> dict[str, Any]:
@@ -244,9 +246,16 @@ def run(quick: bool) -> dict[str, Any]:
         "throughput: the same rows written synchronously in this process (SQLAlchemy Core, same "
         "batch size, same database) just after; tick lateness: the same 50 Hz asyncio loop "
         "queuing nothing, alternating with the loaded runs in this process.",
-        [("database", "database"), ("figure", "figure"), ("value", "value"), ("unit", "unit"),
-         ("reference", "reference"), ("ref_unit", "reference is"), ("ratio", "ratio"),
-         ("extra", "details")],  # fmt: skip
+        [
+            ("database", "database"),
+            ("figure", "figure"),
+            ("value", "value"),
+            ("unit", "unit"),
+            ("reference", "reference"),
+            ("ref_unit", "reference is"),
+            ("ratio", "ratio"),
+            ("extra", "details"),
+        ],  # fmt: skip
         rows,
         notes,
     )

@@ -1,0 +1,135 @@
+"""The benchmark report machinery: sections, rendering, the docs block, a quick run end to end."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+import numpy as np
+import pytest
+
+from coachlab.bench import report
+from coachlab.bench.__main__ import main as bench_main
+from coachlab.bench.__main__ import run_isolated
+from coachlab.bench.learning import bootstrap_ci, per_run_reach
+
+COLUMNS = [("name", "name"), ("value", "steps/s"), ("ratio", "ratio")]
+
+
+def make_report(sections: dict) -> dict:
+    return {
+        "command": "make bench",
+        "mode": "full",
+        "started_at": "2026-01-01 00:00",
+        "seconds": 12.0,
+        "machine": {
+            "cpus": 2,
+            "load_start": 0.5,
+            "load_end": 0.25,
+            "python": "3.11.7",
+            "platform": "Linux",
+        },  # fmt: skip
+        "order": list(sections),
+        "sections": sections,
+    }
+
+
+def test_the_stored_report_is_quoted_by_the_docs_block():
+    stored = report.load()
+    doc = report.DOC.read_text()
+    assert doc == report.render_docs(stored, doc), (
+        "docs/performance.md is stale: run python -m coachlab.bench.report --render-docs"
+    )
+    assert report.REPORT_MD.read_text() == "# Benchmark report\n\n" + report.render(stored)
+    assert stored["mode"] == "full" and stored["command"] == "make bench"
+    assert set(stored["order"]) == set(report.SECTIONS)
+
+
+def test_every_stored_row_has_a_ratio_and_every_section_its_command():
+    stored = report.load()
+    for name, sec in stored["sections"].items():
+        assert "error" not in sec, f"section {name} failed in the stored run: {sec['error']}"
+        assert sec["command"].startswith("python -m coachlab.bench --only " + name)
+        assert sec["rows"] and all("ratio" in row for row in sec["rows"])
+
+
+def test_a_section_needs_a_ratio_column_and_rows_with_every_column():
+    with pytest.raises(ValueError, match="ratio"):
+        report.section("t", "cmd", "ref", [("name", "name")], [{"name": "a"}])
+    with pytest.raises(ValueError, match="lacks"):
+        report.section("t", "cmd", "ref", COLUMNS, [{"name": "a", "value": 1.0}])
+
+
+def test_ratio_is_value_over_reference_and_nan_without_a_reference():
+    assert report.ratio(6.0, 3.0) == 2.0
+    assert report.ratio(1.0, 4.0) == 0.25
+    assert math.isnan(report.ratio(1.0, 0.0))
+    assert math.isnan(report.ratio(float("nan"), 1.0))
+
+
+@pytest.mark.parametrize(
+    ("value", "text"),
+    [(1234567.8, "1,234,568"), (123.4, "123"), (12.34, "12.3"), (1.234, "1.23"),
+     (0.01234, "0.0123"), (float("nan"), "–"), (True, "yes"), (12, "12"), (12345, "12,345"),
+     ("a|b", "a\\|b"), (None, "–")],
+)  # fmt: skip
+def test_cells_are_formatted_to_three_significant_figures(value, text):
+    assert report.fmt(value) == text
+
+
+def test_render_gives_the_command_the_reference_and_one_row_per_figure():
+    sec = report.section("Speed", "python -m x", "the loop", COLUMNS,
+                         [{"name": "ours", "value": 3000.0, "ratio": 1.5}], ["a note"])  # fmt: skip
+    text = report.render(make_report({"speed": sec, "broken": {"title": "B", "error": "boom"}}))
+    assert "## Speed\n\nCommand: `python -m x`\n\nReference: the loop\n" in text
+    assert "| name | steps/s | ratio |\n|---|---|---|\n| ours | 3,000 | 1.50 |\n" in text
+    assert "- a note\n" in text
+    assert "## B\n\nNot measured: boom\n" in text
+    assert "load average 0.50 at the start and 0.25 at the end" in text
+
+
+def test_render_docs_replaces_only_the_marked_block():
+    rep = make_report({"speed": report.section("Speed", "c", "r", COLUMNS, [])})
+    doc = f"# Title\n\nintro\n\n{report.BEGIN}\nold numbers\n{report.END}\n\n## After\n"
+    out = report.render_docs(rep, doc)
+    assert out.startswith("# Title\n\nintro\n\n" + report.BEGIN + "\n")
+    assert out.endswith(report.END + "\n\n## After\n")
+    assert "old numbers" not in out and "### Speed" in out
+    assert report.render_docs(rep, out) == out  # idempotent
+    with pytest.raises(ValueError, match="block"):
+        report.render_docs(rep, "# no markers\n")
+
+
+def test_rollouts_to_threshold_per_run_by_hand():
+    costs = np.zeros((3, 20))
+    costs[0] = -2000.0  # below -1000 from the first rollout
+    costs[2, 5:] = -3000.0  # trailing means: -3000/6 = -500, -6000/7 = -857, -9000/8 = -1125
+    assert per_run_reach(costs, -1000.0).tolist() == [1.0, 21.0, 8.0]
+
+
+def test_bootstrap_ci_of_constant_values_is_that_value_and_brackets_the_mean():
+    assert bootstrap_ci(np.full(7, 3.0), np.mean) == (3.0, 3.0)
+    values = np.arange(20.0)
+    lo, hi = bootstrap_ci(values, np.mean)
+    assert lo < values.mean() < hi and lo > values.min() and hi < values.max()
+
+
+def test_a_quick_run_writes_json_and_markdown(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["x"])
+    assert bench_main(["--quick", "--only", "simulation", "--out", str(tmp_path)]) == 0
+    stored = json.loads((tmp_path / "report.json").read_text())
+    assert stored["mode"] == "quick" and stored["order"] == ["simulation"]
+    sec = stored["sections"]["simulation"]
+    assert sec["command"] == "python -m coachlab.bench --only simulation --quick"
+    assert sec["rows"] and all(r["ratio"] > 0 for r in sec["rows"])
+    row = sec["rows"][0]
+    assert row["ratio"] == pytest.approx(row["value"] / row["reference"])
+    md = (tmp_path / "report.md").read_text()
+    assert md == "# Benchmark report\n\n" + report.render(stored)
+
+
+def test_a_failing_section_is_reported_with_why():
+    result = run_isolated("no_such_section", quick=True, timeout=60)
+    assert "error" in result and "exit code 1" in result["error"]
+    assert "no_such_section" in result["error"] or "ModuleNotFoundError" in result["error"]
