@@ -10,7 +10,8 @@ would give):
 - **features**: the same with ``k^4`` RBF centres (256 -> 4096 features, θ small random, the
   rows run until they fail or the horizon) per executed row-step;
 - **sessions**: ``n`` cart-pole :class:`~coachlab.teaching.session.TeachingSession` objects
-  each handling one ``Tick`` per period, back to back (the live loop's compute, no transport).
+  each handling one ``Tick``, back to back (the live loop's compute, no transport; the median
+  tick).
 
 A log-log plot of the three is written to ``bench/scaling.png``.
 """
@@ -92,7 +93,11 @@ def features_sweep(
 
 
 def sessions_sweep(sizes: tuple[int, ...], n_ticks: int) -> list[float]:
-    """Seconds of compute per tick (all sessions) for ``n`` live sessions, per size."""
+    """Median seconds of compute per tick (all sessions) for ``n`` live sessions, per size.
+
+    The median over ticks, so that other jobs preempting this process now and then (a shared
+    box) do not set the figure; episode ends (learning updates) fall within the ticks timed.
+    """
     from coachlab.teaching.events import Tick
     from coachlab.teaching.session import SessionConfig, TeachingSession
 
@@ -103,11 +108,13 @@ def sessions_sweep(sizes: tuple[int, ...], n_ticks: int) -> list[float]:
         for s in sessions:  # warm up (first-call costs, compiled paths)
             for _ in range(5):
                 s.handle(tick)
-        start = time.perf_counter()
+        times = []
         for _ in range(n_ticks):
+            start = time.perf_counter()
             for s in sessions:
                 s.handle(tick)
-        out.append((time.perf_counter() - start) / n_ticks)
+            times.append(time.perf_counter() - start)
+        out.append(float(np.median(times)))
     return out
 
 
@@ -197,8 +204,8 @@ def run(quick: bool) -> dict[str, Any]:
         [
             "runs and features: cost per simulated row-step (features, policy and physics), "
             "the best of the repeats; a flat cost ratio means the batch costs rows x steps.",
-            "sessions: one live tick of every session back to back, as the server's loop does; "
-            "compute per session-tick "
+            "sessions: one live tick of every session back to back, as the server's loop does "
+            f"(median over {20 if quick else SESSION_TICKS} ticks); compute per session-tick "
             + ", ".join(f"{v:.0f} µs at {n}" for n, v in zip(sessions, per_session, strict=True))
             + " (issue 16's target: 20 µs).",
         ],

@@ -9,9 +9,11 @@ Two measurements per database, each beside its reference:
   through SQLAlchemy Core on the same database (what the server would do without the writer),
   measured right before.
 - **No tick blocked**: a 50 Hz asyncio loop (sleep to each deadline, like the live loop) that
-  queues ``ROWS_PER_TICK`` rows on the writer in every tick, against the same loop queuing
-  nothing, run alternately in the same process. Lateness = tick start minus its deadline;
-  the ratio of the p99s is what the writer's load adds to a tick.
+  queues ``n`` rows on the writer in every tick, for each ``n`` in :data:`ROWS_PER_TICK`,
+  against the same loop queuing nothing, run just before in the same process. Lateness = tick
+  start minus its deadline; the ratio of the p99s is what the writer's load adds to a tick.
+  The highest offered rate with no tick late by more than a period (and the writer keeping
+  up) is stated against what 100 live sessions log.
 
 PostgreSQL runs in a throwaway cluster (``initdb`` in a temp folder, loopback only, as
 ``tests/storage/test_postgres.py`` does); it is skipped, with the reason, when its binaries or
@@ -41,9 +43,13 @@ from coachlab.storage.models import StepSampleRow, TeachingSessionRow
 from coachlab.storage.writer import BatchWriter
 
 DT = 0.02
-#: Rows queued per 50 Hz tick in the blocking test: 10,000 rows/s, 20x what 100 live sessions
-#: log (one step sample per 10 steps = 5 rows/s each, plus their keys).
-ROWS_PER_TICK = 200
+#: What 100 live sessions log [rows/s]: one step sample per 10 steps (SessionConfig.sample_every)
+#: at 50 Hz = 5 rows/s each; their keys (a few per second at most) are left out.
+LIVE_ROWS_PER_S = 100 * 5.0
+#: Rows queued per 50 Hz tick in the blocking test: 500, 2,500 and 10,000 rows/s (1x, 5x and
+#: 20x what 100 live sessions log).
+ROWS_PER_TICK = (10, 50, 200)
+QUICK_ROWS_PER_TICK = (50,)
 
 
 def _session_row(sid: str) -> dict[str, Any]:
@@ -154,11 +160,11 @@ async def _ticks(seconds: float, work: Callable[[int], None] | None) -> list[flo
     return late
 
 
-def tick_lateness(url: str, seconds: float, rounds: int) -> dict[str, Any]:
-    """The loop's lateness alone and while queuing ROWS_PER_TICK rows per tick (alternating)."""
+def tick_lateness(url: str, rows_per_tick: int, seconds: float) -> dict[str, Any]:
+    """The loop alone, then while queuing ``rows_per_tick`` rows per tick on a fresh writer."""
     engine = open_engine(url)
     writer = BatchWriter(engine)
-    sid = "ticks"
+    sid = f"ticks{rows_per_tick}"
     writer.insert(TeachingSessionRow, _session_row(sid))
     writer.flush(30)
     counter = iter(range(10**9))
@@ -166,15 +172,12 @@ def tick_lateness(url: str, seconds: float, rounds: int) -> dict[str, Any]:
 
     def queue_rows(_tick: int) -> None:
         t0 = time.perf_counter()
-        for _ in range(ROWS_PER_TICK):
+        for _ in range(rows_per_tick):
             writer.insert(StepSampleRow, _sample_row(sid, next(counter)))
         put_times.append(time.perf_counter() - t0)
 
-    ref: list[float] = []
-    loaded: list[float] = []
-    for _ in range(rounds):
-        ref += asyncio.run(_ticks(seconds, None))
-        loaded += asyncio.run(_ticks(seconds, queue_rows))
+    ref = np.asarray(asyncio.run(_ticks(seconds, None)))
+    loaded = np.asarray(asyncio.run(_ticks(seconds, queue_rows)))
     backlog_at_end = writer.backlog
     start = time.perf_counter()
     writer.flush(120)
@@ -182,44 +185,57 @@ def tick_lateness(url: str, seconds: float, rounds: int) -> dict[str, Any]:
     n_errors = writer.n_errors
     writer.close()
     engine.dispose()
-    r, x = np.asarray(ref), np.asarray(loaded)
     return {
-        "ref_p99_ms": float(np.percentile(r, 99) * 1e3),
-        "ref_max_ms": float(r.max() * 1e3),
-        "p99_ms": float(np.percentile(x, 99) * 1e3),
-        "max_ms": float(x.max() * 1e3),
-        "missed": int((x > DT).sum()),
-        "ref_missed": int((r > DT).sum()),
-        "n_ticks": int(x.size),
+        "ref_p99_ms": float(np.percentile(ref, 99) * 1e3),
+        "ref_max_ms": float(ref.max() * 1e3),
+        "p99_ms": float(np.percentile(loaded, 99) * 1e3),
+        "max_ms": float(loaded.max() * 1e3),
+        "missed": int((loaded > DT).sum()),
+        "ref_missed": int((ref > DT).sum()),
+        "n_ticks": int(loaded.size),
         "put_p99_ms": float(np.percentile(put_times, 99) * 1e3),
         "backlog": int(backlog_at_end),
         "drain_s": drain,
         "n_errors": int(n_errors),
+        "max_delay": writer.max_delay,
     }
 
 
 def measure(name: str, url: str, quick: bool) -> list[dict[str, Any]]:
-    """Both measurements on one database."""
+    """Both measurements on one database: throughput, then the loop at each offered rate."""
     n_rows = 4000 if quick else 100_000
     writer_rate, batch = writer_rows_per_second(url, n_rows)
     direct_rate = direct_rows_per_second(url, n_rows, batch)
-    ticks = tick_lateness(url, 1.0 if quick else 5.0, 1 if quick else 2)
-    rows_per_s = ROWS_PER_TICK / DT
-    return [
-        {"database": name, "figure": f"writer throughput, {n_rows:,} rows",
+    rows = [
+        {"database": name, "figure": f"writer throughput, {n_rows:,} rows queued at once",
          "value": writer_rate, "unit": "rows/s", "reference": direct_rate,
          "ref_unit": "rows/s, synchronous SQLAlchemy Core",
          "ratio": ratio(writer_rate, direct_rate), "extra": f"batch {batch}"},
-        {"database": name, "figure": f"tick lateness p99 while queuing {rows_per_s:,.0f} rows/s",
-         "value": ticks["p99_ms"], "unit": "ms", "reference": ticks["ref_p99_ms"],
-         "ref_unit": "ms, same loop queuing nothing",
-         "ratio": ratio(ticks["p99_ms"], ticks["ref_p99_ms"]),
-         "extra": f"max {ticks['max_ms']:.1f} ms (ref {ticks['ref_max_ms']:.1f}); late > 1 tick: "
-                  f"{ticks['missed']}/{ticks['n_ticks']} (ref {ticks['ref_missed']}); "
-                  f"queuing p99 {ticks['put_p99_ms']:.2f} ms/tick; backlog at end "
-                  f"{ticks['backlog']} rows, drained in {ticks['drain_s']:.2f} s; "
-                  f"{ticks['n_errors']} rows lost"},
     ]  # fmt: skip
+    sustained = 0.0
+    for per_tick in QUICK_ROWS_PER_TICK if quick else ROWS_PER_TICK:
+        ticks = tick_lateness(url, per_tick, 1.0 if quick else 4.0)
+        rate = per_tick / DT
+        if ticks["missed"] == 0 and ticks["backlog"] <= 2 * rate * ticks["max_delay"]:
+            sustained = max(sustained, rate)
+        rows.append(
+            {"database": name, "figure": f"tick lateness p99 while queuing {rate:,.0f} rows/s",
+             "value": ticks["p99_ms"], "unit": "ms", "reference": ticks["ref_p99_ms"],
+             "ref_unit": "ms, same loop queuing nothing, just before",
+             "ratio": ratio(ticks["p99_ms"], ticks["ref_p99_ms"]),
+             "extra": f"max {ticks['max_ms']:.1f} ms (ref {ticks['ref_max_ms']:.1f}); late > 1 "
+                      f"tick: {ticks['missed']}/{ticks['n_ticks']} (ref {ticks['ref_missed']}); "
+                      f"queuing p99 {ticks['put_p99_ms']:.2f} ms/tick; backlog at end "
+                      f"{ticks['backlog']} rows, drained in {ticks['drain_s']:.2f} s; "
+                      f"{ticks['n_errors']} rows lost"}
+        )  # fmt: skip
+    rows.append(
+        {"database": name, "figure": "highest offered rate with no tick late by > 1 period",
+         "value": sustained, "unit": "rows/s", "reference": LIVE_ROWS_PER_S,
+         "ref_unit": "rows/s, 100 live sessions' log", "ratio": ratio(sustained, LIVE_ROWS_PER_S),
+         "extra": "and the writer kept up (backlog at the end within two batches' delay)"}
+    )  # fmt: skip
+    return rows
 
 
 def run(quick: bool) -> dict[str, Any]:
@@ -245,7 +261,8 @@ def run(quick: bool) -> dict[str, Any]:
         command,
         "throughput: the same rows written synchronously in this process (SQLAlchemy Core, same "
         "batch size, same database) just after; tick lateness: the same 50 Hz asyncio loop "
-        "queuing nothing, alternating with the loaded runs in this process.",
+        "queuing nothing, in this process just before each loaded run; sustained rate: what "
+        "100 live sessions log.",
         [
             ("database", "database"),
             ("figure", "figure"),
