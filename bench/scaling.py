@@ -6,7 +6,7 @@ would give):
 
 - **runs**: one :func:`~coachlab.teaching.episodes.run_batch` of ``n`` cart-pole rollouts of
   the shipped balancing teacher's weights (``RUNS_HORIZON`` steps each, none fails), numpy and
-  compiled kernels, for ``n`` in :data:`RUNS`;
+  compiled kernels, for ``n`` in :data:`RUNS`: time per step of the whole batch;
 - **features**: the same with ``k^4`` RBF centres (256 -> 4096 features, θ small random, the
   rows run until they fail or the horizon) per executed row-step;
 - **sessions**: ``n`` cart-pole :class:`~coachlab.teaching.session.TeachingSession` objects
@@ -34,7 +34,7 @@ from coachlab.teaching.teachers import teacher_file
 RUNS = (1, 50, 500)
 RUNS_HORIZON = 500
 CENTRES = (4, 5, 6, 7, 8)  # per observed variable: 256, 625, 1296, 2401, 4096 features
-FEATURE_ROWS = 50
+FEATURE_ROWS = 200
 FEATURE_HORIZON = 300
 SESSIONS = (1, 10, 50, 100)
 SESSION_TICKS = 250
@@ -52,7 +52,7 @@ def _best_of(fn: Any, repeats: int) -> float:
 
 
 def runs_sweep(backend: str, sizes: tuple[int, ...], horizon: int, repeats: int) -> list[float]:
-    """Seconds per row-step of a batch of ``n`` balancing rollouts, per size."""
+    """Seconds per step of a whole batch of ``n`` balancing rollouts (all rows), per size."""
     task = make("cartpole")
     grid = RBFGrid.for_task(task.spec)
     theta = np.asarray(json.loads(teacher_file("cartpole").read_text())["theta"])
@@ -61,12 +61,11 @@ def runs_sweep(backend: str, sizes: tuple[int, ...], horizon: int, repeats: int)
         thetas = np.repeat(theta[None], n, axis=0)
         rng = np.random.default_rng(0)
         run_batch(task, grid, thetas[:1], rng=rng, max_steps=3, backend=backend)  # compile/warm
-        steps = n * horizon
 
         def once(thetas: np.ndarray = thetas, rng: np.random.Generator = rng) -> None:
             run_batch(task, grid, thetas, rng=rng, max_steps=horizon, backend=backend)
 
-        out.append(_best_of(once, repeats) / steps)
+        out.append(_best_of(once, repeats) / horizon)
     return out
 
 
@@ -144,6 +143,9 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
             y = [r["value"] for r in pts]
             ax.loglog(x, y, "o-", label=f"{what} [{pts[0]['unit']}]")
             ax.loglog(x, [y[0] * xi / x[0] for xi in x], ":", color="grey")
+        sizes = sorted({r["size"] for r in mine})
+        ax.set_xticks(sizes, [str(v) for v in sizes], minor=False)
+        ax.minorticks_off()
         ax.set_xlabel(name)
         ax.set_title(f"cost vs {name} (dotted: linear)")
         ax.legend(fontsize=7)
@@ -166,7 +168,7 @@ def run(quick: bool) -> dict[str, Any]:
             per_step = runs_sweep(backend, runs, horizon, repeats)
         except ValueError:
             continue
-        rows += _rows("runs", f"{backend}: per row-step", list(runs), per_step, "µs", 1e6)
+        rows += _rows("runs", f"{backend}: per batch step", list(runs), per_step, "µs", 1e6)
     for backend in ("numpy", "numba"):
         try:
             feats = features_sweep(
@@ -202,8 +204,10 @@ def run(quick: bool) -> dict[str, Any]:
         ],  # fmt: skip
         rows,
         [
-            "runs and features: cost per simulated row-step (features, policy and physics), "
-            "the best of the repeats; a flat cost ratio means the batch costs rows x steps.",
+            "runs: time of one step of the whole batch (every row's features, policy and "
+            "physics); a cost ratio below the size ratio is what batching saves. features: time "
+            "per executed row-step; a cost ratio at the size ratio is linear growth. Both: the "
+            "best of the repeats.",
             "sessions: one live tick of every session back to back, as the server's loop does "
             f"(median over {20 if quick else SESSION_TICKS} ticks); compute per session-tick "
             + ", ".join(f"{v:.0f} µs at {n}" for n, v in zip(sessions, per_session, strict=True))
