@@ -10,10 +10,10 @@ Two measurements per database, each beside its reference:
   measured right before.
 - **No tick blocked**: a 50 Hz asyncio loop (sleep to each deadline, like the live loop) that
   queues ``n`` rows on the writer in every tick, for each ``n`` in :data:`ROWS_PER_TICK`,
-  against the same loop queuing nothing, run just before in the same process. Lateness = tick
-  start minus its deadline; the ratio of the p99s is what the writer's load adds to a tick.
-  The highest offered rate with no tick late by more than a period (and the writer keeping
-  up) is stated against what 100 live sessions log.
+  against the same loop queuing nothing, alternating with it in the same process. Lateness =
+  tick start minus its deadline; the ratio of the p99s is what the writer's load adds to a
+  tick. The highest offered rate that adds no tick late by more than a period (and with the
+  writer keeping up) is stated against what 100 live sessions log.
 
 PostgreSQL runs in a throwaway cluster (``initdb`` in a temp folder, loopback only, as
 ``tests/storage/test_postgres.py`` does); it is skipped, with the reason, when its binaries or
@@ -50,6 +50,8 @@ LIVE_ROWS_PER_S = 100 * 5.0
 #: 20x what 100 live sessions log).
 ROWS_PER_TICK = (10, 50, 200)
 QUICK_ROWS_PER_TICK = (50,)
+#: Length of each alternating chunk of the blocking test, loaded and not [s].
+CHUNK = 0.5
 
 
 def _session_row(sid: str) -> dict[str, Any]:
@@ -161,7 +163,11 @@ async def _ticks(seconds: float, work: Callable[[int], None] | None) -> list[flo
 
 
 def tick_lateness(url: str, rows_per_tick: int, seconds: float) -> dict[str, Any]:
-    """The loop alone, then while queuing ``rows_per_tick`` rows per tick on a fresh writer."""
+    """The loop alone and while queuing ``rows_per_tick`` rows per tick, in alternating chunks.
+
+    The two alternate every ``CHUNK`` seconds (``seconds`` of each in all), so bursts of other
+    jobs on the machine fall on both about equally.
+    """
     engine = open_engine(url)
     writer = BatchWriter(engine)
     sid = f"ticks{rows_per_tick}"
@@ -176,8 +182,12 @@ def tick_lateness(url: str, rows_per_tick: int, seconds: float) -> dict[str, Any
             writer.insert(StepSampleRow, _sample_row(sid, next(counter)))
         put_times.append(time.perf_counter() - t0)
 
-    ref = np.asarray(asyncio.run(_ticks(seconds, None)))
-    loaded = np.asarray(asyncio.run(_ticks(seconds, queue_rows)))
+    ref_parts: list[float] = []
+    loaded_parts: list[float] = []
+    for _ in range(max(1, round(seconds / CHUNK))):
+        ref_parts += asyncio.run(_ticks(CHUNK, None))
+        loaded_parts += asyncio.run(_ticks(CHUNK, queue_rows))
+    ref, loaded = np.asarray(ref_parts), np.asarray(loaded_parts)
     backlog_at_end = writer.backlog
     start = time.perf_counter()
     writer.flush(120)
@@ -216,12 +226,13 @@ def measure(name: str, url: str, quick: bool) -> list[dict[str, Any]]:
     for per_tick in QUICK_ROWS_PER_TICK if quick else ROWS_PER_TICK:
         ticks = tick_lateness(url, per_tick, 1.0 if quick else 4.0)
         rate = per_tick / DT
-        if ticks["missed"] == 0 and ticks["backlog"] <= 2 * rate * ticks["max_delay"]:
+        kept_up = ticks["backlog"] <= 2 * rate * ticks["max_delay"]
+        if ticks["missed"] <= ticks["ref_missed"] and kept_up:
             sustained = max(sustained, rate)
         rows.append(
             {"database": name, "figure": f"tick lateness p99 while queuing {rate:,.0f} rows/s",
              "value": ticks["p99_ms"], "unit": "ms", "reference": ticks["ref_p99_ms"],
-             "ref_unit": "ms, same loop queuing nothing, just before",
+             "ref_unit": "ms, same loop queuing nothing, alternating",
              "ratio": ratio(ticks["p99_ms"], ticks["ref_p99_ms"]),
              "extra": f"max {ticks['max_ms']:.1f} ms (ref {ticks['ref_max_ms']:.1f}); late > 1 "
                       f"tick: {ticks['missed']}/{ticks['n_ticks']} (ref {ticks['ref_missed']}); "
@@ -230,10 +241,11 @@ def measure(name: str, url: str, quick: bool) -> list[dict[str, Any]]:
                       f"{ticks['n_errors']} rows lost"}
         )  # fmt: skip
     rows.append(
-        {"database": name, "figure": "highest offered rate with no tick late by > 1 period",
+        {"database": name, "figure": "highest offered rate adding no tick late by > 1 period",
          "value": sustained, "unit": "rows/s", "reference": LIVE_ROWS_PER_S,
          "ref_unit": "rows/s, 100 live sessions' log", "ratio": ratio(sustained, LIVE_ROWS_PER_S),
-         "extra": "and the writer kept up (backlog at the end within two batches' delay)"}
+         "extra": "late ticks with the load <= late ticks of the same loop without it, and the "
+                  "writer kept up (backlog at the end within two batches' delay)"}
     )  # fmt: skip
     return rows
 
@@ -261,8 +273,8 @@ def run(quick: bool) -> dict[str, Any]:
         command,
         "throughput: the same rows written synchronously in this process (SQLAlchemy Core, same "
         "batch size, same database) just after; tick lateness: the same 50 Hz asyncio loop "
-        "queuing nothing, in this process just before each loaded run; sustained rate: what "
-        "100 live sessions log.",
+        f"queuing nothing, in this process, alternating with the loaded loop every {CHUNK:g} s; "
+        "sustained rate: what 100 live sessions log.",
         [
             ("database", "database"),
             ("figure", "figure"),
