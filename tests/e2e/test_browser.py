@@ -62,8 +62,9 @@ def test_teach_page_keys_are_logged_and_change_the_policy(browser, tmp_path):
         # On-screen buttons work like keys.
         page.locator('#keys button[data-key="ArrowRight"]').click()
         wait_for(page, "window.coachlab.state().frame_id > 0")
-        assert page.evaluate("window.coachlab.unsaved()") > 0  # not "saved" before the disk
-        # The page says a key is saved only once the server reported it stored.
+        # Keys wait as unsaved until the database has them ...
+        assert page.evaluate("window.coachlab.maxUnsaved()") > 0
+        # ... and the page says they are saved once the server reported them stored.
         wait_for(page, "window.coachlab.unsaved() === 0")
         assert page.text_content("#saved") == "all keys saved"
         time.sleep(0.3)

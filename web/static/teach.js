@@ -26,15 +26,18 @@ let nUnacked = 0;              // key messages sent on this connection, not yet 
 let unstored = [];             // seq of acknowledged keys not yet stored
 let nUnconfirmed = 0;          // keys whose fate a dropped connection hid
 let nLost = 0;                 // keys the server reported it could not store
+let maxUnsaved = 0;            // most keys ever waiting at once (for tests and diagnostics)
 window.coachlab = {
   frames: () => nFramesSeen, costs: () => costs, state: () => lastState, held: () => [...held],
   unsaved: () => nUnacked + unstored.length + nUnconfirmed, lost: () => nLost,
+  maxUnsaved: () => maxUnsaved,
 };
 
 function showSaved() {
   const el = $('saved');
   if (!el) return;
   const pending = nUnacked + unstored.length;
+  maxUnsaved = Math.max(maxUnsaved, pending);
   if (nLost) { el.className = 'saved lost'; el.textContent = `${nLost} keys not saved`; }
   else if (nUnconfirmed) { el.className = 'saved pending'; el.textContent = `${nUnconfirmed} keys sent as the connection dropped may not be saved`; }
   else if (pending) { el.className = 'saved pending'; el.textContent = `saving ${pending} keys…`; }
