@@ -26,7 +26,7 @@ import logging
 import secrets
 import time
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -141,6 +141,8 @@ class LiveSession:
         self.connections: set[Connection] = set()
         # Control actions clients may not send (a study fixes speed, mode and episode count).
         self.locked_controls: frozenset[str] = frozenset()
+        # Called as observer(event, effects) after each handled event (a study's pacing/clock).
+        self.observers: list[Callable[[Event, list[Effect]], None]] = []
         self.created_at = time.time()
         self.last_connected = time.monotonic()
         self.is_auto_paused = False
@@ -217,6 +219,8 @@ class LiveSession:
         """Feed an event to the session and carry out its effects."""
         effects = self.session.handle(event)
         self._carry_out(effects, origin, event)
+        for observer in self.observers:
+            observer(event, effects)
         if not isinstance(event, Tick):
             self._update_running()
 

@@ -42,6 +42,7 @@ from coachlab.server.settings import Settings
 from coachlab.storage import export as exports
 from coachlab.storage import studies as st
 from coachlab.storage.models import ParticipantRow, StudyRow, StudyRunRow
+from coachlab.teaching.events import Control, ControlLogged, EpisodeEnded, FeedbackLogged
 from coachlab.teaching.latin import participant_seed
 
 log = logging.getLogger(__name__)
@@ -229,8 +230,153 @@ def _zip_response(
     return respond
 
 
-def _safe_name(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+def plural(n: int, word: str) -> str:
+    """``1 episode``, ``2 episodes``."""
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
+
+
+def block_label(d: st.StudyDefinition, step: st.Step, n_conditions: int) -> str:
+    """What a participant sees as a teaching block's name.
+
+    The researcher's label, or a neutral "Practice" / "Part 2 of 3": never the condition's or
+    the agent's name.
+    """
+    if step.kind == "practice":
+        return (d.practice.label if d.practice is not None else "") or "Practice"
+    if step.condition is None:
+        return ""
+    return d.condition(step.condition).label or f"Part {step.position + 1} of {n_conditions}"
+
+
+# --------------------------------------------------------------------------- pace and clock
+
+#: Controls a study session never takes from the participant (they would change the condition).
+FIXED_CONTROLS = frozenset({"speed", "mode", "end_episode"})
+#: Controls refused unless the block allows pausing (the clock must stay fair).
+PAUSE_CONTROLS = frozenset({"pause", "reset"})
+
+PaceState = Literal["ready", "running", "paused", "stopped"]
+
+
+class Pacer:
+    """Human pace and the fair clock of one study session, fed every event of the live session.
+
+    - **Ready**: the session waits, paused, before every episode (and after a reconnect) until
+      the participant presses Space; the page counts 3-2-1 down and then sends ``resume``, the
+      only time ``resume`` is accepted. Keys meanwhile reach the session and are logged as not
+      applied (reason ``paused``).
+    - **Fair clock**: the running time is the session's step count times its step length, so it
+      only grows while the session runs: connected (the session pauses when nobody is
+      connected) and not paused.
+    - **Budget**: at ``minutes`` of running time the session is paused for good, with a
+      ``pause`` control of value ``"budget"`` in its log, and the moment is stored on the run
+      (``budget_*``). A block of episodes with ``min_minutes`` stops once both are met
+      (value ``"complete"``).
+
+    Attributes:
+        state: ready, running, paused (by the participant, where allowed) or stopped.
+        n_presses: Key presses (downs, not repeats) so far.
+        budget_at: ``(server time, frame_id, i_episode, step)`` when the budget ran out.
+    """
+
+    def __init__(
+        self,
+        live: Any,
+        tdef: st.TeachingDef,
+        on_budget: Callable[[Pacer], None],
+    ) -> None:
+        self.live = live
+        self.tdef = tdef
+        self.on_budget = on_budget
+        self.dt = float(live.session.task.spec.dt)
+        self.state: PaceState = "ready"
+        self.n_presses = 0
+        self.budget_at: tuple[float, int, int, int] | None = None
+        self._is_busy = False
+        live.pause_when_disconnected = True  # the clock must not run for an empty room
+        live.observers.append(self.observe)
+        self._hold("ready")
+        live.is_auto_paused = False  # connecting does not start it: Space does
+
+    @property
+    def running_s(self) -> float:
+        """Connected, unpaused running time so far [s]."""
+        return float(self.live.session.frame_id) * self.dt
+
+    @property
+    def is_complete(self) -> bool:
+        """Whether the block's budget (episodes, minimum time, or minutes) is used."""
+        session = self.live.session
+        if self.budget_at is not None or session.is_finished:
+            return True
+        return self.tdef.is_complete(len(session.costs), self.running_s)
+
+    def _lock(self) -> None:
+        locked = set(FIXED_CONTROLS)
+        if not self.tdef.allow_pause:
+            locked |= PAUSE_CONTROLS
+        if self.state == "running" or (self.state == "paused" and not self.tdef.allow_pause):
+            locked.add("resume")
+        if self.state == "stopped":
+            locked |= {"pause", "resume", "reset"}
+        self.live.locked_controls = frozenset(locked)
+
+    def _hold(self, why: Literal["ready", "budget", "complete"]) -> None:
+        """Pause the session from the server side (logged with ``why`` as the value)."""
+        self.state = "ready" if why == "ready" else "stopped"
+        self._lock()
+        self._is_busy = True
+        try:
+            self.live.handle(Control("pause", why, time.time(), "server"))
+        finally:
+            self._is_busy = False
+
+    def observe(self, event: Any, effects: list[Any]) -> None:
+        """The live session's observer hook: count presses, pace episodes, watch the clock."""
+        if self._is_busy:
+            return
+        for effect in effects:
+            if isinstance(effect, FeedbackLogged) and effect.kind == "down":
+                if effect.reason != "repeat":
+                    self.n_presses += 1
+            elif isinstance(effect, ControlLogged):
+                self._on_control(effect)
+        if self.state == "stopped":
+            return
+        session = self.live.session
+        budget = self.tdef.budget_s()
+        if budget is not None and self.running_s >= budget - 1e-9:
+            self._stop("budget")
+            return
+        if any(isinstance(e, EpisodeEnded) for e in effects) and not session.is_finished:
+            if self.tdef.min_minutes is not None and self.is_complete:
+                self._stop("complete")
+            else:
+                self._hold("ready")
+        elif session.is_finished:
+            self.state = "stopped"
+            self._lock()
+
+    def _on_control(self, effect: ControlLogged) -> None:
+        if self.state == "stopped":
+            return
+        if effect.action == "resume":
+            if effect.source == "server":
+                # A reconnect after the auto-pause: wait for Space again.
+                self._hold("ready")
+            else:
+                self.state = "running"
+                self._lock()
+        elif effect.action == "pause" and effect.source == "client":
+            self.state = "paused"
+            self._lock()
+
+    def _stop(self, why: Literal["budget", "complete"]) -> None:
+        session = self.live.session
+        self._hold(why)
+        if why == "budget":
+            self.budget_at = (time.time(), session.frame_id, session.i_episode, session.step)
+        self.on_budget(self)
 
 
 # --------------------------------------------------------------------------- service
@@ -248,8 +394,11 @@ class StudyService:
         self.settings = settings
         self.auth = auth
         self.last_seen: dict[str, float] = {}
+        """Participant id -> when their page last asked for its state [s since the epoch]."""
         self._owners: dict[str, str] = {}
         self._locks: dict[str, asyncio.Lock] = {}
+        self._pacers: dict[str, Pacer] = {}
+        self._tasks: set[asyncio.Task[None]] = set()
 
     # ------------------------------------------------------------------ app resources
 
@@ -301,8 +450,28 @@ class StudyService:
         study = await _db(st.get_study, self.engine, p.study_id)
         if study.status != "open" and p.status != "completed":
             raise HTTPException(403, "this study is closed; thank you for your interest")
-        self.last_seen[p.id] = time.monotonic()
+        self.last_seen[p.id] = time.time()
         return p, study
+
+    def pacer(self, session_id: str | None) -> Pacer | None:
+        """The pace and clock of a live study session (None when it is not live)."""
+        if session_id is None or self._live(session_id) is None:
+            return None
+        return self._pacers.get(session_id)
+
+    def _budget_reached(self, pacer: Pacer) -> None:
+        """Store the moment a session's time budget ran out (called from its tick)."""
+        if pacer.budget_at is None:
+            return
+        at, frame_id, i_episode, step = pacer.budget_at
+        task = asyncio.get_running_loop().create_task(
+            asyncio.to_thread(
+                st.mark_budget, self.engine, pacer.live.id, at, frame_id, i_episode, step,
+                pacer.running_s,
+            )
+        )  # fmt: skip
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
 
     # ------------------------------------------------------------------ live sessions
 
@@ -323,6 +492,9 @@ class StudyService:
         for sid in session_ids:
             if self._live(sid) is not None:
                 await self.manager.close(sid)
+            self._pacers.pop(sid, None)
+        if self._tasks:
+            await asyncio.gather(*self._tasks, return_exceptions=True)
         writer = getattr(self.app.state, "writer", None)
         if writer is not None:
             await asyncio.to_thread(writer.flush)
@@ -345,28 +517,45 @@ class StudyService:
     def _step_runs(self, runs: list[StudyRunRow], i_step: int) -> list[StudyRunRow]:
         return [r for r in runs if r.i_step == i_step]
 
-    def _teaching_state(self, tdef: st.TeachingDef, step_runs: list[StudyRunRow]) -> dict[str, Any]:
+    def _teaching_state(
+        self, d: st.StudyDefinition, tdef: st.TeachingDef, step_runs: list[StudyRunRow]
+    ) -> dict[str, Any]:
         current = step_runs[-1] if step_runs else None
         live = self._live(current.session_id if current else None)
+        pacer = self.pacer(current.session_id if current else None)
         n_done = len(live.session.costs) if live is not None else 0
-        started = step_runs[0].started_at if step_runs else None
-        elapsed = time.time() - started if started else 0.0
-        if tdef.episodes is not None:
-            is_complete = live is not None and (live.session.is_finished or n_done >= tdef.episodes)
+        running_s = pacer.running_s if pacer is not None else 0.0
+        if pacer is not None:
+            is_complete, state = pacer.is_complete, pacer.state
         else:
-            is_complete = started is not None and elapsed >= (tdef.minutes or 0) * 60
+            # Not live: complete only if a run of this step stopped at its budget.
+            is_complete = any(r.budget_reached_at is not None for r in step_runs)
+            state = "stopped" if is_complete else "ready"
         return {
             "session_id": current.session_id if current and live is not None else None,
             "teach_url": f"/study/teach/{current.session_id}" if current and live else None,
             "episodes": tdef.episodes,
             "minutes": tdef.minutes,
+            "min_minutes": tdef.min_minutes,
             "episodes_done": n_done,
-            "elapsed": elapsed,
+            "running_s": running_s,
+            "budget_s": tdef.budget_s(),
+            "min_s": tdef.min_s(),
+            "left_s": max(0.0, tdef.min_s() - running_s),
+            "state": state,
             "is_complete": bool(is_complete),
+            "is_budget_reached": bool(pacer and pacer.budget_at) or any(
+                r.budget_reached_at is not None for r in step_runs),
             "instructions": tdef.instructions,
+            "task_instructions": d.task_instructions(tdef.task),
+            "key_labels": d.task_key_labels(tdef.task),
             "task": tdef.task,
             "mode": tdef.mode,
-        }
+            "view": tdef.view,
+            "show_cost_curve": tdef.show_cost_curve,
+            "allow_pause": tdef.allow_pause,
+            "countdown": tdef.countdown,
+        }  # fmt: skip
 
     async def state(self, p: ParticipantRow, study: StudyRow) -> dict[str, Any]:
         """What the participant page shows now."""
@@ -374,7 +563,8 @@ class StudyService:
         steps = st.flow(d, p.order)
         step = st.current_step(d, p)
         out: dict[str, Any] = {
-            "study": {"name": study.name, "description": d.description},
+            # Participants see the researcher's title, never the study's internal name.
+            "study": {"title": d.title or "Study", "description": d.description},
             "participant": {"label": p.label, "status": p.status},
             "step": step.to_dict(),
             "i_step": p.i_step,
@@ -386,8 +576,9 @@ class StudyService:
         elif step.kind in ("practice", "condition"):
             runs = await _db(st.runs_of, self.engine, p.id)
             out["teaching"] = self._teaching_state(
-                self._teaching_def(d, step), self._step_runs(runs, p.i_step)
+                d, self._teaching_def(d, step), self._step_runs(runs, p.i_step)
             )
+            out["teaching"]["label"] = block_label(d, step, len(p.order))
             if step.kind == "practice":
                 assert d.practice is not None
                 out["teaching"]["is_skippable"] = d.practice.is_skippable
@@ -398,11 +589,13 @@ class StudyService:
                 "name": q.name,
                 "kind": q.kind,
                 "title": q.display_title(),
+                "about": block_label(d, step, len(p.order)) if step.condition else None,
                 "items": [i.model_dump() for i in q.resolved_items()],
             }
         else:
             out["thanks"] = d.thanks
-            out["completion_code"] = d.completion_code
+            out["completion_code"] = d.completion_code_for(p)
+            out["completion_url"] = d.completion_url_for(p)
         return out
 
     async def start(self, p: ParticipantRow, study: StudyRow) -> dict[str, Any]:
@@ -431,8 +624,9 @@ class StudyService:
         except RuntimeError as exc:
             raise HTTPException(503, f"the server is busy, please retry shortly ({exc})") from exc
         condition = "practice" if step.kind == "practice" else step.condition
-        # The condition fixes these; the page hides them and the server refuses them.
-        live.locked_controls = frozenset({"speed", "mode", "end_episode"})
+        # The condition fixes speed, mode and episodes, and pausing unless it allows it; the
+        # page hides them and the server refuses them. The session waits for Space.
+        self._pacers[live.id] = Pacer(live, tdef, self._budget_reached)
         self._owners[live.id] = p.id
         writer = getattr(self.app.state, "writer", None)
         if writer is not None:
@@ -468,22 +662,23 @@ class StudyService:
             raise HTTPException(409, f"the current step is a {step.kind}, not teaching")
         tdef = self._teaching_def(d, step)
         runs = self._step_runs(await _db(st.runs_of, self.engine, p.id), p.i_step)
-        state = self._teaching_state(tdef, runs)
+        state = self._teaching_state(d, tdef, runs)
         may_skip = skip and step.kind == "practice" and d.practice is not None
         if may_skip and not d.practice.is_skippable:  # type: ignore[union-attr]
             raise HTTPException(409, "this study's practice cannot be skipped")
         if not may_skip and not state["is_complete"]:
-            if tdef.episodes is not None:
+            if tdef.episodes is not None and state["episodes_done"] < tdef.episodes:
                 raise HTTPException(
                     409,
-                    f"finish the {tdef.episodes} episodes first "
+                    f"finish the {plural(tdef.episodes, 'episode')} first "
                     f"({state['episodes_done']} done so far)",
                 )
-            left = (tdef.minutes or 0) * 60 - state["elapsed"]
-            raise HTTPException(409, f"keep teaching for {left:.0f} more seconds")
-        await self.close_sessions([r.session_id for r in runs if self._live(r.session_id)])
+            raise HTTPException(409, f"keep teaching for {state['left_s']:.0f} more seconds")
         for r in runs:
-            await _db(st.end_run, self.engine, r.session_id, "done")
+            pacer = self.pacer(r.session_id)
+            running_s = pacer.running_s if pacer is not None else None
+            await _db(st.end_run, self.engine, r.session_id, "done", running_s=running_s)
+        await self.close_sessions([r.session_id for r in runs if self._live(r.session_id)])
         await _db(st.advance, self.engine, p.id, p.i_step)
 
 
@@ -669,10 +864,10 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
     @router.get("/studies/{study_id}/export")
     async def export_study(request: Request, study_id: str) -> StreamingResponse:
         row = await study_of(request, study_id)
-        stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+        folder = f"{exports.safe_name(row.name)}-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
         respond = _zip_response(
-            lambda f: exports.export_study(eng(), study_id, f),
-            f"{_safe_name(row.name)}-{stamp}.zip",
+            lambda f: exports.export_study(eng(), study_id, f, folder=folder),
+            f"{folder}.zip",
             prelude=service.flush,
         )
         return await respond()

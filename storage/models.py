@@ -159,7 +159,12 @@ class ParticipantRow(Base):
     """A participant of a study: hashed invite token, condition order, progress through the flow."""
 
     __tablename__ = "participants"
-    __table_args__ = (Index("ix_participants_study_index", "study_id", "i_participant"),)
+    __table_args__ = (
+        # Unique: two participants with one index would share an order and a seed.
+        Index("ix_participants_study_index", "study_id", "i_participant", unique=True),
+        # Unique: one run per recruitment-platform id (NULLs, i.e. invited participants, differ).
+        Index("ix_participants_study_external", "study_id", "external_id", unique=True),
+    )
 
     id: Mapped[str] = mapped_column(String(32), primary_key=True)
     study_id: Mapped[str] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"))
@@ -179,6 +184,16 @@ class ParticipantRow(Base):
     """Index into the participant's flow (consent, practice, conditions, questionnaires, done)."""
     consented_at: Mapped[float | None] = mapped_column(Float, nullable=True)
     completed_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    step_started_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """When the participant reached their current step."""
+    external_id: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    """Recruitment-platform participant id (e.g. Prolific's ``PROLIFIC_PID``) of an open link."""
+    external_study_id: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    """Recruitment-platform study id (e.g. ``STUDY_ID``)."""
+    external_session_id: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    """Recruitment-platform session id (e.g. ``SESSION_ID``)."""
+    completion_code: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    """This participant's own completion code (studies with per-participant codes)."""
 
 
 class StudyRunRow(Base):
@@ -203,6 +218,16 @@ class StudyRunRow(Base):
     ended_at: Mapped[float | None] = mapped_column(Float, nullable=True)
     status: Mapped[str] = mapped_column(String(16), default="running")
     """running, done, or interrupted (the server stopped; a new run resumes the condition)."""
+    running_s: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """Connected, unpaused running time of the session when the run ended [s]."""
+    budget_reached_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """Server time when the condition's ``minutes`` budget ran out and the session stopped."""
+    budget_frame_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    """Session step count at that moment."""
+    budget_i_episode: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    """Episode index at that moment (its partial episode has no ``episodes`` row)."""
+    budget_step: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    """Step within that episode."""
 
 
 class QuestionnaireResponseRow(Base):

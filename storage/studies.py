@@ -16,22 +16,24 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import random
 import re
 import secrets
 import time
+import urllib.parse
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, fields
-from typing import Any, Literal
+from dataclasses import dataclass, fields, is_dataclass
+from typing import Any, Literal, get_type_hints
 
 import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from sqlalchemy import Engine, delete, func, select
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session
 
 from coachlab import __version__
-from coachlab.sims.registry import task_names
+from coachlab.sims.registry import make, task_names
 from coachlab.storage.models import (
     ControlEventRow,
     EpisodeRow,
@@ -58,6 +60,12 @@ CONDITION_PARAMS = frozenset(
 )
 #: Most participants one request may add.
 MAX_NEW_PARTICIPANTS = 500
+#: Largest study file [characters] (the REST endpoints also cap the body at 256 KiB).
+MAX_DEFINITION_CHARS = 256 * 1024
+#: Most YAML aliases (``*name``) in a study file.
+MAX_YAML_ALIASES = 100
+#: Most values a study file may expand to once its aliases are resolved.
+MAX_YAML_NODES = 20_000
 
 
 # --------------------------------------------------------------------------- errors
@@ -144,6 +152,36 @@ def _check_params(params: dict[str, Any]) -> dict[str, Any]:
     return params
 
 
+def _check_task_params(task: str, value: Any) -> None:
+    """``params.task_params`` must name fields of the task's parameter dataclass, with numbers.
+
+    Raises:
+        ValueError: Naming the first bad key or value.
+    """
+    if not isinstance(value, dict):
+        raise ValueError("params.task_params must be a mapping {parameter: number}")
+    params = getattr(make(task), "params", None)
+    if params is None or not is_dataclass(params) or isinstance(params, type):
+        raise ValueError(f"task {task!r} has no parameters to override")
+    hints = get_type_hints(type(params))
+    for key, v in value.items():
+        if key not in hints:
+            raise ValueError(
+                f"params.task_params: task {task!r} has no parameter {key!r}; "
+                f"known: {', '.join(sorted(hints))}"
+            )
+        want = hints[key]
+        is_number = isinstance(v, int | float) and not isinstance(v, bool)
+        if want is int and not (is_number and float(v).is_integer()):
+            raise ValueError(f"params.task_params.{key}: must be an integer, got {v!r}")
+        if want is float and not (is_number and math.isfinite(v)):
+            raise ValueError(f"params.task_params.{key}: must be a finite number, got {v!r}")
+        if want is bool and not isinstance(v, bool):
+            raise ValueError(f"params.task_params.{key}: must be true or false, got {v!r}")
+        if want not in (int, float, bool):
+            raise ValueError(f"params.task_params.{key}: cannot be overridden")
+
+
 class TeachingDef(_Strict):
     """What is taught in a condition or the practice."""
 
@@ -160,7 +198,19 @@ class TeachingDef(_Strict):
     params: dict[str, Any] = Field(default_factory=dict)
     """SessionConfig overrides, e.g. ``n_coach_episodes``, ``max_steps``, ``beta``."""
     instructions: str = Field(default="", max_length=5000)
-    """Shown to the participant before and while teaching."""
+    """Shown to the participant before and while teaching (after the task's built-in text)."""
+    label: str = Field(default="", max_length=64)
+    """What participants see as this block's name (e.g. "Robot A"); empty = "Part 2 of 3"."""
+    view: Literal["3d", "2d"] = "3d"
+    """The participant's view of the robot: viser's 3-D scene or the 2-D side view."""
+    show_cost_curve: bool = True
+    """Show the participant the learning curve (cost per episode)."""
+    allow_pause: bool = False
+    """Allow Pause and Restart episode (studies refuse them by default: the clock stays fair)."""
+    countdown: int = Field(default=3, ge=0, le=10)
+    """Seconds of 3-2-1 countdown after the participant presses Space to start an episode."""
+    min_minutes: float | None = Field(default=None, gt=0, le=240)
+    """With ``episodes``: also run at least this long (connected, unpaused time) [min]."""
 
     @field_validator("task")
     @classmethod
@@ -180,6 +230,10 @@ class TeachingDef(_Strict):
             raise ValueError("give episodes or minutes")
         if self.episodes is not None and self.minutes is not None:
             raise ValueError("give episodes or minutes, not both")
+        if self.min_minutes is not None and self.episodes is None:
+            raise ValueError("min_minutes goes with episodes (with minutes the time is the budget)")
+        if "task_params" in self.params:
+            _check_task_params(self.task, self.params["task_params"])
         try:
             self.session_config(0, sample_every=10)
         except (TypeError, ValueError) as exc:
@@ -187,7 +241,11 @@ class TeachingDef(_Strict):
         return self
 
     def session_config(self, seed: int, *, sample_every: int) -> SessionConfig:
-        """The teaching session configuration for this condition with ``seed``."""
+        """The teaching session configuration for this condition with ``seed``.
+
+        The session stops by itself after ``episodes`` unless a minimum duration keeps it going
+        (the study then stops it once both are met).
+        """
         values = dict(self.params)
         if values.get("error_magnitude") is not None:
             values["error_magnitude"] = tuple(float(e) for e in values["error_magnitude"])
@@ -196,10 +254,26 @@ class TeachingDef(_Strict):
             agent=self.agent,
             mode=self.mode,
             seed=seed,
-            max_episodes=self.episodes,
+            max_episodes=self.episodes if self.min_minutes is None else None,
             sample_every=sample_every,
             **values,
         )
+
+    def budget_s(self) -> float | None:
+        """The running time after which the session stops [s] (``minutes``), or None."""
+        return None if self.minutes is None else self.minutes * 60.0
+
+    def min_s(self) -> float:
+        """The least running time before the block is complete [s]."""
+        if self.minutes is not None:
+            return self.minutes * 60.0
+        return 0.0 if self.min_minutes is None else self.min_minutes * 60.0
+
+    def is_complete(self, n_episodes: int, running_s: float) -> bool:
+        """Whether a block with ``n_episodes`` finished episodes in ``running_s`` is done."""
+        if self.episodes is not None and n_episodes < self.episodes:
+            return False
+        return running_s >= self.min_s() - 1e-9
 
 
 class ConditionDef(TeachingDef):
@@ -210,11 +284,21 @@ class ConditionDef(TeachingDef):
 
 
 class PracticeDef(TeachingDef):
-    """An optional practice block before the conditions (not counterbalanced)."""
+    """An optional practice block before the conditions (not counterbalanced).
 
-    episodes: int | None = Field(default=2, ge=1, le=10_000)
+    Defined by time (``minutes``) or by episodes (default 2), optionally with a minimum
+    duration (``min_minutes``), so a task with short episodes still gives time to try the keys.
+    """
+
     is_skippable: bool = True
     """Whether the participant may skip it."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_episodes(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("episodes") is None and data.get("minutes") is None:
+            return {**data, "episodes": 2}
+        return data
 
 
 class ItemDef(_Strict):
@@ -222,7 +306,7 @@ class ItemDef(_Strict):
 
     id: str = Field(pattern=ID_PATTERN)
     text: str = Field(min_length=1, max_length=2000)
-    type: Literal["likert", "text", "slider"] = "likert"
+    type: Literal["likert", "text", "slider", "choice"] = "likert"
     scale: int = Field(default=7, ge=2, le=11)
     """likert: number of points, answers 1..scale."""
     low_label: str = ""
@@ -235,12 +319,23 @@ class ItemDef(_Strict):
     """slider: answers are min + k * step."""
     max_length: int = Field(default=2000, ge=1, le=20_000)
     """text: most characters."""
+    options: list[str] = Field(default_factory=list, max_length=50)
+    """choice: the options (one may be picked; the answer is the option's text)."""
     is_required: bool = True
 
     @model_validator(mode="after")
     def _range(self) -> ItemDef:
         if self.type == "slider" and self.max <= self.min:
             raise ValueError("slider needs max > min")
+        if self.type == "choice":
+            if len(self.options) < 2:
+                raise ValueError("a choice item needs at least 2 options")
+            if len(set(self.options)) != len(self.options):
+                raise ValueError("choice options must differ")
+            if any(not o.strip() or len(o) > 500 for o in self.options):
+                raise ValueError("choice options must be 1-500 characters")
+        elif self.options:
+            raise ValueError("options go with type: choice")
         return self
 
 
@@ -282,10 +377,42 @@ class QuestionnaireDef(_Strict):
         )
 
 
+class RecruitmentDef(_Strict):
+    """An open study link for a recruitment platform (Prolific, or any that passes ids in the URL).
+
+    ``/s/<study id>?PROLIFIC_PID=...&STUDY_ID=...&SESSION_ID=...`` creates a participant on
+    arrival, keeps the three ids with them, and refuses a second run of the same participant id.
+    At the end the page sends the participant to ``completion_url``.
+    """
+
+    is_open: bool = True
+    """Whether the open link admits new participants."""
+    participant_param: str = Field(default="PROLIFIC_PID", pattern=ID_PATTERN)
+    """Query parameter with the platform's participant id (required on the open link)."""
+    study_param: str = Field(default="STUDY_ID", pattern=ID_PATTERN)
+    """Query parameter with the platform's study id (kept if present)."""
+    session_param: str = Field(default="SESSION_ID", pattern=ID_PATTERN)
+    """Query parameter with the platform's session id (kept if present)."""
+    completion_url: str | None = Field(default=None, max_length=2000)
+    """Where the finished participant is sent; ``{code}`` is replaced by the completion code,
+    e.g. ``https://app.prolific.com/submissions/complete?cc={code}``."""
+    per_participant_codes: bool = False
+    """Give every participant their own random completion code (instead of ``completion_code``)."""
+
+    @field_validator("completion_url")
+    @classmethod
+    def _http_url(cls, value: str | None) -> str | None:
+        if value is not None and not re.match(r"^https?://[^\s]+$", value):
+            raise ValueError("must be an http:// or https:// URL without spaces")
+        return value
+
+
 class StudyDefinition(_Strict):
     """A whole study, as written in ``study.yaml``."""
 
     name: str = Field(pattern=NAME_PATTERN)
+    title: str = Field(default="", max_length=200)
+    """The heading participants see (the name is the researcher's; empty = "Study")."""
     description: str = Field(default="", max_length=10_000)
     consent: str = Field(min_length=1, max_length=50_000)
     """Consent text; participants must agree before anything is recorded."""
@@ -300,6 +427,46 @@ class StudyDefinition(_Strict):
     thanks: str = Field(default="Thank you for taking part!", max_length=10_000)
     completion_code: str | None = Field(default=None, max_length=64)
     """Shown at the end (e.g. for a recruiting platform)."""
+    recruitment: RecruitmentDef | None = None
+    """An open link for a recruitment platform (see :class:`RecruitmentDef`)."""
+    instructions: dict[str, str] = Field(default_factory=dict)
+    """Per task, replaces the built-in instructions (:data:`TASK_INSTRUCTIONS`), e.g.
+    ``{cartpole: "..."}``."""
+    key_labels: dict[str, dict[str, str]] = Field(default_factory=dict)
+    """Per task, replaces the plain key labels shown to participants, e.g.
+    ``{cartpole: {ArrowLeft: "push left"}}``."""
+
+    @field_validator("instructions", "key_labels")
+    @classmethod
+    def _known_tasks(cls, value: dict[str, Any]) -> dict[str, Any]:
+        unknown = sorted(set(value) - set(task_names()))
+        if unknown:
+            raise ValueError(
+                f"unknown task(s) {', '.join(unknown)}; known: {', '.join(task_names())}"
+            )
+        for text in value.values():
+            if isinstance(text, str) and len(text) > 5000:
+                raise ValueError("at most 5000 characters")
+        return value
+
+    def task_instructions(self, task: str) -> str:
+        """The instructions participants read for ``task`` (the study's, else built-in)."""
+        return self.instructions.get(task, TASK_INSTRUCTIONS.get(task, ""))
+
+    def task_key_labels(self, task: str) -> dict[str, str]:
+        """Plain key labels for ``task``: built-in ones updated by the study's."""
+        return {**TASK_KEY_LABELS.get(task, {}), **self.key_labels.get(task, {})}
+
+    def completion_code_for(self, participant: ParticipantRow) -> str | None:
+        """The completion code a participant is shown (their own, else the study's)."""
+        return participant.completion_code or self.completion_code
+
+    def completion_url_for(self, participant: ParticipantRow) -> str | None:
+        """The URL a finished participant is sent to (None: stay on the thank-you page)."""
+        if self.recruitment is None or not self.recruitment.completion_url:
+            return None
+        code = urllib.parse.quote(self.completion_code_for(participant) or "", safe="")
+        return self.recruitment.completion_url.replace("{code}", code)
 
     @model_validator(mode="after")
     def _unique(self) -> StudyDefinition:
@@ -338,6 +505,54 @@ class StudyDefinition(_Strict):
             if q.name == name:
                 return q
         raise KeyError(name)
+
+
+# --------------------------------------------------------------------------- built-in texts
+
+_CORRECTION = (
+    "You do not steer the robot yourself: it has its own controller, which learns. When you see "
+    "it doing something wrong, press an arrow key to tell it which way it should have moved "
+    "(a correction). A short tap is one correction. It learns from your corrections, so it "
+    "should get better over the episodes. An episode ends when the robot fails or its time is "
+    "up; then press Space for the next one."
+)
+#: Built-in participant instructions per task (a study overrides them with ``instructions``).
+TASK_INSTRUCTIONS: dict[str, str] = {
+    "cartpole": (
+        "A cart carries a pole on a hinge. The goal is to keep the pole upright and the cart "
+        "near the middle of the track. " + _CORRECTION
+    ),
+    "pendulum": (
+        "A motor turns a pendulum that hangs down. The goal is to swing it up and hold it "
+        "upright; the motor is too weak to lift it in one go, so it must swing back and forth. "
+        + _CORRECTION
+    ),
+    "wedge": (
+        "A wedge stands on its edge and is balanced by a spinning wheel. The goal is to keep the "
+        "wedge upright. " + _CORRECTION
+    ),
+    "arm": (
+        "A robot arm with three joints should reach the target. Up and down pick a joint; left "
+        "and right correct the picked joint. " + _CORRECTION
+    ),
+}
+#: Plain key labels per task for the participant's key legend.
+TASK_KEY_LABELS: dict[str, dict[str, str]] = {
+    "cartpole": {"ArrowLeft": "nudge the cart left", "ArrowRight": "nudge the cart right"},
+    "wedge": {"ArrowLeft": "tip the wedge left", "ArrowRight": "tip the wedge right"},
+    "pendulum": {
+        "ArrowLeft": "push the weight left",
+        "ArrowRight": "push the weight right",
+        "ArrowUp": "push the weight up",
+        "ArrowDown": "push the weight down",
+    },
+    "arm": {
+        "ArrowLeft": "move the picked joint one way",
+        "ArrowRight": "move the picked joint the other way",
+        "ArrowUp": "pick the previous joint",
+        "ArrowDown": "pick the next joint",
+    },
+}
 
 
 # --------------------------------------------------------------------------- built-in items
@@ -430,6 +645,11 @@ def validate_answers(q: QuestionnaireDef, answers: Any) -> dict[str, Any]:
                     f"answer too long ({len(value)} characters; at most {item.max_length})", where
                 )
             out[item_id] = value.strip()
+            continue
+        if item.type == "choice":
+            if not isinstance(value, str) or value not in item.options:
+                raise InvalidInput(f"must be one of the {len(item.options)} options", where)
+            out[item_id] = value
             continue
         if (
             isinstance(value, bool)
@@ -529,6 +749,62 @@ def parse_definition(
         raise DefinitionError(errors, source) from None
 
 
+class _YamlTooLarge(yaml.YAMLError):
+    def __init__(self, problem: str, node: yaml.Node | None) -> None:
+        super().__init__(problem)
+        self.problem = problem
+        self.problem_mark = node.start_mark if node is not None else None
+
+
+def _check_yaml_size(root: yaml.Node | None) -> None:
+    """Refuse alias bombs: too many aliases, or a document that expands to too many nodes.
+
+    An alias is a reference to an earlier node, so the composed graph is small while the loaded
+    document (and the JSON stored from it) may be exponentially large. The expanded size is
+    counted on the graph with memoisation, in time linear in the graph.
+
+    Raises:
+        _YamlTooLarge: Above :data:`MAX_YAML_ALIASES` aliases or :data:`MAX_YAML_NODES` nodes.
+    """
+    if root is None:
+        return
+    sizes: dict[int, int] = {}
+    seen: set[int] = set()
+    n_aliases = 0
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, is_done = stack.pop()
+        key = id(node)
+        if is_done:
+            children = _children(node)
+            sizes[key] = 1 + sum(sizes[id(c)] for c in children)
+            if sizes[key] > MAX_YAML_NODES:
+                raise _YamlTooLarge(
+                    f"the document expands to more than {MAX_YAML_NODES} values "
+                    "(too many aliases: a YAML alias bomb?)",
+                    node,
+                )
+            continue
+        if key in sizes:
+            n_aliases += 1  # a node reached again is an alias
+            if n_aliases > MAX_YAML_ALIASES:
+                raise _YamlTooLarge(f"more than {MAX_YAML_ALIASES} aliases", node)
+            continue
+        if key in seen:
+            raise _YamlTooLarge("recursive alias", node)
+        seen.add(key)
+        stack.append((node, True))
+        stack.extend((c, False) for c in _children(node))
+
+
+def _children(node: yaml.Node) -> list[yaml.Node]:
+    if isinstance(node, yaml.SequenceNode):
+        return list(node.value)
+    if isinstance(node, yaml.MappingNode):
+        return [n for pair in node.value for n in pair]
+    return []
+
+
 def load_definition_text(text: str, *, source: str = "", fmt: str | None = None) -> StudyDefinition:
     """Parse and validate a study file's text (YAML, of which JSON is a subset).
 
@@ -541,6 +817,10 @@ def load_definition_text(text: str, *, source: str = "", fmt: str | None = None)
         DefinitionError: On a syntax error (with its line) or invalid fields.
     """
     fmt = fmt or ("json" if source.endswith(".json") else "yaml")
+    if len(text) > MAX_DEFINITION_CHARS:
+        error = FieldError("", f"the study file is too large ({len(text)} characters; at most "
+                               f"{MAX_DEFINITION_CHARS})")  # fmt: skip
+        raise DefinitionError([error], source)
     if fmt == "json":
         try:
             data = json.loads(text)
@@ -550,6 +830,7 @@ def load_definition_text(text: str, *, source: str = "", fmt: str | None = None)
         return parse_definition(data, source=source)
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
+        _check_yaml_size(root)
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
@@ -751,11 +1032,12 @@ def update_study(
 
 def _structure(d: StudyDefinition) -> dict[str, Any]:
     data = d.model_dump(mode="json")
-    for key in ("name", "description", "consent", "thanks", "completion_code",
-                "invite_expires_days"):  # fmt: skip
+    for key in ("name", "title", "description", "consent", "thanks", "completion_code",
+                "invite_expires_days", "instructions", "key_labels", "recruitment"):  # fmt: skip
         data.pop(key, None)
     for c in data["conditions"] + ([data["practice"]] if data["practice"] else []):
         c.pop("instructions", None)
+        c.pop("label", None)
     for q in data["questionnaires"]:
         q.pop("title", None)
     return data
@@ -847,12 +1129,27 @@ def add_participants(
     *,
     labels: Sequence[str] | None = None,
     now: float | None = None,
+    external: Mapping[str, str | None] | None = None,
 ) -> list[NewParticipant]:
     """Add ``n`` participants, each with a counterbalanced order and a fresh token.
 
+    The participant indices (counterbalancing rows and seeds) are allocated in the same
+    transaction that inserts the participants, under a unique ``(study_id, i_participant)``
+    index: concurrent requests that picked the same index lose at commit and retry with fresh
+    indices, so every participant gets their own.
+
+    Args:
+        engine: The database.
+        study_id: The study.
+        n: How many.
+        labels: Their labels (default ``P01``, ``P02``, ... from the index).
+        now: Creation time [s since the epoch].
+        external: For one participant from an open link: ``external_id``,
+            ``external_study_id``, ``external_session_id`` (recruitment-platform ids).
+
     Raises:
         NotFound: No such study.
-        Conflict: The study is closed, or a label is taken.
+        Conflict: The study is closed, a label is taken, or the external id already took part.
         InvalidInput: Bad ``n`` or labels.
     """
     if labels is not None:
@@ -865,7 +1162,45 @@ def add_participants(
             raise InvalidInput("labels must be unique", "labels")
     if not 1 <= n <= MAX_NEW_PARTICIPANTS:
         raise InvalidInput(f"must be 1..{MAX_NEW_PARTICIPANTS}", "n")
+    if external is not None and n != 1:
+        raise InvalidInput("external ids go with one participant", "n")
     now = time.time() if now is None else now
+    for attempt in range(MAX_INDEX_ATTEMPTS):
+        try:
+            return _insert_participants(engine, study_id, n, labels, now, external)
+        except (IntegrityError, OperationalError):
+            # A concurrent request took our indices (unique index) or, on SQLite, wrote
+            # between our read and our write (a stale snapshot): try again with fresh indices.
+            if external is not None and _external_taken(engine, study_id, external):
+                raise Conflict(ALREADY_TOOK_PART) from None
+            time.sleep(random.uniform(0.005, 0.02) * (attempt + 1))
+    raise Conflict("too many participants are being added at once; please retry")
+
+
+#: Tries to allocate participant indices against concurrent requests.
+MAX_INDEX_ATTEMPTS = 30
+#: What a second run of the same recruitment-platform id is told.
+ALREADY_TOOK_PART = (
+    "you have already taken part in this study (or started it in another browser); "
+    "each person can take part once"
+)
+
+
+def _external_taken(engine: Engine, study_id: str, external: Mapping[str, str | None]) -> bool:
+    with Session(engine) as db:
+        return db.scalar(select(ParticipantRow.id).where(
+            ParticipantRow.study_id == study_id,
+            ParticipantRow.external_id == external["external_id"])) is not None  # fmt: skip
+
+
+def _insert_participants(
+    engine: Engine,
+    study_id: str,
+    n: int,
+    labels: Sequence[str] | None,
+    now: float,
+    external: Mapping[str, str | None] | None,
+) -> list[NewParticipant]:
     with Session(engine, expire_on_commit=False) as db:
         study = db.get(StudyRow, study_id)
         if study is None:
@@ -874,18 +1209,18 @@ def add_participants(
             raise Conflict("the study is closed; open it to add participants")
         d = definition_of(study)
         names = [c.name for c in d.conditions]
+        if external is not None and _external_taken(engine, study_id, external):
+            raise Conflict(ALREADY_TOOK_PART)
         existing = set(db.scalars(select(ParticipantRow.label).where(
             ParticipantRow.study_id == study_id)))  # fmt: skip
         # Indices keep counting after deletions, so the counterbalancing rows keep cycling.
-        n_ever = (
-            db.scalar(
-                select(func.count()).where(
-                    StudyEventRow.study_id == study_id, StudyEventRow.kind == "added"
-                )
-            )
-            or 0
-        )
+        n_added = db.scalar(select(func.count()).where(
+            StudyEventRow.study_id == study_id, StudyEventRow.kind == "added")) or 0  # fmt: skip
+        top = db.scalar(select(func.max(ParticipantRow.i_participant)).where(
+            ParticipantRow.study_id == study_id))  # fmt: skip
+        n_ever = max(n_added, -1 if top is None else top + 1)
         expires = now + d.invite_expires_days * 86400 if d.invite_expires_days else None
+        per_code = d.recruitment is not None and d.recruitment.per_participant_codes
         out = []
         for k in range(n):
             i_participant = n_ever + k
@@ -910,9 +1245,14 @@ def add_participants(
                 seed=seed,
                 status="invited",
                 i_step=0,
+                step_started_at=now,
+                completion_code=new_completion_code() if per_code else None,
+                **(dict(external) if external is not None else {}),
             )
             db.add(row)
-            detail = {"i_participant": i_participant, "order": row.order}
+            detail: dict[str, Any] = {"i_participant": i_participant, "order": row.order}
+            if external is not None:
+                detail["open_link"] = True
             db.add(
                 StudyEventRow(
                     study_id=study_id, at=now, kind="added", participant_label=label, detail=detail
@@ -921,6 +1261,12 @@ def add_participants(
             out.append(NewParticipant(row, token))
         db.commit()
     return out
+
+
+def new_completion_code() -> str:
+    """A per-participant completion code: 8 characters from an unambiguous alphabet."""
+    alphabet = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"
+    return "".join(secrets.choice(alphabet) for _ in range(8))
 
 
 def list_participants(engine: Engine, study_id: str) -> list[ParticipantRow]:
@@ -1059,6 +1405,7 @@ def advance(engine: Engine, participant_id: str, from_step: int) -> ParticipantR
                 row.consented_at = now
                 row.status = "active"
             row.i_step += 1
+            row.step_started_at = now
             if steps[row.i_step].kind == "done":
                 row.status = "completed"
                 row.completed_at = now
@@ -1081,13 +1428,48 @@ def add_run(engine: Engine, run: StudyRunRow) -> StudyRunRow:
     return run
 
 
-def end_run(engine: Engine, session_id: str, status: str) -> None:
-    """Mark a run done or interrupted."""
+def end_run(
+    engine: Engine, session_id: str, status: str, *, running_s: float | None = None
+) -> None:
+    """Mark a run done or interrupted, with its running time [s] when known."""
     with Session(engine) as db:
         run = db.scalar(select(StudyRunRow).where(StudyRunRow.session_id == session_id))
         if run is not None and run.status == "running":
             run.status = status
             run.ended_at = time.time()
+            if running_s is not None:
+                run.running_s = running_s
+            db.commit()
+
+
+def mark_budget(
+    engine: Engine,
+    session_id: str,
+    at: float,
+    frame_id: int,
+    i_episode: int,
+    step: int,
+    running_s: float,
+) -> None:
+    """Store on a session's run the moment its time budget ran out (the session stopped there).
+
+    Args:
+        engine: The database.
+        session_id: The teaching session.
+        at: Server time [s since the epoch].
+        frame_id: The session's step count then.
+        i_episode: Its episode index then.
+        step: The step within that episode.
+        running_s: Its running time then [s].
+    """
+    with Session(engine) as db:
+        run = db.scalar(select(StudyRunRow).where(StudyRunRow.session_id == session_id))
+        if run is not None and run.budget_reached_at is None:
+            run.budget_reached_at = at
+            run.budget_frame_id = frame_id
+            run.budget_i_episode = i_episode
+            run.budget_step = step
+            run.running_s = running_s
             db.commit()
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import io
 import json
 import time
-import zipfile
 
 import httpx
 import pytest
@@ -17,7 +16,7 @@ from websockets.sync.client import connect
 from coachlab.server.runner import ServerThread
 from coachlab.server.settings import Settings
 from coachlab.storage.db import open_engine
-from coachlab.storage.export import verify
+from coachlab.storage.export import manifest_of, read_table, verify
 from coachlab.storage.models import (
     EpisodeRow,
     ParticipantRow,
@@ -96,16 +95,22 @@ def pclient(server, token: str) -> httpx.Client:
 
 
 def run_episodes(server, session_id: str, token: str, n: int) -> None:
-    """Connect as the participant and let the session run until n episodes ended."""
+    """Connect as the participant; start each episode (as Space does) until n episodes ended."""
     headers = {"X-Participant-Token": token}
     with connect(f"{server.ws_url}/ws/teach/{session_id}", additional_headers=headers) as ws:
         seen = 0
         deadline = time.monotonic() + 10
+        is_waiting = False
         while seen < n and time.monotonic() < deadline:
             msg = json.loads(ws.recv(timeout=5))
             if msg["type"] == "episode_end":
                 seen += 1
-            if msg["type"] == "state" and msg["frame_id"] == 3:
+            if msg["type"] == "state" and msg["paused"] and not msg["finished"] and not is_waiting:
+                ws.send(json.dumps({"type": "control", "action": "resume"}))  # the Ready gate
+                is_waiting = True
+            elif msg["type"] == "state" and not msg["paused"]:
+                is_waiting = False
+            if msg["type"] == "state" and msg["step"] == 3 and not msg["paused"]:
                 ws.send(json.dumps({"type": "key", "key": "ArrowRight", "action": "down"}))
         assert seen >= n
 
@@ -358,9 +363,8 @@ def test_full_flow_over_rest_with_export(server, engine):
     # The export agrees with the database, row by row.
     r = httpx.get(f"{server.url}/api/studies/{study['id']}/export", headers=AUTH)
     assert r.status_code == 200 and r.headers["content-type"] == "application/zip"
-    zf = zipfile.ZipFile(io.BytesIO(r.content))
     assert verify(io.BytesIO(r.content)) == []
-    manifest = json.loads(zf.read("manifest.json"))
+    manifest = manifest_of(io.BytesIO(r.content))
     assert manifest["study"]["definition"]["name"] == "flow"
     assert set(manifest["seeds"]["sessions"]) == {sid, sid2}
     with Session(engine) as db:
@@ -375,12 +379,12 @@ def test_full_flow_over_rest_with_export(server, engine):
     assert manifest["row_counts"]["questionnaire_answers"] == 6 + 6 + 1
     assert sessions[sid].study_id == study["id"] and sessions[sid].condition == "coach"
     assert sessions[sid2].participant_id == p["id"] and sessions[sid2].condition == "seq"
-    responses = [json.loads(line) for line in zf.read("questionnaire_responses.jsonl").splitlines()]
+    responses = [json.loads(line) for line in read_table(io.BytesIO(r.content),
+                 "questionnaire_responses.jsonl").splitlines()]  # fmt: skip
     assert [x["score"] for x in responses] == [35.0, 35.0, None]
     # Per-session downloads.
     r = httpx.get(f"{server.url}/api/studies/{study['id']}/sessions/{sid}/export", headers=AUTH)
-    assert json.loads(zipfile.ZipFile(io.BytesIO(r.content)).read("manifest.json"))["row_counts"][
-        "episodes"] == 2  # fmt: skip
+    assert manifest_of(io.BytesIO(r.content))["row_counts"]["episodes"] == 2
     assert c.get(f"/api/sessions/{sid}/export").status_code == 200
     assert httpx.get(f"{server.url}/api/sessions/{sid}/export").status_code == 404
     r = httpx.get(f"{server.url}/api/studies/{study['id']}/sessions/{'0' * 32}/export",
@@ -398,9 +402,8 @@ def test_full_flow_over_rest_with_export(server, engine):
         assert db.scalar(select(func.count()).where(
             QuestionnaireAnswerRow.participant_id == p["id"])) == 0  # fmt: skip
         assert db.scalar(select(func.count()).where(StudyRunRow.participant_id == p["id"])) == 0
-    manifest = json.loads(zipfile.ZipFile(io.BytesIO(httpx.get(
-        f"{server.url}/api/studies/{study['id']}/export", headers=AUTH).content)).read(
-        "manifest.json"))  # fmt: skip
+    manifest = manifest_of(io.BytesIO(httpx.get(
+        f"{server.url}/api/studies/{study['id']}/export", headers=AUTH).content))  # fmt: skip
     assert manifest["removed_participants"][0]["label"] == "P01"
     assert manifest["row_counts"]["episodes"] == 0
     assert c.get("/api/participant").status_code == 404
