@@ -15,9 +15,11 @@ wrong step), 410 an expired invite, 413 an oversized body, 422 invalid input nam
 from __future__ import annotations
 
 import asyncio
+import html
 import io
 import json
 import logging
+import re
 import tempfile
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
@@ -148,6 +150,11 @@ def _participant_public(p: ParticipantRow, d: st.StudyDefinition) -> dict[str, A
         "expires_at": p.expires_at,
         "consented_at": p.consented_at,
         "completed_at": p.completed_at,
+        "step_started_at": p.step_started_at,
+        "external_id": p.external_id,
+        "external_study_id": p.external_study_id,
+        "external_session_id": p.external_session_id,
+        "completion_code": p.completion_code,
     }
 
 
@@ -570,6 +577,7 @@ class StudyService:
             "i_step": p.i_step,
             "n_steps": len(steps),
             "n_conditions": len(p.order),
+            "has_practice": d.practice is not None,
         }
         if step.kind == "consent":
             out["consent"] = d.consent
@@ -935,7 +943,7 @@ async def _dashboard(service: StudyService, row: StudyRow) -> dict[str, Any]:
         service.engine,
         [r.session_id for r in runs if service._live(r.session_id) is None],
     )
-    now = time.monotonic()
+    now = time.time()
     by_participant: dict[str, list[StudyRunRow]] = {}
     for r in runs:
         by_participant.setdefault(r.participant_id, []).append(r)
@@ -949,11 +957,18 @@ async def _dashboard(service: StudyService, row: StudyRow) -> dict[str, Any]:
             curves.setdefault(r.condition, []).extend(costs)
             if live is not None and r.i_step == p.i_step:
                 s = live.session
+                pacer = service.pacer(r.session_id)
+                tdef = d.practice if r.is_practice else d.condition(r.condition)
                 live_info = {
                     "session_id": r.session_id,
                     "condition": r.condition,
                     "episode": s.i_episode,
                     "step": s.step,
+                    "n_presses": pacer.n_presses if pacer is not None else None,
+                    "running_s": pacer.running_s if pacer is not None else None,
+                    "budget_s": tdef.budget_s() if tdef is not None else None,
+                    "min_s": tdef.min_s() if tdef is not None else None,
+                    "pace": pacer.state if pacer is not None else None,
                     "n_feedback": live.n_feedback,
                     "n_connections": len(live.connections),
                     "is_paused": s.is_paused,
@@ -968,6 +983,8 @@ async def _dashboard(service: StudyService, row: StudyRow) -> dict[str, Any]:
         out.append(
             {
                 **_participant_public(p, d),
+                "last_seen": seen,
+                "time_in_step_s": now - p.step_started_at if p.step_started_at else None,
                 "is_online": is_online,
                 "live": live_info,
                 "curves": curves,
@@ -1115,7 +1132,29 @@ def _participant_router(service: StudyService) -> APIRouter:  # noqa: C901 - clo
     return router
 
 
-def _pages_router(service: StudyService) -> APIRouter:
+#: Recruitment-platform ids accepted on the open link (Prolific's are 24 hex digits).
+EXTERNAL_ID_PATTERN = r"[A-Za-z0-9_.\-]{1,128}"
+
+
+def _set_participant_cookie(request: Request, response: Response, token: str) -> None:
+    response.set_cookie(
+        PARTICIPANT_COOKIE,
+        token,
+        httponly=True,
+        samesite="lax",
+        secure=request.url.scheme == "https",
+        max_age=90 * 86400,
+    )
+
+
+def _message_page(title: str, text: str, status: int) -> HTMLResponse:
+    """A participant-facing page with one message (invalid link, closed study, ...)."""
+    page = (WEB_DIR / "study_message.html").read_text()
+    page = page.replace("{title}", html.escape(title)).replace("{text}", html.escape(text))
+    return HTMLResponse(page, status_code=status)
+
+
+def _pages_router(service: StudyService) -> APIRouter:  # noqa: C901 - closures
     router = APIRouter(include_in_schema=False)
 
     def admin_page(request: Request, name: str) -> Response:
@@ -1139,15 +1178,56 @@ def _pages_router(service: StudyService) -> APIRouter:
     @router.get("/p/{token}", response_class=HTMLResponse)
     async def invite(request: Request, token: str) -> Response:
         response = FileResponse(WEB_DIR / "study_participant.html")
-        if 0 < len(token) <= 128:
-            response.set_cookie(
-                PARTICIPANT_COOKIE,
-                token,
-                httponly=True,
-                samesite="lax",
-                secure=request.url.scheme == "https",
-                max_age=90 * 86400,
+        if 0 < len(token) <= 128 and token.isascii():
+            _set_participant_cookie(request, response, token)
+        response.headers["Referrer-Policy"] = "no-referrer"
+        return response
+
+    @router.get("/s/{study_id}", response_class=HTMLResponse)
+    async def open_link(request: Request, study_id: str) -> Response:
+        """The open study link of a recruitment platform: a participant is made on arrival."""
+        try:
+            study = await _db(st.get_study, service.engine, study_id)
+        except HTTPException:
+            return _message_page("This link is not valid", "Please check the link.", 404)
+        d = st.definition_of(study)
+        r = d.recruitment
+        if r is None or not r.is_open or study.status != "open":
+            return _message_page("This study is closed", "Thank you for your interest.", 403)
+        params = request.query_params
+        ids = {
+            "external_id": params.get(r.participant_param),
+            "external_study_id": params.get(r.study_param),
+            "external_session_id": params.get(r.session_param),
+        }
+        for name, value in ids.items():
+            if value is not None and not re.fullmatch(EXTERNAL_ID_PATTERN, value):
+                what = name.replace("_", " ")
+                return _message_page("This link is not valid", f"Bad {what}.", 422)
+        if not ids["external_id"]:
+            return _message_page(
+                "This link is missing your participant id",
+                f"Please open the study from the recruitment platform (the link needs "
+                f"{r.participant_param}).",
+                422,
             )
+        # The same browser coming back (a reload, a second click): resume.
+        token = participant_token(request)
+        if token:
+            try:
+                p = await _db(st.participant_by_token, service.engine, token)
+                if p.study_id == study.id and p.external_id == ids["external_id"]:
+                    return RedirectResponse("/study", status_code=303)
+            except HTTPException:
+                pass
+        try:
+            new = await _db(st.add_participants, service.engine, study.id, 1, external=ids)
+        except HTTPException as exc:
+            if exc.status_code == 409:
+                return _message_page("You have already taken part", str(exc.detail), 409)
+            raise
+        response = RedirectResponse("/study", status_code=303)
+        _set_participant_cookie(request, response, new[0].token)
         response.headers["Referrer-Policy"] = "no-referrer"
         return response
 
@@ -1155,13 +1235,35 @@ def _pages_router(service: StudyService) -> APIRouter:
     async def flow_page() -> FileResponse:
         return FileResponse(WEB_DIR / "study_participant.html")
 
+    @router.get("/favicon.ico")
+    async def favicon() -> FileResponse:
+        return FileResponse(WEB_DIR / "static" / "favicon.svg", media_type="image/svg+xml")
+
     @router.get("/study/teach/{session_id}", response_class=HTMLResponse)
     async def study_teach(session_id: str) -> HTMLResponse:
-        html = (WEB_DIR / "teach.html").read_text()
+        page = (WEB_DIR / "teach.html").read_text()
+        # The block's settings go on <body> as data attributes (no inline script: the CSP).
+        attrs: dict[str, str] = {"study": "1"}
+        run = await _db(st.run_for_session, service.engine, session_id)
+        if run is not None:
+            study = await _db(st.get_study, service.engine, run.study_id)
+            d = st.definition_of(study)
+            tdef = d.practice if run.is_practice else d.condition(run.condition)
+            if tdef is not None:
+                attrs |= {
+                    "view": tdef.view,
+                    "curve": "1" if tdef.show_cost_curve else "0",
+                    "pause": "1" if tdef.allow_pause else "0",
+                    "countdown": str(tdef.countdown),
+                    "keys": json.dumps(d.task_key_labels(tdef.task)),
+                }
+        data = " ".join(f'data-{k}="{html.escape(v)}"' for k, v in attrs.items())
+        page = page.replace('<body class="teach"', f'<body class="teach study-teach" {data}')
+        page = page.replace("<title>coachlab — teach</title>", "<title>Study</title>")
         inject = (
             '<link rel="stylesheet" href="/static/study.css">\n'
             '<script src="/static/study_teach.js"></script>\n'
         )
-        return HTMLResponse(html.replace("</body>", inject + "</body>"))
+        return HTMLResponse(page.replace("</body>", inject + "</body>"))
 
     return router

@@ -26,6 +26,7 @@ async function api(path, body) {
 function say(text) { $('message').textContent = text || ''; }
 
 function fatal(e) {
+  $('studyname').textContent = e.status === 403 ? 'This study is closed' : 'This link is not valid';
   $('content').innerHTML = `<p class="fatal">${esc(e.message)}</p>`;
   $('progress').textContent = '';
   if (e.status === 404 || e.status === 401) $('withdraw').hidden = true;
@@ -35,8 +36,8 @@ async function refresh(force = false) {
   try {
     state = await api('/api/participant');
   } catch (e) { fatal(e); return; }
-  $('studyname').textContent = state.study.name;
-  document.title = `coachlab — ${state.study.name}`;
+  $('studyname').textContent = state.study.title;
+  document.title = state.study.title;
   const key = `${state.i_step}`;
   if (!force && key === shownStep) { updateTeaching(); return; }
   shownStep = key;
@@ -44,9 +45,9 @@ async function refresh(force = false) {
   render();
 }
 
-function partLabel(s) {
-  return s.kind === 'practice' ? 'Practice' : `Part ${s.position + 1} of ${state.n_conditions}`;
-}
+const plural = (n, w) => `${n} ${w}${n === 1 ? '' : 's'}`;
+const ARROWS = {ArrowLeft: '←', ArrowRight: '→', ArrowUp: '↑', ArrowDown: '↓'};
+const para = (text) => esc(text).replace(/\n/g, '<br>');
 
 function render() {
   const s = state.step;
@@ -60,11 +61,18 @@ function render() {
     $('next').addEventListener('click', () => act(() => api('/api/participant/consent', {agree: true})));
   } else if (s.kind === 'practice' || s.kind === 'condition') {
     const t = state.teaching;
-    const budget = t.episodes ? `${t.episodes} episodes` : `${t.minutes} minutes`;
+    const minutes = t.minutes ? plural(t.minutes, 'minute') : null;
+    const budget = t.episodes ? plural(t.episodes, 'episode') + (t.min_minutes ? ` (at least ${plural(t.min_minutes, 'minute')})` : '') : minutes;
     const how = t.mode === 'teleop' ? 'drive the robot yourself with the arrow keys' : 'correct the robot with the arrow keys while it learns';
-    c.innerHTML = `<h2>${partLabel(s)}</h2>
-      <p>You will ${how} for ${budget}.</p>
-      ${t.instructions ? `<div class="instructions">${esc(t.instructions).replace(/\n/g, '<br>')}</div>` : ''}
+    const keys = Object.entries(t.key_labels).map(([k, v]) => `<li><b>${esc(ARROWS[k] || k)}</b> ${esc(v)}</li>`).join('');
+    const isFirst = s.kind === 'practice' || !state.has_practice && s.position === 0;
+    c.innerHTML = `<h2>${esc(t.label)}</h2>
+      <p>You will ${how} for ${budget}. Each episode starts when you press <b>Space</b>, after a 3-2-1 countdown.
+      ${t.minutes ? 'The time only counts while an episode runs on this page.' : ''}</p>
+      ${t.task_instructions ? (isFirst ? `<div class="instructions" id="taskinstructions">${para(t.task_instructions)}</div>`
+        : `<details><summary>How it works</summary><div class="instructions" id="taskinstructions">${para(t.task_instructions)}</div></details>`) : ''}
+      ${keys ? `<ul class="keylegend">${keys}<li><b>Space</b> start the next episode</li></ul>` : ''}
+      ${t.instructions ? `<div class="instructions">${para(t.instructions)}</div>` : ''}
       <p id="teachstate"></p>
       <button id="start">${t.session_id ? 'Resume' : 'Start'}</button>
       <button id="next" hidden>Continue</button>
@@ -76,18 +84,21 @@ function render() {
   } else if (s.kind === 'questionnaire') {
     renderQuestionnaire(c, state.questionnaire, s);
   } else {
-    c.innerHTML = `<h2>Done</h2><p class="thanks">${esc(state.thanks)}</p>
-      ${state.completion_code ? `<p>Your completion code: <code id="code">${esc(state.completion_code)}</code></p>` : ''}`;
+    c.innerHTML = `<h2>Done</h2><p class="thanks">${para(state.thanks)}</p>
+      ${state.completion_code ? `<p>Your completion code: <code id="code">${esc(state.completion_code)}</code></p>` : ''}
+      ${state.completion_url ? `<p id="redirect">Taking you back to the recruitment site… <a id="completionlink" rel="noreferrer" href="${esc(state.completion_url)}">continue</a></p>` : ''}`;
     $('progress').textContent = 'Finished';
+    $('withdraw').hidden = true;
+    if (state.completion_url) { clearInterval(timer); setTimeout(() => { location.href = state.completion_url; }, 1500); }
   }
 }
 
 function updateTeaching() {
   const t = state?.teaching;
   if (!t || !$('teachstate')) return;
-  const left = t.minutes ? Math.max(0, t.minutes * 60 - t.elapsed) : null;
+  const left = Math.ceil(t.left_s / 60);
   $('teachstate').textContent = t.is_complete ? 'Done — you can continue.'
-    : t.session_id ? (t.episodes ? `${t.episodes_done} of ${t.episodes} episodes done.` : `${Math.ceil(left / 60)} min left.`) : '';
+    : t.session_id ? (t.episodes ? `${t.episodes_done} of ${plural(t.episodes, 'episode')} done.` : `${plural(left, 'minute')} left.`) : '';
   $('next').hidden = !t.is_complete;
   $('start').hidden = t.is_complete;
 }
@@ -104,7 +115,7 @@ async function act(fn) {
 }
 
 function renderQuestionnaire(c, q, s) {
-  const after = s.condition ? `<p class="sub">About ${s.position >= 0 ? `part ${s.position + 1}` : 'the practice'} you just finished.</p>` : '';
+  const after = q.about ? `<p class="sub">About “${esc(q.about)}”, which you just finished.</p>` : '';
   const items = q.items.map((it, n) => {
     const id = `q_${it.id}`;
     let input;
@@ -113,26 +124,47 @@ function renderQuestionnaire(c, q, s) {
       for (let v = 1; v <= it.scale; v++) opts.push(`<label class="pt"><input type="radio" name="${id}" value="${v}"><span>${v}</span></label>`);
       input = `<div class="likert"><span class="lo">${esc(it.low_label)}</span>${opts.join('')}<span class="hi">${esc(it.high_label)}</span></div>`;
     } else if (it.type === 'slider') {
+      // No thumb until the person clicks: a pre-set thumb anchors answers, and a click where it
+      // sits would change nothing and so record nothing.
       input = `<div class="slider"><span class="lo">${esc(it.low_label)}</span>
-        <input type="range" id="${id}" min="${it.min}" max="${it.max}" step="${it.step}" value="${(it.min + it.max) / 2}" data-touched="">
-        <span class="hi">${esc(it.high_label)}</span> <output id="${id}_out">not set</output></div>`;
+        <input type="range" class="unset" id="${id}" min="${it.min}" max="${it.max}" step="${it.step}" value="${it.min}" aria-valuetext="not answered">
+        <span class="hi">${esc(it.high_label)}</span> <output id="${id}_out">click the line</output></div>`;
+    } else if (it.type === 'choice') {
+      input = `<div class="choice">${it.options.map((o) => `<label><input type="radio" name="${id}" value="${esc(o)}"> ${esc(o)}</label>`).join('')}</div>`;
     } else {
       input = `<textarea id="${id}" maxlength="${it.max_length}" rows="3"></textarea>`;
     }
-    return `<fieldset class="item" data-item="${esc(it.id)}"><legend>${n + 1}. ${esc(it.text)}${it.is_required && it.type === 'text' ? '' : ''}</legend>${input}</fieldset>`;
+    return `<fieldset class="item" data-item="${esc(it.id)}"><legend>${n + 1}. ${esc(it.text)}</legend>${input}</fieldset>`;
   }).join('');
-  c.innerHTML = `<h2>${esc(q.title)}</h2>${after}<form id="qform">${items}<button type="submit">Submit</button></form>`;
+  c.innerHTML = `<h2>${esc(q.title)}</h2>${after}<form id="qform" novalidate>${items}<button type="submit">Submit</button></form>`;
   for (const r of c.querySelectorAll('input[type=range]')) {
-    r.addEventListener('input', () => { r.dataset.touched = '1'; $(`${r.id}_out`).textContent = r.value; });
+    const set = (ev) => {
+      if (ev && ev.type === 'pointerdown' && r.max > r.min) {
+        // Where the click landed, so a click on the thumb's old spot counts too.
+        const box = r.getBoundingClientRect();
+        const f = Math.min(1, Math.max(0, (ev.clientX - box.left) / box.width));
+        const step = Number(r.step), lo = Number(r.min), hi = Number(r.max);
+        r.value = String(Math.min(hi, lo + Math.round((f * (hi - lo)) / step) * step));
+      }
+      r.classList.remove('unset');
+      r.dataset.touched = '1';
+      r.setAttribute('aria-valuetext', r.value);
+      $(`${r.id}_out`).textContent = r.value;
+      r.closest('fieldset').classList.remove('missing');
+    };
+    for (const ev of ['pointerdown', 'input', 'change', 'keydown']) r.addEventListener(ev, set);
+  }
+  for (const el of c.querySelectorAll('input[type=radio], textarea')) {
+    el.addEventListener('input', () => el.closest('fieldset').classList.remove('missing'));
   }
   $('qform').addEventListener('submit', (ev) => {
     ev.preventDefault();
     const answers = {};
     for (const it of q.items) {
       const id = `q_${it.id}`;
-      if (it.type === 'likert') {
+      if (it.type === 'likert' || it.type === 'choice') {
         const v = c.querySelector(`input[name="${id}"]:checked`);
-        if (v) answers[it.id] = Number(v.value);
+        if (v) answers[it.id] = it.type === 'likert' ? Number(v.value) : v.value;
       } else if (it.type === 'slider') {
         const el = $(id);
         if (el.dataset.touched) answers[it.id] = Number(el.value);
@@ -142,7 +174,12 @@ function renderQuestionnaire(c, q, s) {
       }
     }
     const missing = q.items.filter((it) => (it.is_required || q.kind !== 'custom') && !(it.id in answers));
-    if (missing.length) { say(`Please answer: ${missing.map((it) => q.items.indexOf(it) + 1).join(', ')}`); return; }
+    for (const f of c.querySelectorAll('fieldset.item')) f.classList.toggle('missing', missing.some((it) => it.id === f.dataset.item));
+    if (missing.length) {
+      say(`Please answer the ${missing.length === 1 ? 'question' : 'questions'} marked in red: ${missing.map((it) => q.items.indexOf(it) + 1).join(', ')}`);
+      c.querySelector('fieldset.missing')?.scrollIntoView({block: 'center'});
+      return;
+    }
     act(() => api('/api/participant/questionnaire', {questionnaire: q.name, answers}));
   });
 }

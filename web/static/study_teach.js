@@ -1,30 +1,43 @@
-// Added to the teach page for study sessions: a progress banner, no speed/mode/end controls (they
-// would change the condition), and a Continue button once the condition's budget is used.
+// Added to the teach page for study sessions: a progress banner, a blinded page (no task, agent,
+// mode or phase names), no speed/mode/end controls (they would change the condition), no
+// Pause/Restart unless the block allows them, the cost curve only if the block shows it, and a
+// Continue button once the block's budget is used. Settings come from <body data-*>.
 'use strict';
 (() => {
+  const $ = (id) => document.getElementById(id);
+  const body = document.body.dataset;
   const hide = (el) => { if (el) el.hidden = true; };
-  hide(document.getElementById('modesel')?.closest('label'));
-  hide(document.getElementById('speed')?.closest('label'));
-  hide(document.getElementById('end'));
+  hide($('modesel')?.closest('label'));
+  hide($('speed')?.closest('label'));
+  hide($('end'));
+  for (const id of ['mode', 'phase', 'step']) hide($(id)?.closest('div'));
+  if (body.pause !== '1') { hide($('pause')); hide($('reset')); }
+  if (body.view === '2d') { hide($('toggleview')); hide($('viser')); }
+  if (body.curve === '0') { hide($('curve')); hide($('curve')?.previousElementSibling); }
+  $('title').textContent = '';
   const bar = document.createElement('div');
   bar.id = 'studybar';
   bar.innerHTML = '<span id="studypart"></span> <span id="studyprog"></span> <span class="spacer"></span>' +
     '<a href="/study" id="studyback">study page</a> <button id="studynext" hidden>Continue</button>';
   document.body.prepend(bar);
-  const $ = (id) => document.getElementById(id);
   let st = null;
   window.coachlabStudyTeach = {state: () => st};
+  const plural = (n, w) => `${n} ${w}${n === 1 ? '' : 's'}`;
+  const clock = (s) => `${Math.floor(s / 60)}:${String(Math.floor(s % 60)).padStart(2, '0')}`;
   async function poll() {
     try {
       const r = await fetch('/api/participant');
       if (!r.ok) { $('studyprog').textContent = (await r.json()).detail || ''; return; }
       st = await r.json();
-      const s = st.step;
       const t = st.teaching;
       if (!t) { location.href = '/study'; return; }
-      $('studypart').textContent = s.kind === 'practice' ? 'Practice' : `Part ${s.position + 1} of ${st.n_conditions}`;
-      $('studyprog').textContent = t.episodes ? `· ${t.episodes_done} of ${t.episodes} episodes`
-        : `· ${Math.max(0, Math.ceil((t.minutes * 60 - t.elapsed) / 60))} min left`;
+      $('studypart').textContent = t.label;
+      $('title').textContent = t.label;
+      document.title = t.label;
+      const parts = [];
+      if (t.episodes) parts.push(`${t.episodes_done} of ${plural(t.episodes, 'episode')}`);
+      if (t.min_s > 0) parts.push(`${clock(t.left_s)} left`);
+      $('studyprog').textContent = t.is_complete ? '· done' : `· ${parts.join(' · ')}`;
       $('studynext').hidden = !t.is_complete;
     } catch (e) { /* offline: keep the last state */ }
   }

@@ -23,6 +23,23 @@ let nFramesSeen = 0;
 let flashTimer = null;
 window.coachlab = {frames: () => nFramesSeen, costs: () => costs, state: () => lastState, held: () => [...held]};
 
+// Study sessions (/study/teach/...): the server puts the block's settings on <body>. The page
+// is blinded (no task/agent/phase names), starts each episode with Space and a 3-2-1, and
+// hides what the block turns off (3-D view, cost curve, Pause/Restart).
+const study = document.body.dataset.study === '1' ? {
+  view: document.body.dataset.view || '3d',
+  curve: document.body.dataset.curve !== '0',
+  pause: document.body.dataset.pause === '1',
+  countdown: Number(document.body.dataset.countdown || 3),
+  keys: JSON.parse(document.body.dataset.keys || '{}'),
+} : null;
+let countdownLeft = 0;
+let countdownTimer = null;
+let userPaused = false;
+let isHidden = false;
+window.coachlab.study = study;
+window.coachlab.countdown = () => countdownLeft;
+
 function setConn(kind, text) {
   const el = $('conn');
   el.className = 'conn ' + kind;
@@ -35,6 +52,7 @@ function send(msg) {
 }
 
 function connect() {
+  if (isHidden) return;  // a study tab in the background stays disconnected (its clock stops)
   const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
   ws = new WebSocket(`${proto}//${location.host}/ws/teach/${encodeURIComponent(sessionId)}`);
   setConn('connecting', 'connecting');
@@ -52,8 +70,9 @@ function connect() {
   ws.onclose = (ev) => {
     clearInterval(pingTimer);
     if (ev.code === 4404) { setConn('closed', 'no such session'); $('status').textContent = 'This session does not exist (or has ended).'; return; }
-    setConn('closed', `disconnected (${ev.code}) — retrying`);
+    setConn('closed', isHidden ? 'paused (tab in the background)' : `disconnected (${ev.code}) — retrying`);
     releaseAll(false);
+    stopCountdown();
     setTimeout(connect, retryMs);
     retryMs = Math.min(retryMs * 2, 5000);
   };
@@ -66,7 +85,7 @@ const handlers = {
     }
     hello = msg;
     costs = msg.costs.slice();
-    $('title').textContent = `${msg.task} · ${msg.agent}`;
+    if (!study) $('title').textContent = `${msg.task} · ${msg.agent}`;
     buildKeys(msg.keymap);
     drawCurve();
     setupView(msg);
@@ -79,8 +98,10 @@ const handlers = {
     $('step').textContent = msg.step;
     $('cost').textContent = msg.cost_so_far.toFixed(2);
     $('ncorr').textContent = msg.n_corrections;
-    $('mode').textContent = msg.mode;
-    $('phase').textContent = msg.phase;
+    if (!study) {
+      $('mode').textContent = msg.mode;
+      $('phase').textContent = msg.phase;
+    }
     $('modesel').value = msg.mode;
     $('speed').value = String(msg.speed);
     $('pause').textContent = msg.paused ? 'Resume' : 'Pause';
@@ -88,7 +109,14 @@ const handlers = {
     if (msg.h.some((v) => v !== 0)) flash('h = ' + msg.h.map((v) => (v > 0 ? '+' : '') + v).join(', '));
     const overlay = $('overlay');
     overlay.hidden = !(msg.paused || msg.finished);
-    overlay.textContent = msg.finished ? 'finished — thank you!' : 'paused';
+    if (study) {
+      if (!msg.paused) { userPaused = false; stopCountdown(); }
+      overlay.hidden = !(msg.paused || msg.finished) && !countdownLeft;
+      overlay.textContent = studyOverlay(msg);
+      overlay.dataset.kind = msg.finished || studyPace() === 'stopped' ? 'done' : countdownLeft ? 'countdown' : userPaused ? 'paused' : 'ready';
+    } else {
+      overlay.textContent = msg.finished ? 'finished — thank you!' : 'paused';
+    }
     if (!use3d) drawScene(msg);
   },
   episode_end(msg) {
@@ -109,6 +137,54 @@ function flash(text) {
   $('hflash').textContent = text;
   clearTimeout(flashTimer);
   flashTimer = setTimeout(() => { $('hflash').textContent = ''; }, 400);
+}
+
+// ---------------------------------------------------------------- study pace
+
+function studyPace() { return window.coachlabStudyTeach?.state()?.teaching?.state; }
+
+function studyOverlay(msg) {
+  if (msg.finished || studyPace() === 'stopped') return 'Done — press Continue at the top.';
+  if (countdownLeft) return String(countdownLeft);
+  if (userPaused) return 'Paused — press Space to go on';
+  return 'Ready — press Space to start';
+}
+
+function stopCountdown() {
+  clearInterval(countdownTimer);
+  countdownTimer = null;
+  countdownLeft = 0;
+}
+
+function startEpisode() {
+  // Space while waiting: count down, then ask the server to go (the only resume it accepts).
+  if (!lastState || !lastState.paused || lastState.finished || countdownTimer || studyPace() === 'stopped') return;
+  const go = () => { stopCountdown(); send({type: 'control', action: 'resume'}); };
+  if (study.countdown <= 0) { go(); return; }
+  countdownLeft = study.countdown;
+  const overlay = $('overlay');
+  overlay.hidden = false;
+  overlay.dataset.kind = 'countdown';
+  overlay.textContent = String(countdownLeft);
+  countdownTimer = setInterval(() => {
+    countdownLeft -= 1;
+    if (countdownLeft <= 0) { go(); return; }
+    overlay.textContent = String(countdownLeft);
+  }, 1000);
+}
+
+if (study) {
+  window.addEventListener('keydown', (e) => {
+    if (e.key !== ' ' && e.code !== 'Space') return;
+    e.preventDefault();
+    if (!e.repeat) startEpisode();
+  }, true);
+  // Leaving the tab disconnects: the session pauses, so the clock stops; coming back shows Ready.
+  document.addEventListener('visibilitychange', () => {
+    isHidden = document.visibilityState === 'hidden';
+    if (isHidden) { releaseAll(true); stopCountdown(); if (ws) ws.close(1000, 'tab hidden'); }
+    else if (!ws || ws.readyState === WebSocket.CLOSED) { retryMs = 500; connect(); }
+  });
 }
 
 // ---------------------------------------------------------------- keys
@@ -180,12 +256,30 @@ function buildKeys(keymap) {
     }
     box.append(btn);
   }
-  $('help').innerHTML = keymap.map((b) => `<div><b>${ARROWS[b.key] || b.key}</b> ${b.label}</div>`).join('');
+  const label = (b) => (study && study.keys[b.key]) || b.label;
+  for (const btn of box.children) btn.title = label(keymap.find((b) => b.key === btn.dataset.key));
+  const help = $('help');
+  help.replaceChildren();
+  for (const b of keymap) {
+    const row = document.createElement('div');
+    const key = document.createElement('b');
+    key.textContent = ARROWS[b.key] || b.key;
+    row.append(key, ' ', label(b));
+    help.append(row);
+  }
+  if (study) {
+    const space = document.createElement('div');
+    space.innerHTML = '<b>Space</b> start the next episode';
+    help.append(space);
+  }
 }
 
 // ---------------------------------------------------------------- controls
 
-$('pause').addEventListener('click', () => send({type: 'control', action: lastState?.paused ? 'resume' : 'pause'}));
+$('pause').addEventListener('click', () => {
+  if (study) { if (lastState?.paused) startEpisode(); else { userPaused = true; send({type: 'control', action: 'pause'}); } return; }
+  send({type: 'control', action: lastState?.paused ? 'resume' : 'pause'});
+});
 $('reset').addEventListener('click', () => send({type: 'control', action: 'reset'}));
 $('end').addEventListener('click', () => send({type: 'control', action: 'end_episode'}));
 $('speed').addEventListener('change', (e) => { send({type: 'control', action: 'speed', value: Number(e.target.value)}); e.target.blur(); });
@@ -196,7 +290,7 @@ for (const b of document.querySelectorAll('.controls button')) b.addEventListene
 // ---------------------------------------------------------------- views
 
 function setupView(msg) {
-  if (!msg.viser_port) { showView(false); return; }
+  if (!msg.viser_port || (study && study.view === '2d')) { showView(false); return; }
   const url = `${location.protocol}//${location.hostname}:${msg.viser_port}/`;
   if (iframe.dataset.src !== url) {
     iframe.dataset.src = url;
@@ -213,7 +307,7 @@ function showView(want3d) {
   iframe.hidden = !want3d;
   canvas.hidden = want3d;
   $('toggleview').textContent = want3d ? '2-D view' : '3-D view';
-  $('toggleview').disabled = !hello?.viser_port;
+  $('toggleview').disabled = !hello?.viser_port || (study && study.view === '2d');
   if (!want3d && lastState) drawScene(lastState);
 }
 
@@ -285,7 +379,7 @@ function drawScene(msg) {
   ctx.fillStyle = '#333';
   ctx.font = '14px system-ui';
   const act = msg.action.map((v, i) => `${hello.action_names[i]} ${v.toFixed(2)}`).join('  ');
-  ctx.fillText(`episode ${msg.episode + 1}  step ${msg.step}  ${act}`, 10, 20);
+  ctx.fillText(study ? `episode ${msg.episode + 1}` : `episode ${msg.episode + 1}  step ${msg.step}  ${act}`, 10, 20);
 }
 
 function drawCurve() {
