@@ -511,6 +511,14 @@ class TeachingSession:
             server_time=event.server_time,
         )
 
+    def _idle_reason(self) -> str | None:
+        """Why no episode is running ("finished", "paused"), or None while one runs."""
+        if self.is_finished:
+            return "finished"
+        if self.is_paused:
+            return "paused"
+        return None
+
     def _on_key_down(self, event: KeyDown) -> list[Effect]:
         if event.key not in self.keymap.keys:
             known = ", ".join(self.keymap.keys)
@@ -526,16 +534,13 @@ class TeachingSession:
             self._selection = selection
             return [self._key_effect(event, zeros, True, "select"), self._publish()]
         h = self.keymap.correction(event.key, self._episode.state, self._selection)
+        idle = self._idle_reason()
         if self.mode == "teleop":
-            return [self._key_effect(event, h, not self.is_paused, "teleop"), self._publish()]
-        reason = None
-        if self.is_finished:
-            reason = "finished"
-        elif self.is_paused:
-            reason = "paused"
-        elif self.phase == "ps":
+            return [self._key_effect(event, h, idle is None, idle or "teleop"), self._publish()]
+        reason = idle
+        if reason is None and self.phase == "ps":
             reason = "ps_phase"
-        elif not np.any(h):
+        elif reason is None and not np.any(h):
             reason = "no_effect"
         if reason is None:
             self._pending.append(h)
@@ -546,8 +551,10 @@ class TeachingSession:
             return [ErrorRaised("unknown_key", f"key {event.key!r} not in this task's map")]
         was_held = event.key in self._held
         self._held.pop(event.key, None)
+        # Outside a running episode (paused, finished) nothing is applied, releases included.
+        idle = self._idle_reason()
         effects: list[Effect] = [
-            self._key_effect(event, np.zeros(self.task.spec.n_action), was_held, None)
+            self._key_effect(event, np.zeros(self.task.spec.n_action), was_held and not idle, idle)
         ]
         if self.mode == "teleop":
             effects.append(self._publish())
