@@ -146,7 +146,10 @@ def test_a_formula_answer_is_exported_as_text(server, engine):
 
 BOMB = "\n".join(
     ['a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
-    + [f"{c}: &{c} [{','.join([f'*{p}'] * 9)}]" for p, c in zip("abcdefgh", "bcdefghi")]
+    + [
+        f"{c}: &{c} [{','.join([f'*{p}'] * 9)}]"
+        for p, c in zip("abcdefgh", "bcdefghi", strict=True)
+    ]
     + ["name: bomb", "consent: ok", "conditions: [{name: a, episodes: 1}]"]
 )
 
