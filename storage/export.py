@@ -242,7 +242,7 @@ FILE_DESCRIPTIONS: dict[str, str] = {
     "questionnaire_responses": "One row per submitted questionnaire with its score (SUS 0-100, "
     "raw NASA-TLX 0-100, custom: empty).",
     "questionnaire_answers": "One row per item: value_number for Likert and slider answers, "
-    "value_text for text and choice answers (value: the JSON of either).",
+    "value_text for text and choice answers (value: either, as answered).",
     "assignments": "Participants: label, counterbalancing index, condition order, seed, status, "
     "recruitment-platform ids, progress times.",
     "runs": "Which session ran which condition at which position, with its running time and, "
@@ -589,7 +589,7 @@ def _answer_row(
         "item": a.item,
         "value_number": value if is_number else None,
         "value_text": None if is_number else value,
-        "value": a.value,
+        "value": value,
     }
 
 

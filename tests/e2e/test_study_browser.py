@@ -19,7 +19,7 @@ from sqlalchemy.orm import Session
 from coachlab.server.runner import ServerThread
 from coachlab.server.settings import Settings
 from coachlab.storage.db import open_engine
-from coachlab.storage.export import verify
+from coachlab.storage.export import manifest_of, verify
 from coachlab.storage.models import EpisodeRow, FeedbackEventRow, ParticipantRow, TeachingSessionRow
 
 pytestmark = pytest.mark.browser
@@ -43,6 +43,8 @@ STUDY = {
     ],
     "completion_code": "C0DE42",
 }  # fmt: skip
+for _c in STUDY["conditions"]:
+    _c["countdown"] = 1
 
 
 @pytest.fixture
@@ -60,23 +62,35 @@ def make_study(srv) -> tuple[str, list[dict]]:
     return study_id, r.json()["participants"]
 
 
+def press_space_when_ready(page) -> None:
+    """Wait for the Ready overlay, press Space and wait until the episode runs."""
+    page.wait_for_selector("#overlay[data-kind=ready]:not([hidden])", timeout=10_000)
+    page.keyboard.press("Space")
+    page.wait_for_function("window.coachlab.state() && !window.coachlab.state().paused",
+                           timeout=10_000)  # fmt: skip
+
+
 def teach_condition(page, presses: list[str], reload_midway: bool = False) -> str:
     """On the flow page of a condition: start, press keys, continue; returns the session id."""
     page.click("#start")
     page.wait_for_url("**/study/teach/*")
-    page.wait_for_function("window.coachlab && window.coachlab.frames() > 5", timeout=10_000)
     session_id = page.url.rsplit("/", 1)[1]
     assert page.is_hidden("#modesel") and page.is_hidden("#end"), "no mode/end controls in studies"
+    assert page.is_hidden("#pause") and page.is_hidden("#reset"), "no Pause/Restart in studies"
     if reload_midway:
         page.reload()
-        page.wait_for_function("window.coachlab.frames() > 5", timeout=10_000)
         assert page.url.rsplit("/", 1)[1] == session_id
+    press_space_when_ready(page)
     for key in presses:
         page.keyboard.down(key)
         time.sleep(0.06)
         page.keyboard.up(key)
         time.sleep(0.06)
-    page.wait_for_selector("#studynext:not([hidden])", timeout=15_000)
+    deadline = time.monotonic() + 20
+    while page.is_hidden("#studynext") and time.monotonic() < deadline:
+        if page.is_visible("#overlay[data-kind=ready]"):
+            page.keyboard.press("Space")
+        time.sleep(0.2)
     page.click("#studynext")
     page.wait_for_url("**/study")
     return session_id
@@ -117,6 +131,7 @@ def test_participant_flow_in_the_browser_and_export_row_by_row(browser, server):
     page.wait_for_selector("#qform")
     page.click("#qform button[type=submit]")
     assert "Please answer" in page.inner_text("#message")
+    assert page.locator("fieldset.item.missing").count() == 6
     fill_tlx(page, tlx_1)
     page.wait_for_selector("#start")
     assert "Part 2 of 2" in page.inner_text("#content")
@@ -150,11 +165,14 @@ def test_participant_flow_in_the_browser_and_export_row_by_row(browser, server):
     assert verify(io.BytesIO(blob)) == []
     zf = zipfile.ZipFile(io.BytesIO(blob))
     rows = {
-        name[: -len(".jsonl")]: [json.loads(line) for line in zf.read(name).splitlines()]
+        name.split("/")[-1][: -len(".jsonl")]: [
+            json.loads(line) for line in zf.read(name).splitlines()
+        ]
         for name in zf.namelist()
         if name.endswith(".jsonl")
     }
-    manifest = json.loads(zf.read("manifest.json"))
+    manifest = manifest_of(io.BytesIO(blob))
+    assert {name.split("/")[0] for name in zf.namelist()} == {manifest["folder"]}
     assert manifest["row_counts"] == {k: len(v) for k, v in rows.items()}
     sessions = {s["id"]: s for s in rows["sessions"]}
     assert set(sessions) == {sid1, sid2}
@@ -183,7 +201,7 @@ def test_participant_flow_in_the_browser_and_export_row_by_row(browser, server):
     assert answers[responses[1]["id"]] == {k: float(v) for k, v in tlx_2.items()}
     assert answers[responses[2]["id"]] == {"liked": 4, "comment": "fun, but the pole is fast"}
     assert responses[0]["score"] == pytest.approx(sum(tlx_1.values()) / 6)
-    assignments = {a["label"]: a for a in rows["assignments"]}
+    assignments = {a["participant_label"]: a for a in rows["assignments"]}
     assert assignments["P01"]["order"] == ["coach", "simultaneous"]
     assert assignments["P02"]["order"] == ["simultaneous", "coach"]
     # ...and against the database itself.
@@ -208,7 +226,7 @@ def test_withdraw_from_the_page_removes_every_row(browser, server):
     page.click("#next")
     page.click("#start")
     page.wait_for_url("**/study/teach/*")
-    page.wait_for_function("window.coachlab && window.coachlab.frames() > 5", timeout=10_000)
+    press_space_when_ready(page)
     sid = page.url.rsplit("/", 1)[1]
     page.keyboard.down("ArrowRight")
     page.keyboard.up("ArrowRight")
