@@ -6,12 +6,14 @@ a reload mid-condition resumes the same session; withdrawing from the page delet
 
 from __future__ import annotations
 
+import csv
 import io
 import json
 import time
 import zipfile
 
 import httpx
+import numpy as np
 import pytest
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
@@ -19,7 +21,7 @@ from sqlalchemy.orm import Session
 from coachlab.server.runner import ServerThread
 from coachlab.server.settings import Settings
 from coachlab.storage.db import open_engine
-from coachlab.storage.export import manifest_of, verify
+from coachlab.storage.export import manifest_of, read_table, verify
 from coachlab.storage.models import EpisodeRow, FeedbackEventRow, ParticipantRow, TeachingSessionRow
 
 pytestmark = pytest.mark.browser
@@ -245,3 +247,194 @@ def test_withdraw_from_the_page_removes_every_row(browser, server):
     page.goto(p1["link"])
     page.wait_for_selector(".fatal")
     assert "not valid" in page.inner_text(".fatal")
+
+
+# --------------------------------------------------------------------------- Prolific, blinded
+
+PROLIFIC_STUDY = {
+    "name": "prolific-browser",
+    "title": "Teaching a robot",
+    "consent": "You agree to teach a robot for a few minutes.",
+    "practice": {"episodes": 1, "params": {"max_steps": 30}, "countdown": 1, "view": "2d",
+                 "is_skippable": False},
+    "conditions": [
+        {"name": "coach", "agent": "coach", "episodes": 1, "params": {"max_steps": 30},
+         "label": "Robot A", "countdown": 1, "view": "2d", "show_cost_curve": False},
+        {"name": "simultaneous", "agent": "simultaneous", "episodes": 1,
+         "params": {"max_steps": 30}, "label": "Robot B", "countdown": 1, "view": "2d"},
+    ],
+    "questionnaires": [{"name": "tlx", "kind": "nasa_tlx"},
+                       {"name": "sus", "kind": "sus", "when": "end"}],
+    "recruitment": {"completion_url": "https://app.prolific.com/submissions/complete?cc={code}"},
+    "completion_code": "CQ7X2K",
+}  # fmt: skip
+PID, STUDY_ID, SESSION_ID = "5f0c1a2b3c4d5e6f7a8b9c0d", "64ab12cd", "sess-9e8f"
+#: Names a blinded participant page must not show (agents, tasks, phases, the study's name).
+SECRET_WORDS = ("coach", "simultaneous", "sequential", "cartpole", "cart-pole", "phase",
+                "prolific-browser", "viser", "dev settings", "save canvas")  # fmt: skip
+
+
+def visible_text(page) -> str:
+    return page.evaluate("document.body.innerText").lower()
+
+
+def click_slider_at(page, item: str, fraction: float) -> None:
+    box = page.locator(f"#q_{item}").bounding_box()
+    page.mouse.click(box["x"] + fraction * box["width"], box["y"] + box["height"] / 2)
+
+
+def test_prolific_flow_blinded_pages_sliders_and_redirect(browser, server, tmp_path):
+    r = httpx.post(server.url + "/api/studies", json=PROLIFIC_STUDY, headers=AUTH)
+    assert r.status_code == 201, r.text
+    study_id = r.json()["id"]
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.route("https://app.prolific.com/**", lambda route: route.fulfill(
+        status=200, content_type="text/html", body="<p id='prolific'>Prolific</p>"))  # fmt: skip
+    page.goto(f"{server.url}/s/{study_id}?PROLIFIC_PID={PID}&STUDY_ID={STUDY_ID}"
+              f"&SESSION_ID={SESSION_ID}")  # fmt: skip
+    page.wait_for_selector("#agree")
+    assert page.inner_text("#studyname") == "Teaching a robot"
+    page.check("#agree")
+    page.click("#next")
+    # Practice: built-in instructions and plain key labels before anything starts.
+    page.wait_for_selector("#taskinstructions")
+    assert "correction" in page.inner_text("#taskinstructions")
+    assert "nudge the cart left" in page.inner_text(".keylegend")
+    assert "for 1 episode." in page.inner_text("#content")  # not "1 episodes"
+    for word in SECRET_WORDS:
+        assert word not in visible_text(page), word
+    labels = []
+    for _ in range(3):  # practice, Robot A, Robot B
+        page.click("#start")
+        page.wait_for_url("**/study/teach/*")
+        page.wait_for_function("window.coachlabStudyTeach.state() !== null")
+        page.wait_for_selector("#overlay[data-kind=ready]:not([hidden])")
+        assert "press space" in page.inner_text("#overlay").lower()
+        labels.append(page.inner_text("#studypart"))
+        # Blinded and without viser: no names, no iframe loaded, no developer panel.
+        text = visible_text(page)
+        for word in SECRET_WORDS:
+            assert word not in text, (labels[-1], word)
+        assert page.is_hidden("#viser") and page.get_attribute("#viser", "src") is None
+        assert page.locator("iframe:visible").count() == 0
+        assert page.is_hidden("#pause") and page.is_hidden("#toggleview")
+        if labels[-1] == "Robot A":
+            assert page.is_hidden("#curve"), "this condition hides the cost curve"
+        shot = tmp_path / f"teach-{len(labels)}.png"
+        page.locator("#view").screenshot(path=str(shot))
+        assert_plain_canvas(shot)
+        # Space, a 1-2 count down, then the episode runs to its end.
+        page.keyboard.press("Space")
+        page.wait_for_selector("#overlay[data-kind=countdown]:not([hidden])")
+        page.wait_for_function("!window.coachlab.state().paused", timeout=5_000)
+        page.keyboard.down("ArrowRight")
+        time.sleep(0.1)
+        page.keyboard.up("ArrowRight")
+        page.wait_for_selector("#studynext:not([hidden])", timeout=15_000)
+        page.click("#studynext")
+        page.wait_for_url("**/study")
+        if len(labels) > 1:  # after each condition: TLX sliders, no thumb until clicked
+            page.wait_for_selector("#qform input[type=range]")
+            assert page.locator("input[type=range].unset").count() == 6
+            page.click("#qform button[type=submit]")
+            assert page.locator("fieldset.item.missing").count() == 6
+            # A click anywhere counts, the middle (where a pre-set thumb used to sit) included.
+            for item, fraction in zip(TLX_ITEMS, (0.5, 0.02, 0.98, 0.5, 0.25, 0.75), strict=True):
+                click_slider_at(page, item, fraction)
+            assert page.locator("fieldset.item.missing").count() == 0
+            page.click("#qform button[type=submit]")
+        page.wait_for_selector("#start, #qform input[type=radio]")
+    assert labels[0] == "Practice" and sorted(labels[1:]) == ["Robot A", "Robot B"]
+    # SUS at the end, then back to Prolific with the completion code.
+    for i in range(1, 11):
+        page.check(f"input[name=q_sus{i}][value='{1 + i % 5}']")
+    page.click("#qform button[type=submit]")
+    page.wait_for_url("https://app.prolific.com/submissions/complete?cc=CQ7X2K", timeout=10_000)
+    assert not errors, errors
+    # The export: the three ids, the sliders as clicked, the tidy summary.
+    blob = httpx.get(f"{server.url}/api/studies/{study_id}/export", headers=AUTH).content
+    assignments = list(
+        csv.DictReader(io.StringIO(read_table(io.BytesIO(blob), "assignments.csv").decode()))
+    )
+    assert [(a["external_id"], a["external_study_id"], a["external_session_id"])
+            for a in assignments] == [(PID, STUDY_ID, SESSION_ID)]  # fmt: skip
+    answers = [json.loads(x) for x in read_table(io.BytesIO(blob),
+               "questionnaire_answers.jsonl").splitlines()]  # fmt: skip
+    tlx = [a for a in answers if a["questionnaire"] == "tlx"]
+    # Clicks at 50%, 2%, 98%, 50%, 25%, 75% of 0-100 in steps of 5.
+    expected = dict(zip(TLX_ITEMS, (50.0, 0.0, 100.0, 50.0, 25.0, 75.0), strict=True))
+    for condition in ("coach", "simultaneous"):
+        got = {a["item"]: a["value_number"] for a in tlx if a["condition"] == condition}
+        assert got == pytest.approx(expected, abs=5.0), condition  # within one step of the click
+        assert got["mental"] == pytest.approx(50.0, abs=5.0)
+    summary = list(
+        csv.DictReader(io.StringIO(read_table(io.BytesIO(blob), "summary.csv").decode()))
+    )
+    assert sorted(row["condition_label"] for row in summary) == ["Robot A", "Robot B"]
+    assert {row["external_id"] for row in summary} == {PID}
+    sus_expected = sum(((1 + i % 5) - 1) if i % 2 else (5 - (1 + i % 5)) for i in range(1, 11))
+    assert {float(row["sus"]) for row in summary} == {sus_expected * 2.5}
+
+
+TLX_ITEMS = ("mental", "physical", "temporal", "performance", "effort", "frustration")
+
+
+def assert_plain_canvas(path) -> None:
+    """The view is the light 2-D canvas (with the Ready overlay), not viser's dark GUI panel."""
+    from PIL import Image  # noqa: PLC0415 - only for the screenshot checks
+
+    rgb = np.asarray(Image.open(path).convert("RGB"), dtype=int)
+    dark = float(np.mean(rgb.sum(axis=2) < 150))
+    assert dark < 0.05, f"{dark:.1%} dark pixels: a panel over the view?"
+
+
+def test_leaving_the_tab_stops_the_clock_and_the_budget_ends_the_condition(browser, server):
+    body = {
+        "name": "clock-browser", "consent": "ok",
+        "conditions": [{"name": "timed", "agent": "coach", "minutes": 0.04, "countdown": 0,
+                        "params": {"max_steps": 500}, "view": "2d"}],
+    }  # fmt: skip
+    study_id = httpx.post(server.url + "/api/studies", json=body, headers=AUTH).json()["id"]
+    p = httpx.post(f"{server.url}/api/studies/{study_id}/participants", json={"n": 1},
+                   headers=AUTH).json()["participants"][0]  # fmt: skip
+    page = browser.new_page()
+    page.goto(p["link"])
+    page.check("#agree")
+    page.click("#next")
+    page.click("#start")
+    page.wait_for_url("**/study/teach/*")
+    sid = page.url.rsplit("/", 1)[1]
+    press_space_when_ready(page)
+    time.sleep(0.5)
+    # The participant switches to another tab for longer than the 2.4 s budget.
+    page.evaluate("""() => {
+        Object.defineProperty(document, 'visibilityState', {configurable: true, get: () => 'hidden'});
+        document.dispatchEvent(new Event('visibilitychange'));
+    }""")
+    time.sleep(3.0)
+    teaching = httpx.get(f"{server.url}/api/participant",
+                         headers={"X-Participant-Token": p["token"]}).json()["teaching"]  # fmt: skip
+    assert not teaching["is_complete"] and 0 < teaching["running_s"] < 2.4
+    page.evaluate("""() => {
+        Object.defineProperty(document, 'visibilityState', {configurable: true, get: () => 'visible'});
+        document.dispatchEvent(new Event('visibilitychange'));
+    }""")
+    press_space_when_ready(page)  # back: Ready again, Space to go on
+    deadline = time.monotonic() + 15
+    while page.is_hidden("#studynext") and time.monotonic() < deadline:
+        if page.is_visible("#overlay[data-kind=ready]"):  # the pole fell: the next episode
+            page.keyboard.press("Space")
+        time.sleep(0.2)
+    page.wait_for_selector("#overlay[data-kind=done]:not([hidden])")
+    state = page.evaluate("window.coachlab.state()")
+    assert state["paused"] and state["frame_id"] == 120  # 2.4 s / 0.02 s
+    page.click("#studynext")
+    page.wait_for_url("**/study")
+    blob = httpx.get(f"{server.url}/api/studies/{study_id}/export", headers=AUTH).content
+    runs = list(csv.DictReader(io.StringIO(read_table(io.BytesIO(blob), "runs.csv").decode())))
+    assert [(r["session_id"], r["budget_frame_id"]) for r in runs] == [(sid, "120")]
+    controls = [json.loads(x) for x in read_table(io.BytesIO(blob),
+                "control_events.jsonl").splitlines()]  # fmt: skip
+    assert [c["frame_id"] for c in controls if c["value"] == '"budget"'] == [120]

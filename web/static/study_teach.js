@@ -15,6 +15,7 @@
   if (body.view === '2d') { hide($('toggleview')); hide($('viser')); }
   if (body.curve === '0') { hide($('curve')); hide($('curve')?.previousElementSibling); }
   $('title').textContent = '';
+  hide(document.querySelector('header strong'));  // the app's name ("coachlab") names an agent
   const bar = document.createElement('div');
   bar.id = 'studybar';
   bar.innerHTML = '<span id="studypart"></span> <span id="studyprog"></span> <span class="spacer"></span>' +
@@ -39,6 +40,7 @@
       if (t.min_s > 0) parts.push(`${clock(t.left_s)} left`);
       $('studyprog').textContent = t.is_complete ? '· done' : `· ${parts.join(' · ')}`;
       $('studynext').hidden = !t.is_complete;
+      window.coachlab?.refreshOverlay?.();
     } catch (e) { /* offline: keep the last state */ }
   }
   $('studynext').addEventListener('click', async () => {

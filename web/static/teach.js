@@ -111,9 +111,7 @@ const handlers = {
     overlay.hidden = !(msg.paused || msg.finished);
     if (study) {
       if (!msg.paused) { userPaused = false; stopCountdown(); }
-      overlay.hidden = !(msg.paused || msg.finished) && !countdownLeft;
-      overlay.textContent = studyOverlay(msg);
-      overlay.dataset.kind = msg.finished || studyPace() === 'stopped' ? 'done' : countdownLeft ? 'countdown' : userPaused ? 'paused' : 'ready';
+      studyOverlayUpdate();
     } else {
       overlay.textContent = msg.finished ? 'finished — thank you!' : 'paused';
     }
@@ -149,6 +147,16 @@ function studyOverlay(msg) {
   if (userPaused) return 'Paused — press Space to go on';
   return 'Ready — press Space to start';
 }
+
+function studyOverlayUpdate() {
+  const msg = lastState;
+  if (!msg) return;
+  const overlay = $('overlay');
+  overlay.hidden = !(msg.paused || msg.finished) && !countdownLeft;
+  overlay.textContent = studyOverlay(msg);
+  overlay.dataset.kind = msg.finished || studyPace() === 'stopped' ? 'done' : countdownLeft ? 'countdown' : userPaused ? 'paused' : 'ready';
+}
+window.coachlab.refreshOverlay = () => { if (study && !countdownTimer) studyOverlayUpdate(); };
 
 function stopCountdown() {
   clearInterval(countdownTimer);
