@@ -390,6 +390,17 @@ def assert_plain_canvas(path) -> None:
     assert dark < 0.05, f"{dark:.1%} dark pixels: a panel over the view?"
 
 
+def set_visibility(page, state: str) -> None:
+    """Make the page hidden or visible, as switching browser tabs does."""
+    page.evaluate(
+        """(state) => {
+        Object.defineProperty(document, 'visibilityState', {configurable: true, get: () => state});
+        document.dispatchEvent(new Event('visibilitychange'));
+    }""",
+        state,
+    )
+
+
 def test_leaving_the_tab_stops_the_clock_and_the_budget_ends_the_condition(browser, server):
     body = {
         "name": "clock-browser", "consent": "ok",
@@ -409,18 +420,12 @@ def test_leaving_the_tab_stops_the_clock_and_the_budget_ends_the_condition(brows
     press_space_when_ready(page)
     time.sleep(0.5)
     # The participant switches to another tab for longer than the 2.4 s budget.
-    page.evaluate("""() => {
-        Object.defineProperty(document, 'visibilityState', {configurable: true, get: () => 'hidden'});
-        document.dispatchEvent(new Event('visibilitychange'));
-    }""")
+    set_visibility(page, "hidden")
     time.sleep(3.0)
-    teaching = httpx.get(f"{server.url}/api/participant",
-                         headers={"X-Participant-Token": p["token"]}).json()["teaching"]  # fmt: skip
+    headers = {"X-Participant-Token": p["token"]}
+    teaching = httpx.get(f"{server.url}/api/participant", headers=headers).json()["teaching"]
     assert not teaching["is_complete"] and 0 < teaching["running_s"] < 2.4
-    page.evaluate("""() => {
-        Object.defineProperty(document, 'visibilityState', {configurable: true, get: () => 'visible'});
-        document.dispatchEvent(new Event('visibilitychange'));
-    }""")
+    set_visibility(page, "visible")
     press_space_when_ready(page)  # back: Ready again, Space to go on
     deadline = time.monotonic() + 15
     while page.is_hidden("#studynext") and time.monotonic() < deadline:
