@@ -24,18 +24,29 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         description="Create user studies from YAML/JSON files, invite participants (one link "
         "each) and export the data. See docs/studies.md for the file format.",
     )
-    p.add_argument("--db", default=None, help="SQLAlchemy URL or SQLite file (./data/coachlab.db)")
+    db_help = "SQLAlchemy URL or SQLite file (./data/coachlab.db)"
+    p.add_argument("--db", default=None, help=db_help)
+    # --db also after the action (``study create x.yaml --db ...``); SUPPRESS keeps the one
+    # given before the action when it is not repeated after it.
+    db = argparse.ArgumentParser(add_help=False)
+    db.add_argument("--db", default=argparse.SUPPRESS, help=db_help)
     actions = p.add_subparsers(dest="action", metavar="ACTION", required=True)
-    v = actions.add_parser("validate", help="check a study file without storing it")
+    v = actions.add_parser("validate", help="check a study file without storing it", parents=[db])
     v.add_argument("file", type=Path)
-    c = actions.add_parser("create", help="create a study from a YAML/JSON file")
+    c = actions.add_parser("create", help="create a study from a YAML/JSON file", parents=[db])
     c.add_argument("file", type=Path)
-    actions.add_parser("list", help="list the studies")
-    i = actions.add_parser("invite", help="add participants and print their invite links")
+    actions.add_parser("list", help="list the studies", parents=[db])
+    i = actions.add_parser("invite", help="add participants and print their invite links",
+                           parents=[db])  # fmt: skip
     i.add_argument("study", help="study id or name")
     i.add_argument("-n", type=int, default=1, help="number of participants (1)")
     i.add_argument("--base-url", default="http://127.0.0.1:8000", help="server URL for the links")
-    e = actions.add_parser("export", help="write a study's zip (CSV + JSONL + manifest)")
+    k = actions.add_parser("link", help="print the open study link for a recruitment platform",
+                           parents=[db])  # fmt: skip
+    k.add_argument("study", help="study id or name")
+    k.add_argument("--base-url", default="http://127.0.0.1:8000", help="server URL for the link")
+    e = actions.add_parser("export", help="write a study's zip (CSV + JSONL + manifest)",
+                           parents=[db])  # fmt: skip
     e.add_argument("study", help="study id or name")
     e.add_argument("-o", "--output", type=Path, default=None, help="zip path (<name>.zip)")
     p.set_defaults(func=run)
@@ -91,6 +102,15 @@ def run(args: argparse.Namespace) -> int:
             )
             for n in new:
                 print(f"{n.row.label}\t{' > '.join(n.row.order)}\t{base}/p/{n.token}")
+        elif args.action == "link":
+            row = st.find_study(engine, args.study)
+            r = st.definition_of(row).recruitment
+            if r is None:
+                raise UsageError(f"study {row.name!r} has no recruitment section (no open link)")
+            # Prolific replaces {{%NAME%}} with the participant's values.
+            query = "&".join(f"{n}={{{{%{n}%}}}}" for n in (r.participant_param, r.study_param,
+                                                            r.session_param))  # fmt: skip
+            print(f"{args.base_url.rstrip('/')}/s/{row.id}?{query}")
         elif args.action == "export":
             from coachlab.storage.export import export_study  # noqa: PLC0415
 

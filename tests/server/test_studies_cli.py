@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import zipfile
 
 from coachlab.cli import main
+from coachlab.storage.export import manifest_of
 
 GOOD = """name: cli-study
 consent: I agree.
@@ -46,7 +46,26 @@ def test_study_cli_round_trip(tmp_path, capsys):
     assert "6 participants  cli-study" in capsys.readouterr().out
     out = tmp_path / "x.zip"
     assert main(["study", "--db", db, "export", "cli-study", "-o", str(out)]) == 0
-    manifest = json.loads(zipfile.ZipFile(out).read("manifest.json"))
+    manifest = manifest_of(str(out))
     assert manifest["row_counts"]["assignments"] == 6
+    assert {n.split("/")[0] for n in zipfile.ZipFile(out).namelist()} == {manifest["folder"]}
     assert main(["study", "--db", db, "export", "nope"]) == 2
     assert "no study 'nope'" in capsys.readouterr().err
+    # --db after the action works too.
+    second = tmp_path / "second.yaml"
+    second.write_text(GOOD.replace("cli-study", "cli-second") + RECRUITMENT)
+    assert main(["study", "create", str(second), "--db", db]) == 0
+    assert "created study 'cli-second'" in capsys.readouterr().out
+    assert main(["study", "list", "--db", db]) == 0
+    assert "cli-second" in capsys.readouterr().out
+    assert main(["study", "link", "cli-second", "--db", db, "--base-url", "https://x.org"]) == 0
+    link = capsys.readouterr().out.strip()
+    assert link.startswith("https://x.org/s/") and link.endswith(
+        "?PROLIFIC_PID={{%PROLIFIC_PID%}}&STUDY_ID={{%STUDY_ID%}}&SESSION_ID={{%SESSION_ID%}}"
+    )
+    assert main(["study", "link", "cli-study", "--db", db]) == 2
+
+
+RECRUITMENT = """recruitment:
+  completion_url: https://app.prolific.com/submissions/complete?cc={code}
+"""
