@@ -132,6 +132,8 @@ def _study_public(row: StudyRow, counts: dict[str, int] | None = None) -> dict[s
         "counterbalance": d.counterbalance,
         "participants": counts if counts is not None else None,
         "definition": row.definition,
+        "source": row.source,
+        "open_link": f"/s/{row.id}" if d.recruitment is not None else None,
     }
 
 
@@ -756,7 +758,7 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         service.auth.require(request)
         return await _db(st.get_study, eng(), study_id)
 
-    async def definition_from(request: Request) -> st.StudyDefinition:
+    async def definition_from(request: Request) -> tuple[st.StudyDefinition, str]:
         raw = await _body(request)
         ctype = request.headers.get("content-type", "")
         try:
@@ -764,7 +766,7 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         except UnicodeDecodeError:
             raise HTTPException(422, "the study must be UTF-8 text") from None
         fmt = "yaml" if "yaml" in ctype else "json"
-        return await _db(st.load_definition_text, text, source="", fmt=fmt)
+        return await _db(st.load_definition_text, text, source="", fmt=fmt), text
 
     @router.get("/studies")
     async def list_studies(request: Request) -> dict[str, Any]:
@@ -775,8 +777,8 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
     @router.post("/studies", status_code=201)
     async def create_study(request: Request) -> dict[str, Any]:
         service.auth.require(request)
-        definition = await definition_from(request)
-        row = await _db(st.create_study, eng(), definition)
+        definition, text = await definition_from(request)
+        row = await _db(st.create_study, eng(), definition, source=text)
         return _study_public(row, {})
 
     @router.get("/studies/{study_id}")
@@ -791,8 +793,8 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
     @router.put("/studies/{study_id}")
     async def replace_study(request: Request, study_id: str) -> dict[str, Any]:
         await study_of(request, study_id)
-        definition = await definition_from(request)
-        return _study_public(await _db(st.update_study, eng(), study_id, definition))
+        definition, text = await definition_from(request)
+        return _study_public(await _db(st.update_study, eng(), study_id, definition, source=text))
 
     @router.patch("/studies/{study_id}")
     async def patch_study(request: Request, study_id: str) -> dict[str, Any]:

@@ -153,6 +153,8 @@ class StudyRow(Base):
     seed: Mapped[int] = mapped_column(Integer)
     definition: Mapped[dict[str, Any]] = mapped_column(JSON)
     code_version: Mapped[str] = mapped_column(String(64))
+    source: Mapped[str | None] = mapped_column(Text, nullable=True)
+    """The study file as the researcher wrote it (YAML or JSON text), shown on the admin page."""
 
 
 class ParticipantRow(Base):

@@ -909,9 +909,13 @@ def definition_of(study: StudyRow) -> StudyDefinition:
 
 
 def create_study(
-    engine: Engine, definition: StudyDefinition, *, now: float | None = None
+    engine: Engine,
+    definition: StudyDefinition,
+    *,
+    now: float | None = None,
+    source: str | None = None,
 ) -> StudyRow:
-    """Store a new study (a seed is picked when the definition has none).
+    """Store a new study (a seed is picked when the definition has none) and its file's text.
 
     Raises:
         Conflict: If a study with that name exists.
@@ -927,6 +931,7 @@ def create_study(
         seed=seed,
         definition=definition.model_copy(update={"seed": seed}).model_dump(mode="json"),
         code_version=__version__,
+        source=source,
     )
     with Session(engine, expire_on_commit=False) as db:
         if db.scalar(select(StudyRow.id).where(StudyRow.name == definition.name)) is not None:
@@ -987,6 +992,7 @@ def update_study(
     definition: StudyDefinition | None = None,
     *,
     status: str | None = None,
+    source: str | None = None,
 ) -> StudyRow:
     """Replace a study's definition and/or open or close it.
 
@@ -1023,6 +1029,7 @@ def update_study(
             row.name = definition.name
             row.seed = definition.seed if definition.seed is not None else row.seed
             row.definition = definition.model_dump(mode="json")
+            row.source = source
         if status is not None:
             row.status = status
         row.updated_at = time.time()

@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.action == "create":
             d = _load(args.file)
-            row = st.create_study(engine, d)
+            row = st.create_study(engine, d, source=args.file.read_text(encoding="utf-8"))
             print(f"created study {row.name!r}: id {row.id}, seed {row.seed}")
         elif args.action == "list":
             for row, counts in st.list_studies(engine):

@@ -30,7 +30,13 @@ async function loadStudy() {
   const d = study.definition;
   $('summary').textContent = `${d.conditions.length} conditions (${study.conditions.join(', ')}), ` +
     `${study.counterbalance} order, tasks ${study.tasks.join(', ')}, seed ${study.seed}.`;
-  $('definition').textContent = JSON.stringify(d, null, 2);
+  $('definition').textContent = study.source || JSON.stringify(d, null, 2);
+  if (study.open_link) {
+    const r = d.recruitment;
+    const q = [r.participant_param, r.study_param, r.session_param].map((n) => `${n}={{%${n}%}}`).join('&');
+    $('openlinkurl').textContent = `${location.origin}${study.open_link}?${q}`;
+    $('openlink').hidden = false;
+  }
   $('export').href = `/api/studies/${encodeURIComponent(studyId)}/export`;
   $('curvesjson').href = `/api/studies/${encodeURIComponent(studyId)}/curves`;
 }
@@ -71,20 +77,24 @@ async function poll() {
         tr = document.createElement('tr');
         tr.dataset.id = p.id;
         tr.innerHTML = `<td class="label"></td><td class="online"></td><td class="pstatus"></td><td class="order"></td>
-          <td class="now"></td><td class="episode"></td><td><canvas width="220" height="44"></canvas></td>
+          <td class="now"></td><td class="instep"></td><td class="seen"></td><td class="episode"></td><td><canvas width="220" height="44"></canvas></td>
           <td><button class="relink" title="replace the invite link (the old one stops working)">New link</button>
           <button class="del danger">Delete data</button></td>`;
         tr.querySelector('.relink').addEventListener('click', () => relink(p.id, p.label));
         tr.querySelector('.del').addEventListener('click', () => removeParticipant(p.id, p.label));
         tbody.append(tr);
       }
-      tr.querySelector('.label').textContent = p.label;
+      tr.querySelector('.label').textContent = p.label + (p.external_id ? ` (${p.external_id})` : '');
       tr.querySelector('.online').innerHTML = p.is_online ? '<span class="dot on"></span> online' : '<span class="dot"></span>';
       tr.querySelector('.pstatus').textContent = p.status;
       tr.querySelector('.order').textContent = p.order.join(' → ');
       tr.querySelector('.now').innerHTML = nowText(p);
       const live = p.live;
-      tr.querySelector('.episode').textContent = live ? `${live.episode + 1}${live.is_paused ? ' (paused)' : ''}${live.is_finished ? ' (done)' : ''}, step ${live.step}, ${live.n_feedback} keys` : '–';
+      const mmss = (s) => `${Math.floor(s / 60)}:${String(Math.floor(s % 60)).padStart(2, '0')}`;
+      const budget = live && live.running_s !== null ? ` · ${mmss(live.running_s)}${live.budget_s ? ' of ' + mmss(live.budget_s) : live.min_s ? ' (min ' + mmss(live.min_s) + ')' : ''} run` : '';
+      tr.querySelector('.episode').textContent = live ? `${live.episode + 1}${live.pace && live.pace !== 'running' ? ` (${live.pace})` : ''}, step ${live.step}, ${live.n_presses ?? 0} presses${budget}` : '–';
+      tr.querySelector('.instep').textContent = p.time_in_step_s !== null ? mmss(p.time_in_step_s) : '–';
+      tr.querySelector('.seen').textContent = p.last_seen ? `${mmss(Math.max(0, d.server_time - p.last_seen))} ago` : 'never';
       const current = live ? live.condition : p.step.condition;
       sparkline(tr.querySelector('canvas'), (current && p.curves[current]) || []);
     }
