@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import io
 import json
 import time
@@ -112,6 +113,7 @@ def run_episodes(server, session_id: str, token: str, n: int) -> None:
                 is_waiting = False
             if msg["type"] == "state" and msg["step"] == 3 and not msg["paused"]:
                 ws.send(json.dumps({"type": "key", "key": "ArrowRight", "action": "down"}))
+                ws.send(json.dumps({"type": "key", "key": "ArrowRight", "action": "up"}))
         assert seen >= n
 
 
@@ -382,6 +384,24 @@ def test_full_flow_over_rest_with_export(server, engine):
     responses = [json.loads(line) for line in read_table(io.BytesIO(r.content),
                  "questionnaire_responses.jsonl").splitlines()]  # fmt: skip
     assert [x["score"] for x in responses] == [35.0, 35.0, None]
+    # The tidy summary: one row per participant x condition, checked against the log.
+    summary = list(csv.DictReader(io.StringIO(read_table(io.BytesIO(r.content),
+                                                         "summary.csv").decode())))  # fmt: skip
+    mine = {row["condition"]: row for row in summary if row["participant_label"] == "P01"}
+    assert [row["position"] for row in mine.values()] == ["0", "1"]
+    with Session(engine) as db:
+        for condition, session_id in (("coach", sid), ("seq", sid2)):
+            costs = list(db.scalars(select(EpisodeRow.cost).where(
+                EpisodeRow.session_id == session_id).order_by(EpisodeRow.i_episode)))  # fmt: skip
+            row = mine[condition]
+            assert float(row["final_cost"]) == pytest.approx(costs[-1])
+            assert float(row["best_cost"]) == pytest.approx(min(costs))
+            assert row["n_episodes"] == "2"
+            assert row["n_presses"] == "2", "run_episodes pressed once per episode"
+            assert float(row["tlx"]) == 35.0  # (50 + 10 + 30 + 20 + 60 + 40) / 6
+            assert row["participant_label"] == "P01" and row["agent"] in ("coach", "sequential")
+    others = [row for row in summary if row["participant_label"] == "P02"]
+    assert [(row["status"], row["n_episodes"]) for row in others] == [("not_started", "0")] * 2
     # Per-session downloads.
     r = httpx.get(f"{server.url}/api/studies/{study['id']}/sessions/{sid}/export", headers=AUTH)
     assert manifest_of(io.BytesIO(r.content))["row_counts"]["episodes"] == 2
