@@ -6,6 +6,7 @@ import csv
 import io
 import json
 import time
+from pathlib import Path
 
 import httpx
 import pytest
@@ -202,7 +203,15 @@ def test_episodes_with_a_minimum_duration(server):
     assert c.post("/api/participant/advance", json={}).json()["step"]["kind"] == "condition"
 
 
-def test_open_link_for_prolific(server, engine):
+def doc_example(marker: str) -> str:
+    """The first python block after ``marker`` in docs/studies.md."""
+    text = (Path(__file__).parents[2] / "docs" / "studies.md").read_text()
+    after = text[text.index(marker) :]
+    start = after.index("```python\n") + len("```python\n")
+    return after[start : after.index("```", start)]
+
+
+def test_open_link_for_prolific(server, engine, tmp_path):
     study_id = create(server, {
         "name": "prolific", "title": "Teaching a robot", "consent": "ok",
         "conditions": [{"name": "only", "agent": "simultaneous", "episodes": 1,
@@ -249,6 +258,18 @@ def test_open_link_for_prolific(server, engine):
     blob = httpx.get(f"{server.url}/api/studies/{study_id}/export", headers=AUTH).content
     assignments = read_table(io.BytesIO(blob), "assignments.csv").decode()
     assert "5f0c1a2b3c4d5e6f7a8b9c0d" in assignments and "st123" in assignments
+    # The pandas example of docs/studies.md loads this export as documented.
+    zip_path = tmp_path / "export.zip"
+    zip_path.write_bytes(blob)
+    scope = {"zip_path": zip_path}
+    exec(doc_example("**Loading it with pandas**"), scope)  # noqa: S102 - our own docs
+    summary = scope["summary"]
+    assert list(summary["external_id"]) == ["5f0c1a2b3c4d5e6f7a8b9c0d"]
+    assert list(summary["n_episodes"]) == [1] and list(summary["condition"]) == ["only"]
+    with Session(engine) as db:
+        cost = db.scalar(select(EpisodeRow.cost).where(EpisodeRow.session_id == sid))
+    assert scope["wide"].loc[row.label, "only"] == pytest.approx(cost)
+    assert set(scope["tables"]) >= {"summary", "episodes", "feedback_events", "assignments"}
     # Closed studies admit nobody.
     httpx.patch(f"{server.url}/api/studies/{study_id}", json={"status": "closed"}, headers=AUTH)
     assert httpx.get(base + "?PROLIFIC_PID=new").status_code == 403
