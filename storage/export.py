@@ -17,7 +17,7 @@ import json
 import shutil
 import tempfile
 import zipfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from typing import IO, Any
 
 from sqlalchemy import Engine, Select, func, or_, select
@@ -260,7 +260,7 @@ def _session_tables(
     out: _ZipTables,
     db: Session,
     session_ids: list[str],
-    who: dict[str, tuple[str | None, str | None]] | None = None,
+    who: Mapping[str, tuple[str | None, str | None]] | None = None,
 ) -> list[str]:
     """Write the log tables of ``session_ids``, one session at a time.
 
@@ -498,12 +498,13 @@ def _summary_rows(
     conditions = {c["name"]: c for c in definition["conditions"]}
     scored = scored_questionnaires(definition)
     scores: dict[tuple[str, str | None, str], float | None] = {}
-    for r in responses:
-        scores[(r.participant_id, r.condition, r.questionnaire)] = r.score
+    for response in responses:
+        key = (response.participant_id, response.condition, response.questionnaire)
+        scores[key] = response.score
     by_key: dict[tuple[str, str], list[StudyRunRow]] = {}
-    for r in runs:
-        if not r.is_practice:
-            by_key.setdefault((r.participant_id, r.condition), []).append(r)
+    for run in runs:
+        if not run.is_practice:
+            by_key.setdefault((run.participant_id, run.condition), []).append(run)
     all_ids = [r.session_id for r in runs if not r.is_practice]
     costs: dict[str, list[float]] = {sid: [] for sid in all_ids}
     presses: dict[str, int] = dict.fromkeys(all_ids, 0)
