@@ -372,8 +372,9 @@ class QuestionnaireDef(_Strict):
         """Title shown to participants."""
         if self.title:
             return self.title
+        # Never the internal name: participants may read it as a hint about the condition.
         return {"sus": "System Usability Scale", "nasa_tlx": "NASA Task Load Index"}.get(
-            self.kind, self.name
+            self.kind, "Questionnaire"
         )
 
 

@@ -337,6 +337,9 @@ def test_prolific_flow_blinded_pages_sliders_and_redirect(browser, server, tmp_p
         page.wait_for_url("**/study")
         if len(labels) > 1:  # after each condition: TLX sliders, no thumb until clicked
             page.wait_for_selector("#qform input[type=range]")
+            for word in SECRET_WORDS:
+                assert word not in visible_text(page), ("questionnaire", word)
+            assert f"“{labels[-1]}”" in page.inner_text("#content")
             assert page.locator("input[type=range].unset").count() == 6
             page.click("#qform button[type=submit]")
             assert page.locator("fieldset.item.missing").count() == 6

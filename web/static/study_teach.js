@@ -13,7 +13,11 @@
   for (const id of ['mode', 'phase', 'step']) hide($(id)?.closest('div'));
   if (body.pause !== '1') { hide($('pause')); hide($('reset')); }
   if (body.view === '2d') { hide($('toggleview')); hide($('viser')); }
-  if (body.curve === '0') { hide($('curve')); hide($('curve')?.previousElementSibling); }
+  if (body.curve === '0') {  // no cost anywhere: curve, its heading, the running cost
+    hide($('curve'));
+    hide($('curve')?.previousElementSibling);
+    hide($('cost')?.closest('div'));
+  }
   $('title').textContent = '';
   hide(document.querySelector('header strong'));  // the app's name ("coachlab") names an agent
   const bar = document.createElement('div');

@@ -147,14 +147,20 @@ const handlers = {
   episode_end(msg) {
     costs.push(msg.cost);
     drawCurve();
-    $('status').textContent = `Episode ${msg.episode + 1}: cost ${msg.cost.toFixed(2)} (${msg.reason}, ${msg.n_feedback} corrections)`;
+    $('status').textContent = study
+      ? `Episode ${msg.episode + 1} finished${study.curve ? ` (cost ${msg.cost.toFixed(2)}, lower is better)` : ''}: ${msg.n_feedback} corrections.`
+      : `Episode ${msg.episode + 1}: cost ${msg.cost.toFixed(2)} (${msg.reason}, ${msg.n_feedback} corrections)`;
   },
   feedback_ack(msg) {
     nUnacked = Math.max(0, nUnacked - 1);
     unstored.push(msg.seq);
     showSaved();
     if (msg.action === 'down' && !msg.applied && msg.reason && msg.reason !== 'repeat') {
-      $('status').textContent = `Key ${msg.key} not applied: ${msg.reason.replace('_', ' ')}`;
+      // A study page does not name the learner's phase (ps_phase would tell the condition).
+      const why = !study ? msg.reason.replace('_', ' ')
+        : msg.reason === 'paused' ? 'the episode has not started (press Space)'
+          : msg.reason === 'finished' ? 'this part is over' : 'the robot is not taking corrections right now';
+      $('status').textContent = `Key not used: ${why}`;
     }
   },
   stored(msg) {
