@@ -122,6 +122,13 @@ def test_ready_gate_fair_clock_and_budget_marker(server, engine):
     teaching = c.get("/api/participant").json()["teaching"]
     assert teaching["state"] == "ready" and teaching["label"] == "Robot A"
     assert teaching["running_s"] == pytest.approx(waiting["frame_id"] * DT)
+    # The dashboard: presses (1 down + 1 up = 1 press), running time against the budget.
+    dash = httpx.get(f"{server.url}/api/studies/{study_id}/dashboard", headers=AUTH).json()
+    me = dash["participants"][0]
+    assert me["live"]["n_presses"] == 1 and me["live"]["pace"] == "ready"
+    assert me["live"]["running_s"] == pytest.approx(waiting["frame_id"] * DT)
+    assert me["live"]["budget_s"] == pytest.approx(BUDGET_STEPS * DT)
+    assert 0 <= me["time_in_step_s"] < 60 and dash["server_time"] - me["last_seen"] < 60
     # Mid-episode the participant leaves (disconnects): the clock stops with them.
     t.send(type="control", action="resume")
     t.next("state", lambda m: not m["paused"] and m["frame_id"] > waiting["frame_id"] + 3)
@@ -308,3 +315,26 @@ def test_keys_outside_a_running_episode_are_not_applied():
         teleop.handle(Tick())
     logged = teleop.handle(KeyDown("ArrowLeft", 0.0, None, 0.0))[0]
     assert (logged.is_applied, logged.reason) == (False, "finished")
+
+
+def test_a_block_may_allow_pause_and_restart(server):
+    study_id = create(server, {
+        "name": "pausable", "consent": "ok",
+        "conditions": [{"name": "a", "episodes": 1, "allow_pause": True, "params": {"max_steps": 400}}],
+    })  # fmt: skip
+    c, p = participant(server, study_id)
+    sid = c.post("/api/participant/start").json()["session_id"]
+    t = Teacher(server, sid, p["token"])
+    t.next("state")
+    t.send(type="control", action="resume")
+    t.next("state", lambda m: not m["paused"] and m["frame_id"] > 2)
+    t.send(type="control", action="pause")
+    paused = t.next("state", lambda m: m["paused"])
+    assert c.get("/api/participant").json()["teaching"]["state"] == "paused"
+    t.send(type="control", action="reset")
+    t.send(type="control", action="resume")
+    t.next("state", lambda m: not m["paused"] and m["frame_id"] > paused["frame_id"])
+    t.send(type="control", action="speed", value=2)
+    t.next("error", lambda m: m["code"] == "forbidden")
+    assert [e["code"] for e in t.errors] == ["forbidden"], "only speed was refused"
+    t.close()
