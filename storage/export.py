@@ -459,7 +459,7 @@ def export_study(
             },
             "n_participants": len(participants),
             "removed_participants": [
-                {"label": e.participant_label, "kind": e.kind, "at": e.at}
+                {"label": e.participant_label, "kind": e.kind, "at": e.at, "at_iso": iso(e.at)}
                 for e in events
                 if e.kind in ("withdrawn", "deleted")
             ],

@@ -446,3 +446,22 @@ def test_leaving_the_tab_stops_the_clock_and_the_budget_ends_the_condition(brows
     controls = [json.loads(x) for x in read_table(io.BytesIO(blob),
                 "control_events.jsonl").splitlines()]  # fmt: skip
     assert [c["frame_id"] for c in controls if c["value"] == '"budget"'] == [120]
+
+
+def test_admin_page_shows_the_yaml_as_written_without_sideways_scrolling(browser, server):
+    consent = "I agree to take part. " * 150  # one 3300-character line
+    text = f"name: long-consent\nconsent: {consent}\nconditions:\n  - {{name: a, episodes: 1}}\n"
+    r = httpx.post(server.url + "/api/studies", content=text,
+                   headers={**AUTH, "content-type": "application/yaml"})  # fmt: skip
+    assert r.status_code == 201, r.text
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page.goto(f"{server.url}/admin/studies/{r.json()['id']}")
+    page.fill("#token", ADMIN)
+    page.click("button[type=submit]")
+    page.wait_for_function("document.getElementById('definition').textContent.length > 0")
+    assert page.inner_text("#definition").startswith("name: long-consent\nconsent: I agree")
+    overflow = page.evaluate(
+        "document.scrollingElement.scrollWidth - document.scrollingElement.clientWidth"
+    )
+    assert overflow <= 0, f"the page scrolls {overflow} px sideways"
+    assert httpx.get(server.url + "/favicon.ico").status_code == 200

@@ -320,7 +320,8 @@ def test_keys_outside_a_running_episode_are_not_applied():
 def test_a_block_may_allow_pause_and_restart(server):
     study_id = create(server, {
         "name": "pausable", "consent": "ok",
-        "conditions": [{"name": "a", "episodes": 1, "allow_pause": True, "params": {"max_steps": 400}}],
+        "conditions": [{"name": "a", "episodes": 1, "allow_pause": True,
+                        "params": {"max_steps": 400}}],
     })  # fmt: skip
     c, p = participant(server, study_id)
     sid = c.post("/api/participant/start").json()["session_id"]
