@@ -1242,12 +1242,13 @@ def _pages_router(service: StudyService) -> APIRouter:  # noqa: C901 - closures
         return FileResponse(WEB_DIR / "static" / "favicon.svg", media_type="image/svg+xml")
 
     @router.get("/study/teach/{session_id}", response_class=HTMLResponse)
-    async def study_teach(session_id: str) -> HTMLResponse:
+    async def study_teach(request: Request, session_id: str) -> HTMLResponse:
         page = (WEB_DIR / "teach.html").read_text()
-        # The block's settings go on <body> as data attributes (no inline script: the CSP).
+        # The block's settings go on <body> as data attributes (no inline script: the CSP);
+        # only for the participant who runs the session (or the researcher).
         attrs: dict[str, str] = {"study": "1"}
         run = await _db(st.run_for_session, service.engine, session_id)
-        if run is not None:
+        if run is not None and await service.session_guard(request, session_id):
             study = await _db(st.get_study, service.engine, run.study_id)
             d = st.definition_of(study)
             tdef = d.practice if run.is_practice else d.condition(run.condition)

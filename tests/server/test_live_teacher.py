@@ -7,7 +7,6 @@ import io
 import subprocess
 import sys
 import time
-import zipfile
 
 import httpx
 import numpy as np
@@ -20,7 +19,7 @@ from coachlab.server.runner import ServerThread, free_port
 from coachlab.server.settings import Settings
 from coachlab.storage.db import open_engine
 from coachlab.storage.experiments import simulated_session_ids
-from coachlab.storage.export import export_session
+from coachlab.storage.export import export_session, read_table
 from coachlab.storage.models import EpisodeRow, FeedbackEventRow
 from coachlab.teaching.live_teacher import LiveTeacher, LiveTeacherConfig
 
@@ -85,8 +84,8 @@ def test_simulated_teacher_improves_a_live_policy_and_is_logged(server):
         buffer = io.BytesIO()
         manifest = export_session(engine, sid, buffer)
         assert manifest["simulated"] is True
-        with zipfile.ZipFile(buffer) as zf:
-            rows = list(csv.DictReader(io.TextIOWrapper(zf.open("simulated_teachers.csv"))))
+        text = read_table(buffer, "simulated_teachers.csv").decode()
+        rows = list(csv.DictReader(io.StringIO(text)))
         assert len(rows) == 1 and rows[0]["session_id"] == sid
     finally:
         engine.dispose()

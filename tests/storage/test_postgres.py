@@ -15,7 +15,6 @@ import socket
 import subprocess
 import tempfile
 import time
-import zipfile
 from pathlib import Path
 
 import httpx
@@ -27,7 +26,7 @@ from websockets.sync.client import connect
 from coachlab.server.runner import ServerThread
 from coachlab.server.settings import Settings
 from coachlab.storage.db import open_engine
-from coachlab.storage.export import export_session
+from coachlab.storage.export import export_session, read_table
 from coachlab.storage.models import EpisodeRow, FeedbackEventRow, TeachingSessionRow
 
 pytest.importorskip("psycopg", reason="the psycopg driver is not installed (coachlab[postgres])")
@@ -102,7 +101,6 @@ def test_live_session_logs_and_exports_on_postgres(pg_url, tmp_path):
     assert n_episodes >= 2 and n_feedback >= 4
     buffer = io.BytesIO()
     manifest = export_session(engine, sid, buffer)
-    with zipfile.ZipFile(buffer) as zf:
-        assert zf.read("episodes.csv").decode().count("\n") == n_episodes + 1
+    assert read_table(buffer, "episodes.csv").decode().count("\n") == n_episodes + 1
     assert manifest["session_id"] == sid
     engine.dispose()
