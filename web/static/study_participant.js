@@ -67,7 +67,7 @@ function render() {
     const keys = Object.entries(t.key_labels).map(([k, v]) => `<li><b>${esc(ARROWS[k] || k)}</b> ${esc(v)}</li>`).join('');
     const isFirst = s.kind === 'practice' || !state.has_practice && s.position === 0;
     c.innerHTML = `<h2>${esc(t.label)}</h2>
-      <p>You will ${how} for ${budget}. Each episode starts when you press <b>Space</b>, after a 3-2-1 countdown.
+      <p>You will ${how} for ${budget}. Each episode starts when you press <b>Space</b>${t.countdown ? `, after a ${plural(t.countdown, 'second')} countdown` : ''}.
       ${t.minutes ? 'The time only counts while an episode runs on this page.' : ''}</p>
       ${t.task_instructions ? (isFirst ? `<div class="instructions" id="taskinstructions">${para(t.task_instructions)}</div>`
         : `<details><summary>How it works</summary><div class="instructions" id="taskinstructions">${para(t.task_instructions)}</div></details>`) : ''}
