@@ -148,6 +148,8 @@ class LiveSession:
         self.locked_controls: frozenset[str] = frozenset()
         # Called as observer(event, effects) after each handled event (a study's pacing/clock).
         self.observers: list[Callable[[Event, list[Effect]], None]] = []
+        # A blinded study session: hello and state messages leave out the agent and its phase.
+        self.is_blinded = False
         self.created_at = time.time()
         self.last_connected = time.monotonic()
         self.is_auto_paused = False
@@ -268,7 +270,7 @@ class LiveSession:
                         steps=effect.n_steps,
                         reason=effect.reason,
                         mode=effect.mode,
-                        phase=effect.phase,
+                        phase="" if self.is_blinded else effect.phase,
                         n_feedback=effect.n_feedback,
                     )
                 )
@@ -331,7 +333,7 @@ class LiveSession:
                 "cost_so_far": round(frame.cost_so_far, 6),
                 "held": list(frame.held),
                 "mode": frame.mode,
-                "phase": frame.phase,
+                "phase": "" if self.is_blinded else frame.phase,
                 "paused": frame.is_paused,
                 "finished": frame.is_finished,
                 "speed": frame.speed,
@@ -348,7 +350,7 @@ class LiveSession:
         return HelloMsg(
             session_id=self.id,
             task=spec.name,
-            agent=self.config.agent,
+            agent="" if self.is_blinded else self.config.agent,
             mode=self.session.mode,
             dt=spec.dt,
             keymap=[KeyBindingInfo(key=b.key, label=b.label) for b in self.session.keymap.bindings],

@@ -637,6 +637,7 @@ class StudyService:
         # The condition fixes speed, mode and episodes, and pausing unless it allows it; the
         # page hides them and the server refuses them. The session waits for Space.
         self._pacers[live.id] = Pacer(live, tdef, self._budget_reached)
+        live.is_blinded = True  # the page's own messages do not name the agent or its phase
         self._owners[live.id] = p.id
         writer = getattr(self.app.state, "writer", None)
         if writer is not None:

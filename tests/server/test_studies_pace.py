@@ -104,8 +104,10 @@ def test_ready_gate_fair_clock_and_budget_marker(server, engine):
     c, p = participant(server, study_id)
     sid = c.post("/api/participant/start").json()["session_id"]
     t = Teacher(server, sid, p["token"])
+    hello = t.next("hello")
     state = t.next("state")
     assert state["paused"] and state["frame_id"] == 0, "it waits for Space"
+    assert hello["agent"] == "" and state["phase"] == "", "the page's messages are blinded"
     # Pause and Restart are refused in studies; keys before the start are not applied.
     t.send(type="control", action="pause")
     t.send(type="control", action="reset")
