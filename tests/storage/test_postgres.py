@@ -104,3 +104,34 @@ def test_live_session_logs_and_exports_on_postgres(pg_url, tmp_path):
     assert read_table(buffer, "episodes.csv").decode().count("\n") == n_episodes + 1
     assert manifest["session_id"] == sid
     engine.dispose()
+
+
+def test_parallel_participants_get_distinct_indices_on_postgres(pg_url):
+    """10 concurrent additions: the unique index makes the losers retry with fresh indices."""
+    import threading  # noqa: PLC0415
+
+    from coachlab.storage import studies as st  # noqa: PLC0415
+
+    engine = open_engine(pg_url)
+    d = st.parse_definition({"name": "pg-race", "consent": "ok", "conditions": [
+        {"name": "a", "episodes": 1}, {"name": "b", "episodes": 1}]})  # fmt: skip
+    study = st.create_study(engine, d)
+    barrier = threading.Barrier(10)
+    errors: list[Exception] = []
+
+    def add() -> None:
+        barrier.wait()
+        try:
+            st.add_participants(engine, study.id, 1)
+        except Exception as exc:  # noqa: BLE001 - collected and asserted below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=add) for _ in range(10)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    indices = sorted(p.i_participant for p in st.list_participants(engine, study.id))
+    assert indices == list(range(10))
+    engine.dispose()
