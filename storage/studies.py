@@ -1176,9 +1176,12 @@ def add_participants(
     for attempt in range(MAX_INDEX_ATTEMPTS):
         try:
             return _insert_participants(engine, study_id, n, labels, now, external)
-        except (IntegrityError, OperationalError):
+        except (IntegrityError, OperationalError) as exc:
             # A concurrent request took our indices (unique index) or, on SQLite, wrote
-            # between our read and our write (a stale snapshot): try again with fresh indices.
+            # between our read and our write (a stale snapshot, "database is locked"): try
+            # again with fresh indices. Any other operational error is not ours to hide.
+            if isinstance(exc, OperationalError) and "locked" not in str(exc).lower():
+                raise
             if external is not None and _external_taken(engine, study_id, external):
                 raise Conflict(ALREADY_TOOK_PART) from None
             time.sleep(random.uniform(0.005, 0.02) * (attempt + 1))
