@@ -6,6 +6,7 @@ import csv
 import io
 import json
 import time
+from pathlib import Path
 
 import httpx
 import pytest
@@ -29,6 +30,7 @@ from coachlab.storage.models import (
 from coachlab.storage.studies import hash_token
 
 ADMIN = "admin-secret-token"
+DOCS = (Path(__file__).parents[2] / "docs" / "studies.md").read_text()
 AUTH = {"Authorization": f"Bearer {ADMIN}"}
 
 STUDY_YAML = """
@@ -368,6 +370,8 @@ def test_full_flow_over_rest_with_export(server, engine):
     assert verify(io.BytesIO(r.content)) == []
     manifest = manifest_of(io.BytesIO(r.content))
     assert manifest["study"]["definition"]["name"] == "flow"
+    assert set(manifest["file_descriptions"]) == set(manifest["files"]), "every file documented"
+    assert all(f"`{name.split('.')[0]}`" in DOCS for name in manifest["files"])
     assert set(manifest["seeds"]["sessions"]) == {sid, sid2}
     with Session(engine) as db:
         n_eps = db.scalar(select(func.count()).where(EpisodeRow.session_id.in_([sid, sid2])))
