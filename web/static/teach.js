@@ -26,20 +26,40 @@ let nUnacked = 0;              // key messages sent on this connection, not yet 
 let unstored = [];             // seq of acknowledged keys not yet stored
 let nUnconfirmed = 0;          // keys whose fate a dropped connection hid
 let nLost = 0;                 // keys the server reported it could not store
+let maxUnsaved = 0;            // most keys ever waiting at once (for tests and diagnostics)
 window.coachlab = {
   frames: () => nFramesSeen, costs: () => costs, state: () => lastState, held: () => [...held],
   unsaved: () => nUnacked + unstored.length + nUnconfirmed, lost: () => nLost,
+  maxUnsaved: () => maxUnsaved,
 };
 
 function showSaved() {
   const el = $('saved');
   if (!el) return;
   const pending = nUnacked + unstored.length;
+  maxUnsaved = Math.max(maxUnsaved, pending);
   if (nLost) { el.className = 'saved lost'; el.textContent = `${nLost} keys not saved`; }
   else if (nUnconfirmed) { el.className = 'saved pending'; el.textContent = `${nUnconfirmed} keys sent as the connection dropped may not be saved`; }
   else if (pending) { el.className = 'saved pending'; el.textContent = `saving ${pending} keys…`; }
   else { el.className = 'saved ok'; el.textContent = 'all keys saved'; }
 }
+
+// Study sessions (/study/teach/...): the server puts the block's settings on <body>. The page
+// is blinded (no task/agent/phase names), starts each episode with Space and a 3-2-1, and
+// hides what the block turns off (3-D view, cost curve, Pause/Restart).
+const study = document.body.dataset.study === '1' ? {
+  view: document.body.dataset.view || '3d',
+  curve: document.body.dataset.curve !== '0',
+  pause: document.body.dataset.pause === '1',
+  countdown: Number(document.body.dataset.countdown || 3),
+  keys: JSON.parse(document.body.dataset.keys || '{}'),
+} : null;
+let countdownLeft = 0;
+let countdownTimer = null;
+let userPaused = false;
+let isHidden = false;
+window.coachlab.study = study;
+window.coachlab.countdown = () => countdownLeft;
 
 function setConn(kind, text) {
   const el = $('conn');
@@ -57,6 +77,7 @@ function send(msg) {
 }
 
 function connect() {
+  if (isHidden) return;  // a study tab in the background stays disconnected (its clock stops)
   const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
   ws = new WebSocket(`${proto}//${location.host}/ws/teach/${encodeURIComponent(sessionId)}`);
   setConn('connecting', 'connecting');
@@ -77,8 +98,9 @@ function connect() {
     nUnacked = 0;
     showSaved();
     if (ev.code === 4404) { setConn('closed', 'no such session'); $('status').textContent = 'This session does not exist (or has ended).'; return; }
-    setConn('closed', `disconnected (${ev.code}) — retrying`);
+    setConn('closed', isHidden ? 'paused (tab in the background)' : `disconnected (${ev.code}) — retrying`);
     releaseAll(false);
+    stopCountdown();
     setTimeout(connect, retryMs);
     retryMs = Math.min(retryMs * 2, 5000);
   };
@@ -93,7 +115,7 @@ const handlers = {
     unstored = unstored.filter((seq) => seq > msg.stored_seq);
     showSaved();
     costs = msg.costs.slice();
-    $('title').textContent = `${msg.task} · ${msg.agent}`;
+    if (!study) $('title').textContent = `${msg.task} · ${msg.agent}`;
     buildKeys(msg.keymap);
     drawCurve();
     setupView(msg);
@@ -106,8 +128,10 @@ const handlers = {
     $('step').textContent = msg.step;
     $('cost').textContent = msg.cost_so_far.toFixed(2);
     $('ncorr').textContent = msg.n_corrections;
-    $('mode').textContent = msg.mode;
-    $('phase').textContent = msg.phase;
+    if (!study) {
+      $('mode').textContent = msg.mode;
+      $('phase').textContent = msg.phase;
+    }
     $('modesel').value = msg.mode;
     $('speed').value = String(msg.speed);
     $('pause').textContent = msg.paused ? 'Resume' : 'Pause';
@@ -115,20 +139,31 @@ const handlers = {
     if (msg.h.some((v) => v !== 0)) flash('h = ' + msg.h.map((v) => (v > 0 ? '+' : '') + v).join(', '));
     const overlay = $('overlay');
     overlay.hidden = !(msg.paused || msg.finished);
-    overlay.textContent = msg.finished ? 'finished — thank you!' : 'paused';
+    if (study) {
+      if (!msg.paused) { userPaused = false; stopCountdown(); }
+      studyOverlayUpdate();
+    } else {
+      overlay.textContent = msg.finished ? 'finished — thank you!' : 'paused';
+    }
     if (!use3d) drawScene(msg);
   },
   episode_end(msg) {
     costs.push(msg.cost);
     drawCurve();
-    $('status').textContent = `Episode ${msg.episode + 1}: cost ${msg.cost.toFixed(2)} (${msg.reason}, ${msg.n_feedback} corrections)`;
+    $('status').textContent = study
+      ? `Episode ${msg.episode + 1} finished${study.curve ? ` (cost ${msg.cost.toFixed(2)}, lower is better)` : ''}: ${msg.n_feedback} corrections.`
+      : `Episode ${msg.episode + 1}: cost ${msg.cost.toFixed(2)} (${msg.reason}, ${msg.n_feedback} corrections)`;
   },
   feedback_ack(msg) {
     nUnacked = Math.max(0, nUnacked - 1);
     unstored.push(msg.seq);
     showSaved();
     if (msg.action === 'down' && !msg.applied && msg.reason && msg.reason !== 'repeat') {
-      $('status').textContent = `Key ${msg.key} not applied: ${msg.reason.replace('_', ' ')}`;
+      // A study page does not name the learner's phase (ps_phase would tell the condition).
+      const why = !study ? msg.reason.replace('_', ' ')
+        : msg.reason === 'paused' ? 'the episode has not started (press Space)'
+          : msg.reason === 'finished' ? 'this part is over' : 'the robot is not taking corrections right now';
+      $('status').textContent = `Key not used: ${why}`;
     }
   },
   stored(msg) {
@@ -145,6 +180,64 @@ function flash(text) {
   $('hflash').textContent = text;
   clearTimeout(flashTimer);
   flashTimer = setTimeout(() => { $('hflash').textContent = ''; }, 400);
+}
+
+// ---------------------------------------------------------------- study pace
+
+function studyPace() { return window.coachlabStudyTeach?.state()?.teaching?.state; }
+
+function studyOverlay(msg) {
+  if (msg.finished || studyPace() === 'stopped') return 'Done — press Continue at the top.';
+  if (countdownLeft) return String(countdownLeft);
+  if (userPaused) return 'Paused — press Space to go on';
+  return 'Ready — press Space to start';
+}
+
+function studyOverlayUpdate() {
+  const msg = lastState;
+  if (!msg) return;
+  const overlay = $('overlay');
+  overlay.hidden = !(msg.paused || msg.finished) && !countdownLeft;
+  overlay.textContent = studyOverlay(msg);
+  overlay.dataset.kind = msg.finished || studyPace() === 'stopped' ? 'done' : countdownLeft ? 'countdown' : userPaused ? 'paused' : 'ready';
+}
+window.coachlab.refreshOverlay = () => { if (study && !countdownTimer) studyOverlayUpdate(); };
+
+function stopCountdown() {
+  clearInterval(countdownTimer);
+  countdownTimer = null;
+  countdownLeft = 0;
+}
+
+function startEpisode() {
+  // Space while waiting: count down, then ask the server to go (the only resume it accepts).
+  if (!lastState || !lastState.paused || lastState.finished || countdownTimer || studyPace() === 'stopped') return;
+  const go = () => { stopCountdown(); send({type: 'control', action: 'resume'}); };
+  if (study.countdown <= 0) { go(); return; }
+  countdownLeft = study.countdown;
+  const overlay = $('overlay');
+  overlay.hidden = false;
+  overlay.dataset.kind = 'countdown';
+  overlay.textContent = String(countdownLeft);
+  countdownTimer = setInterval(() => {
+    countdownLeft -= 1;
+    if (countdownLeft <= 0) { go(); return; }
+    overlay.textContent = String(countdownLeft);
+  }, 1000);
+}
+
+if (study) {
+  window.addEventListener('keydown', (e) => {
+    if (e.key !== ' ' && e.code !== 'Space') return;
+    e.preventDefault();
+    if (!e.repeat) startEpisode();
+  }, true);
+  // Leaving the tab disconnects: the session pauses, so the clock stops; coming back shows Ready.
+  document.addEventListener('visibilitychange', () => {
+    isHidden = document.visibilityState === 'hidden';
+    if (isHidden) { releaseAll(true); stopCountdown(); if (ws) ws.close(1000, 'tab hidden'); }
+    else if (!ws || ws.readyState === WebSocket.CLOSED) { retryMs = 500; connect(); }
+  });
 }
 
 // ---------------------------------------------------------------- keys
@@ -216,12 +309,30 @@ function buildKeys(keymap) {
     }
     box.append(btn);
   }
-  $('help').innerHTML = keymap.map((b) => `<div><b>${ARROWS[b.key] || b.key}</b> ${b.label}</div>`).join('');
+  const label = (b) => (study && study.keys[b.key]) || b.label;
+  for (const btn of box.children) btn.title = label(keymap.find((b) => b.key === btn.dataset.key));
+  const help = $('help');
+  help.replaceChildren();
+  for (const b of keymap) {
+    const row = document.createElement('div');
+    const key = document.createElement('b');
+    key.textContent = ARROWS[b.key] || b.key;
+    row.append(key, ' ', label(b));
+    help.append(row);
+  }
+  if (study) {
+    const space = document.createElement('div');
+    space.innerHTML = '<b>Space</b> start the next episode';
+    help.append(space);
+  }
 }
 
 // ---------------------------------------------------------------- controls
 
-$('pause').addEventListener('click', () => send({type: 'control', action: lastState?.paused ? 'resume' : 'pause'}));
+$('pause').addEventListener('click', () => {
+  if (study) { if (lastState?.paused) startEpisode(); else { userPaused = true; send({type: 'control', action: 'pause'}); } return; }
+  send({type: 'control', action: lastState?.paused ? 'resume' : 'pause'});
+});
 $('reset').addEventListener('click', () => send({type: 'control', action: 'reset'}));
 $('end').addEventListener('click', () => send({type: 'control', action: 'end_episode'}));
 $('speed').addEventListener('change', (e) => { send({type: 'control', action: 'speed', value: Number(e.target.value)}); e.target.blur(); });
@@ -232,7 +343,7 @@ for (const b of document.querySelectorAll('.controls button')) b.addEventListene
 // ---------------------------------------------------------------- views
 
 function setupView(msg) {
-  if (!msg.viser_port) { showView(false); return; }
+  if (!msg.viser_port || (study && study.view === '2d')) { showView(false); return; }
   const url = `${location.protocol}//${location.hostname}:${msg.viser_port}/`;
   if (iframe.dataset.src !== url) {
     iframe.dataset.src = url;
@@ -249,7 +360,7 @@ function showView(want3d) {
   iframe.hidden = !want3d;
   canvas.hidden = want3d;
   $('toggleview').textContent = want3d ? '2-D view' : '3-D view';
-  $('toggleview').disabled = !hello?.viser_port;
+  $('toggleview').disabled = !hello?.viser_port || (study && study.view === '2d');
   if (!want3d && lastState) drawScene(lastState);
 }
 
@@ -321,7 +432,7 @@ function drawScene(msg) {
   ctx.fillStyle = '#333';
   ctx.font = '14px system-ui';
   const act = msg.action.map((v, i) => `${hello.action_names[i]} ${v.toFixed(2)}`).join('  ');
-  ctx.fillText(`episode ${msg.episode + 1}  step ${msg.step}  ${act}`, 10, 20);
+  ctx.fillText(study ? `episode ${msg.episode + 1}` : `episode ${msg.episode + 1}  step ${msg.step}  ${act}`, 10, 20);
 }
 
 function drawCurve() {
