@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coachlab.learners.credit import CreditAssigner
+from coachlab.learners.policy import dot_features
 from coachlab.sims.base import FloatArray
 
 IntArray = NDArray[np.intp]
@@ -78,7 +79,7 @@ class Coach:
         self.e = config.errors(low, high)
         n_runs, n_features, _ = self.theta.shape
         self.history = np.zeros((n_runs, config.credit.n_taps, n_features))
-        self._newest = -1
+        self.newest = -1
         self.n_corrections = np.zeros(n_runs, dtype=np.int64)
 
     def reset_history(self, rows: np.ndarray | None = None) -> None:
@@ -95,18 +96,18 @@ class Coach:
             features: Features of the current step for ``rows`` (all rows if None).
             rows: Row indices that are still running; the others keep stale history.
         """
-        self._newest = (self._newest + 1) % self.config.credit.n_taps
+        self.newest = (self.newest + 1) % self.config.credit.n_taps
         if rows is None:
-            self.history[:, self._newest, :] = features
+            self.history[:, self.newest, :] = features
         else:
-            self.history[rows, self._newest, :] = features
+            self.history[rows, self.newest, :] = features
 
     def credited(self, rows: IntArray) -> FloatArray:
         """f_cred for the given row indices ``(n_rows, n_features)``."""
         credit = self.config.credit
         if credit.is_immediate:
             return self.history[rows, 0, :]
-        return credit.credited(self.history[rows], self._newest)
+        return credit.credited(self.history[rows], self.newest)
 
     def correct(self, h: FloatArray, rows: IntArray | None = None) -> None:
         """Apply corrections ``h`` ``(n_rows, n_action)`` in {-1, 0, 1} (0 = no feedback).
@@ -126,10 +127,10 @@ class Coach:
         f_cred = self.credited(rows)  # (r, F)
         hr = h  # (r, A)
         psi = self.psi[rows]  # (r, F, A)
-        big_h = np.clip(np.einsum("rf,rfa->ra", f_cred, psi), -1.0, 1.0)
+        big_h = np.clip(dot_features(f_cred, psi), -1.0, 1.0)
         mask = hr != 0
         psi = psi + self.config.beta * ((hr - big_h) * mask)[:, None, :] * f_cred[:, :, None]
-        alpha = np.abs(np.clip(np.einsum("rf,rfa->ra", f_cred, psi), -1.0, 1.0))
+        alpha = np.abs(np.clip(dot_features(f_cred, psi), -1.0, 1.0))
         self.psi[rows] = psi
         self.theta[rows] += (alpha * hr * self.e)[:, None, :] * f_cred[:, :, None]
         self.n_corrections[rows] += 1

@@ -99,6 +99,11 @@ class CreditAssigner:
             ``(n_runs, n_features)``.
         """
         n_taps = self.n_taps
-        idx = (newest - np.arange(n_taps)) % n_taps
-        w = np.asarray(self.weights)
-        return np.einsum("k,nkf->nf", w, history[:, idx, :])
+        out: FloatArray | None = None
+        # Left to right over the taps with weight, as the compiled kernel sums them.
+        for k, w in enumerate(self.weights):
+            if w != 0.0:
+                term = w * history[:, (newest - k) % n_taps, :]
+                out = term if out is None else out + term
+        assert out is not None  # the weights sum to 1
+        return out

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from coachlab.sims import ops
 from coachlab.sims.base import FloatArray, TaskSpec
 
 
@@ -70,6 +71,16 @@ class RBFGrid:
         return cls(spec.feature_low, spec.feature_high, spec.n_centres)
 
     @property
+    def padded_centres(self) -> FloatArray:
+        """Centres ``(n_obs, max(n_centres))``, zero-padded (for compiled kernels)."""
+        return self._padded_centres
+
+    @property
+    def width_array(self) -> FloatArray:
+        """Widths ``(n_obs,)`` as an array."""
+        return self._widths
+
+    @property
     def n_features(self) -> int:
         """Number of features (product of the centre counts)."""
         return int(np.prod(self.n_centres))
@@ -88,8 +99,10 @@ class RBFGrid:
         z = (obs[:, :, None] - self._padded_centres[None]) / self._widths[None, :, None]
         z2 = np.where(self._pad_mask, np.inf, z * z)
         # Subtract the row minimum of z^2 so far-away states do not underflow to 0/0.
-        g = np.exp(-0.5 * (z2 - z2.min(axis=2, keepdims=True)))
-        g /= g.sum(axis=2, keepdims=True)
+        # exp with the C library's rounding and a left-to-right sum, exactly as the compiled
+        # kernel computes them (coachlab.sims.ops; the padding adds exact zeros).
+        g = ops.exp(-0.5 * (z2 - z2.min(axis=2, keepdims=True)))
+        g /= np.cumsum(g, axis=2)[:, :, -1:]
         return [g[:, d, :n] for d, n in enumerate(self.n_centres)]
 
     def __call__(self, obs: FloatArray) -> FloatArray:

@@ -20,8 +20,18 @@ def act(features: FloatArray, theta: FloatArray, low: FloatArray, high: FloatArr
     Returns:
         Actions ``(n_runs, n_action)`` clipped to ``[low, high]`` (never scaled).
     """
-    if theta.ndim == 2:
-        raw = features @ theta
-    else:
-        raw = np.einsum("nf,nfa->na", features, theta)
-    return np.clip(raw, low, high)
+    w = theta[None] if theta.ndim == 2 else theta
+    return np.clip(dot_features(features, w), low, high)
+
+
+def dot_features(features: FloatArray, weights: FloatArray) -> FloatArray:
+    """``sum_f features[n, f] weights[n, f, a]`` summed left to right over f: ``(n, n_action)``.
+
+    One fixed summation order (the compiled kernel's loop), so every path gets the same bits.
+
+    Args:
+        features: ``(n, n_features)``.
+        weights: ``(n, n_features, n_action)`` (or ``(1, ...)`` shared by all rows).
+    """
+    out: FloatArray = np.cumsum(features[:, :, None] * weights, axis=1)[:, -1, :]
+    return out

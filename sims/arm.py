@@ -12,21 +12,23 @@ There are no dynamics: a step sets the joints to the action and moves on to the 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
+from coachlab.sims import ops
 from coachlab.sims.base import (
     DT,
     IDENTITY_WXYZ,
+    AlgebraTask,
     Body,
-    BoolArray,
     FloatArray,
     Scene,
+    TaskAlgebra,
     TaskSpec,
     axis_angle_wxyz,
-    check_actions,
-    check_states,
     quat_mul,
 )
 
@@ -68,69 +70,141 @@ class ArmParams:
     dt: float = DT
 
 
-def forward_kinematics(q: FloatArray, params: ArmParams | None = None) -> FloatArray:
-    """End-effector positions for joint angles.
+#: Real root of x^3 = x + 1 (the R3 sequence's phi3, Roberts 2018).
+PHI3 = 1.2207440846057594
 
-    Args:
-        q: ``(..., 3)`` joint angles (yaw, shoulder, elbow) [rad].
-        params: Geometry (defaults).
 
-    Returns:
-        ``(..., 3)`` end-effector positions (x, y, z) [m], +z up, origin on the table under the
-        yaw axis.
+class ArmCoeffs(NamedTuple):
+    """What the arm equations read (floats; see :class:`ArmParams`)."""
+
+    base_height: float
+    upper_length: float
+    fore_length: float
+    q_low: tuple[float, float, float]
+    q_high: tuple[float, float, float]
+    target_low: tuple[float, float, float]
+    target_high: tuple[float, float, float]
+    alpha: tuple[float, float, float]
+    n_targets: float
+    steps_per_target: float
+
+
+def coeffs(params: ArmParams) -> ArmCoeffs:
+    """The coefficient record of ``params``."""
+    p = params
+
+    def floats(v: tuple[float, float, float]) -> tuple[float, float, float]:
+        return (float(v[0]), float(v[1]), float(v[2]))
+
+    return ArmCoeffs(
+        p.base_height,
+        p.upper_length,
+        p.fore_length,
+        floats(p.q_low),
+        floats(p.q_high),
+        floats(p.target_q_low),
+        floats(p.target_q_high),
+        (1.0 / PHI3, 1.0 / PHI3**2, 1.0 / PHI3**3),
+        float(p.n_targets),
+        float(p.steps_per_target),
+    )
+
+
+def fk(c: ArmCoeffs, yaw: Any, shoulder: Any, elbow: Any) -> tuple[Any, Any, Any]:
+    """End-effector (x, y, z) [m] of joint angles [rad] (elementwise)."""
+    reach = c.upper_length * np.cos(shoulder) + c.fore_length * np.cos(shoulder + elbow)
+    height = c.upper_length * np.sin(shoulder) + c.fore_length * np.sin(shoulder + elbow)
+    return reach * np.cos(yaw), reach * np.sin(yaw), c.base_height + height
+
+
+def ik(c: ArmCoeffs, x: Any, y: Any, z_table: Any) -> tuple[Any, Any, Any]:
+    """Closed-form elbow-up IK of a point [m], clipped to the joint limits (elementwise)."""
+    z = z_table - c.base_height
+    l1, l2 = c.upper_length, c.fore_length
+    yaw = ops.arctan2(y, x)
+    reach = np.hypot(x, y)
+    cos_elbow = (reach * reach + z * z - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+    elbow = -ops.arccos(ops.clip(cos_elbow, -1.0, 1.0))
+    shoulder = ops.arctan2(z, reach) - ops.arctan2(l2 * np.sin(elbow), l1 + l2 * np.cos(elbow))
+    return (
+        ops.clip(yaw, c.q_low[0], c.q_high[0]),
+        ops.clip(shoulder, c.q_low[1], c.q_high[1]),
+        ops.clip(elbow, c.q_low[2], c.q_high[2]),
+    )
+
+
+def target(c: ArmCoeffs, index: Any) -> tuple[Any, Any, Any]:
+    """The requested point [m] at step ``index`` (a float holding an integer; elementwise).
+
+    Target i = (index // steps_per_target) mod n_targets has the joint angles of the additive
+    quasi-random R3 sequence frac(0.5 + i alpha) spread over the target joint box.
     """
-    p = params or ArmParams()
+    i = np.mod(np.floor(index / c.steps_per_target), c.n_targets)
+    lo, hi, al = c.target_low, c.target_high, c.alpha
+    q0 = lo[0] + np.mod(0.5 + i * al[0], 1.0) * (hi[0] - lo[0])
+    q1 = lo[1] + np.mod(0.5 + i * al[1], 1.0) * (hi[1] - lo[1])
+    q2 = lo[2] + np.mod(0.5 + i * al[2], 1.0) * (hi[2] - lo[2])
+    return fk(c, q0, q1, q2)
+
+
+def dynamics(c: ArmCoeffs, s: Any, u: Any) -> tuple[Any, ...]:
+    """Set the joints to the action [rad]; advance the step counter and the target."""
+    index = s[6] + 1.0
+    x, y, z = target(c, index)
+    return (x, y, z, u[0], u[1], u[2], index)
+
+
+def step_cost(c: ArmCoeffs, s: Any, u: Any) -> Any:
+    """End-effector error [cm] of the joint angles ``u`` (within limits) for the target."""
+    yaw = ops.clip(u[0], c.q_low[0], c.q_high[0])
+    shoulder = ops.clip(u[1], c.q_low[1], c.q_high[1])
+    elbow = ops.clip(u[2], c.q_low[2], c.q_high[2])
+    x, y, z = fk(c, yaw, shoulder, elbow)
+    dx, dy, dz = x - s[0], y - s[1], z - s[2]
+    return 100.0 * np.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+def failed(c: ArmCoeffs, s: Any) -> Any:
+    """The arm never fails."""
+    return np.abs(s[0]) < 0.0
+
+
+def observe(c: ArmCoeffs, s: Any) -> tuple[Any, Any, Any]:
+    """The requested point (x, y, z) [m]."""
+    return (s[0], s[1], s[2])
+
+
+def expert_rule(c: ArmCoeffs, o: Any) -> tuple[Any, Any, Any]:
+    """Closed-form IK teacher: target point [m] -> joint angles [rad] (elementwise)."""
+    return ik(c, o[0], o[1], o[2])
+
+
+def forward_kinematics(q: FloatArray, params: ArmParams | None = None) -> FloatArray:
+    """End-effector positions ``(..., 3)`` [m] for joint angles ``(..., 3)`` [rad]."""
     q = np.asarray(q, dtype=np.float64)
-    yaw, shoulder, elbow = q[..., 0], q[..., 1], q[..., 2]
-    reach = p.upper_length * np.cos(shoulder) + p.fore_length * np.cos(shoulder + elbow)
-    height = p.upper_length * np.sin(shoulder) + p.fore_length * np.sin(shoulder + elbow)
-    return np.stack([reach * np.cos(yaw), reach * np.sin(yaw), p.base_height + height], axis=-1)
+    out = fk(coeffs(params or ArmParams()), q[..., 0], q[..., 1], q[..., 2])
+    return np.stack(out, axis=-1)
 
 
 def inverse_kinematics(points: FloatArray, params: ArmParams | None = None) -> FloatArray:
-    """Closed-form elbow-up IK, clipped to the joint limits.
+    """Closed-form elbow-up IK ``(..., 3)`` [rad] of points ``(..., 3)`` [m], within limits.
 
     Unreachable points get the pose pointing straight at them (the elbow cosine is clipped to
     [-1, 1]), which is the closest reachable point when the point is too far.
-
-    Args:
-        points: ``(..., 3)`` target positions (x, y, z) [m].
-        params: Geometry and limits (defaults).
-
-    Returns:
-        ``(..., 3)`` joint angles (yaw, shoulder, elbow) [rad] within the limits.
     """
-    p = params or ArmParams()
     points = np.asarray(points, dtype=np.float64)
-    x, y, z = points[..., 0], points[..., 1], points[..., 2] - p.base_height
-    l1, l2 = p.upper_length, p.fore_length
-    yaw = np.arctan2(y, x)
-    reach = np.hypot(x, y)
-    cos_elbow = (reach**2 + z**2 - l1**2 - l2**2) / (2.0 * l1 * l2)
-    elbow = -np.arccos(np.clip(cos_elbow, -1.0, 1.0))
-    shoulder = np.arctan2(z, reach) - np.arctan2(l2 * np.sin(elbow), l1 + l2 * np.cos(elbow))
-    q = np.stack([yaw, shoulder, elbow], axis=-1)
-    return np.clip(q, np.asarray(p.q_low), np.asarray(p.q_high))
+    out = ik(coeffs(params or ArmParams()), points[..., 0], points[..., 1], points[..., 2])
+    return np.stack(np.broadcast_arrays(*out), axis=-1)
 
 
 def target_points(params: ArmParams | None = None) -> FloatArray:
-    """The episode's fixed targets ``(n_targets, 3)`` [m].
-
-    Joint angles from the additive quasi-random R3 sequence (Roberts 2018: frac(0.5 + i alpha),
-    alpha = (1/phi3, 1/phi3^2, 1/phi3^3) with phi3 = 1.2207...) spread evenly over the target joint
-    box, mapped through the forward kinematics. Plain arithmetic, so identical on every platform
-    and numpy version.
-    """
+    """The episode's fixed targets ``(n_targets, 3)`` [m] (see :func:`target`)."""
     p = params or ArmParams()
-    phi3 = 1.2207440846057594  # real root of x^3 = x + 1
-    alpha = np.array([1.0 / phi3, 1.0 / phi3**2, 1.0 / phi3**3])
-    i = np.arange(p.n_targets, dtype=np.float64)[:, None]
-    u = np.mod(0.5 + i * alpha, 1.0)
-    low, high = np.asarray(p.target_q_low), np.asarray(p.target_q_high)
-    return forward_kinematics(low + u * (high - low), p)
+    steps = np.arange(p.n_targets, dtype=np.float64) * p.steps_per_target
+    return np.stack(target(coeffs(p), steps), axis=-1)
 
 
-class Arm3DoF:
+class Arm3DoF(AlgebraTask):
     """The arm IK task (see module docstring). Features: 5 x 5 x 5 RBFs on the target = 125.
 
     State ``(n_runs, 7)`` = [target x, y, z m, q1, q2, q3 rad, step index]: the requested point,
@@ -168,6 +242,9 @@ class Arm3DoF:
             perfect_cost=0.0,
             dt=p.dt,
         )
+        self.algebra = TaskAlgebra(
+            coeffs(p), dynamics, step_cost, failed, observe, expert_rule, (fk, ik, target)
+        )
 
     def _states_at(self, index: NDArray[np.int64], q: FloatArray) -> FloatArray:
         out = np.empty((index.shape[0], 7))
@@ -182,34 +259,9 @@ class Arm3DoF:
         q = np.broadcast_to(np.asarray(self.params.q_home), (n_runs, 3))
         return self._states_at(np.zeros(n_runs, dtype=np.int64), q)
 
-    def step(self, states: FloatArray, actions: FloatArray) -> FloatArray:
-        """Set the joints to the clipped actions ``(n_runs, 3)`` [rad]; advance the step counter.
-
-        After the last target the counter keeps counting and the target wraps to the first one.
-        """
-        states = check_states(states, self.spec)
-        q = check_actions(actions, self.spec, states.shape[0])
-        index = np.rint(states[:, 6]).astype(np.int64) + 1
-        return self._states_at(index, q)
-
-    def step_cost(self, states: FloatArray, actions: FloatArray) -> FloatArray:
-        """End-effector error [cm] of the clipped joint angles ``actions`` for the target."""
-        low, high = self.spec.action_bounds
-        reached = forward_kinematics(np.clip(actions, low, high), self.params)
-        err: FloatArray = 100.0 * np.linalg.norm(reached - states[:, :3], axis=1)
-        return err
-
-    def is_failed(self, states: FloatArray) -> BoolArray:
-        """The arm never fails."""
-        return np.zeros(states.shape[0], dtype=bool)
-
     def fail_cost(self, states: FloatArray, n_steps: NDArray[np.int64]) -> FloatArray:
         """Never charged (no failure)."""
         return np.zeros(states.shape[0])
-
-    def observe(self, states: FloatArray) -> FloatArray:
-        """The requested point (x, y, z) ``(n_runs, 3)`` [m]."""
-        return states[:, :3]
 
     def scene(self) -> Scene:
         """Table, base, upper arm, forearm, end effector and the requested point."""
@@ -258,4 +310,10 @@ def expert(obs: FloatArray, params: ArmParams | None = None) -> FloatArray:
 
     Every target is reachable, so its episode cost is round-off: measured mean error 2e-15 cm.
     """
-    return inverse_kinematics(obs, params)
+    task = Arm3DoF(params) if params is not None else _default_task()
+    return task.expert_actions(obs)
+
+
+@lru_cache(maxsize=1)
+def _default_task() -> Arm3DoF:
+    return Arm3DoF()

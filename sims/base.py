@@ -7,9 +7,9 @@ A task is a set of pure, vectorised functions over a leading run axis: ``reset``
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal, Protocol, runtime_checkable
+from typing import Any, Literal, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -113,11 +113,92 @@ class TaskSpec:
         return np.asarray(self.action_low, float), np.asarray(self.action_high, float)
 
 
+class TaskAlgebra(NamedTuple):
+    """A task's equations, written once as elementwise functions (see :mod:`coachlab.sims.ops`).
+
+    Each function takes the coefficient record first and *columns* after it: ``s[i]`` is state
+    variable i, ``u[j]`` action j, ``o[k]`` observed variable k (numpy: ``(n_rows,)`` arrays;
+    compiled: floats of one row). Results are tuples of columns (or one column).
+
+    Attributes:
+        coeffs: A NamedTuple of floats (and float arrays) the functions read.
+        step: ``(c, s, u) -> next state columns``; ``u`` is already within the action bounds.
+        cost: ``(c, s, u) -> step cost`` of taking ``u`` in ``s``.
+        failed: ``(c, s) -> bool``: the state ends the episode.
+        observe: ``(c, s) -> observed columns`` (what the RBF grid covers).
+        expert: ``(c, o) -> action columns`` of the task's own teacher, within bounds.
+        helpers: Task-module functions the above call (compiled along with them).
+    """
+
+    coeffs: Any
+    step: Callable[..., Any]
+    cost: Callable[..., Any]
+    failed: Callable[..., Any]
+    observe: Callable[..., Any]
+    expert: Callable[..., Any]
+    helpers: tuple[Callable[..., Any], ...] = ()
+
+
+def columns_to_rows(cols: Sequence[Any] | Any, n_rows: int, dtype: Any = np.float64) -> Any:
+    """Stack the columns an algebra function returned into ``(n_rows, n_cols)``.
+
+    A single column (not a tuple) gives ``(n_rows,)``; scalars are broadcast.
+    """
+    if isinstance(cols, tuple):
+        return np.stack([np.broadcast_to(np.asarray(c, dtype), (n_rows,)) for c in cols], axis=1)
+    return np.array(np.broadcast_to(np.asarray(cols, dtype), (n_rows,)))
+
+
+class AlgebraTask:
+    """The numpy (batched over rows) face of a task's :class:`TaskAlgebra`.
+
+    Subclasses set ``spec`` and ``algebra`` and add ``reset``, ``fail_cost`` and ``scene``.
+    """
+
+    spec: TaskSpec
+    algebra: TaskAlgebra
+
+    def step(self, states: FloatArray, actions: FloatArray) -> FloatArray:
+        """Advance ``(n_runs, n_state)`` states by dt; actions are clipped to the bounds."""
+        states = check_states(states, self.spec)
+        a = check_actions(actions, self.spec, states.shape[0])
+        alg = self.algebra
+        out: FloatArray = columns_to_rows(alg.step(alg.coeffs, states.T, a.T), states.shape[0])
+        return out
+
+    def step_cost(self, states: FloatArray, actions: FloatArray) -> FloatArray:
+        """Cost ``(n_runs,)`` of taking ``actions`` (within bounds) in ``states``."""
+        alg = self.algebra
+        a = np.asarray(actions, dtype=np.float64).reshape(states.shape[0], -1)
+        out: FloatArray = columns_to_rows(alg.cost(alg.coeffs, states.T, a.T), states.shape[0])
+        return out
+
+    def is_failed(self, states: FloatArray) -> BoolArray:
+        """Whether each state ends the episode early ``(n_runs,)``."""
+        alg = self.algebra
+        out: BoolArray = columns_to_rows(alg.failed(alg.coeffs, states.T), states.shape[0], bool)
+        return out
+
+    def observe(self, states: FloatArray) -> FloatArray:
+        """The policy's input ``(n_runs, n_obs)``."""
+        alg = self.algebra
+        out: FloatArray = columns_to_rows(alg.observe(alg.coeffs, states.T), states.shape[0])
+        return out
+
+    def expert_actions(self, obs: FloatArray) -> FloatArray:
+        """The task's own teacher on ``(n_runs, n_obs)`` observations: ``(n_runs, n_action)``."""
+        alg = self.algebra
+        obs = np.asarray(obs, dtype=np.float64)
+        out: FloatArray = columns_to_rows(alg.expert(alg.coeffs, obs.T), obs.shape[0])
+        return out
+
+
 @runtime_checkable
 class Task(Protocol):
     """What every task offers. All array functions are vectorised over the leading run axis."""
 
     spec: TaskSpec
+    algebra: TaskAlgebra
 
     def reset(self, n_runs: int, *, rng: np.random.Generator | None = None) -> FloatArray:
         """Initial states ``(n_runs, n_state)``; ``rng`` adds the task's optional start noise."""
@@ -144,6 +225,10 @@ class Task(Protocol):
 
     def fail_cost(self, states: FloatArray, n_steps: NDArray[np.int64]) -> FloatArray:
         """Extra episode cost ``(n_runs,)`` charged when an episode fails after ``n_steps``."""
+        ...
+
+    def expert_actions(self, obs: FloatArray) -> FloatArray:
+        """The task's own teacher ``(n_runs, n_action)`` on ``(n_runs, n_obs)`` observations."""
         ...
 
     def scene(self) -> Scene:

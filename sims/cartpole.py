@@ -11,21 +11,23 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
+from coachlab.sims import ops
 from coachlab.sims.base import (
     DT,
     IDENTITY_WXYZ,
+    AlgebraTask,
     Body,
-    BoolArray,
     FloatArray,
     Scene,
+    TaskAlgebra,
     TaskSpec,
     axis_angle_wxyz,
-    check_actions,
-    check_states,
+    columns_to_rows,
 )
 
 
@@ -58,37 +60,100 @@ class CartPoleParams:
     start_noise: float = 0.0
 
 
-def step(params: CartPoleParams, states: FloatArray, forces: FloatArray) -> FloatArray:
-    """One explicit-Euler step of the cart-pole, vectorised over runs.
+class CartPoleCoeffs(NamedTuple):
+    """What the cart-pole equations read (floats; see :class:`CartPoleParams`).
+
+    ``gain`` is the expert's LQR gain K (u = -K s) [N/m, N s/m, N/rad, N s/rad].
+    """
+
+    gravity: float
+    mass_cart: float
+    mass_pole: float
+    half_length: float
+    force_max: float
+    dt: float
+    x_limit: float
+    theta_limit: float
+    gain: tuple[float, float, float, float]
+
+
+def dynamics(c: CartPoleCoeffs, s: Any, u: Any) -> tuple[Any, Any, Any, Any]:
+    """One explicit-Euler step (elementwise; see :mod:`coachlab.sims.ops`).
 
     Args:
-        params: Physical constants.
-        states: ``(n_runs, 4)`` [x m, x_dot m/s, theta rad, theta_dot rad/s]; theta = 0 is upright,
+        c: Coefficients.
+        s: Columns x [m], x_dot [m/s], theta [rad], theta_dot [rad/s]; theta = 0 is upright,
             positive theta leans towards +x.
-        forces: ``(n_runs,)`` horizontal force on the cart [N], already within bounds.
+        u: Column 0 is the horizontal force on the cart [N], already within bounds.
 
     Returns:
-        The next states ``(n_runs, 4)``.
+        The next state's columns.
     """
-    x, x_dot, theta, theta_dot = states.T
-    total_mass = params.mass_cart + params.mass_pole
-    polemass_length = params.mass_pole * params.half_length
+    x, x_dot, theta, theta_dot = s[0], s[1], s[2], s[3]
+    total_mass = c.mass_cart + c.mass_pole
+    polemass_length = c.mass_pole * c.half_length
     cos_t = np.cos(theta)
     sin_t = np.sin(theta)
-    temp = (forces + polemass_length * theta_dot**2 * sin_t) / total_mass
-    theta_acc = (params.gravity * sin_t - cos_t * temp) / (
-        params.half_length * (4.0 / 3.0 - params.mass_pole * cos_t**2 / total_mass)
+    temp = (u[0] + polemass_length * (theta_dot * theta_dot) * sin_t) / total_mass
+    theta_acc = (c.gravity * sin_t - cos_t * temp) / (
+        c.half_length * (4.0 / 3.0 - c.mass_pole * (cos_t * cos_t) / total_mass)
     )
     x_acc = temp - polemass_length * theta_acc * cos_t / total_mass
-    out = np.empty_like(states)
-    out[:, 0] = x + params.dt * x_dot
-    out[:, 1] = x_dot + params.dt * x_acc
-    out[:, 2] = theta + params.dt * theta_dot
-    out[:, 3] = theta_dot + params.dt * theta_acc
+    return (
+        x + c.dt * x_dot,
+        x_dot + c.dt * x_acc,
+        theta + c.dt * theta_dot,
+        theta_dot + c.dt * theta_acc,
+    )
+
+
+def step_cost(c: CartPoleCoeffs, s: Any, u: Any) -> Any:
+    """Paper cost per step: |x| - 1 [m]."""
+    return np.abs(s[0]) - 1.0
+
+
+def failed(c: CartPoleCoeffs, s: Any) -> Any:
+    """|x| > 4 m or |theta| > 45 deg."""
+    return (np.abs(s[0]) > c.x_limit) | (np.abs(s[2]) > c.theta_limit)
+
+
+def observe(c: CartPoleCoeffs, s: Any) -> tuple[Any, Any, Any, Any]:
+    """The full state is observed."""
+    return (s[0], s[1], s[2], s[3])
+
+
+def expert_rule(c: CartPoleCoeffs, o: Any) -> tuple[Any]:
+    """LQR teacher u = -K s [N], clipped to +-force_max (elementwise)."""
+    k = c.gain
+    u = -(k[0] * o[0] + k[1] * o[1] + k[2] * o[2] + k[3] * o[3])
+    return (ops.clip(u, -c.force_max, c.force_max),)
+
+
+def coeffs(params: CartPoleParams, gain: FloatArray | None = None) -> CartPoleCoeffs:
+    """The coefficient record of ``params`` (the LQR gain is computed unless given)."""
+    p = params
+    k = lqr_gain(p) if gain is None else gain
+    return CartPoleCoeffs(
+        p.gravity,
+        p.mass_cart,
+        p.mass_pole,
+        p.half_length,
+        p.force_max,
+        p.dt,
+        p.x_limit,
+        float(p.theta_limit),
+        (float(k[0]), float(k[1]), float(k[2]), float(k[3])),
+    )
+
+
+def step(params: CartPoleParams, states: FloatArray, forces: FloatArray) -> FloatArray:
+    """One explicit-Euler step of ``(n_runs, 4)`` states under ``(n_runs,)`` forces [N]."""
+    c = coeffs(params, gain=np.zeros(4))
+    out: FloatArray = columns_to_rows(dynamics(c, states.T, (forces,)), states.shape[0])
     return out
 
 
-class CartPole:
+class CartPole(AlgebraTask):
     """The cart-pole task (see module docstring). Features: 4 RBFs per variable = 256.
 
     The RBF grid spans x +-1.44 m, x_dot +-0.12 m/s, theta +-0.126 rad, theta_dot +-0.4 rad/s: the
@@ -115,6 +180,7 @@ class CartPole:
             perfect_cost=-float(p.max_steps),
             dt=p.dt,
         )
+        self.algebra = TaskAlgebra(coeffs(p), dynamics, step_cost, failed, observe, expert_rule)
 
     def reset(self, n_runs: int, *, rng: np.random.Generator | None = None) -> FloatArray:
         """Start upright at rest at the centre, plus optional uniform noise ``start_noise``."""
@@ -124,29 +190,9 @@ class CartPole:
             states += rng.uniform(-noise, noise, size=states.shape)
         return states
 
-    def step(self, states: FloatArray, actions: FloatArray) -> FloatArray:
-        """Advance by dt; actions ``(n_runs, 1)`` force [N] are clipped to +-force_max."""
-        states = check_states(states, self.spec)
-        forces = check_actions(actions, self.spec, states.shape[0])[:, 0]
-        return step(self.params, states, forces)
-
-    def step_cost(self, states: FloatArray, actions: FloatArray) -> FloatArray:
-        """Paper cost per step: |x| - 1 [m]."""
-        return np.abs(states[:, 0]) - 1.0
-
-    def is_failed(self, states: FloatArray) -> BoolArray:
-        """|x| > 4 m or |theta| > 45 deg."""
-        return (np.abs(states[:, 0]) > self.params.x_limit) | (
-            np.abs(states[:, 2]) > self.params.theta_limit
-        )
-
     def fail_cost(self, states: FloatArray, n_steps: NDArray[np.int64]) -> FloatArray:
         """No extra charge: a fallen pole simply stops collecting the -1 per step."""
         return np.zeros(states.shape[0])
-
-    def observe(self, states: FloatArray) -> FloatArray:
-        """The full state is observed."""
-        return states
 
     def scene(self) -> Scene:
         """Track, cart and pole; the pole pivots about the cart's top (y axis)."""
@@ -210,6 +256,9 @@ def expert(obs: FloatArray) -> FloatArray:
     Args:
         obs: ``(n_runs, 4)`` states [m, m/s, rad, rad/s].
     """
-    params = CartPoleParams()
-    force = -(np.asarray(obs, dtype=np.float64) @ lqr_gain(params))
-    return np.clip(force, -params.force_max, params.force_max)[:, None]
+    return _default_task().expert_actions(obs)
+
+
+@lru_cache(maxsize=1)
+def _default_task() -> CartPole:
+    return CartPole()

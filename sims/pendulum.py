@@ -15,21 +15,23 @@ the velocity clipped to +-30 rad/s (as in Adam et al.). 500 steps (10 s); cost p
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
+from coachlab.sims import ops
 from coachlab.sims.base import (
     DT,
     IDENTITY_WXYZ,
+    AlgebraTask,
     Body,
-    BoolArray,
     FloatArray,
     Scene,
+    TaskAlgebra,
     TaskSpec,
     axis_angle_wxyz,
-    check_actions,
-    check_states,
+    columns_to_rows,
 )
 
 
@@ -71,23 +73,121 @@ class PendulumParams:
         return self.mass * self.gravity * self.length
 
 
+class PendulumCoeffs(NamedTuple):
+    """What the pendulum equations read (floats; see :class:`PendulumParams`)."""
+
+    inertia: float
+    mass: float
+    gravity: float
+    length: float
+    damping: float
+    torque_constant: float
+    resistance: float
+    volts_max: float
+    speed_max: float
+    dt: float
+    n_substeps: int
+
+
+def coeffs(params: PendulumParams) -> PendulumCoeffs:
+    """The coefficient record of ``params``."""
+    p = params
+    return PendulumCoeffs(
+        p.inertia,
+        p.mass,
+        p.gravity,
+        p.length,
+        p.damping,
+        p.torque_constant,
+        p.resistance,
+        p.volts_max,
+        p.speed_max,
+        p.dt,
+        int(p.n_substeps),
+    )
+
+
 def wrap_angle(theta: FloatArray) -> FloatArray:
     """Wrap angles [rad] to (-pi, pi] (so the goal is exactly +pi)."""
-    return np.pi - np.mod(np.pi - theta, 2.0 * np.pi)
+    out: FloatArray = ops.wrap(theta)
+    return out
+
+
+def accel(c: PendulumCoeffs, theta: Any, theta_dot: Any, volts: Any) -> Any:
+    """Angular acceleration theta_ddot [rad/s^2] (equation in the module docstring)."""
+    k = c.torque_constant
+    viscous = c.damping + k * k / c.resistance
+    torque = (
+        -(c.mass * c.gravity * c.length) * np.sin(theta)
+        - viscous * theta_dot
+        + (k / c.resistance) * volts
+    )
+    return torque / c.inertia
+
+
+def rk4(c: PendulumCoeffs, theta: Any, omega: Any, volts: Any, duration: float) -> tuple[Any, Any]:
+    """RK4 over ``duration`` [s] in ``n_substeps`` equal sub-steps, without wrap or clip."""
+    h = duration / c.n_substeps
+    for _ in range(c.n_substeps):
+        k1t, k1w = omega, accel(c, theta, omega, volts)
+        k2t = omega + 0.5 * h * k1w
+        k2w = accel(c, theta + 0.5 * h * k1t, k2t, volts)
+        k3t = omega + 0.5 * h * k2w
+        k3w = accel(c, theta + 0.5 * h * k2t, k3t, volts)
+        k4t = omega + h * k3w
+        k4w = accel(c, theta + h * k3t, k4t, volts)
+        theta = theta + h / 6.0 * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
+        omega = omega + h / 6.0 * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
+    return theta, omega
+
+
+def dynamics(c: PendulumCoeffs, s: Any, u: Any) -> tuple[Any, Any]:
+    """One control period (elementwise): RK4 sub-steps, then wrap the angle and clip the speed.
+
+    Args:
+        c: Coefficients.
+        s: Columns theta [rad] (0 hangs down), theta_dot [rad/s].
+        u: Column 0 is the motor voltage [V], already within bounds.
+    """
+    theta, omega = rk4(c, s[0], s[1], u[0], c.dt)
+    return ops.wrap(theta), ops.clip(omega, -c.speed_max, c.speed_max)
+
+
+def step_cost(c: PendulumCoeffs, s: Any, u: Any) -> Any:
+    """Paper cost per step: -(theta / pi)^4 (-1 upright, 0 hanging down)."""
+    q = s[0] / np.pi
+    q2 = q * q
+    return -(q2 * q2)
+
+
+def failed(c: PendulumCoeffs, s: Any) -> Any:
+    """The pendulum never fails."""
+    return np.abs(s[0]) < 0.0
+
+
+def observe(c: PendulumCoeffs, s: Any) -> tuple[Any, Any]:
+    """The full state (theta, theta_dot) is observed."""
+    return (s[0], s[1])
+
+
+def expert_rule(c: PendulumCoeffs, o: Any) -> tuple[Any]:
+    """Swing-up teacher (elementwise; see :func:`expert`)."""
+    theta, theta_dot = o[0], o[1]
+    mgl = c.mass * c.gravity * c.length
+    error = ops.wrap(theta - np.pi)
+    pd = -10.0 * error - 1.0 * theta_dot
+    below = 0.5 * c.inertia * (theta_dot * theta_dot) - mgl * np.cos(theta) < mgl
+    pump = ops.where(below, c.volts_max * ops.where(theta_dot >= 0.0, 1.0, -1.0), 0.0)
+    u = ops.where(np.abs(error) < 0.5, pd, pump)
+    return (ops.clip(u, -c.volts_max, c.volts_max),)
 
 
 def acceleration(
     params: PendulumParams, theta: FloatArray, theta_dot: FloatArray, volts: FloatArray
 ) -> FloatArray:
     """Angular acceleration theta_ddot [rad/s^2] (equation in the module docstring)."""
-    p = params
-    viscous = p.damping + p.torque_constant**2 / p.resistance
-    torque = (
-        -p.gravity_torque * np.sin(theta)
-        - viscous * theta_dot
-        + (p.torque_constant / p.resistance) * volts
-    )
-    return torque / p.inertia
+    out: FloatArray = accel(coeffs(params), theta, theta_dot, volts)
+    return out
 
 
 def energy(params: PendulumParams, states: FloatArray) -> FloatArray:
@@ -102,50 +202,18 @@ def energy(params: PendulumParams, states: FloatArray) -> FloatArray:
 def integrate(
     params: PendulumParams, states: FloatArray, volts: FloatArray, duration: float
 ) -> FloatArray:
-    """RK4 over ``duration`` [s] in ``n_substeps`` equal sub-steps, without wrap or clip.
-
-    Args:
-        params: Physical constants.
-        states: ``(n_runs, 2)`` [theta rad, theta_dot rad/s].
-        volts: ``(n_runs,)`` motor voltage [V], held constant.
-        duration: Integration time [s].
-
-    Returns:
-        ``(n_runs, 2)`` states after ``duration``.
-    """
-    h = duration / params.n_substeps
-    theta, omega = states[:, 0].copy(), states[:, 1].copy()
-    for _ in range(params.n_substeps):
-        k1t, k1w = omega, acceleration(params, theta, omega, volts)
-        k2t = omega + 0.5 * h * k1w
-        k2w = acceleration(params, theta + 0.5 * h * k1t, k2t, volts)
-        k3t = omega + 0.5 * h * k2w
-        k3w = acceleration(params, theta + 0.5 * h * k2t, k3t, volts)
-        k4t = omega + h * k3w
-        k4w = acceleration(params, theta + h * k3t, k4t, volts)
-        theta = theta + h / 6.0 * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
-        omega = omega + h / 6.0 * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
+    """RK4 of ``(n_runs, 2)`` states over ``duration`` [s] under ``(n_runs,)`` volts, no wrap."""
+    theta, omega = rk4(coeffs(params), states[:, 0], states[:, 1], volts, duration)
     return np.stack([theta, omega], axis=1)
 
 
 def step(params: PendulumParams, states: FloatArray, volts: FloatArray) -> FloatArray:
-    """One control period: RK4 sub-steps, then wrap the angle and clip the velocity.
-
-    Args:
-        params: Physical constants.
-        states: ``(n_runs, 2)`` [theta rad, theta_dot rad/s]; theta = 0 hangs down.
-        volts: ``(n_runs,)`` motor voltage [V], already within bounds.
-
-    Returns:
-        The next states ``(n_runs, 2)``, theta in (-pi, pi], |theta_dot| <= speed_max.
-    """
-    out = integrate(params, states, volts, params.dt)
-    out[:, 0] = wrap_angle(out[:, 0])
-    out[:, 1] = np.clip(out[:, 1], -params.speed_max, params.speed_max)
+    """One control period of ``(n_runs, 2)`` states under ``(n_runs,)`` voltages [V]."""
+    out: FloatArray = columns_to_rows(dynamics(coeffs(params), states.T, (volts,)), states.shape[0])
     return out
 
 
-class Pendulum:
+class Pendulum(AlgebraTask):
     """The pendulum swing-up task (see module docstring). Features: 20 x 20 RBFs = 400.
 
     The RBF grid spans theta over [-pi, pi] (the whole wrapped range) and theta_dot over the
@@ -175,32 +243,17 @@ class Pendulum:
             perfect_cost=-float(p.max_steps),
             dt=p.dt,
         )
+        self.algebra = TaskAlgebra(
+            coeffs(p), dynamics, step_cost, failed, observe, expert_rule, (accel, rk4)
+        )
 
     def reset(self, n_runs: int, *, rng: np.random.Generator | None = None) -> FloatArray:
         """Hanging down at rest (no start noise; ``rng`` is accepted for the protocol)."""
         return np.zeros((n_runs, 2))
 
-    def step(self, states: FloatArray, actions: FloatArray) -> FloatArray:
-        """Advance by dt; actions ``(n_runs, 1)`` voltage [V] are clipped to +-volts_max."""
-        states = check_states(states, self.spec)
-        volts = check_actions(actions, self.spec, states.shape[0])[:, 0]
-        return step(self.params, states, volts)
-
-    def step_cost(self, states: FloatArray, actions: FloatArray) -> FloatArray:
-        """Paper cost per step: -(theta / pi)^4 (-1 upright, 0 hanging down)."""
-        return -((states[:, 0] / np.pi) ** 4)
-
-    def is_failed(self, states: FloatArray) -> BoolArray:
-        """The pendulum never fails."""
-        return np.zeros(states.shape[0], dtype=bool)
-
     def fail_cost(self, states: FloatArray, n_steps: NDArray[np.int64]) -> FloatArray:
         """Never charged (no failure)."""
         return np.zeros(states.shape[0])
-
-    def observe(self, states: FloatArray) -> FloatArray:
-        """The full state (theta, theta_dot) is observed."""
-        return states
 
     def scene(self) -> Scene:
         """Motor housing, rod and weight, swinging in the x-z plane (real size: l = 4.2 cm)."""
@@ -248,14 +301,8 @@ def expert(obs: FloatArray, params: PendulumParams | None = None) -> FloatArray:
     Returns:
         ``(n_runs, 1)`` voltages [V] within +-volts_max.
     """
-    p = params or PendulumParams()
-    theta, theta_dot = obs[:, 0], obs[:, 1]
-    error = wrap_angle(theta - np.pi)
-    pd = -10.0 * error - 1.0 * theta_dot
-    below = energy(p, obs) < p.gravity_torque
-    pump = np.where(below, p.volts_max * np.where(theta_dot >= 0.0, 1.0, -1.0), 0.0)
-    u = np.where(np.abs(error) < 0.5, pd, pump)
-    return np.clip(u, -p.volts_max, p.volts_max)[:, None]
+    task = Pendulum(params) if params is not None else _DEFAULT
+    return task.expert_actions(obs)
 
 
 def key_to_h(key: str, states: FloatArray) -> FloatArray:
@@ -285,3 +332,6 @@ def key_to_h(key: str, states: FloatArray) -> FloatArray:
     else:
         raise ValueError(f"unknown key {key!r}; expected right, left, up or down")
     return -h if name in ("left", "down") else h
+
+
+_DEFAULT = Pendulum()

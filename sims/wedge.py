@@ -24,20 +24,23 @@ sub-steps per dt.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
+from coachlab.sims import ops
 from coachlab.sims.base import (
     DT,
+    AlgebraTask,
     Body,
-    BoolArray,
     FloatArray,
     Scene,
+    TaskAlgebra,
     TaskSpec,
     axis_angle_wxyz,
-    check_actions,
-    check_states,
+    columns_to_rows,
     quat_mul,
 )
 
@@ -121,46 +124,129 @@ class WedgeParams:
         return self.inertia_body + self.mass_wheel * self.axle_height**2
 
 
+class WedgeCoeffs(NamedTuple):
+    """What the wedge equations read (floats derived from :class:`WedgeParams`).
+
+    ``gain`` is the expert's LQR gain K on (theta, theta_dot, omega).
+    """
+
+    gravity_moment: float
+    inertia_pivot: float
+    inertia_wheel: float
+    torque_constant: float
+    resistance: float
+    wheel_friction: float
+    volts_max: float
+    theta_limit: float
+    dt: float
+    n_substeps: int
+    gain: tuple[float, float, float]
+
+
+def coeffs(params: WedgeParams, gain: FloatArray | None = None) -> WedgeCoeffs:
+    """The coefficient record of ``params`` (the LQR gain is computed unless given)."""
+    p = params
+    k = _gain(p)[0] if gain is None else gain
+    return WedgeCoeffs(
+        p.mass_total * p.gravity * p.com_height,
+        p.inertia_pivot,
+        p.inertia_wheel,
+        p.torque_constant,
+        p.resistance,
+        p.wheel_friction,
+        p.volts_max,
+        float(p.theta_limit),
+        p.dt,
+        int(p.n_substeps),
+        (float(k[0]), float(k[1]), float(k[2])),
+    )
+
+
+def torque(c: WedgeCoeffs, volts: Any, omega: Any) -> Any:
+    """Motor torque tau = (K / R)(u - K omega) [N m] on the wheel (and -tau on the wedge)."""
+    return (c.torque_constant / c.resistance) * (volts - c.torque_constant * omega)
+
+
+def rates(c: WedgeCoeffs, s0: Any, s1: Any, s2: Any, s3: Any, volts: Any) -> tuple[Any, ...]:
+    """Time derivatives of (theta, theta_dot, wheel angle, wheel speed) (elementwise)."""
+    tau = torque(c, volts, s3)
+    return (
+        s1,
+        (c.gravity_moment * np.sin(s0) - tau) / c.inertia_pivot,
+        s3,
+        (tau - c.wheel_friction * s3) / c.inertia_wheel,
+    )
+
+
+def dynamics(c: WedgeCoeffs, s: Any, u: Any) -> tuple[Any, Any, Any, Any]:
+    """One control period (elementwise): RK4 sub-steps, then wrap the wheel angle to (-pi, pi].
+
+    Args:
+        c: Coefficients.
+        s: Columns theta [rad], theta_dot [rad/s], wheel angle [rad], wheel speed [rad/s].
+        u: Column 0 is the motor voltage [V], already within bounds.
+    """
+    h = c.dt / c.n_substeps
+    volts = u[0]
+    a, b, w, z = s[0], s[1], s[2], s[3]
+    for _ in range(c.n_substeps):
+        k1 = rates(c, a, b, w, z, volts)
+        k2 = rates(
+            c, a + 0.5 * h * k1[0], b + 0.5 * h * k1[1], w + 0.5 * h * k1[2], z + 0.5 * h * k1[3],
+            volts,
+        )  # fmt: skip
+        k3 = rates(
+            c, a + 0.5 * h * k2[0], b + 0.5 * h * k2[1], w + 0.5 * h * k2[2], z + 0.5 * h * k2[3],
+            volts,
+        )  # fmt: skip
+        k4 = rates(c, a + h * k3[0], b + h * k3[1], w + h * k3[2], z + h * k3[3], volts)
+        a = a + h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+        b = b + h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+        w = w + h / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        z = z + h / 6.0 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+    return a, b, ops.wrap(w), z
+
+
+def step_cost(c: WedgeCoeffs, s: Any, u: Any) -> Any:
+    """|theta| [rad]; the episode cost is its mean."""
+    return np.abs(s[0])
+
+
+def failed(c: WedgeCoeffs, s: Any) -> Any:
+    """|theta| > 30 deg."""
+    return np.abs(s[0]) > c.theta_limit
+
+
+def observe(c: WedgeCoeffs, s: Any) -> tuple[Any, Any, Any]:
+    """(theta, theta_dot, wheel speed)."""
+    return (s[0], s[1], s[3])
+
+
+def expert_rule(c: WedgeCoeffs, o: Any) -> tuple[Any]:
+    """LQR balance u = -K (theta, theta_dot, omega) [V], clipped to +-volts_max (elementwise)."""
+    k = c.gain
+    u = -(k[0] * o[0] + k[1] * o[1] + k[2] * o[2])
+    return (ops.clip(u, -c.volts_max, c.volts_max),)
+
+
 def motor_torque(params: WedgeParams, volts: FloatArray, omega: FloatArray) -> FloatArray:
     """Motor torque tau = (K / R)(u - K omega) [N m] on the wheel (and -tau on the wedge)."""
-    p = params
-    return (p.torque_constant / p.resistance) * (volts - p.torque_constant * omega)
+    out: FloatArray = torque(coeffs(params, np.zeros(3)), volts, omega)
+    return out
 
 
 def derivatives(params: WedgeParams, states: FloatArray, volts: FloatArray) -> FloatArray:
     """Time derivative of ``(n_runs, 4)`` states under ``(n_runs,)`` voltages [V]."""
-    p = params
-    theta, theta_dot, _, omega = states.T
-    tau = motor_torque(p, volts, omega)
-    out = np.empty_like(states)
-    out[:, 0] = theta_dot
-    out[:, 1] = (p.mass_total * p.gravity * p.com_height * np.sin(theta) - tau) / p.inertia_pivot
-    out[:, 2] = omega
-    out[:, 3] = (tau - p.wheel_friction * omega) / p.inertia_wheel
+    cols = rates(coeffs(params, np.zeros(3)), *states.T, volts)
+    out: FloatArray = columns_to_rows(cols, states.shape[0])
     return out
 
 
 def step(params: WedgeParams, states: FloatArray, volts: FloatArray) -> FloatArray:
-    """One control period: RK4 sub-steps, then wrap the wheel angle to (-pi, pi].
-
-    Args:
-        params: Physical constants.
-        states: ``(n_runs, 4)`` [theta rad, theta_dot rad/s, wheel angle rad, wheel speed rad/s].
-        volts: ``(n_runs,)`` motor voltage [V], already within bounds.
-
-    Returns:
-        The next states ``(n_runs, 4)``.
-    """
-    h = params.dt / params.n_substeps
-    s = states
-    for _ in range(params.n_substeps):
-        k1 = derivatives(params, s, volts)
-        k2 = derivatives(params, s + 0.5 * h * k1, volts)
-        k3 = derivatives(params, s + 0.5 * h * k2, volts)
-        k4 = derivatives(params, s + h * k3, volts)
-        s = s + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    s[:, 2] = np.pi - np.mod(np.pi - s[:, 2], 2.0 * np.pi)
-    return s
+    """One control period of ``(n_runs, 4)`` states under ``(n_runs,)`` voltages [V]."""
+    cols = dynamics(coeffs(params, np.zeros(3)), states.T, (volts,))
+    out: FloatArray = columns_to_rows(cols, states.shape[0])
+    return out
 
 
 def linearisation(params: WedgeParams) -> tuple[FloatArray, FloatArray]:
@@ -222,7 +308,7 @@ def lqr_gain(params: WedgeParams, q: FloatArray | None = None, r: float = 1.0) -
     return out
 
 
-class Wedge:
+class Wedge(AlgebraTask):
     """The inverted-wedge task (see module docstring). Features: 7 x 7 x 5 RBFs = 245.
 
     State ``(n_runs, 4)`` = [theta rad, theta_dot rad/s, wheel angle rad, wheel speed rad/s]; the
@@ -253,6 +339,9 @@ class Wedge:
             perfect_cost=0.0,
             dt=p.dt,
         )
+        self.algebra = TaskAlgebra(
+            coeffs(p), dynamics, step_cost, failed, observe, expert_rule, (torque, rates)
+        )
 
     def reset(self, n_runs: int, *, rng: np.random.Generator | None = None) -> FloatArray:
         """Tilted by ``start_theta`` at rest, plus optional uniform noise on the tilt."""
@@ -263,28 +352,10 @@ class Wedge:
             states[:, 0] += rng.uniform(-noise, noise, size=n_runs)
         return states
 
-    def step(self, states: FloatArray, actions: FloatArray) -> FloatArray:
-        """Advance by dt; actions ``(n_runs, 1)`` voltage [V] are clipped to +-volts_max."""
-        states = check_states(states, self.spec)
-        volts = check_actions(actions, self.spec, states.shape[0])[:, 0]
-        return step(self.params, states, volts)
-
-    def step_cost(self, states: FloatArray, actions: FloatArray) -> FloatArray:
-        """|theta| [rad]; the episode cost is its mean."""
-        return np.abs(states[:, 0])
-
-    def is_failed(self, states: FloatArray) -> BoolArray:
-        """|theta| > 30 deg."""
-        return np.abs(states[:, 0]) > self.params.theta_limit
-
     def fail_cost(self, states: FloatArray, n_steps: NDArray[np.int64]) -> FloatArray:
         """The failure angle (0.5236 rad) for each of the ``max_steps - n_steps`` missing steps."""
         missing = np.maximum(self.params.max_steps - np.asarray(n_steps), 0)
         return self.params.theta_limit * missing.astype(np.float64)
-
-    def observe(self, states: FloatArray) -> FloatArray:
-        """(theta, theta_dot, wheel speed) ``(n_runs, 3)``."""
-        return states[:, [0, 1, 3]]
 
     def scene(self) -> Scene:
         """Ground, wedge (a box stand-in for the prism) and wheel with a spoke, in the x-z plane.
@@ -336,12 +407,15 @@ def expert(obs: FloatArray, params: WedgeParams | None = None) -> FloatArray:
     Returns:
         ``(n_runs, 1)`` voltages [V].
     """
-    p = params or WedgeParams()
-    gain = _gain_cache.get(p)
-    if gain is None:
-        gain = _gain_cache.setdefault(p, lqr_gain(p))
-    u = -(np.asarray(obs, dtype=np.float64) @ gain.T)
-    return np.clip(u, -p.volts_max, p.volts_max)
+    task = Wedge(params) if params is not None else _default_task()
+    return task.expert_actions(obs)
 
 
-_gain_cache: dict[WedgeParams, FloatArray] = {}
+@lru_cache(maxsize=8)
+def _gain(params: WedgeParams) -> FloatArray:
+    return lqr_gain(params)
+
+
+@lru_cache(maxsize=1)
+def _default_task() -> Wedge:
+    return Wedge()

@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,6 +25,7 @@ from coachlab.learners.features import RBFGrid
 from coachlab.learners.policy import act
 from coachlab.learners.teacher import advice
 from coachlab.sims.base import FloatArray, Task
+from coachlab.teaching.policies import ExpertTeacher, RBFTeacher
 
 #: Maps observations ``(n_rows, n_obs)`` and their features ``(n_rows, n_features)`` to the
 #: teacher's actions ``(n_rows, n_action)``.
@@ -87,6 +89,55 @@ class TeacherDraws:
         return cls(rng.random((horizon, n_rows)), rng.random((horizon, n_rows, n_action)))
 
 
+@dataclass
+class Rollout:
+    """The progress of a batch of rollouts (mutable; one row per rollout).
+
+    Attributes:
+        states: Current states ``(n_rows, n_state)``.
+        totals: Step costs summed so far ``(n_rows,)``.
+        n_steps: Steps taken ``(n_rows,)``.
+        failed: Whether the rollout has ended by failure ``(n_rows,)``.
+        n_feedback: Steps with a non-zero correction ``(n_rows,)``.
+        last_action: The action of the last step ``(n_rows, n_action)``.
+    """
+
+    states: FloatArray
+    totals: FloatArray
+    n_steps: NDArray[np.int64]
+    failed: NDArray[np.bool_]
+    n_feedback: NDArray[np.int64]
+    last_action: FloatArray
+
+    @classmethod
+    def start(cls, task: Task, n_rows: int, rng: np.random.Generator | None) -> Rollout:
+        """Fresh rollouts from the task's start distribution."""
+        states = np.ascontiguousarray(task.reset(n_rows, rng=rng), dtype=np.float64)
+        return cls(
+            states,
+            np.zeros(n_rows),
+            np.zeros(n_rows, dtype=np.int64),
+            np.zeros(n_rows, dtype=bool),
+            np.zeros(n_rows, dtype=np.int64),
+            np.zeros((n_rows, task.spec.n_action)),
+        )
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """What a person gives a rollout instead of a simulated teacher (for ``n_steps`` steps).
+
+    Attributes:
+        h: Corrections ``(n_steps, n_rows, n_corr, n_action)``, applied one after another in a
+            step (all-zero ones are skipped), after the policy acted; or None.
+        actions: Actions ``(n_steps, n_rows, n_action)`` that replace the policy's (tele-op),
+            or None.
+    """
+
+    h: FloatArray | None = None
+    actions: FloatArray | None = None
+
+
 def run_batch(
     task: Task,
     grid: RBFGrid,
@@ -95,6 +146,7 @@ def run_batch(
     rng: np.random.Generator,
     coach: Coach | None = None,
     teacher: TeacherRun | None = None,
+    inputs: Inputs | None = None,
     max_steps: int | None = None,
     backend: str | None = None,
 ) -> EpisodeBatch:
@@ -108,6 +160,7 @@ def run_batch(
         rng: Random source for start noise and the teacher.
         coach: COACH learners, one row per rollout, updated by the teacher's corrections.
         teacher: Simulated teacher (needs ``coach``).
+        inputs: Scripted corrections / actions instead of a simulated teacher.
         max_steps: Horizon override (defaults to the task's).
         backend: "auto" (compiled kernel where available), "numpy" or "numba"; None reads the
             ``COACHLAB_KERNEL`` environment variable (default "auto").
@@ -118,60 +171,120 @@ def run_batch(
     Raises:
         ValueError: For a teacher without a coach, or an unknown or unavailable backend.
     """
-    if teacher is not None and coach is None:
+    if (teacher is not None or (inputs is not None and inputs.h is not None)) and coach is None:
         raise ValueError("a teacher needs a Coach to correct")
     spec = task.spec
     horizon = spec.max_steps if max_steps is None else max_steps
     weights = coach.theta if coach is not None else theta
     n_rows = weights.shape[0]
-    states = task.reset(n_rows, rng=rng)
+    rollout = Rollout.start(task, n_rows, rng)
     draws = TeacherDraws.draw(rng, horizon, n_rows, spec.n_action) if teacher is not None else None
+    if coach is not None:
+        coach.reset_history()
+    advance(
+        task, grid, weights, rollout, horizon,
+        coach=coach, teacher=teacher, draws=draws, inputs=inputs, backend=backend,
+    )  # fmt: skip
+    return finish(
+        task,
+        rollout.totals,
+        rollout.states,
+        rollout.n_steps,
+        rollout.failed,
+        rollout.n_feedback,
+        horizon,
+    )
+
+
+def advance(
+    task: Task,
+    grid: RBFGrid,
+    weights: FloatArray,
+    rollout: Rollout,
+    n_steps: int,
+    *,
+    coach: Coach | None = None,
+    teacher: TeacherRun | None = None,
+    draws: TeacherDraws | None = None,
+    inputs: Inputs | None = None,
+    backend: str | None = None,
+) -> None:
+    """Take up to ``n_steps`` rollout steps on the rows that have not failed (in place).
+
+    One step: features -> policy (or the given action) -> the teacher's or the given
+    corrections -> credit -> COACH -> step cost -> dynamics -> failure test. The live session
+    calls this with one row and one step per tick; :func:`run_batch` with a whole batch.
+
+    Raises:
+        ValueError: For an unknown backend, or "numba" where the compiled kernel cannot run.
+    """
     choice = backend or os.environ.get(BACKEND_ENV, "auto")
     if choice not in ("auto", "numpy", "numba"):
         raise ValueError(f"backend must be auto, numpy or numba, got {choice!r}")
     if choice != "numpy":
-        try:
-            from coachlab.teaching import fastkernel
-        except ImportError as exc:
-            if choice == "numba":
-                raise ValueError(f"the numba backend needs numba ({exc})") from exc
-        else:
-            if fastkernel.applies(task, teacher):
-                return fastkernel.run(task, grid, weights, states, coach, teacher, draws, horizon)
-            if choice == "numba":
-                raise ValueError(f"the compiled kernel does not apply here: {fastkernel.why_not()}")
-    return _run_numpy(task, grid, weights, states, coach, teacher, draws, horizon)
+        kind = _teacher_kind(task, teacher)
+        compiled = _compiled(task) if kind >= 0 else None
+        if compiled is not None:
+            _advance_compiled(
+                compiled, task, grid, weights, rollout, n_steps, coach, teacher, draws, inputs, kind
+            )
+            return
+        if choice == "numba":
+            why = "the teacher is an arbitrary Python callable" if kind < 0 else "numba is missing"
+            raise ValueError(f"the compiled kernel does not apply here: {why}")
+    _advance_numpy(task, grid, weights, rollout, n_steps, coach, teacher, draws, inputs)
 
 
-def _run_numpy(
+def _compiled(task: Task) -> Any:
+    try:
+        from coachlab.teaching import fastkernel
+    except ImportError:
+        return None
+    return fastkernel.driver(task.algebra)
+
+
+def _teacher_kind(task: Task, teacher: TeacherRun | None) -> int:
+    """0 none / given inputs, 1 RBF, 2 the task's expert, -1 not compilable."""
+    if teacher is None:
+        return 0
+    policy = teacher.policy
+    if isinstance(policy, RBFTeacher):
+        return 1
+    if isinstance(policy, ExpertTeacher) and policy.task.algebra.expert is task.algebra.expert:
+        return 2
+    return -1
+
+
+def _advance_numpy(
     task: Task,
     grid: RBFGrid,
     weights: FloatArray,
-    states: FloatArray,
+    ro: Rollout,
+    horizon: int,
     coach: Coach | None,
     teacher: TeacherRun | None,
     draws: TeacherDraws | None,
-    horizon: int,
-) -> EpisodeBatch:
+    inputs: Inputs | None,
+) -> None:
     spec = task.spec
     low, high = spec.action_bounds
     n_rows = weights.shape[0]
-    totals = np.zeros(n_rows)
-    n_steps = np.zeros(n_rows, dtype=np.int64)
-    failed = np.zeros(n_rows, dtype=bool)
-    n_feedback = np.zeros(n_rows, dtype=np.int64)
-    rows = np.arange(n_rows)
-    if coach is not None:
-        coach.reset_history()
+    rows = np.flatnonzero(~ro.failed)
     delay = teacher.delay_steps if teacher is not None else 0
     past_teacher = np.zeros((delay + 1, n_rows, spec.n_action))
     past_learner = np.zeros((delay + 1, n_rows, spec.n_action))
+    given_h = inputs.h if inputs is not None else None
+    given_action = inputs.actions if inputs is not None else None
 
     for t in range(horizon):
-        s = states[rows]
+        if rows.size == 0:
+            break
+        s = ro.states[rows]
         obs = task.observe(s)
         feats = grid(obs)
         actions = act(feats, weights[rows], low, high)
+        if given_action is not None:
+            actions = given_action[t, rows]
         if coach is not None:
             coach.observe(feats, rows)
         if teacher is not None and coach is not None and draws is not None:
@@ -189,18 +302,86 @@ def _run_numpy(
                     draws.flip[t, rows],
                 )
                 coach.correct(h, rows)
-                n_feedback[rows] += np.any(h != 0, axis=1)
-        totals[rows] += task.step_cost(s, actions)
-        n_steps[rows] += 1
+                ro.n_feedback[rows] += np.any(h != 0, axis=1)
+        elif given_h is not None and coach is not None:
+            for m in range(given_h.shape[2]):
+                h = given_h[t, rows, m]
+                coach.correct(h, rows)
+                ro.n_feedback[rows] += np.any(h != 0, axis=1)
+        ro.totals[rows] += task.step_cost(s, actions)
+        ro.n_steps[rows] += 1
         new = task.step(s, actions)
-        states[rows] = new
+        ro.states[rows] = new
+        ro.last_action[rows] = actions
         dead = task.is_failed(new)
         if np.any(dead):
-            failed[rows[dead]] = True
+            ro.failed[rows[dead]] = True
             rows = rows[~dead]
-            if rows.size == 0:
-                break
-    return finish(task, totals, states, n_steps, failed, n_feedback, horizon)
+
+
+def _advance_compiled(
+    compiled: Any,
+    task: Task,
+    grid: RBFGrid,
+    weights: FloatArray,
+    ro: Rollout,
+    horizon: int,
+    coach: Coach | None,
+    teacher: TeacherRun | None,
+    draws: TeacherDraws | None,
+    inputs: Inputs | None,
+    kind: int,
+) -> None:
+    spec = task.spec
+    n_rows = weights.shape[0]
+    n_a = spec.n_action
+    low, high = spec.action_bounds
+    alg = task.algebra
+    tc = alg.coeffs
+    t_theta = np.zeros((1, n_a))
+    eps, eta, delay = np.zeros(n_rows), np.zeros(n_rows), 0
+    give, flip = np.ones((1, n_rows)), np.ones((1, n_rows, n_a))
+    if teacher is not None and draws is not None:
+        delay = teacher.delay_steps
+        eps = np.asarray(teacher.epsilon, dtype=np.float64)
+        eta = np.asarray(teacher.eta, dtype=np.float64)
+        give, flip = draws.give, draws.flip
+        if isinstance(teacher.policy, RBFTeacher):
+            t_theta = np.ascontiguousarray(teacher.policy.theta, dtype=np.float64)
+        elif isinstance(teacher.policy, ExpertTeacher):
+            tc = teacher.policy.task.algebra.coeffs
+    given_h = np.zeros((1, n_rows, 1, n_a))
+    if inputs is not None and inputs.h is not None:
+        kind = 3
+        given_h = np.ascontiguousarray(inputs.h, dtype=np.float64)
+    use_given = inputs is not None and inputs.actions is not None
+    given_action = (
+        np.ascontiguousarray(inputs.actions, dtype=np.float64)
+        if inputs is not None and inputs.actions is not None
+        else np.zeros((1, n_rows, n_a))
+    )
+    if coach is not None:
+        theta, psi, hist = coach.theta, coach.psi, coach.history
+        credit = np.asarray(coach.config.credit.weights, dtype=np.float64)
+        e, beta = np.asarray(coach.e, dtype=np.float64), coach.config.beta
+        newest = np.full(n_rows, coach.newest, dtype=np.int64)
+    else:
+        theta = np.ascontiguousarray(weights, dtype=np.float64)
+        psi, hist = np.zeros((n_rows, 1, 1)), np.zeros((n_rows, 1, 1))
+        credit, e, beta = np.ones(1), np.zeros(n_a), 0.0
+        newest = np.zeros(n_rows, dtype=np.int64)
+    n_feedback_before = ro.n_feedback.copy()
+    compiled(
+        alg.coeffs, tc, low, high,
+        grid.padded_centres, np.asarray(grid.n_centres, dtype=np.int64), grid.width_array,
+        theta, coach is not None, psi, hist, newest, credit, e, beta,
+        kind, t_theta, eps, eta, delay, give, flip,
+        given_h, given_action, use_given,
+        horizon, ro.states, ro.totals, ro.n_steps, ro.failed, ro.n_feedback, ro.last_action,
+    )  # fmt: skip
+    if coach is not None:
+        coach.newest = int(newest[0])
+        coach.n_corrections += ro.n_feedback - n_feedback_before
 
 
 def finish(

@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
-
 from coachlab.learners.policy import act
-from coachlab.sims.base import FloatArray
+from coachlab.sims.base import FloatArray, Task
 
 
 @dataclass(frozen=True, eq=False)
@@ -31,34 +28,15 @@ class RBFTeacher:
 
 
 @dataclass(frozen=True, eq=False)
-class LinearTeacher:
-    """Linear state feedback u = clip(-obs @ gain), e.g. an LQR controller.
-
-    Attributes:
-        gain: ``(n_obs,)`` gain K for a one-dimensional action.
-        low: Lower action bounds ``(1,)``.
-        high: Upper action bounds ``(1,)``.
-    """
-
-    gain: FloatArray
-    low: FloatArray
-    high: FloatArray
-
-    def __call__(self, obs: FloatArray, feats: FloatArray) -> FloatArray:
-        """Teacher actions ``(n_rows, 1)``."""
-        return np.clip(-(obs @ self.gain), self.low[0], self.high[0])[:, None]
-
-
-@dataclass(frozen=True, eq=False)
 class ExpertTeacher:
-    """A task's analytic controller ``expert(obs) -> (n_rows, n_action)`` as a teacher.
+    """A task's own controller (its algebra's ``expert``) as a teacher.
 
     Attributes:
-        expert: The controller (e.g. :func:`coachlab.sims.pendulum.expert`).
+        task: The task whose expert acts (e.g. the pendulum's swing-up rule, the cart-pole LQR).
     """
 
-    expert: Callable[[FloatArray], FloatArray]
+    task: Task
 
     def __call__(self, obs: FloatArray, feats: FloatArray) -> FloatArray:
         """Teacher actions ``(n_rows, n_action)``."""
-        return np.asarray(self.expert(obs), dtype=np.float64).reshape(obs.shape[0], -1)
+        return self.task.expert_actions(obs)

@@ -8,7 +8,6 @@ records how: seed, rollouts, config, resulting cost). Tasks whose module offers 
 
 from __future__ import annotations
 
-import importlib
 import json
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -23,7 +22,7 @@ from coachlab.learners.search import Gaussian, SearchConfig, ask, tell
 from coachlab.sims.base import FloatArray, Task
 from coachlab.sims.registry import make
 from coachlab.teaching.episodes import TeacherPolicy, finish, run_batch
-from coachlab.teaching.policies import ExpertTeacher, LinearTeacher, RBFTeacher
+from coachlab.teaching.policies import ExpertTeacher, RBFTeacher
 
 DATA_DIR = Path(__file__).parent / "data"
 
@@ -60,18 +59,8 @@ def load_teacher(task_name: str, kind: str = "auto") -> tuple[TeacherPolicy, dic
         return rbf_teacher(theta, task), info
     if kind == "rbf":
         raise ValueError(f"no pre-trained teacher file for {task_name!r} at {path}")
-    module = importlib.import_module(type(task).__module__)
-    gain = getattr(module, "expert_gain", None)
-    if gain is not None:
-        low, high = task.spec.action_bounds
-        return LinearTeacher(np.asarray(gain(), dtype=np.float64), low, high), {
-            "kind": "expert",
-            "source": f"{module.__name__}.expert_gain (linear state feedback)",
-        }
-    expert = getattr(module, "expert", None)
-    if expert is None:
-        raise ValueError(f"task {task_name!r} has neither a teacher file nor an expert()")
-    return ExpertTeacher(expert), {"kind": "expert", "source": f"{module.__name__}.expert"}
+    module = type(task).__module__
+    return ExpertTeacher(task), {"kind": "expert", "source": f"{module}.expert_rule"}
 
 
 def teacher_cost(task_name: str, kind: str = "auto") -> float:
