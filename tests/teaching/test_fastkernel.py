@@ -1,4 +1,12 @@
-"""The compiled cart-pole kernel computes what the numpy reference computes."""
+"""The compiled driver computes the numpy kernel's bits, for every task in the registry.
+
+The two paths share only the task algebra (sims/); the learner side - RBF features, policy,
+eq. 12-13, credit window, COACH - is written twice (batched numpy in coachlab.learners, one row
+in teaching/fastkernel.py), and these tests pin the two to bit-identical results over
+full-length episodes (5000 steps for the cart-pole).
+"""
+
+import json
 
 import numpy as np
 import pytest
@@ -6,94 +14,109 @@ import pytest
 from coachlab.learners.coach import Coach, CoachConfig
 from coachlab.learners.credit import CreditAssigner
 from coachlab.learners.features import RBFGrid
-from coachlab.sims.registry import make
-from coachlab.teaching.episodes import TeacherRun, run_batch
-from coachlab.teaching.teachers import load_teacher
+from coachlab.sims.registry import make, task_names
+from coachlab.teaching.episodes import Inputs, TeacherRun, run_batch
+from coachlab.teaching.teachers import load_teacher, teacher_file
 
 pytest.importorskip("numba")
 
+N_ROWS = 3
 
-@pytest.mark.parametrize("kind", ["rbf", "expert"])
-@pytest.mark.parametrize("delayed", [False, True])
-def test_backends_agree_with_coach_and_teacher(kind, delayed):
-    task = make("cartpole")
+
+def _start_theta(name, grid, n_action):
+    """Weights that last the whole episode (plus noise): the shipped cart-pole teacher, a least-
+    squares fit of the wedge's expert on its feature box, small noise for the tasks that never
+    fail."""
+    rng = np.random.default_rng(5)
+    if name == "cartpole":
+        theta = np.asarray(json.loads(teacher_file("cartpole").read_text())["theta"])
+    elif name == "wedge":
+        task = make(name)
+        obs = rng.uniform(grid.low, grid.high, size=(4000, len(grid.low)))
+        theta = np.linalg.lstsq(grid(obs), task.expert_actions(obs), rcond=None)[0]
+    else:
+        theta = np.zeros((grid.n_features, n_action))
+    return np.repeat(theta[None], N_ROWS, axis=0) + rng.normal(0, 0.05, (N_ROWS, *theta.shape))
+
+
+def _run(name, backend, *, kind, delayed, learn=True, inputs=None):
+    task = make(name)
     grid = RBFGrid.for_task(task.spec)
     low, high = task.spec.action_bounds
-    teacher, _ = load_teacher("cartpole", kind)
-    credit = CreditAssigner.uniform() if delayed else CreditAssigner.immediate()
-    out = {}
-    for backend in ("numpy", "numba"):
-        theta0 = np.random.default_rng(5).normal(0, 3, (6, grid.n_features, 1))
+    theta0 = _start_theta(name, grid, task.spec.n_action)
+    coach = teacher = None
+    if learn:
+        credit = CreditAssigner.uniform() if delayed else CreditAssigner.immediate()
         coach = Coach(CoachConfig(credit=credit), theta0, low, high)
-        run = TeacherRun(teacher, np.full(6, 0.6), np.full(6, 0.2), delay_steps=20 * delayed)
-        batch = run_batch(
-            task,
-            grid,
-            theta0,
-            rng=np.random.default_rng(1),
-            coach=coach,
-            teacher=run,
-            max_steps=400,
-            backend=backend,
-        )
-        out[backend] = (batch, coach)
-    a, b = out["numpy"], out["numba"]
-    np.testing.assert_array_equal(a[0].n_steps, b[0].n_steps)
-    np.testing.assert_array_equal(a[0].n_feedback, b[0].n_feedback)
-    np.testing.assert_allclose(a[0].costs, b[0].costs, rtol=1e-12, atol=1e-9)
-    np.testing.assert_allclose(a[1].theta, b[1].theta, atol=1e-9)
-    np.testing.assert_allclose(a[1].psi, b[1].psi, atol=1e-12)
-    assert a[0].n_feedback.sum() > 0 and np.any(a[1].theta != 0)
+    if kind is not None:
+        policy, _ = load_teacher(name, kind)
+        teacher = TeacherRun(policy, np.full(N_ROWS, 0.3), np.full(N_ROWS, 0.2), 5 * delayed)
+    batch = run_batch(
+        task,
+        grid,
+        theta0,
+        rng=np.random.default_rng(1),
+        coach=coach,
+        teacher=teacher,
+        inputs=inputs,
+        backend=backend,
+    )
+    return batch, coach
 
 
-def test_backends_agree_without_learning():
-    task = make("cartpole")
-    grid = RBFGrid.for_task(task.spec)
-    theta = np.random.default_rng(2).normal(0, 30, (20, grid.n_features, 1))
-    a = run_batch(task, grid, theta, rng=np.random.default_rng(0), backend="numpy")
-    b = run_batch(task, grid, theta, rng=np.random.default_rng(0), backend="numba")
-    np.testing.assert_array_equal(a.n_steps, b.n_steps)
-    np.testing.assert_allclose(a.costs, b.costs, rtol=1e-12)
+def _assert_same(a, b):
+    (ba, ca), (bb, cb) = a, b
+    np.testing.assert_array_equal(ba.n_steps, bb.n_steps)
+    np.testing.assert_array_equal(ba.failed, bb.failed)
+    np.testing.assert_array_equal(ba.n_feedback, bb.n_feedback)
+    np.testing.assert_array_equal(ba.costs, bb.costs)
+    if ca is not None:
+        np.testing.assert_array_equal(ca.theta, cb.theta)
+        np.testing.assert_array_equal(ca.psi, cb.psi)
+        np.testing.assert_array_equal(ca.n_corrections, cb.n_corrections)
 
 
-def test_pendulum_backends_agree_with_expert_teacher():
+@pytest.mark.parametrize("name", task_names())
+@pytest.mark.parametrize("kind,delayed", [("auto", False), ("expert", True)])
+def test_compiled_equals_numpy_with_coach_and_teacher_over_full_episodes(name, kind, delayed):
+    a = _run(name, "numpy", kind=kind, delayed=delayed)
+    b = _run(name, "numba", kind=kind, delayed=delayed)
+    _assert_same(a, b)
+    batch, coach = a
+    assert batch.n_steps.max() == make(name).spec.max_steps, "a full-length episode"
+    assert batch.n_feedback.min() > 0 and np.all(coach.n_corrections == batch.n_feedback)
+
+
+@pytest.mark.parametrize("name", task_names())
+def test_compiled_equals_numpy_without_learning(name):
+    _assert_same(
+        _run(name, "numpy", kind=None, delayed=False, learn=False),
+        _run(name, "numba", kind=None, delayed=False, learn=False),
+    )
+
+
+@pytest.mark.parametrize("name", task_names())
+def test_compiled_equals_numpy_with_scripted_corrections_and_actions(name):
+    task = make(name)
+    horizon, n_a = task.spec.max_steps, task.spec.n_action
+    rng = np.random.default_rng(9)
+    h = rng.choice([-1.0, 0.0, 0.0, 0.0, 1.0], size=(horizon, N_ROWS, 2, n_a))
+    low, high = task.spec.action_bounds
+    actions = rng.uniform(low, high, size=(horizon, N_ROWS, n_a))
+    for inputs in (Inputs(h=h), Inputs(h=h, actions=actions)):
+        a = _run(name, "numpy", kind=None, delayed=True, inputs=inputs)
+        b = _run(name, "numba", kind=None, delayed=True, inputs=inputs)
+        _assert_same(a, b)
+        assert a[0].n_feedback.sum() > 0
+
+
+def test_numba_backend_refuses_a_python_callable_teacher():
     task = make("pendulum")
     grid = RBFGrid.for_task(task.spec)
     low, high = task.spec.action_bounds
-    teacher, _ = load_teacher("pendulum", "expert")
-    out = {}
-    for backend in ("numpy", "numba"):
-        coach = Coach(
-            CoachConfig(credit=CreditAssigner.immediate()),
-            np.zeros((4, grid.n_features, 1)),
-            low,
-            high,
-        )
-        run = TeacherRun(teacher, np.full(4, 0.6), np.full(4, 0.2))
-        batch = run_batch(
-            task,
-            grid,
-            None,
-            rng=np.random.default_rng(3),
-            coach=coach,
-            teacher=run,
-            backend=backend,
-        )
-        out[backend] = (batch, coach.theta.copy())
-    np.testing.assert_array_equal(out["numpy"][0].n_feedback, out["numba"][0].n_feedback)
-    np.testing.assert_allclose(out["numpy"][0].costs, out["numba"][0].costs, rtol=1e-9)
-    np.testing.assert_allclose(out["numpy"][1], out["numba"][1], atol=1e-9)
-    assert out["numpy"][0].n_feedback.min() > 100
-
-
-def test_numba_backend_refuses_tasks_it_cannot_run():
-    task = make("arm")
-    grid = RBFGrid.for_task(task.spec)
-    with pytest.raises(ValueError, match="cart-pole"):
+    coach = Coach(CoachConfig(), np.zeros((1, grid.n_features, 1)), low, high)
+    run = TeacherRun(lambda obs, feats: np.zeros((obs.shape[0], 1)), np.ones(1), np.zeros(1))
+    with pytest.raises(ValueError, match="arbitrary Python callable"):
         run_batch(
-            task,
-            grid,
-            np.zeros((1, grid.n_features, 1)),
-            rng=np.random.default_rng(0),
-            backend="numba",
+            task, grid, None, rng=np.random.default_rng(0), coach=coach, teacher=run, backend="numba"
         )
