@@ -1,6 +1,6 @@
 """Gymnasium wrappers: each task as a ``gymnasium.Env`` over its batched functions with one run.
 
-Importing this module registers ``coachlab/CartPole-v0``, ``coachlab/Pendulum-v0``,
+``import coachlab`` (and so importing this module) registers ``coachlab/CartPole-v0``, ``coachlab/Pendulum-v0``,
 ``coachlab/Wedge-v0`` and ``coachlab/Arm3DoF-v0``, so ``gymnasium.make("coachlab/Wedge-v0")``
 works. Observations are ``task.observe(state)``, the reward is ``-step_cost`` (also for the tasks
 whose episode cost is a mean), an episode terminates on failure and is truncated at
@@ -119,6 +119,3 @@ def register_envs() -> None:
             gymnasium.register(
                 id=env_id, entry_point="coachlab.sims.gym:TaskEnv", kwargs={"task": task_name}
             )
-
-
-register_envs()
