@@ -13,6 +13,7 @@ and step, so the numpy reference here and the compiled cart-pole kernel in
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -233,6 +234,22 @@ def advance(
             why = "the teacher is an arbitrary Python callable" if kind < 0 else "numba is missing"
             raise ValueError(f"the compiled kernel does not apply here: {why}")
     _advance_numpy(task, grid, weights, rollout, n_steps, coach, teacher, draws, inputs)
+
+
+def is_warm(task: Task) -> bool:
+    """Whether the compiled kernel of ``task`` is compiled in this process already."""
+    fastkernel = sys.modules.get("coachlab.teaching.fastkernel")
+    return fastkernel is not None and bool(fastkernel.is_compiled(task.algebra))
+
+
+def warm_kernel(task: Task) -> bool:
+    """Compile the task's kernel now (a few seconds, once per process); False without numba."""
+    if _compiled(task) is None:
+        return False
+    grid = RBFGrid.for_task(task.spec)
+    weights = np.zeros((1, grid.n_features, task.spec.n_action))
+    run_batch(task, grid, weights, rng=np.random.default_rng(0), max_steps=1, backend="numba")
+    return True
 
 
 def _compiled(task: Task) -> Any:

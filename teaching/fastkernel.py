@@ -333,3 +333,10 @@ def driver(algebra: TaskAlgebra) -> Any:
                 _REGISTERED.add(helper)
         _DRIVERS[key] = _make_driver(*(numba.njit(fn) for fn in key))
     return _DRIVERS[key]
+
+
+def is_compiled(algebra: TaskAlgebra) -> bool:
+    """Whether the row loop of ``algebra`` has been compiled (called once) in this process."""
+    key = (algebra.step, algebra.cost, algebra.failed, algebra.observe, algebra.expert)
+    fn = _DRIVERS.get(key)
+    return fn is not None and len(fn.signatures) > 0

@@ -22,7 +22,7 @@ session is a deterministic function of the order of its inputs and the step each
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
+from dataclasses import asdict, dataclass, fields, is_dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -36,6 +36,7 @@ from coachlab.learners.search import Gaussian, Method, SearchConfig, ask, tell
 from coachlab.sims.base import FloatArray, Task
 from coachlab.sims.registry import make
 from coachlab.teaching.defaults import PS_SIGMA0
+from coachlab.teaching.episodes import Inputs, Rollout, advance, finish, is_warm
 from coachlab.teaching.events import (
     CONTROL_ACTIONS,
     SPEED_MAX,
@@ -176,15 +177,27 @@ def build_task(config: SessionConfig) -> Task:
 
 @dataclass
 class _Episode:
-    """Mutable state of the running episode."""
+    """Mutable state of the running episode: a one-row rollout of the headless kernel."""
 
-    state: FloatArray
+    rollout: Rollout
     theta_start: FloatArray
     psi_start: FloatArray
-    step: int = 0
-    total_cost: float = 0.0
     n_feedback: int = 0
-    action: FloatArray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def state(self) -> FloatArray:
+        """The current state ``(n_state,)`` (a view)."""
+        return self.rollout.states[0]
+
+    @property
+    def step(self) -> int:
+        """Steps taken."""
+        return int(self.rollout.n_steps[0])
+
+    @property
+    def action(self) -> FloatArray:
+        """The last step's action ``(n_action,)`` (zeros before the first step)."""
+        return self.rollout.last_action[0]
 
 
 class TeachingSession:
@@ -197,9 +210,20 @@ class TeachingSession:
         costs: Costs of the finished episodes, in order.
     """
 
-    def __init__(self, config: SessionConfig, task: Task | None = None) -> None:
-        """Build the task, features and learner and start the first episode."""
+    def __init__(
+        self, config: SessionConfig, task: Task | None = None, *, backend: str | None = None
+    ) -> None:
+        """Build the task, features and learner and start the first episode.
+
+        Args:
+            config: The session's configuration.
+            task: Task instance override (defaults to the registry's, with the overrides).
+            backend: Kernel of the steps (see :func:`coachlab.teaching.episodes.advance`); both
+                give the same bits. None: the compiled one once it is compiled in this process
+                (:func:`warm_kernel`), numpy until then, so no tick waits for a compiler.
+        """
         self.config = config
+        self._backend = backend
         self.task = task if task is not None else build_task(config)
         spec = self.task.spec
         self.keymap: KeyMap = keymap_for(self.task)
@@ -284,6 +308,11 @@ class TeachingSession:
         feats = self._grid(self.task.observe(self._episode.state[None]))
         return act(feats, self._coach.theta[0], self._low, self._high)[0]
 
+    def _kernel(self) -> str:
+        if self._backend is not None:
+            return self._backend
+        return "auto" if is_warm(self.task) else "numpy"
+
     def frame(self) -> Frame:
         """The current snapshot (what a newly connected viewer should see)."""
         ep = self._episode
@@ -336,33 +365,28 @@ class TeachingSession:
     def _new_episode(self, theta: FloatArray) -> _Episode:
         self._coach.theta[0] = theta
         self._coach.reset_history()
-        state = self.task.reset(1, rng=self._rng)[0]
         return _Episode(
-            state=state,
+            rollout=Rollout.start(self.task, 1, self._rng),
             theta_start=np.array(theta),
             psi_start=np.array(self._coach.psi[0]),
-            action=np.zeros(self.task.spec.n_action),
         )
 
-    def _cost_so_far(self) -> float:
-        ep = self._episode
-        if self.task.spec.aggregate == "mean":
-            return ep.total_cost / max(ep.step, 1)
-        return ep.total_cost
+    def _cost(self, is_failed: bool) -> float:
+        """The episode's cost so far (and at its end), by the headless kernel's aggregation."""
+        ro = self._episode.rollout
+        failed = np.array([is_failed])
+        batch = finish(
+            self.task, ro.totals, ro.states, ro.n_steps, failed, ro.n_feedback, self._horizon
+        )
+        return float(batch.costs[0])
 
-    def _episode_cost(self, is_failed: bool) -> float:
-        ep = self._episode
-        states = ep.state[None]
-        extra = float(self.task.fail_cost(states, np.array([ep.step]))[0]) if is_failed else 0.0
-        if self.task.spec.aggregate == "mean":
-            steps = self._horizon if is_failed else max(ep.step, 1)
-            return (ep.total_cost + extra) / steps
-        return ep.total_cost + extra
+    def _cost_so_far(self) -> float:
+        return self._cost(False)
 
     def _finish_episode(self, reason: str) -> list[Effect]:
         """End the running episode, update the learner, start the next one."""
         ep = self._episode
-        cost = self._episode_cost(reason == "failed")
+        cost = self._cost(reason == "failed")
         theta_end = np.array(self._coach.theta[0])
         phase = self.phase
         effects: list[Effect] = [
@@ -420,47 +444,50 @@ class TeachingSession:
         return self._ps_samples[len(self._ps_costs)].reshape(self._shape)
 
     def _advance(self) -> list[Effect]:
-        """One simulation step (with the corrections that arrived since the previous one)."""
+        """One step of the headless kernel on this session's one row.
+
+        The corrections that arrived since the previous step are applied after the policy acted
+        in this step, one after another, as a simulated teacher's are (so they move the policy
+        from the next step on); in tele-op the held keys give the action.
+        """
         ep = self._episode
-        states = ep.state[None]
-        feats = self._grid(self.task.observe(states))
-        self._coach.observe(feats)
-        h_step = np.zeros(self.task.spec.n_action)
-        if self._pending:
-            for h in self._pending:
-                self._coach.correct(h[None])
-                h_step += h
-            ep.n_feedback += len(self._pending)
-            self._n_applied_recent += len(self._pending)
-            self._pending.clear()
-        self._h_recent += h_step
+        n_action = self.task.spec.n_action
+        pending = self._pending
+        h = np.asarray(pending, dtype=np.float64).reshape(1, 1, len(pending), n_action)
+        actions = None
         if self.mode == "teleop":
-            action = self.keymap.teleop_action(
+            teleop = self.keymap.teleop_action(
                 tuple(self._held), ep.state, self._selection, self._low, self._high
             )
-        else:
-            action = act(feats, self._coach.theta[0], self._low, self._high)[0]
-        ep.total_cost += float(self.task.step_cost(states, action[None])[0])
-        ep.state = self.task.step(states, action[None])[0]
-        ep.action = action
-        ep.step += 1
+            actions = np.asarray(teleop, dtype=np.float64).reshape(1, 1, n_action)
+        inputs = Inputs(h if pending else None, actions)
+        advance(
+            self.task, self._grid, self._coach.theta, ep.rollout, 1,
+            coach=self._coach, inputs=inputs, backend=self._kernel(),
+        )  # fmt: skip
+        h_step = h.sum(axis=(0, 1, 2)) if pending else np.zeros(n_action)
+        ep.n_feedback += len(pending)
+        self._n_applied_recent += len(pending)
+        pending.clear()
+        self._h_recent += h_step
         self.frame_id += 1
         effects: list[Effect] = []
-        if ep.step % self.config.sample_every == 0:
+        step = ep.step
+        if step % self.config.sample_every == 0:
             effects.append(
                 StepSampled(
                     frame_id=self.frame_id,
                     i_episode=self.i_episode,
-                    step=ep.step,
+                    step=step,
                     state=tuple(float(v) for v in ep.state),
-                    action=tuple(float(v) for v in action),
+                    action=tuple(float(v) for v in ep.action),
                     h=tuple(float(v) for v in h_step),
                     cost_so_far=self._cost_so_far(),
                 )
             )
-        if bool(self.task.is_failed(ep.state[None])[0]):
+        if bool(ep.rollout.failed[0]):
             effects.extend(self._finish_episode("failed"))
-        elif ep.step >= self._horizon:
+        elif step >= self._horizon:
             effects.extend(self._finish_episode("max_steps"))
         return effects
 
