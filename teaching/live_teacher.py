@@ -25,6 +25,7 @@ from typing import Any, Literal
 import numpy as np
 
 from coachlab.learners.features import RBFGrid
+from coachlab.learners.teacher import advice
 from coachlab.sims.base import FloatArray, Task
 from coachlab.sims.registry import make
 from coachlab.teaching.episodes import TeacherPolicy
@@ -152,15 +153,18 @@ class LiveTeacher:
             n_steps = frame_id - prev[0]
             if n_steps == 1:
                 judged = prev[2]
+        # At least one advice in the n_steps steps since the last frame: 1 - (1 - eps)^n.
         eps = self.config.epsilon(episode)
         if self._rng.random() >= 1.0 - (1.0 - eps) ** n_steps:
             return []
         self.n_advice += 1
-        learner = np.asarray(frame["action"], float)
-        h = np.sign(self.teacher_action(judged) - learner)
-        flip = self._rng.random(h.shape) < self.config.eta
-        self.n_mistakes += int(np.count_nonzero(flip & (h != 0)))
-        h = np.where(flip, -h, h)
+        teacher = self.teacher_action(judged)[None]
+        learner = np.asarray(frame["action"], float)[None]
+        flip_u = self._rng.random(teacher.shape)
+        given = np.zeros(1)  # the advice is given (decided above); eq. 12-13 give h and its flip
+        h = advice(teacher, learner, 1.0, self.config.eta, given, flip_u)[0]
+        truthful = advice(teacher, learner, 1.0, 0.0, given, flip_u)[0]
+        self.n_mistakes += int(np.count_nonzero(h != truthful))
         if not np.any(h):
             return []
         jitter = self._rng.uniform(-self.config.jitter_ms, self.config.jitter_ms)
