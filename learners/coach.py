@@ -76,7 +76,8 @@ class Coach:
         self.config = config
         self.theta = np.array(theta, dtype=np.float64)
         self.psi = np.zeros_like(self.theta) if psi is None else np.array(psi, dtype=np.float64)
-        self.e = config.errors(low, high)
+        self.e = np.ascontiguousarray(config.errors(low, high), dtype=np.float64)
+        self.credit_weights = np.asarray(config.credit.weights, dtype=np.float64)
         n_runs, n_features, _ = self.theta.shape
         self.history = np.zeros((n_runs, config.credit.n_taps, n_features))
         self.newest = -1

@@ -11,6 +11,7 @@ so policies can be evaluated without building the full feature vector.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -74,6 +75,11 @@ class RBFGrid:
     def padded_centres(self) -> FloatArray:
         """Centres ``(n_obs, max(n_centres))``, zero-padded (for compiled kernels)."""
         return self._padded_centres
+
+    @cached_property
+    def n_centres_array(self) -> NDArray[np.int64]:
+        """Centres per variable ``(n_obs,)`` as an int64 array (for compiled kernels)."""
+        return np.asarray(self.n_centres, dtype=np.int64)
 
     @property
     def width_array(self) -> FloatArray:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Literal, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
@@ -109,8 +110,14 @@ class TaskSpec:
 
     @property
     def action_bounds(self) -> tuple[FloatArray, FloatArray]:
-        """Action bounds as arrays ``((n_action,), (n_action,))``."""
+        """Action bounds as arrays ``((n_action,), (n_action,))`` (fresh copies)."""
         return np.asarray(self.action_low, float), np.asarray(self.action_high, float)
+
+    @cached_property
+    def bounds_arrays(self) -> tuple[FloatArray, FloatArray]:
+        """The action bounds as arrays made once (for kernels; do not write to them)."""
+        low, high = self.action_bounds
+        return low, high
 
 
 class TaskAlgebra(NamedTuple):

@@ -336,6 +336,26 @@ def _advance_numpy(
             rows = rows[~dead]
 
 
+_ZEROS: dict[tuple[int, ...], FloatArray] = {}
+_ONES: dict[tuple[int, ...], FloatArray] = {}
+
+
+def _zeros(*shape: int) -> FloatArray:
+    """A shared zero array (for placeholder arguments the kernel never writes)."""
+    out = _ZEROS.get(shape)
+    if out is None:
+        out = _ZEROS.setdefault(shape, np.zeros(shape))
+    return out
+
+
+def _ones(*shape: int) -> FloatArray:
+    """A shared array of ones (for placeholder arguments the kernel never writes)."""
+    out = _ONES.get(shape)
+    if out is None:
+        out = _ONES.setdefault(shape, np.ones(shape))
+    return out
+
+
 def _advance_compiled(
     compiled: Any,
     task: Task,
@@ -349,15 +369,40 @@ def _advance_compiled(
     inputs: Inputs | None,
     kind: int,
 ) -> None:
+    args = _kernel_args(task, grid, weights, ro, horizon, coach, teacher, draws, inputs, kind)
+    before = ro.n_feedback.copy()
+    compiled(*args)
+    if coach is not None:
+        coach.newest = int(args[_NEWEST][0])
+        coach.n_corrections += ro.n_feedback - before
+
+
+# Positions of the per-step arguments of the compiled row loop (see fastkernel.rows).
+_NEWEST, _KIND, _GIVEN_H, _GIVEN_ACTION, _USE_GIVEN, _HORIZON = 11, 15, 22, 23, 24, 25
+
+
+def _kernel_args(
+    task: Task,
+    grid: RBFGrid,
+    weights: FloatArray,
+    ro: Rollout,
+    horizon: int,
+    coach: Coach | None,
+    teacher: TeacherRun | None,
+    draws: TeacherDraws | None,
+    inputs: Inputs | None,
+    kind: int,
+) -> list[Any]:
+    """The compiled row loop's arguments, in its order."""
     spec = task.spec
     n_rows = weights.shape[0]
     n_a = spec.n_action
-    low, high = spec.action_bounds
+    low, high = spec.bounds_arrays
     alg = task.algebra
     tc = alg.coeffs
-    t_theta = np.zeros((1, n_a))
-    eps, eta, delay = np.zeros(n_rows), np.zeros(n_rows), 0
-    give, flip = np.ones((1, n_rows)), np.ones((1, n_rows, n_a))
+    t_theta = _zeros(1, n_a)
+    eps, eta, delay = _zeros(n_rows), _zeros(n_rows), 0
+    give, flip = _ones(1, n_rows), _ones(1, n_rows, n_a)
     if teacher is not None and draws is not None:
         delay = teacher.delay_steps
         eps = np.asarray(teacher.epsilon, dtype=np.float64)
@@ -367,38 +412,100 @@ def _advance_compiled(
             t_theta = np.ascontiguousarray(teacher.policy.theta, dtype=np.float64)
         elif isinstance(teacher.policy, ExpertTeacher):
             tc = teacher.policy.task.algebra.coeffs
-    given_h = np.zeros((1, n_rows, 1, n_a))
-    if inputs is not None and inputs.h is not None:
-        kind = 3
-        given_h = np.ascontiguousarray(inputs.h, dtype=np.float64)
-    use_given = inputs is not None and inputs.actions is not None
-    given_action = (
-        np.ascontiguousarray(inputs.actions, dtype=np.float64)
-        if inputs is not None and inputs.actions is not None
-        else np.zeros((1, n_rows, n_a))
-    )
+    given_h = _zeros(1, n_rows, 1, n_a)
+    given_action = _zeros(1, n_rows, n_a)
+    use_given = False
+    if inputs is not None:
+        if inputs.h is not None:
+            kind = 3
+            given_h = np.ascontiguousarray(inputs.h, dtype=np.float64)
+        if inputs.actions is not None:
+            use_given = True
+            given_action = np.ascontiguousarray(inputs.actions, dtype=np.float64)
     if coach is not None:
         theta, psi, hist = coach.theta, coach.psi, coach.history
-        credit = np.asarray(coach.config.credit.weights, dtype=np.float64)
-        e, beta = np.asarray(coach.e, dtype=np.float64), coach.config.beta
+        credit, e, beta = coach.credit_weights, coach.e, coach.config.beta
         newest = np.full(n_rows, coach.newest, dtype=np.int64)
     else:
         theta = np.ascontiguousarray(weights, dtype=np.float64)
-        psi, hist = np.zeros((n_rows, 1, 1)), np.zeros((n_rows, 1, 1))
-        credit, e, beta = np.ones(1), np.zeros(n_a), 0.0
+        psi, hist = _zeros(n_rows, 1, 1), _zeros(n_rows, 1, 1)
+        credit, e, beta = _ones(1), _zeros(n_a), 0.0
         newest = np.zeros(n_rows, dtype=np.int64)
-    n_feedback_before = ro.n_feedback.copy()
-    compiled(
-        alg.coeffs, tc, low, high,
-        grid.padded_centres, np.asarray(grid.n_centres, dtype=np.int64), grid.width_array,
+    return [
+        alg.coeffs, tc, low, high, grid.padded_centres, grid.n_centres_array, grid.width_array,
         theta, coach is not None, psi, hist, newest, credit, e, beta,
-        kind, t_theta, eps, eta, delay, give, flip,
-        given_h, given_action, use_given,
+        kind, t_theta, eps, eta, delay, give, flip, given_h, given_action, use_given,
         horizon, ro.states, ro.totals, ro.n_steps, ro.failed, ro.n_feedback, ro.last_action,
-    )  # fmt: skip
-    if coach is not None:
-        coach.newest = int(newest[0])
-        coach.n_corrections += ro.n_feedback - n_feedback_before
+    ]  # fmt: skip
+
+
+class RowStepper:
+    """One rollout row advanced one step per call (the live session's ticks).
+
+    The same step as :func:`advance` with one row and one step, with the compiled loop's
+    arguments prepared once per rollout (only the step's inputs change), so a tick costs a few
+    microseconds. Runs compiled once the task's kernel is compiled in this process (see
+    :func:`warm_kernel`), numpy before that or with ``backend="numpy"``; both give the same bits.
+    """
+
+    def __init__(self, task: Task, grid: RBFGrid, coach: Coach, backend: str | None) -> None:
+        self.task, self.grid, self.coach, self.backend = task, grid, coach, backend
+        self._args: list[Any] | None = None
+        self._rollout: Rollout | None = None
+        self._compiled: Any = None
+        self._entry: Any = None
+
+    def _fast(self) -> Any:
+        """The compiled loop to call, or None for numpy (once compiled, it stays compiled)."""
+        if self._compiled is not None or self.backend == "numpy":
+            return self._compiled
+        if self.backend is None and not is_warm(self.task):
+            return None
+        self._compiled = _compiled(self.task)
+        if self._compiled is None and self.backend == "numba":
+            raise ValueError("the compiled kernel does not apply here: numba is missing")
+        return self._compiled
+
+    def step(self, rollout: Rollout, h: FloatArray | None, action: FloatArray | None) -> None:
+        """Advance ``rollout`` (one row) by one step.
+
+        Args:
+            rollout: The row's rollout (a new one starts a new episode).
+            h: Corrections ``(n_corr, n_action)`` applied in this step, or None.
+            action: Tele-op action ``(n_action,)`` replacing the policy's, or None.
+        """
+        n_a = self.task.spec.n_action
+        hs = None if h is None else np.ascontiguousarray(h, dtype=np.float64).reshape(1, 1, -1, n_a)
+        acts = None
+        if action is not None:
+            acts = np.ascontiguousarray(action, dtype=np.float64).reshape(1, 1, n_a)
+        compiled = self._fast()
+        if compiled is None:
+            _advance_numpy(
+                self.task, self.grid, self.coach.theta, rollout, 1, self.coach, None, None,
+                Inputs(hs, acts),
+            )  # fmt: skip
+            return
+        if self._args is None or self._rollout is not rollout:
+            self._args = _kernel_args(
+                self.task, self.grid, self.coach.theta, rollout, 1, self.coach, None, None, None, 0
+            )
+            self._rollout = rollout
+            # Call the compiled entry point of these argument types directly: the dispatcher's
+            # type check per call costs more than the step (the types never change here).
+            sig = tuple(compiled.typeof_pyval(a) for a in self._args)
+            found = compiled.overloads.get(sig)
+            self._entry = found.entry_point if found is not None else compiled
+        args = self._args
+        args[_NEWEST][0] = self.coach.newest
+        args[_KIND] = 0 if hs is None else 3
+        args[_GIVEN_H] = _zeros(1, 1, 1, n_a) if hs is None else hs
+        args[_USE_GIVEN] = acts is not None
+        args[_GIVEN_ACTION] = _zeros(1, 1, n_a) if acts is None else acts
+        before = int(rollout.n_feedback[0])
+        self._entry(*args)
+        self.coach.newest = int(args[_NEWEST][0])
+        self.coach.n_corrections[0] += int(rollout.n_feedback[0]) - before
 
 
 def finish(

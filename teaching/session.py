@@ -36,7 +36,7 @@ from coachlab.learners.search import Gaussian, Method, SearchConfig, ask, tell
 from coachlab.sims.base import FloatArray, Task
 from coachlab.sims.registry import make
 from coachlab.teaching.defaults import PS_SIGMA0
-from coachlab.teaching.episodes import Inputs, Rollout, advance, finish, is_warm
+from coachlab.teaching.episodes import Rollout, RowStepper, finish
 from coachlab.teaching.events import (
     CONTROL_ACTIONS,
     SPEED_MAX,
@@ -220,10 +220,10 @@ class TeachingSession:
             task: Task instance override (defaults to the registry's, with the overrides).
             backend: Kernel of the steps (see :func:`coachlab.teaching.episodes.advance`); both
                 give the same bits. None: the compiled one once it is compiled in this process
-                (:func:`warm_kernel`), numpy until then, so no tick waits for a compiler.
+                (:func:`~coachlab.teaching.episodes.warm_kernel`), numpy until then, so no tick
+                waits for a compiler.
         """
         self.config = config
-        self._backend = backend
         self.task = task if task is not None else build_task(config)
         spec = self.task.spec
         self.keymap: KeyMap = keymap_for(self.task)
@@ -275,6 +275,7 @@ class TeachingSession:
         self._seq = 0
         self.frame_id = 0
         self.i_episode = 0
+        self._stepper = RowStepper(self.task, self._grid, self._coach, backend)
         self._episode = self._new_episode(self._coach.theta[0])
 
     # ------------------------------------------------------------------ public API
@@ -308,11 +309,6 @@ class TeachingSession:
         feats = self._grid(self.task.observe(self._episode.state[None]))
         return act(feats, self._coach.theta[0], self._low, self._high)[0]
 
-    def _kernel(self) -> str:
-        if self._backend is not None:
-            return self._backend
-        return "auto" if is_warm(self.task) else "numpy"
-
     def frame(self) -> Frame:
         """The current snapshot (what a newly connected viewer should see)."""
         ep = self._episode
@@ -320,9 +316,9 @@ class TeachingSession:
             frame_id=self.frame_id,
             i_episode=self.i_episode,
             step=ep.step,
-            state=tuple(float(v) for v in ep.state),
-            action=tuple(float(v) for v in ep.action),
-            h=tuple(float(v) for v in self._h_recent),
+            state=tuple(ep.state.tolist()),
+            action=tuple(ep.action.tolist()),
+            h=tuple(self._h_recent.tolist()),
             cost_so_far=self._cost_so_far(),
             held=tuple(self._held),
             mode=self.mode,
@@ -453,19 +449,14 @@ class TeachingSession:
         ep = self._episode
         n_action = self.task.spec.n_action
         pending = self._pending
-        h = np.asarray(pending, dtype=np.float64).reshape(1, 1, len(pending), n_action)
-        actions = None
+        h = np.asarray(pending, dtype=np.float64).reshape(-1, n_action) if pending else None
+        action = None
         if self.mode == "teleop":
-            teleop = self.keymap.teleop_action(
+            action = self.keymap.teleop_action(
                 tuple(self._held), ep.state, self._selection, self._low, self._high
             )
-            actions = np.asarray(teleop, dtype=np.float64).reshape(1, 1, n_action)
-        inputs = Inputs(h if pending else None, actions)
-        advance(
-            self.task, self._grid, self._coach.theta, ep.rollout, 1,
-            coach=self._coach, inputs=inputs, backend=self._kernel(),
-        )  # fmt: skip
-        h_step = h.sum(axis=(0, 1, 2)) if pending else np.zeros(n_action)
+        self._stepper.step(ep.rollout, h, action)
+        h_step = h.sum(axis=0) if h is not None else np.zeros(n_action)
         ep.n_feedback += len(pending)
         self._n_applied_recent += len(pending)
         pending.clear()
@@ -479,8 +470,8 @@ class TeachingSession:
                     frame_id=self.frame_id,
                     i_episode=self.i_episode,
                     step=step,
-                    state=tuple(float(v) for v in ep.state),
-                    action=tuple(float(v) for v in ep.action),
+                    state=tuple(ep.state.tolist()),
+                    action=tuple(ep.action.tolist()),
                     h=tuple(float(v) for v in h_step),
                     cost_so_far=self._cost_so_far(),
                 )
