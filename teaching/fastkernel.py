@@ -67,6 +67,7 @@ def _features(
     widths: FloatArray,
     fac: FloatArray,
     work: FloatArray,
+    sizes: Any,
     f: FloatArray,
 ) -> None:
     """Normalised product-grid RBFs of one row, in the same balanced product tree as RBFGrid.
@@ -78,6 +79,7 @@ def _features(
         widths: ``(n_obs,)`` widths.
         fac: ``(n_obs, n_max)`` scratch: the per-variable normalised Gaussians.
         work: ``(2, n_features)`` scratch for the tree's levels.
+        sizes: ``(n_obs,)`` int64 scratch.
         f: ``(n_features,)`` output.
     """
     n_dims = n_centres.shape[0]
@@ -89,22 +91,28 @@ def _features(
             zmin = min(zmin, fac[d, i])
         tot = 0.0
         for i in range(n_centres[d]):
-            fac[d, i] = math.exp(-0.5 * (fac[d, i] - zmin))
+            x = -0.5 * (fac[d, i] - zmin)
+            fac[d, i] = math.exp(x) if x != 0.0 else 1.0  # exp(0) = 1 exactly: skip the call
             tot += fac[d, i]
         for i in range(n_centres[d]):
             fac[d, i] /= tot
     # Level 0: the factors laid end to end in work[0]; each level multiplies neighbours in pairs
-    # (an odd last one is carried), as RBFGrid.__call__ does, until one vector is left.
-    sizes = np.empty(n_dims, dtype=np.int64)
+    # (an odd last one is carried), as RBFGrid.__call__ does, until one vector is left (the last
+    # level is written straight into f).
     pos = 0
     for d in range(n_dims):
         sizes[d] = n_centres[d]
         for i in range(n_centres[d]):
             work[0, pos + i] = fac[d, i]
         pos += n_centres[d]
+    if n_dims == 1:
+        for q in range(f.shape[0]):
+            f[q] = work[0, q]
+        return
     n_parts, src = n_dims, 0
     while n_parts > 1:
         dst = 1 - src
+        out = f if n_parts == 2 else work[dst]
         a_off, out_off, k = 0, 0, 0
         while k + 1 < n_parts:
             na, nb = sizes[k], sizes[k + 1]
@@ -112,19 +120,17 @@ def _features(
             for i in range(na):
                 ai = work[src, a_off + i]
                 for j in range(nb):
-                    work[dst, out_off + i * nb + j] = ai * work[src, b_off + j]
+                    out[out_off + i * nb + j] = ai * work[src, b_off + j]
             sizes[k // 2] = na * nb
             out_off += na * nb
             a_off = b_off + nb
             k += 2
         if k < n_parts:  # odd one out
             for i in range(sizes[k]):
-                work[dst, out_off + i] = work[src, a_off + i]
+                out[out_off + i] = work[src, a_off + i]
             sizes[k // 2] = sizes[k]
         n_parts = (n_parts + 1) // 2
         src = dst
-    for q in range(f.shape[0]):
-        f[q] = work[src, q]
 
 
 @numba.njit(cache=True)  # type: ignore[misc]
@@ -251,6 +257,7 @@ def _make_driver(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -
         for r in range(n_rows):
             fac = np.empty((n_obs, centres.shape[1]))
             work = np.empty((2, n_f))
+            sizes = np.empty(n_obs, dtype=np.int64)
             obs = np.empty(n_obs)
             f = np.empty(n_f)
             fc = np.empty(n_f)
@@ -267,7 +274,7 @@ def _make_driver(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -
                 o = observe(c, s)
                 for i in range(n_obs):
                     obs[i] = o[i]
-                _features(obs, centres, n_centres, widths, fac, work, f)
+                _features(obs, centres, n_centres, widths, fac, work, sizes, f)
                 for j in range(n_a):
                     a[j] = min(max(_dot(f, th, j), low[j]), high[j])
                 if use_given_action:
