@@ -1,19 +1,17 @@
 """The COACH+PS hybrids of the paper (Sect. 3): Sequential, and Simultaneous (Algorithm 4).
 
-Both are bookkeeping over the pure pieces in :mod:`coachlab.learners.search`: they decide which
-parameter vector the next rollout runs with and when the policy-search update happens. Who gives
-the corrections during a rollout (a simulated teacher or a person's browser) is not their concern:
-they only see the parameter vector a rollout started with and the one it ended with.
+Their configuration lives here; their rule (which parameter vector the next rollout runs with
+and when the policy-search update happens) is :mod:`coachlab.learners.agent`, the protocol of
+all six agents. Who gives the corrections during a rollout (a simulated teacher or a person's
+browser) is not their concern: they only see the parameter vector a rollout started with and
+the one it ended with.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-import numpy as np
-
-from coachlab.learners.search import Gaussian, SearchConfig, ask, tell
-from coachlab.sims.base import FloatArray
+from coachlab.learners.search import SearchConfig
 
 
 @dataclass(frozen=True)
@@ -62,61 +60,3 @@ class SimultaneousConfig:
     def search(self, base: SearchConfig) -> SearchConfig:
         """The search config the hybrid updates with."""
         return replace(base, floor=self.floor)
-
-
-class Simultaneous:
-    """Simultaneous COACH+PS (paper Algorithm 4) for a batch of runs in lock-step.
-
-    Each iteration k runs M rollouts. The first starts from the current mean theta_k. A rollout
-    that was corrected (its final theta' differs from its start) hands theta' to the next rollout;
-    one that was not is followed by a fresh sample of N(theta_k, Sigma_k). After M rollouts the
-    PS update uses the (theta', cost) pairs.
-
-    Attributes:
-        dist: The current search distribution (one per run).
-        slot: Index m of the next rollout within the iteration (shared by all runs).
-    """
-
-    def __init__(self, config: SearchConfig, dist: Gaussian) -> None:
-        self.config = config
-        self.dist = dist
-        n_runs, n_params = dist.mean.shape
-        self.thetas = np.zeros((n_runs, config.n_samples, n_params))
-        self.costs = np.zeros((n_runs, config.n_samples))
-        self.slot = 0
-        self.n_updates = 0
-
-    def first(self) -> FloatArray:
-        """Parameters of the very first rollout: theta_k ``(n_runs, n_params)`` (Alg. 4 line 2)."""
-        return self.dist.mean.copy()
-
-    def after_rollout(
-        self,
-        theta_start: FloatArray,
-        theta_end: FloatArray,
-        costs: FloatArray,
-        *,
-        rng: np.random.Generator,
-    ) -> FloatArray:
-        """Record one rollout per run and return each run's next parameters (Alg. 4 lines 4-13).
-
-        Args:
-            theta_start: ``(n_runs, n_params)`` parameters the rollout started with.
-            theta_end: ``(n_runs, n_params)`` parameters after COACH's corrections (theta').
-            costs: ``(n_runs,)`` episode costs.
-            rng: Source of the exploration samples.
-
-        Returns:
-            ``(n_runs, n_params)`` parameters for the next rollout.
-        """
-        self.thetas[:, self.slot] = theta_end
-        self.costs[:, self.slot] = costs
-        self.slot += 1
-        if self.slot == self.config.n_samples:
-            self.dist = tell(self.config, self.dist, self.thetas, self.costs)
-            self.slot = 0
-            self.n_updates += 1
-            return self.dist.mean.copy()
-        corrected = np.any(theta_end != theta_start, axis=1)
-        fresh = ask(self.dist, 1, rng=rng)[:, 0, :]
-        return np.where(corrected[:, None], theta_end, fresh)

@@ -12,19 +12,27 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from coachlab.learners.agent import (
+    ADVISED_AGENTS,
+    AGENTS,
+    PS_AGENTS,
+    Plan,
+    after,
+    is_taught,
+    mean_policy,
+    next_thetas,
+    start,
+)
 from coachlab.learners.coach import Coach, CoachConfig
 from coachlab.learners.credit import CreditAssigner
 from coachlab.learners.features import RBFGrid
-from coachlab.learners.hybrid import SequentialConfig, Simultaneous, SimultaneousConfig
-from coachlab.learners.search import Gaussian, SearchConfig, ask, tell
+from coachlab.learners.hybrid import SequentialConfig, SimultaneousConfig
+from coachlab.learners.search import SearchConfig
 from coachlab.learners.teacher import TeacherConfig
 from coachlab.sims.base import FloatArray, Task
 from coachlab.teaching.episodes import TeacherPolicy, TeacherRun, run_batch
 
-#: Agents a block can run.
-PS_AGENTS = ("cem", "pibb", "pibb-cma")
-ADVISED_AGENTS = ("coach", "sequential", "simultaneous")
-AGENTS = PS_AGENTS + ADVISED_AGENTS
+__all__ = ["ADVISED_AGENTS", "AGENTS", "PS_AGENTS", "AgentConfig", "Curves", "run_agent"]
 
 
 @dataclass(frozen=True)
@@ -83,63 +91,21 @@ def _evaluate(task: Task, grid: RBFGrid, theta: FloatArray, rng: np.random.Gener
     return run_batch(task, grid, theta, rng=rng).costs
 
 
-def run_ps(
-    task: Task,
-    grid: RBFGrid,
-    config: SearchConfig,
-    mean0: FloatArray,
-    n_rollouts: int,
-    *,
-    rng: np.random.Generator,
-    out: Curves,
-    offset: int = 0,
-    progress: Progress = _no_progress,
-) -> Gaussian:
-    """Pure policy search from ``mean0`` ``(n_runs, n_params)``, from rollout ``offset`` on."""
-    n_runs, n_params = mean0.shape
-    n_features, n_action = grid.n_features, n_params // grid.n_features
-    dist = Gaussian.isotropic(mean0, config.sigma0, full=config.full_covariance)
-    m = config.n_samples
-    i = offset
-    while i < offset + n_rollouts:
-        thetas = ask(dist, m, rng=rng)
-        batch = run_batch(task, grid, thetas.reshape(n_runs * m, n_features, n_action), rng=rng)
-        costs = batch.costs.reshape(n_runs, m)
-        take = min(m, offset + n_rollouts - i)
-        out.cost[:, i : i + take] = costs[:, :take]
-        dist = tell(config, dist, thetas, costs)
-        policy = _evaluate(task, grid, dist.mean.reshape(n_runs, n_features, n_action), rng)
-        out.policy_cost[:, i + take - 1] = policy
-        i += take
-        progress(take * n_runs)
-    return dist
+def plan_for(agent: str, config: AgentConfig) -> Plan:
+    """The agent protocol's plan of ``agent`` under ``config``.
 
-
-def run_coach(
-    task: Task,
-    grid: RBFGrid,
-    config: AgentConfig,
-    teacher: TeacherPolicy,
-    eta: float,
-    coach: Coach,
-    n_rollouts: int,
-    *,
-    rng: np.random.Generator,
-    out: Curves,
-    offset: int = 0,
-    progress: Progress = _no_progress,
-) -> None:
-    """COACH with the simulated teacher for ``n_rollouts`` rollouts (updates ``coach`` in place)."""
-    n_runs = coach.theta.shape[0]
-    m = config.search.n_samples
-    for i in range(offset, offset + n_rollouts):
-        run = _teacher_run(config, teacher, eta, i, n_runs)
-        batch = run_batch(task, grid, coach.theta, rng=rng, coach=coach, teacher=run)
-        out.cost[:, i] = batch.costs
-        out.n_feedback[:, i] = batch.n_feedback
-        if (i + 1) % m == 0:
-            out.policy_cost[:, i] = _evaluate(task, grid, coach.theta, rng)
-        progress(n_runs)
+    Raises:
+        ValueError: For an unknown agent name.
+    """
+    if agent in PS_AGENTS:
+        return Plan(agent, search_for(agent, config.search))
+    if agent == "sequential":
+        return Plan(
+            agent, config.sequential.search(config.search), config.sequential.n_coach_episodes
+        )
+    if agent == "simultaneous":
+        return Plan(agent, config.simultaneous.search(config.search))
+    return Plan(agent, config.search)
 
 
 def _teacher_run(
@@ -155,44 +121,6 @@ def _teacher_run(
     )
 
 
-def run_simultaneous(
-    task: Task,
-    grid: RBFGrid,
-    config: AgentConfig,
-    teacher: TeacherPolicy,
-    eta: float,
-    n_runs: int,
-    n_rollouts: int,
-    *,
-    rng: np.random.Generator,
-    out: Curves,
-    progress: Progress = _no_progress,
-) -> None:
-    """Simultaneous COACH+PS (paper Algorithm 4) with the simulated teacher."""
-    n_features, n_action = grid.n_features, task.spec.n_action
-    low, high = task.spec.action_bounds
-    search = config.simultaneous.search(config.search)
-    dist = Gaussian.isotropic(
-        np.zeros((n_runs, n_features * n_action)), search.sigma0, full=search.full_covariance
-    )
-    hybrid = Simultaneous(search, dist)
-    theta = hybrid.first()
-    coach = Coach(config.coach, theta.reshape(n_runs, n_features, n_action), low, high)
-    for i in range(n_rollouts):
-        start = theta.copy()
-        coach.theta[:] = start.reshape(n_runs, n_features, n_action)
-        run = _teacher_run(config, teacher, eta, i, n_runs)
-        batch = run_batch(task, grid, coach.theta, rng=rng, coach=coach, teacher=run)
-        out.cost[:, i] = batch.costs
-        out.n_feedback[:, i] = batch.n_feedback
-        n_updates = hybrid.n_updates
-        theta = hybrid.after_rollout(start, coach.theta.reshape(n_runs, -1), batch.costs, rng=rng)
-        if hybrid.n_updates > n_updates:
-            mean = hybrid.dist.mean.reshape(n_runs, n_features, n_action)
-            out.policy_cost[:, i] = _evaluate(task, grid, mean, rng)
-        progress(n_runs)
-
-
 def run_agent(
     task: Task,
     agent: str,
@@ -205,57 +133,55 @@ def run_agent(
     rng: np.random.Generator,
     progress: Progress = _no_progress,
 ) -> Curves:
-    """Run one agent for a block of runs and return its curves.
+    """Run one agent for a block of runs through the agent protocol and return its curves.
+
+    Taught rollouts run one per run with COACH and the simulated teacher; a policy-search
+    iteration runs its M samples of every run in one batch. The mean policy is evaluated (without
+    feedback) after every policy-search update, and every M rollouts while COACH teaches.
 
     Raises:
         ValueError: For an unknown agent name.
     """
     if agent not in AGENTS:
         raise ValueError(f"unknown agent {agent!r}; known agents: {', '.join(AGENTS)}")
+    plan = plan_for(agent, config)
     grid = RBFGrid.for_task(task.spec)
     n_features, n_action = grid.n_features, task.spec.n_action
+    shape = (n_features, n_action)
     low, high = task.spec.action_bounds
     out = Curves.empty(n_runs, n_rollouts)
-    zeros = np.zeros((n_runs, n_features * n_action))
-    if agent in PS_AGENTS:
-        search = search_for(agent, config.search)
-        run_ps(task, grid, search, zeros, n_rollouts, rng=rng, out=out, progress=progress)
-    elif agent == "coach":
-        coach = Coach(config.coach, zeros.reshape(n_runs, n_features, n_action), low, high)
-        run_coach(
-            task, grid, config, teacher, eta, coach, n_rollouts, rng=rng, out=out, progress=progress
-        )
-    elif agent == "sequential":
-        n_coach = min(config.sequential.n_coach_episodes, n_rollouts)
-        coach = Coach(config.coach, zeros.reshape(n_runs, n_features, n_action), low, high)
-        run_coach(
-            task, grid, config, teacher, eta, coach, n_coach, rng=rng, out=out, progress=progress
-        )
-        search = config.sequential.search(config.search)
-        run_ps(
-            task,
-            grid,
-            search,
-            coach.theta.reshape(n_runs, -1),
-            n_rollouts - n_coach,
-            rng=rng,
-            out=out,
-            offset=n_coach,
-            progress=progress,
-        )
-    else:
-        run_simultaneous(
-            task,
-            grid,
-            config,
-            teacher,
-            eta,
-            n_runs,
-            n_rollouts,
-            rng=rng,
-            out=out,
-            progress=progress,
-        )
+    state = start(plan, np.zeros((n_runs, n_features * n_action)), rng)
+    coach = Coach(config.coach, np.zeros((n_runs, *shape)), low, high)
+    m = config.search.n_samples
+    i = 0
+    while i < n_rollouts:
+        thetas = next_thetas(state)
+        n_runs_k = thetas.shape[1]
+        taught = is_taught(state)
+        if taught:
+            coach.theta[:] = thetas[:, 0, :].reshape(n_runs, *shape)
+            run = _teacher_run(config, teacher, eta, i, n_runs)
+            batch = run_batch(task, grid, coach.theta, rng=rng, coach=coach, teacher=run)
+            ends = coach.theta.reshape(n_runs, 1, -1).copy()
+        else:
+            flat = thetas.reshape(n_runs * n_runs_k, *shape)
+            batch = run_batch(task, grid, flat, rng=rng)
+            ends = thetas
+        costs = batch.costs.reshape(n_runs, n_runs_k)
+        take = min(n_runs_k, n_rollouts - i)
+        out.cost[:, i : i + take] = costs[:, :take]
+        if taught:
+            out.n_feedback[:, i] = batch.n_feedback
+        n_updates = state.n_updates
+        state = after(plan, state, thetas, ends, costs, rng=rng)
+        last = i + take - 1
+        if state.n_updates > n_updates:
+            mean = mean_policy(state).reshape(n_runs, *shape)
+            out.policy_cost[:, last] = _evaluate(task, grid, mean, rng)
+        elif taught and plan.agent != "simultaneous" and (last + 1) % m == 0:
+            out.policy_cost[:, last] = _evaluate(task, grid, coach.theta, rng)
+        i += take
+        progress(take * n_runs)
     return out
 
 

@@ -7,9 +7,12 @@ agent, run as ``n_runs = 1`` of the batched task and learner code:
   corrected policy.
 - ``sequential``: COACH for the first ``n_coach_episodes`` taught episodes, then episodic policy
   search (PI^BB-CMA by default) from the COACH result; corrections are ignored in that phase.
-- ``simultaneous``: Simultaneous COACH+PS (paper Alg. 4) via
-  :class:`~coachlab.learners.hybrid.Simultaneous`; COACH runs inside every rollout and the PS
-  update (ask / tell) runs between rollouts.
+- ``simultaneous``: Simultaneous COACH+PS (paper Alg. 4); COACH runs inside every rollout and
+  the PS update (ask / tell) runs between rollouts.
+
+The agents run through :mod:`coachlab.learners.agent`, the protocol the headless runner uses,
+and every step is :class:`~coachlab.teaching.episodes.RowStepper`'s one-row step of the headless
+kernel.
 
 In ``teleop`` mode the keys drive the actuator directly and the learner is left alone, for the
 paper's Table 2 comparison. Time only passes through :class:`~coachlab.teaching.events.Tick`
@@ -27,12 +30,13 @@ from typing import Any, Literal
 
 import numpy as np
 
+from coachlab.learners.agent import AgentState, Plan, after, next_thetas, start
 from coachlab.learners.coach import Coach, CoachConfig
 from coachlab.learners.credit import CreditAssigner
 from coachlab.learners.features import RBFGrid
-from coachlab.learners.hybrid import SequentialConfig, Simultaneous, SimultaneousConfig
+from coachlab.learners.hybrid import SequentialConfig, SimultaneousConfig
 from coachlab.learners.policy import act
-from coachlab.learners.search import Gaussian, Method, SearchConfig, ask, tell
+from coachlab.learners.search import Method, SearchConfig
 from coachlab.sims.base import FloatArray, Task
 from coachlab.sims.registry import make
 from coachlab.teaching.defaults import PS_SIGMA0
@@ -251,16 +255,15 @@ class TeachingSession:
             n_samples=config.n_samples,
             n_elite=max(1, min(5, config.n_samples // 2)),
         )
-        self._hybrid: Simultaneous | None = None
-        if config.agent == "simultaneous":
-            start = Gaussian.isotropic(np.zeros((1, n_features * n_action)), sigma0)
-            self._hybrid = Simultaneous(SimultaneousConfig().search(self._search), start)
-        # Sequential's PS phase refines the taught policy: it explores with a fraction of sigma0.
-        self._phase_search = SequentialConfig(config.n_coach_episodes).search(self._search)
-        self._ps_dist: Gaussian | None = None
-        self._ps_samples = np.zeros((0, n_features * n_action))
-        self._ps_costs: list[float] = []
-        self._n_taught = 0
+        # The agent protocol (coachlab.learners.agent) the headless runner uses too.
+        if config.agent == "sequential":
+            phase_search = SequentialConfig(config.n_coach_episodes).search(self._search)
+            self._plan = Plan("sequential", phase_search, config.n_coach_episodes)
+        elif config.agent == "simultaneous":
+            self._plan = Plan("simultaneous", SimultaneousConfig().search(self._search))
+        else:
+            self._plan = Plan("coach", self._search)
+        self._agent: AgentState = start(self._plan, np.zeros((1, n_features * n_action)), self._rng)
         self.mode: Mode = config.mode
         self.costs: list[float] = []
         self.is_paused = False
@@ -285,7 +288,7 @@ class TeachingSession:
         """coach, ps (sequential after its COACH phase) or simultaneous."""
         if self.config.agent == "simultaneous":
             return "simultaneous"
-        if self._ps_dist is not None:
+        if self._agent.phase == "ps":
             return "ps"
         return "coach"
 
@@ -412,32 +415,15 @@ class TeachingSession:
 
     def _learn(self, theta_start: FloatArray, theta_end: FloatArray, cost: float) -> FloatArray:
         """The agent's between-rollouts update; returns the next rollout's weights."""
-        if self._hybrid is not None:
-            nxt = self._hybrid.after_rollout(
-                theta_start.reshape(1, -1),
-                theta_end.reshape(1, -1),
-                np.array([cost]),
-                rng=self._rng,
-            )
-            return nxt[0].reshape(self._shape)
-        if self.config.agent == "coach":
-            return theta_end
-        # Sequential: COACH for n_coach_episodes taught episodes, then PS from its result.
-        if self._ps_dist is None:
-            self._n_taught += 1
-            if self._n_taught < self.config.n_coach_episodes:
-                return theta_end
-            self._ps_dist = Gaussian.isotropic(theta_end.reshape(1, -1), self._phase_search.sigma0)
-            self._ps_samples = ask(self._ps_dist, self._phase_search.n_samples, rng=self._rng)[0]
-            self._ps_costs = []
-            return self._ps_samples[0].reshape(self._shape)
-        self._ps_costs.append(cost)
-        if len(self._ps_costs) == self._phase_search.n_samples:
-            costs = np.array(self._ps_costs)[None]
-            self._ps_dist = tell(self._phase_search, self._ps_dist, self._ps_samples[None], costs)
-            self._ps_samples = ask(self._ps_dist, self._phase_search.n_samples, rng=self._rng)[0]
-            self._ps_costs = []
-        return self._ps_samples[len(self._ps_costs)].reshape(self._shape)
+        self._agent = after(
+            self._plan,
+            self._agent,
+            theta_start.reshape(1, 1, -1),
+            theta_end.reshape(1, 1, -1),
+            np.array([[cost]]),
+            rng=self._rng,
+        )
+        return next_thetas(self._agent)[0, 0].reshape(self._shape)
 
     def _advance(self) -> list[Effect]:
         """One step of the headless kernel on this session's one row.

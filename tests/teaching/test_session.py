@@ -205,7 +205,7 @@ def test_simultaneous_runs_ps_updates_between_rollouts():
     )
     s = TeachingSession(config)
     ticks(s, 30 * 7)
-    assert s._hybrid is not None and s._hybrid.n_updates >= 2
+    assert s._agent.n_updates >= 2
     assert s.phase == "simultaneous"
 
 

@@ -1,0 +1,193 @@
+"""One protocol for the paper's six agents: pure state, and the next state after rollouts.
+
+COACH, CEM, PI^BB, PI^BB-CMA, Sequential COACH+PS and Simultaneous COACH+PS (Algorithm 4) are
+each a :class:`Plan` (which agent, with which search config) and an immutable
+:class:`AgentState` for ``n_runs`` runs in lock-step. A caller asks :func:`next_thetas` for the
+weights of the next rollouts, runs them (with COACH corrections inside the rollouts where
+:func:`is_taught` says so), and gets the next state from :func:`after`. The live teaching session
+(one run, one rollout at a time) and the headless runner (many runs; a PS iteration's M samples in
+one batch) both drive the agents through these functions and nothing else.
+
+Nothing here mutates its inputs; COACH's own state (psi, the credit history) lives with the
+rollouts, which only hand back the corrected weights theta'.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import numpy as np
+
+from coachlab.learners.search import Gaussian, SearchConfig, ask, tell
+from coachlab.sims.base import FloatArray
+
+#: Pure policy-search agents (no teacher).
+PS_AGENTS = ("cem", "pibb", "pibb-cma")
+#: Agents that learn from corrections.
+ADVISED_AGENTS = ("coach", "sequential", "simultaneous")
+#: Every agent.
+AGENTS = PS_AGENTS + ADVISED_AGENTS
+
+Phase = Literal["coach", "ps", "simultaneous"]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Which agent, and the search config its policy-search updates use.
+
+    Attributes:
+        agent: One of :data:`AGENTS`.
+        search: The search config of its PS updates (PS agents; Sequential's PS phase;
+            Simultaneous); unused by COACH.
+        n_coach: Sequential: COACH rollouts before policy search takes over.
+    """
+
+    agent: str
+    search: SearchConfig
+    n_coach: int = 0
+
+    def __post_init__(self) -> None:
+        if self.agent not in AGENTS:
+            raise ValueError(f"unknown agent {self.agent!r}; known agents: {', '.join(AGENTS)}")
+        if self.n_coach < 0:
+            raise ValueError(f"n_coach must be >= 0, got {self.n_coach}")
+
+
+@dataclass(frozen=True)
+class AgentState:
+    """Where a batch of runs of one agent stands (immutable).
+
+    Attributes:
+        phase: "coach" (COACH rollouts), "ps" (policy search samples) or "simultaneous".
+        theta: ``(n_runs, n_params)`` weights of the next rollout (coach and simultaneous).
+        dist: The search distribution (ps and simultaneous), else None.
+        samples: ``(n_runs, M, n_params)`` the PS iteration's samples (ps), else None.
+        done: ``(n_runs, m, n_params)`` weights the iteration's rollouts ended with so far.
+        costs: ``(n_runs, m)`` their costs.
+        n_rollouts: Rollouts so far.
+        n_updates: Policy-search updates so far.
+    """
+
+    phase: Phase
+    theta: FloatArray
+    dist: Gaussian | None
+    samples: FloatArray | None
+    done: FloatArray
+    costs: FloatArray
+    n_rollouts: int = 0
+    n_updates: int = 0
+
+
+def _empty(n_runs: int, n_params: int) -> tuple[FloatArray, FloatArray]:
+    return np.zeros((n_runs, 0, n_params)), np.zeros((n_runs, 0))
+
+
+def _search_from(plan: Plan, mean: FloatArray, rng: np.random.Generator) -> AgentState:
+    search = plan.search
+    dist = Gaussian.isotropic(mean, search.sigma0, full=search.full_covariance)
+    done, costs = _empty(*mean.shape)
+    samples = ask(dist, search.n_samples, rng=rng)
+    return AgentState("ps", dist.mean, dist, samples, done, costs)
+
+
+def start(plan: Plan, theta0: FloatArray, rng: np.random.Generator) -> AgentState:
+    """The state before the first rollout, from weights ``theta0`` ``(n_runs, n_params)``."""
+    theta0 = np.array(theta0, dtype=np.float64)
+    done, costs = _empty(*theta0.shape)
+    if plan.agent == "coach" or (plan.agent == "sequential" and plan.n_coach > 0):
+        return AgentState("coach", theta0, None, None, done, costs)
+    if plan.agent == "simultaneous":
+        search = plan.search
+        dist = Gaussian.isotropic(theta0, search.sigma0, full=search.full_covariance)
+        return AgentState("simultaneous", dist.mean.copy(), dist, None, done, costs)
+    return _search_from(plan, theta0, rng)
+
+
+def is_taught(state: AgentState) -> bool:
+    """Whether the next rollouts take corrections (COACH runs inside them)."""
+    return state.phase != "ps"
+
+
+def next_thetas(state: AgentState) -> FloatArray:
+    """Weights of the next rollouts ``(n_runs, k, n_params)``.
+
+    k = 1 while taught; in policy search, the iteration's samples not yet run (a caller may run
+    them one at a time: pass the first back to :func:`after`).
+    """
+    if state.phase == "ps":
+        assert state.samples is not None
+        return state.samples[:, state.costs.shape[1] :, :]
+    return state.theta[:, None, :]
+
+
+def after(
+    plan: Plan,
+    state: AgentState,
+    theta_start: FloatArray,
+    theta_end: FloatArray,
+    costs: FloatArray,
+    *,
+    rng: np.random.Generator,
+) -> AgentState:
+    """The state after rollouts ran (the first k of :func:`next_thetas`).
+
+    Args:
+        plan: The agent.
+        state: The state the rollouts started from.
+        theta_start: ``(n_runs, k, n_params)`` weights they started with.
+        theta_end: ``(n_runs, k, n_params)`` weights they ended with (COACH's theta').
+        costs: ``(n_runs, k)`` their episode costs.
+        rng: Source of new policy-search samples.
+    """
+    k = costs.shape[1]
+    n_rollouts = state.n_rollouts + k
+    if state.phase == "coach":
+        theta = np.array(theta_end[:, -1, :])
+        if plan.agent == "sequential" and n_rollouts >= plan.n_coach:
+            return replace(_search_from(plan, theta, rng), n_rollouts=n_rollouts)
+        return replace(state, theta=theta, n_rollouts=n_rollouts)
+    done = np.concatenate([state.done, theta_end], axis=1)
+    all_costs = np.concatenate([state.costs, costs], axis=1)
+    search, dist = plan.search, state.dist
+    assert dist is not None
+    full = all_costs.shape[1] == search.n_samples
+    if state.phase == "ps":
+        if not full:
+            return replace(state, done=done, costs=all_costs, n_rollouts=n_rollouts)
+        assert state.samples is not None
+        new = tell(search, dist, state.samples, all_costs)
+        empty_done, empty_costs = _empty(*new.mean.shape)
+        samples = ask(new, search.n_samples, rng=rng)
+        return AgentState(
+            "ps", new.mean, new, samples, empty_done, empty_costs, n_rollouts, state.n_updates + 1
+        )
+    # Simultaneous (Algorithm 4): M rollouts per iteration, then the PS update on (theta', cost).
+    if full:
+        new = tell(search, dist, done, all_costs)
+        empty_done, empty_costs = _empty(*new.mean.shape)
+        return AgentState(
+            "simultaneous",
+            new.mean.copy(),
+            new,
+            None,
+            empty_done,
+            empty_costs,
+            n_rollouts,
+            state.n_updates + 1,
+        )
+    # A corrected rollout hands theta' on (line 6); an uncorrected one is followed by a fresh
+    # sample of N(theta_k, Sigma_k) (line 8).
+    end = theta_end[:, -1, :]
+    corrected = np.any(end != theta_start[:, -1, :], axis=1)
+    fresh = ask(dist, 1, rng=rng)[:, 0, :]
+    theta = np.where(corrected[:, None], end, fresh)
+    return replace(state, theta=theta, done=done, costs=all_costs, n_rollouts=n_rollouts)
+
+
+def mean_policy(state: AgentState) -> FloatArray:
+    """The current policy without exploration ``(n_runs, n_params)``.
+
+    The search mean in policy search and Simultaneous, the (corrected) weights in COACH.
+    """
+    return state.dist.mean if state.dist is not None else state.theta
