@@ -1,11 +1,11 @@
 """Gymnasium wrappers: each task as a ``gymnasium.Env`` over its batched functions with one run.
 
-``import coachlab`` (and so importing this module) registers ``coachlab/CartPole-v0``, ``coachlab/Pendulum-v0``,
-``coachlab/Wedge-v0`` and ``coachlab/Arm3DoF-v0``, so ``gymnasium.make("coachlab/Wedge-v0")``
-works. Observations are ``task.observe(state)``, the reward is ``-step_cost`` (also for the tasks
-whose episode cost is a mean), an episode terminates on failure and is truncated at
-``spec.max_steps``. ``env.unwrapped.state`` is the full task state in the spec's order and may be
-set, e.g. to start from a chosen state.
+``import coachlab`` (and so importing this module) registers ``coachlab/CartPole-v0``,
+``coachlab/Pendulum-v0``, ``coachlab/Wedge-v0`` and ``coachlab/Arm3DoF-v0``, so
+``gymnasium.make("coachlab/Wedge-v0")`` works. Observations are ``task.observe(state)``, the
+reward is ``-step_cost`` (also for the tasks whose episode cost is a mean), an episode terminates
+on failure and is truncated at ``spec.max_steps``. ``env.unwrapped.state`` is the full task state
+in the spec's order and may be set, e.g. to start from a chosen state.
 """
 
 from __future__ import annotations

@@ -237,7 +237,8 @@ def motor_torque(params: WedgeParams, volts: FloatArray, omega: FloatArray) -> F
 
 def derivatives(params: WedgeParams, states: FloatArray, volts: FloatArray) -> FloatArray:
     """Time derivative of ``(n_runs, 4)`` states under ``(n_runs,)`` voltages [V]."""
-    cols = rates(coeffs(params, np.zeros(3)), *states.T, volts)
+    s = states.T
+    cols = rates(coeffs(params, np.zeros(3)), s[0], s[1], s[2], s[3], volts)
     out: FloatArray = columns_to_rows(cols, states.shape[0])
     return out
 

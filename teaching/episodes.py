@@ -6,137 +6,52 @@ longest rollout costs. With a :class:`~coachlab.learners.coach.Coach` and a simu
 rows learn from corrections inside the rollout (COACH and the hybrids).
 
 The teacher's random numbers (whether to advise, whether to err) are drawn up front, one per row
-and step, so the numpy reference here and the compiled cart-pole kernel in
-:mod:`coachlab.teaching.fastkernel` consume the same random stream.
+and step, so the numpy steps here and the compiled ones (:mod:`coachlab.teaching.compiled`,
+:mod:`coachlab.teaching.fastkernel`) consume the same random stream and give the same bits.
 """
 
 from __future__ import annotations
 
 import os
-import sys
-from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from coachlab.learners.coach import Coach
 from coachlab.learners.features import RBFGrid
 from coachlab.learners.policy import act
 from coachlab.learners.teacher import advice
 from coachlab.sims.base import FloatArray, Task
+from coachlab.teaching.compiled import (
+    GIVEN_ACTION,
+    GIVEN_H,
+    KIND,
+    NEWEST,
+    USE_GIVEN,
+    advance_compiled,
+    driver_for,
+    is_warm,
+    kernel_args,
+    zeros,
+)
 from coachlab.teaching.policies import ExpertTeacher, RBFTeacher
-
-#: Maps observations ``(n_rows, n_obs)`` and their features ``(n_rows, n_features)`` to the
-#: teacher's actions ``(n_rows, n_action)``.
-TeacherPolicy = Callable[[FloatArray, FloatArray], FloatArray]
+from coachlab.teaching.rollout import (
+    EpisodeBatch,
+    Inputs,
+    Rollout,
+    TeacherDraws,
+    TeacherPolicy,
+    TeacherRun,
+    finish,
+)
 
 #: "auto" uses the compiled kernel where it applies and numba is installed; "numpy" never does.
 BACKEND_ENV = "COACHLAB_KERNEL"
 
-
-@dataclass(frozen=True)
-class TeacherRun:
-    """A simulated teacher attached to a batch of rollouts.
-
-    Attributes:
-        policy: The teacher's own controller.
-        epsilon: Advice probability per row ``(n_rows,)`` for this rollout.
-        eta: Mistake probability per row ``(n_rows,)``.
-        delay_steps: Reaction delay [steps]: advice at step t judges the state of step t - delay.
-    """
-
-    policy: TeacherPolicy
-    epsilon: FloatArray
-    eta: FloatArray
-    delay_steps: int = 0
-
-
-@dataclass(frozen=True)
-class EpisodeBatch:
-    """What a batch of rollouts produced.
-
-    Attributes:
-        costs: Episode costs ``(n_rows,)`` (summed or averaged per the task's spec).
-        n_steps: Steps each rollout lasted ``(n_rows,)``.
-        failed: Whether each rollout ended by failure ``(n_rows,)``.
-        n_feedback: Number of steps with a non-zero correction per row ``(n_rows,)``.
-    """
-
-    costs: FloatArray
-    n_steps: NDArray[np.int64]
-    failed: NDArray[np.bool_]
-    n_feedback: NDArray[np.int64]
-
-
-@dataclass(frozen=True)
-class TeacherDraws:
-    """Pre-drawn uniforms of a simulated teacher for one batch.
-
-    Attributes:
-        give: ``(horizon, n_rows)``: advise at a step when ``give < epsilon``.
-        flip: ``(horizon, n_rows, n_action)``: the advice is wrong when ``flip < eta``.
-    """
-
-    give: FloatArray
-    flip: FloatArray
-
-    @classmethod
-    def draw(
-        cls, rng: np.random.Generator, horizon: int, n_rows: int, n_action: int
-    ) -> TeacherDraws:
-        """Draw all of a batch's teacher randomness."""
-        return cls(rng.random((horizon, n_rows)), rng.random((horizon, n_rows, n_action)))
-
-
-@dataclass
-class Rollout:
-    """The progress of a batch of rollouts (mutable; one row per rollout).
-
-    Attributes:
-        states: Current states ``(n_rows, n_state)``.
-        totals: Step costs summed so far ``(n_rows,)``.
-        n_steps: Steps taken ``(n_rows,)``.
-        failed: Whether the rollout has ended by failure ``(n_rows,)``.
-        n_feedback: Steps with a non-zero correction ``(n_rows,)``.
-        last_action: The action of the last step ``(n_rows, n_action)``.
-    """
-
-    states: FloatArray
-    totals: FloatArray
-    n_steps: NDArray[np.int64]
-    failed: NDArray[np.bool_]
-    n_feedback: NDArray[np.int64]
-    last_action: FloatArray
-
-    @classmethod
-    def start(cls, task: Task, n_rows: int, rng: np.random.Generator | None) -> Rollout:
-        """Fresh rollouts from the task's start distribution."""
-        states = np.ascontiguousarray(task.reset(n_rows, rng=rng), dtype=np.float64)
-        return cls(
-            states,
-            np.zeros(n_rows),
-            np.zeros(n_rows, dtype=np.int64),
-            np.zeros(n_rows, dtype=bool),
-            np.zeros(n_rows, dtype=np.int64),
-            np.zeros((n_rows, task.spec.n_action)),
-        )
-
-
-@dataclass(frozen=True)
-class Inputs:
-    """What a person gives a rollout instead of a simulated teacher (for ``n_steps`` steps).
-
-    Attributes:
-        h: Corrections ``(n_steps, n_rows, n_corr, n_action)``, applied one after another in a
-            step (all-zero ones are skipped), after the policy acted; or None.
-        actions: Actions ``(n_steps, n_rows, n_action)`` that replace the policy's (tele-op),
-            or None.
-    """
-
-    h: FloatArray | None = None
-    actions: FloatArray | None = None
+__all__ = [
+    "BACKEND_ENV", "EpisodeBatch", "Inputs", "Rollout", "RowStepper", "TeacherDraws",
+    "TeacherPolicy", "TeacherRun", "advance", "finish", "is_warm", "run_batch", "warm_kernel",
+]  # fmt: skip
 
 
 def run_batch(
@@ -224,9 +139,9 @@ def advance(
         raise ValueError(f"backend must be auto, numpy or numba, got {choice!r}")
     if choice != "numpy":
         kind = _teacher_kind(task, teacher)
-        compiled = _compiled(task) if kind >= 0 else None
+        compiled = driver_for(task) if kind >= 0 else None
         if compiled is not None:
-            _advance_compiled(
+            advance_compiled(
                 compiled, task, grid, weights, rollout, n_steps, coach, teacher, draws, inputs, kind
             )
             return
@@ -236,28 +151,14 @@ def advance(
     _advance_numpy(task, grid, weights, rollout, n_steps, coach, teacher, draws, inputs)
 
 
-def is_warm(task: Task) -> bool:
-    """Whether the compiled kernel of ``task`` is compiled in this process already."""
-    fastkernel = sys.modules.get("coachlab.teaching.fastkernel")
-    return fastkernel is not None and bool(fastkernel.is_compiled(task.algebra))
-
-
 def warm_kernel(task: Task) -> bool:
     """Compile the task's kernel now (a few seconds, once per process); False without numba."""
-    if _compiled(task) is None:
+    if driver_for(task) is None:
         return False
     grid = RBFGrid.for_task(task.spec)
     weights = np.zeros((1, grid.n_features, task.spec.n_action))
     run_batch(task, grid, weights, rng=np.random.default_rng(0), max_steps=1, backend="numba")
     return True
-
-
-def _compiled(task: Task) -> Any:
-    try:
-        from coachlab.teaching import fastkernel
-    except ImportError:
-        return None
-    return fastkernel.driver(task.algebra)
 
 
 def _teacher_kind(task: Task, teacher: TeacherRun | None) -> int:
@@ -336,109 +237,6 @@ def _advance_numpy(
             rows = rows[~dead]
 
 
-_ZEROS: dict[tuple[int, ...], FloatArray] = {}
-_ONES: dict[tuple[int, ...], FloatArray] = {}
-
-
-def _zeros(*shape: int) -> FloatArray:
-    """A shared zero array (for placeholder arguments the kernel never writes)."""
-    out = _ZEROS.get(shape)
-    if out is None:
-        out = _ZEROS.setdefault(shape, np.zeros(shape))
-    return out
-
-
-def _ones(*shape: int) -> FloatArray:
-    """A shared array of ones (for placeholder arguments the kernel never writes)."""
-    out = _ONES.get(shape)
-    if out is None:
-        out = _ONES.setdefault(shape, np.ones(shape))
-    return out
-
-
-def _advance_compiled(
-    compiled: Any,
-    task: Task,
-    grid: RBFGrid,
-    weights: FloatArray,
-    ro: Rollout,
-    horizon: int,
-    coach: Coach | None,
-    teacher: TeacherRun | None,
-    draws: TeacherDraws | None,
-    inputs: Inputs | None,
-    kind: int,
-) -> None:
-    args = _kernel_args(task, grid, weights, ro, horizon, coach, teacher, draws, inputs, kind)
-    before = ro.n_feedback.copy()
-    compiled(*args)
-    if coach is not None:
-        coach.newest = int(args[_NEWEST][0])
-        coach.n_corrections += ro.n_feedback - before
-
-
-# Positions of the per-step arguments of the compiled row loop (see fastkernel.rows).
-_NEWEST, _KIND, _GIVEN_H, _GIVEN_ACTION, _USE_GIVEN, _HORIZON = 11, 15, 22, 23, 24, 25
-
-
-def _kernel_args(
-    task: Task,
-    grid: RBFGrid,
-    weights: FloatArray,
-    ro: Rollout,
-    horizon: int,
-    coach: Coach | None,
-    teacher: TeacherRun | None,
-    draws: TeacherDraws | None,
-    inputs: Inputs | None,
-    kind: int,
-) -> list[Any]:
-    """The compiled row loop's arguments, in its order."""
-    spec = task.spec
-    n_rows = weights.shape[0]
-    n_a = spec.n_action
-    low, high = spec.bounds_arrays
-    alg = task.algebra
-    tc = alg.coeffs
-    t_theta = _zeros(1, n_a)
-    eps, eta, delay = _zeros(n_rows), _zeros(n_rows), 0
-    give, flip = _ones(1, n_rows), _ones(1, n_rows, n_a)
-    if teacher is not None and draws is not None:
-        delay = teacher.delay_steps
-        eps = np.asarray(teacher.epsilon, dtype=np.float64)
-        eta = np.asarray(teacher.eta, dtype=np.float64)
-        give, flip = draws.give, draws.flip
-        if isinstance(teacher.policy, RBFTeacher):
-            t_theta = np.ascontiguousarray(teacher.policy.theta, dtype=np.float64)
-        elif isinstance(teacher.policy, ExpertTeacher):
-            tc = teacher.policy.task.algebra.coeffs
-    given_h = _zeros(1, n_rows, 1, n_a)
-    given_action = _zeros(1, n_rows, n_a)
-    use_given = False
-    if inputs is not None:
-        if inputs.h is not None:
-            kind = 3
-            given_h = np.ascontiguousarray(inputs.h, dtype=np.float64)
-        if inputs.actions is not None:
-            use_given = True
-            given_action = np.ascontiguousarray(inputs.actions, dtype=np.float64)
-    if coach is not None:
-        theta, psi, hist = coach.theta, coach.psi, coach.history
-        credit, e, beta = coach.credit_weights, coach.e, coach.config.beta
-        newest = np.full(n_rows, coach.newest, dtype=np.int64)
-    else:
-        theta = np.ascontiguousarray(weights, dtype=np.float64)
-        psi, hist = _zeros(n_rows, 1, 1), _zeros(n_rows, 1, 1)
-        credit, e, beta = _ones(1), _zeros(n_a), 0.0
-        newest = np.zeros(n_rows, dtype=np.int64)
-    return [
-        alg.coeffs, tc, low, high, grid.padded_centres, grid.n_centres_array, grid.width_array,
-        theta, coach is not None, psi, hist, newest, credit, e, beta,
-        kind, t_theta, eps, eta, delay, give, flip, given_h, given_action, use_given,
-        horizon, ro.states, ro.totals, ro.n_steps, ro.failed, ro.n_feedback, ro.last_action,
-    ]  # fmt: skip
-
-
 class RowStepper:
     """One rollout row advanced one step per call (the live session's ticks).
 
@@ -461,7 +259,7 @@ class RowStepper:
             return self._compiled
         if self.backend is None and not is_warm(self.task):
             return None
-        self._compiled = _compiled(self.task)
+        self._compiled = driver_for(self.task)
         if self._compiled is None and self.backend == "numba":
             raise ValueError("the compiled kernel does not apply here: numba is missing")
         return self._compiled
@@ -487,7 +285,7 @@ class RowStepper:
             )  # fmt: skip
             return
         if self._args is None or self._rollout is not rollout:
-            self._args = _kernel_args(
+            self._args = kernel_args(
                 self.task, self.grid, self.coach.theta, rollout, 1, self.coach, None, None, None, 0
             )
             self._rollout = rollout
@@ -497,31 +295,12 @@ class RowStepper:
             found = compiled.overloads.get(sig)
             self._entry = found.entry_point if found is not None else compiled
         args = self._args
-        args[_NEWEST][0] = self.coach.newest
-        args[_KIND] = 0 if hs is None else 3
-        args[_GIVEN_H] = _zeros(1, 1, 1, n_a) if hs is None else hs
-        args[_USE_GIVEN] = acts is not None
-        args[_GIVEN_ACTION] = _zeros(1, 1, n_a) if acts is None else acts
+        args[NEWEST][0] = self.coach.newest
+        args[KIND] = 0 if hs is None else 3
+        args[GIVEN_H] = zeros(1, 1, 1, n_a) if hs is None else hs
+        args[USE_GIVEN] = acts is not None
+        args[GIVEN_ACTION] = zeros(1, 1, n_a) if acts is None else acts
         before = int(rollout.n_feedback[0])
         self._entry(*args)
-        self.coach.newest = int(args[_NEWEST][0])
+        self.coach.newest = int(args[NEWEST][0])
         self.coach.n_corrections[0] += int(rollout.n_feedback[0]) - before
-
-
-def finish(
-    task: Task,
-    totals: FloatArray,
-    states: FloatArray,
-    n_steps: NDArray[np.int64],
-    failed: NDArray[np.bool_],
-    n_feedback: NDArray[np.int64],
-    horizon: int,
-) -> EpisodeBatch:
-    """Turn per-row step-cost totals into episode costs (sum or mean per the task's spec)."""
-    extra = task.fail_cost(states, n_steps) * failed
-    if task.spec.aggregate == "mean":
-        # A failed rollout is averaged over the full horizon: fail_cost fills the missing steps.
-        costs = (totals + extra) / np.where(failed, horizon, np.maximum(n_steps, 1))
-    else:
-        costs = totals + extra
-    return EpisodeBatch(costs, n_steps, failed, n_feedback)

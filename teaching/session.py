@@ -19,14 +19,13 @@ paper's Table 2 comparison. Time only passes through :class:`~coachlab.teaching.
 events; a correction that arrives between ticks is applied in the next step, to the credited
 features of the last 0.2-0.6 s (the default uniform human-delay window). Given the seed, the
 session is a deterministic function of the order of its inputs and the step each arrived at, which
-:func:`replay` uses to re-run a logged session.
+:mod:`coachlab.teaching.replay` uses to re-run a logged session (its names are re-exported here,
+as are the configuration's from :mod:`coachlab.teaching.session_config`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, fields, is_dataclass, replace
-from typing import Any, Literal
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -36,9 +35,8 @@ from coachlab.learners.credit import CreditAssigner
 from coachlab.learners.features import RBFGrid
 from coachlab.learners.hybrid import SequentialConfig, SimultaneousConfig
 from coachlab.learners.policy import act
-from coachlab.learners.search import Method, SearchConfig
+from coachlab.learners.search import SearchConfig
 from coachlab.sims.base import FloatArray, Task
-from coachlab.sims.registry import make
 from coachlab.teaching.defaults import PS_SIGMA0
 from coachlab.teaching.episodes import Rollout, RowStepper, finish
 from coachlab.teaching.events import (
@@ -62,121 +60,20 @@ from coachlab.teaching.events import (
     Tick,
 )
 from coachlab.teaching.keymaps import KeyMap, keymap_for
+from coachlab.teaching.replay import LoggedInput, ReplayResult, rebuild, replay
+from coachlab.teaching.session_config import (
+    AGENTS,
+    LIVE_TASK_PARAMS,
+    MODES,
+    Agent,
+    SessionConfig,
+    build_task,
+)
 
-Agent = Literal["coach", "sequential", "simultaneous"]
-AGENTS: tuple[Agent, ...] = ("coach", "sequential", "simultaneous")
-MODES: tuple[Mode, ...] = ("teach", "teleop")
-
-#: Task parameter overrides for live sessions: the cart-pole starts exactly balanced, where a
-#: zero policy never falls and there is nothing to teach, so live sessions add start noise.
-LIVE_TASK_PARAMS: dict[str, dict[str, float]] = {"cartpole": {"start_noise": 0.02}}
-
-#: Policy-search exploration std per task [action units] (DESIGN.md calibration); other tasks use
-#: half their action range.
-
-
-@dataclass(frozen=True)
-class SessionConfig:
-    """Everything that defines a teaching session (stored with it, so it can be replayed)."""
-
-    task: str = "cartpole"
-    """Task registry name."""
-    agent: Agent = "coach"
-    """coach, sequential or simultaneous."""
-    mode: Mode = "teach"
-    """Initial mode: teach (keys are corrections) or teleop (keys drive the actuator)."""
-    seed: int = 0
-    """Seed of the session's random generator (start noise, PS samples)."""
-    beta: float = 0.3
-    """COACH human-model learning rate (paper Alg. 3)."""
-    error_magnitude: tuple[float, ...] | None = None
-    """COACH e per action dimension [action units]; None = half the action range."""
-    credit_low: float = 0.2
-    """Shortest assumed human reaction delay [s] (uniform credit window, Knox & Stone 2009)."""
-    credit_high: float = 0.6
-    """Longest assumed human reaction delay [s]."""
-    immediate_credit: bool = False
-    """Credit corrections to the current step (for simulated teachers without delay)."""
-    n_coach_episodes: int = 30
-    """Sequential: COACH episodes before policy search (paper: 30 for real users)."""
-    search_method: Method = "pibb-cma"
-    """Policy search of the hybrids: cem, pibb or pibb-cma."""
-    n_samples: int = 10
-    """Rollouts per PS update, M (paper: 10)."""
-    sigma0: float | None = None
-    """PS exploration std [action units]; None = the task's calibrated value."""
-    max_episodes: int | None = None
-    """Stop after this many episodes (None = teach for as long as the person likes)."""
-    max_steps: int | None = None
-    """Episode horizon override [steps] (None = the task's)."""
-    sample_every: int = 10
-    """Log one step sample every this many steps (10 = 5 Hz)."""
-    task_params: Mapping[str, float] | None = None
-    """Overrides of the task's parameter dataclass (e.g. ``{"start_noise": 0.05}``); None uses
-    :data:`LIVE_TASK_PARAMS` for the task."""
-
-    def __post_init__(self) -> None:
-        if self.agent not in AGENTS:
-            raise ValueError(f"agent must be one of {', '.join(AGENTS)}, got {self.agent!r}")
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
-        if not 0 <= self.credit_low <= self.credit_high:
-            raise ValueError("need 0 <= credit_low <= credit_high")
-        if self.n_coach_episodes < 0 or self.sample_every < 1:
-            raise ValueError("n_coach_episodes must be >= 0 and sample_every >= 1")
-        if self.max_episodes is not None and self.max_episodes < 1:
-            raise ValueError(f"max_episodes must be >= 1, got {self.max_episodes}")
-        if self.max_steps is not None and self.max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict (tuples become lists)."""
-        out = asdict(self)
-        if self.error_magnitude is not None:
-            out["error_magnitude"] = list(self.error_magnitude)
-        if self.task_params is not None:
-            out["task_params"] = dict(self.task_params)
-        return out
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> SessionConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are an error.
-
-        Raises:
-            ValueError: On unknown keys or invalid values.
-        """
-        names = {f.name for f in fields(cls)}
-        unknown = set(data) - names
-        if unknown:
-            raise ValueError(f"unknown session config keys: {', '.join(sorted(unknown))}")
-        values = dict(data)
-        if values.get("error_magnitude") is not None:
-            values["error_magnitude"] = tuple(float(e) for e in values["error_magnitude"])
-        return cls(**values)
-
-
-def build_task(config: SessionConfig) -> Task:
-    """The task of a session, with its parameter overrides applied.
-
-    Raises:
-        KeyError: For an unknown task.
-        ValueError: For overrides the task's parameters do not have.
-    """
-    task = make(config.task)
-    overrides = (
-        LIVE_TASK_PARAMS.get(config.task, {}) if config.task_params is None else config.task_params
-    )
-    if not overrides:
-        return task
-    params = getattr(task, "params", None)
-    if params is None or not is_dataclass(params) or isinstance(params, type):
-        raise ValueError(f"task {config.task!r} has no parameter dataclass to override")
-    names = {f.name for f in fields(params)}
-    unknown = set(overrides) - names
-    if unknown:
-        raise ValueError(f"task {config.task!r} has no parameters {', '.join(sorted(unknown))}")
-    rebuilt: Task = type(task)(replace(params, **overrides))  # type: ignore[call-arg]
-    return rebuilt
+__all__ = [
+    "AGENTS", "LIVE_TASK_PARAMS", "MODES", "Agent", "LoggedInput", "ReplayResult",
+    "SessionConfig", "TeachingSession", "build_task", "rebuild", "replay",
+]  # fmt: skip
 
 
 @dataclass
@@ -598,108 +495,3 @@ class TeachingSession:
             server_time=event.server_time,
         )
         return [logged, *effects, self._publish()]
-
-
-# ---------------------------------------------------------------------- replay
-
-
-@dataclass(frozen=True)
-class LoggedInput:
-    """One logged input, for replay.
-
-    Attributes:
-        seq: Its order among the session's inputs.
-        frame_id: Session step count when it arrived.
-        event: The key or control event.
-    """
-
-    seq: int
-    frame_id: int
-    event: KeyDown | KeyUp | Control
-
-
-@dataclass(frozen=True)
-class ReplayResult:
-    """What a replay produced.
-
-    Attributes:
-        costs: Costs of the episodes it re-ran, in order.
-        thetas: Their end-of-episode weights ``(n_features, n_action)``.
-    """
-
-    costs: tuple[float, ...]
-    thetas: tuple[FloatArray, ...]
-
-
-def replay(
-    config: SessionConfig,
-    inputs: Iterable[LoggedInput],
-    n_episodes: int,
-    *,
-    task: Task | None = None,
-) -> ReplayResult:
-    """Re-run a session from its config (seed) and logged inputs until ``n_episodes`` ended.
-
-    Each input is handled after exactly as many steps as when it arrived live; pause and speed
-    only change wall-clock timing, so the episodes come out bit-for-bit the same.
-
-    Args:
-        config: The logged session config.
-        inputs: The logged key and control events (any order; sorted by ``seq``).
-        n_episodes: How many episodes to reproduce.
-        task: Task instance override (defaults to the registry's).
-    """
-    return _rerun(config, inputs, n_episodes, task, stop_at_last_episode=True)[1]
-
-
-def rebuild(
-    config: SessionConfig,
-    inputs: Iterable[LoggedInput],
-    n_episodes: int,
-    *,
-    task: Task | None = None,
-) -> tuple[TeachingSession, ReplayResult]:
-    """Re-create a session's exact state from its log, to resume it after a restart.
-
-    Unlike :func:`replay` (which stops once it has reproduced ``n_episodes``), this handles
-    *every* logged input at the step it arrived and runs on until the ``n_episodes`` logged
-    episodes have ended, so the session continues after the last thing the log knows of: its
-    learner, episode, step, pause state and input counter are those of the original there.
-
-    Args:
-        config: The logged session config.
-        inputs: The logged key and control events (any order; sorted by ``seq``).
-        n_episodes: How many episodes the log holds.
-        task: Task instance override (defaults to the registry's).
-
-    Returns:
-        The session, and the episodes it re-ran (to check against the log).
-    """
-    return _rerun(config, inputs, n_episodes, task, stop_at_last_episode=False)
-
-
-def _rerun(
-    config: SessionConfig,
-    inputs: Iterable[LoggedInput],
-    n_episodes: int,
-    task: Task | None,
-    *,
-    stop_at_last_episode: bool,
-) -> tuple[TeachingSession, ReplayResult]:
-    session = TeachingSession(config, task)
-    ended: list[EpisodeEnded] = []
-
-    def collect(effects: Sequence[Effect]) -> None:
-        ended.extend(e for e in effects if isinstance(e, EpisodeEnded))
-
-    for item in sorted(inputs, key=lambda i: i.seq):
-        if stop_at_last_episode and len(ended) >= n_episodes:
-            break
-        collect(session.advance_to(item.frame_id))
-        if stop_at_last_episode and len(ended) >= n_episodes:
-            break
-        collect(session.handle(item.event))
-    while len(ended) < n_episodes and not session.is_finished:
-        collect(session.advance_to(session.frame_id + 1))
-    ended = ended[:n_episodes]
-    return session, ReplayResult(tuple(e.cost for e in ended), tuple(e.theta for e in ended))

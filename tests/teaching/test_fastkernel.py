@@ -117,6 +117,5 @@ def test_numba_backend_refuses_a_python_callable_teacher():
     coach = Coach(CoachConfig(), np.zeros((1, grid.n_features, 1)), low, high)
     run = TeacherRun(lambda obs, feats: np.zeros((obs.shape[0], 1)), np.ones(1), np.zeros(1))
     with pytest.raises(ValueError, match="arbitrary Python callable"):
-        run_batch(
-            task, grid, None, rng=np.random.default_rng(0), coach=coach, teacher=run, backend="numba"
-        )
+        rng = np.random.default_rng(0)
+        run_batch(task, grid, None, rng=rng, coach=coach, teacher=run, backend="numba")

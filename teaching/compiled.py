@@ -1,0 +1,138 @@
+"""Calling the compiled row loop (:mod:`coachlab.teaching.fastkernel`) from the rollout types.
+
+Marshals a batch (:class:`~coachlab.teaching.rollout.Rollout`, the COACH learners, the teacher
+and its pre-drawn random numbers, scripted inputs) into the loop's arguments and back. Numba is
+imported only when a compiled step is asked for.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import numpy as np
+
+from coachlab.learners.coach import Coach
+from coachlab.learners.features import RBFGrid
+from coachlab.sims.base import FloatArray, Task
+from coachlab.teaching.policies import ExpertTeacher, RBFTeacher
+from coachlab.teaching.rollout import Inputs, Rollout, TeacherDraws, TeacherRun
+
+
+def is_warm(task: Task) -> bool:
+    """Whether the compiled kernel of ``task`` is compiled in this process already."""
+    fastkernel = sys.modules.get("coachlab.teaching.fastkernel")
+    return fastkernel is not None and bool(fastkernel.is_compiled(task.algebra))
+
+
+def driver_for(task: Task) -> Any:
+    """The task's compiled row loop (compiled on first call), or None without numba."""
+    try:
+        from coachlab.teaching import fastkernel
+    except ImportError:
+        return None
+    return fastkernel.driver(task.algebra)
+
+
+_ZEROS: dict[tuple[int, ...], FloatArray] = {}
+_ONES: dict[tuple[int, ...], FloatArray] = {}
+
+
+def zeros(*shape: int) -> FloatArray:
+    """A shared zero array (for placeholder arguments the kernel never writes)."""
+    out = _ZEROS.get(shape)
+    if out is None:
+        out = _ZEROS.setdefault(shape, np.zeros(shape))
+    return out
+
+
+def ones(*shape: int) -> FloatArray:
+    """A shared array of ones (for placeholder arguments the kernel never writes)."""
+    out = _ONES.get(shape)
+    if out is None:
+        out = _ONES.setdefault(shape, np.ones(shape))
+    return out
+
+
+def advance_compiled(  # noqa: D417 - the arguments are advance()'s
+    compiled: Any,
+    task: Task,
+    grid: RBFGrid,
+    weights: FloatArray,
+    ro: Rollout,
+    horizon: int,
+    coach: Coach | None,
+    teacher: TeacherRun | None,
+    draws: TeacherDraws | None,
+    inputs: Inputs | None,
+    kind: int,
+) -> None:
+    """Run :func:`coachlab.teaching.episodes.advance` through the compiled loop ``compiled``."""
+    args = kernel_args(task, grid, weights, ro, horizon, coach, teacher, draws, inputs, kind)
+    before = ro.n_feedback.copy()
+    compiled(*args)
+    if coach is not None:
+        coach.newest = int(args[NEWEST][0])
+        coach.n_corrections += ro.n_feedback - before
+
+
+# Positions of the per-step arguments of the compiled row loop (see fastkernel.rows).
+NEWEST, KIND, GIVEN_H, GIVEN_ACTION, USE_GIVEN, HORIZON = 11, 15, 22, 23, 24, 25
+
+
+def kernel_args(
+    task: Task,
+    grid: RBFGrid,
+    weights: FloatArray,
+    ro: Rollout,
+    horizon: int,
+    coach: Coach | None,
+    teacher: TeacherRun | None,
+    draws: TeacherDraws | None,
+    inputs: Inputs | None,
+    kind: int,
+) -> list[Any]:
+    """The compiled row loop's arguments, in its order."""
+    spec = task.spec
+    n_rows = weights.shape[0]
+    n_a = spec.n_action
+    low, high = spec.bounds_arrays
+    alg = task.algebra
+    tc = alg.coeffs
+    t_theta = zeros(1, n_a)
+    eps, eta, delay = zeros(n_rows), zeros(n_rows), 0
+    give, flip = ones(1, n_rows), ones(1, n_rows, n_a)
+    if teacher is not None and draws is not None:
+        delay = teacher.delay_steps
+        eps = np.asarray(teacher.epsilon, dtype=np.float64)
+        eta = np.asarray(teacher.eta, dtype=np.float64)
+        give, flip = draws.give, draws.flip
+        if isinstance(teacher.policy, RBFTeacher):
+            t_theta = np.ascontiguousarray(teacher.policy.theta, dtype=np.float64)
+        elif isinstance(teacher.policy, ExpertTeacher):
+            tc = teacher.policy.task.algebra.coeffs
+    given_h = zeros(1, n_rows, 1, n_a)
+    given_action = zeros(1, n_rows, n_a)
+    use_given = False
+    if inputs is not None:
+        if inputs.h is not None:
+            kind = 3
+            given_h = np.ascontiguousarray(inputs.h, dtype=np.float64)
+        if inputs.actions is not None:
+            use_given = True
+            given_action = np.ascontiguousarray(inputs.actions, dtype=np.float64)
+    if coach is not None:
+        theta, psi, hist = coach.theta, coach.psi, coach.history
+        credit, e, beta = coach.credit_weights, coach.e, coach.config.beta
+        newest = np.full(n_rows, coach.newest, dtype=np.int64)
+    else:
+        theta = np.ascontiguousarray(weights, dtype=np.float64)
+        psi, hist = zeros(n_rows, 1, 1), zeros(n_rows, 1, 1)
+        credit, e, beta = ones(1), zeros(n_a), 0.0
+        newest = np.zeros(n_rows, dtype=np.int64)
+    return [
+        alg.coeffs, tc, low, high, grid.padded_centres, grid.n_centres_array, grid.width_array,
+        theta, coach is not None, psi, hist, newest, credit, e, beta,
+        kind, t_theta, eps, eta, delay, give, flip, given_h, given_action, use_given,
+        horizon, ro.states, ro.totals, ro.n_steps, ro.failed, ro.n_feedback, ro.last_action,
+    ]  # fmt: skip

@@ -1,0 +1,124 @@
+"""What defines a live teaching session: its configuration and its task (sans-I/O, pure data)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields, is_dataclass, replace
+from typing import Any, Literal
+
+from coachlab.learners.search import Method
+from coachlab.sims.base import Task
+from coachlab.sims.registry import make
+from coachlab.teaching.events import Mode
+
+Agent = Literal["coach", "sequential", "simultaneous"]
+AGENTS: tuple[Agent, ...] = ("coach", "sequential", "simultaneous")
+MODES: tuple[Mode, ...] = ("teach", "teleop")
+
+#: Task parameter overrides for live sessions: the cart-pole starts exactly balanced, where a
+#: zero policy never falls and there is nothing to teach, so live sessions add start noise.
+LIVE_TASK_PARAMS: dict[str, dict[str, float]] = {"cartpole": {"start_noise": 0.02}}
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """Everything that defines a teaching session (stored with it, so it can be replayed)."""
+
+    task: str = "cartpole"
+    """Task registry name."""
+    agent: Agent = "coach"
+    """coach, sequential or simultaneous."""
+    mode: Mode = "teach"
+    """Initial mode: teach (keys are corrections) or teleop (keys drive the actuator)."""
+    seed: int = 0
+    """Seed of the session's random generator (start noise, PS samples)."""
+    beta: float = 0.3
+    """COACH human-model learning rate (paper Alg. 3)."""
+    error_magnitude: tuple[float, ...] | None = None
+    """COACH e per action dimension [action units]; None = half the action range."""
+    credit_low: float = 0.2
+    """Shortest assumed human reaction delay [s] (uniform credit window, Knox & Stone 2009)."""
+    credit_high: float = 0.6
+    """Longest assumed human reaction delay [s]."""
+    immediate_credit: bool = False
+    """Credit corrections to the current step (for simulated teachers without delay)."""
+    n_coach_episodes: int = 30
+    """Sequential: COACH episodes before policy search (paper: 30 for real users)."""
+    search_method: Method = "pibb-cma"
+    """Policy search of the hybrids: cem, pibb or pibb-cma."""
+    n_samples: int = 10
+    """Rollouts per PS update, M (paper: 10)."""
+    sigma0: float | None = None
+    """PS exploration std [action units]; None = the task's calibrated value."""
+    max_episodes: int | None = None
+    """Stop after this many episodes (None = teach for as long as the person likes)."""
+    max_steps: int | None = None
+    """Episode horizon override [steps] (None = the task's)."""
+    sample_every: int = 10
+    """Log one step sample every this many steps (10 = 5 Hz)."""
+    task_params: Mapping[str, float] | None = None
+    """Overrides of the task's parameter dataclass (e.g. ``{"start_noise": 0.05}``); None uses
+    :data:`LIVE_TASK_PARAMS` for the task."""
+
+    def __post_init__(self) -> None:
+        if self.agent not in AGENTS:
+            raise ValueError(f"agent must be one of {', '.join(AGENTS)}, got {self.agent!r}")
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        if not 0 <= self.credit_low <= self.credit_high:
+            raise ValueError("need 0 <= credit_low <= credit_high")
+        if self.n_coach_episodes < 0 or self.sample_every < 1:
+            raise ValueError("n_coach_episodes must be >= 0 and sample_every >= 1")
+        if self.max_episodes is not None and self.max_episodes < 1:
+            raise ValueError(f"max_episodes must be >= 1, got {self.max_episodes}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (tuples become lists)."""
+        out = asdict(self)
+        if self.error_magnitude is not None:
+            out["error_magnitude"] = list(self.error_magnitude)
+        if self.task_params is not None:
+            out["task_params"] = dict(self.task_params)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> SessionConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are an error.
+
+        Raises:
+            ValueError: On unknown keys or invalid values.
+        """
+        names = {f.name for f in fields(cls)}
+        unknown = set(data) - names
+        if unknown:
+            raise ValueError(f"unknown session config keys: {', '.join(sorted(unknown))}")
+        values = dict(data)
+        if values.get("error_magnitude") is not None:
+            values["error_magnitude"] = tuple(float(e) for e in values["error_magnitude"])
+        return cls(**values)
+
+
+def build_task(config: SessionConfig) -> Task:
+    """The task of a session, with its parameter overrides applied.
+
+    Raises:
+        KeyError: For an unknown task.
+        ValueError: For overrides the task's parameters do not have.
+    """
+    task = make(config.task)
+    overrides = (
+        LIVE_TASK_PARAMS.get(config.task, {}) if config.task_params is None else config.task_params
+    )
+    if not overrides:
+        return task
+    params = getattr(task, "params", None)
+    if params is None or not is_dataclass(params) or isinstance(params, type):
+        raise ValueError(f"task {config.task!r} has no parameter dataclass to override")
+    names = {f.name for f in fields(params)}
+    unknown = set(overrides) - names
+    if unknown:
+        raise ValueError(f"task {config.task!r} has no parameters {', '.join(sorted(unknown))}")
+    rebuilt: Task = type(task)(replace(params, **overrides))  # type: ignore[call-arg]
+    return rebuilt
