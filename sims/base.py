@@ -287,6 +287,40 @@ def check_states(states: FloatArray, spec: TaskSpec) -> FloatArray:
     return s
 
 
+def discrete_lqr(
+    a: FloatArray,
+    b: FloatArray,
+    q: FloatArray,
+    r: FloatArray | float,
+    *,
+    max_iter: int,
+    tol: float,
+    relative: bool = False,
+) -> FloatArray:
+    """Discrete LQR gain K ``(n_action, n_state)`` of u = -K x, by Riccati value iteration.
+
+    Args:
+        a: ``(n_state, n_state)`` discrete dynamics.
+        b: ``(n_state, n_action)`` input matrix.
+        q: ``(n_state, n_state)`` state weight.
+        r: ``(n_action, n_action)`` input weight (or a scalar for one action).
+        max_iter: Most iterations.
+        tol: Stop when max |P_next - P| < tol (times max |P_next| if ``relative``).
+        relative: Whether ``tol`` is relative.
+    """
+    p = q.copy()
+    for _ in range(max_iter):
+        gain = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+        p_next = q + a.T @ p @ (a - b @ gain)
+        scale = np.max(np.abs(p_next)) if relative else 1.0
+        if np.max(np.abs(p_next - p)) < tol * scale:
+            p = p_next
+            break
+        p = p_next
+    out: FloatArray = np.asarray(np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a), dtype=np.float64)
+    return out
+
+
 def axis_angle_wxyz(axis: FloatArray, angle: float) -> FloatArray:
     """Unit quaternion (w, x, y, z) for a rotation of ``angle`` [rad] about ``axis``."""
     axis = np.asarray(axis, float)

@@ -28,6 +28,7 @@ from coachlab.sims.base import (
     TaskSpec,
     axis_angle_wxyz,
     columns_to_rows,
+    discrete_lqr,
 )
 
 
@@ -232,17 +233,7 @@ def lqr_gain(params: CartPoleParams = CartPoleParams()) -> FloatArray:
         [(step(params, zero + eps * np.eye(4)[i], np.zeros(1))[0] - base) / eps for i in range(4)]
     )
     b = ((step(params, zero, np.full(1, eps))[0] - base) / eps)[:, None]
-    q, r = np.eye(4), np.eye(1)
-    p = q.copy()
-    for _ in range(10_000):
-        gain = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
-        p_next = q + a.T @ p @ (a - b @ gain)
-        if np.max(np.abs(p_next - p)) < 1e-10:
-            p = p_next
-            break
-        p = p_next
-    gain = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
-    return np.asarray(gain[0], dtype=np.float64)
+    return discrete_lqr(a, b, np.eye(4), np.eye(1), max_iter=10_000, tol=1e-10)[0]
 
 
 def expert_gain() -> FloatArray:

@@ -41,6 +41,7 @@ from coachlab.sims.base import (
     TaskSpec,
     axis_angle_wxyz,
     columns_to_rows,
+    discrete_lqr,
     quat_mul,
 )
 
@@ -297,16 +298,8 @@ def lqr_gain(params: WedgeParams, q: FloatArray | None = None, r: float = 1.0) -
     """
     q = np.diag([100.0, 1.0, 1e-4]) if q is None else q
     a, b = _discretise(*linearisation(params), params.dt)
-    p = q.copy()
-    for _ in range(5000):  # Riccati value iteration; converges in a few hundred steps here.
-        gain = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
-        p_new = q + a.T @ p @ (a - b @ gain)
-        if np.max(np.abs(p_new - p)) < 1e-12 * np.max(np.abs(p_new)):
-            p = p_new
-            break
-        p = p_new
-    out: FloatArray = np.asarray(np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a), dtype=np.float64)
-    return out
+    # Riccati value iteration; converges in a few hundred steps here.
+    return discrete_lqr(a, b, q, r, max_iter=5000, tol=1e-12, relative=True)
 
 
 class Wedge(AlgebraTask):
