@@ -152,8 +152,13 @@ def columns_to_rows(cols: Sequence[Any] | Any, n_rows: int, dtype: Any = np.floa
     A single column (not a tuple) gives ``(n_rows,)``; scalars are broadcast.
     """
     if isinstance(cols, tuple):
-        return np.stack([np.broadcast_to(np.asarray(c, dtype), (n_rows,)) for c in cols], axis=1)
-    return np.array(np.broadcast_to(np.asarray(cols, dtype), (n_rows,)))
+        out = np.empty((n_rows, len(cols)), dtype)
+        for i, col in enumerate(cols):
+            out[:, i] = col  # broadcasts scalars
+        return out
+    single = np.empty(n_rows, dtype)
+    single[:] = cols
+    return single
 
 
 class AlgebraTask:
