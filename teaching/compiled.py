@@ -54,30 +54,18 @@ def ones(*shape: int) -> FloatArray:
     return out
 
 
-def advance_compiled(  # noqa: D417 - the arguments are advance()'s
-    compiled: Any,
-    task: Task,
-    grid: RBFGrid,
-    weights: FloatArray,
-    ro: Rollout,
-    horizon: int,
-    coach: Coach | None,
-    teacher: TeacherRun | None,
-    draws: TeacherDraws | None,
-    inputs: Inputs | None,
-    kind: int,
-) -> None:
-    """Run :func:`coachlab.teaching.episodes.advance` through the compiled loop ``compiled``."""
-    args = kernel_args(task, grid, weights, ro, horizon, coach, teacher, draws, inputs, kind)
-    before = ro.n_feedback.copy()
+def advance_compiled(compiled: Any, args: list[Any], coach: Coach | None) -> None:
+    """Run the compiled loop ``compiled`` on :func:`kernel_args` ``args`` and update ``coach``."""
+    n_feedback = args[N_FEEDBACK]
+    before = n_feedback.copy()
     compiled(*args)
     if coach is not None:
         coach.newest = int(args[NEWEST][0])
-        coach.n_corrections += ro.n_feedback - before
+        coach.n_corrections += n_feedback - before
 
 
 # Positions of the per-step arguments of the compiled row loop (see fastkernel.rows).
-NEWEST, KIND, GIVEN_H, GIVEN_ACTION, USE_GIVEN, HORIZON = 11, 15, 22, 23, 24, 25
+NEWEST, KIND, GIVEN_H, GIVEN_ACTION, USE_GIVEN, HORIZON, N_FEEDBACK = 11, 15, 22, 23, 24, 25, 30
 
 
 def kernel_args(

@@ -141,9 +141,10 @@ def advance(
         kind = _teacher_kind(task, teacher)
         compiled = driver_for(task) if kind >= 0 else None
         if compiled is not None:
-            advance_compiled(
-                compiled, task, grid, weights, rollout, n_steps, coach, teacher, draws, inputs, kind
+            args = kernel_args(
+                task, grid, weights, rollout, n_steps, coach, teacher, draws, inputs, kind
             )
+            advance_compiled(compiled, args, coach)
             return
         if choice == "numba":
             why = "the teacher is an arbitrary Python callable" if kind < 0 else "numba is missing"
