@@ -366,7 +366,8 @@ rows = numba.njit(cache=True)(rows)
 
 def _generated_dir() -> Path:
     """The importable package ``coachlab_kernels`` the generated loops live in (a cache dir)."""
-    root = numba.config.CACHE_DIR or os.path.join(tempfile.gettempdir(), f"coachlab-{os.getuid()}")
+    cache_dir = getattr(numba.config, "CACHE_DIR", "")
+    root = cache_dir or os.path.join(tempfile.gettempdir(), f"coachlab-{os.getuid()}")
     path = Path(root) / "coachlab_kernels"
     path.mkdir(parents=True, exist_ok=True)
     (path / "__init__.py").touch()
