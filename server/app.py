@@ -15,19 +15,27 @@ import time
 from collections import deque
 from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import Depends, FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, HTMLResponse
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError
 from sqlalchemy import Engine
-from starlette.requests import HTTPConnection
 
 import coachlab.web
 from coachlab import __version__
+from coachlab.server.auth import (
+    AUTH_ERRORS,
+    AdminAuth,
+    ErrorOut,
+    build_auth_router,
+    may_reach_session,
+    session_access,
+)
 from coachlab.server.experiments import ExperimentService
 from coachlab.server.experiments import build_router as build_experiments_router
+from coachlab.server.free_sessions import FreeSessions
 from coachlab.server.manager import MAX_OUTBOX, Connection, LiveSession, SessionManager
 from coachlab.server.protocol import (
     CLOSE_POLICY,
@@ -40,12 +48,14 @@ from coachlab.server.protocol import (
     PongMsg,
     client_adapter,
 )
+from coachlab.server.security import install_security, origin_allowed, public_base
 from coachlab.server.settings import Settings
 from coachlab.server.studies import install_studies
 from coachlab.server.view import ViewHub
 from coachlab.sims.registry import task_names
 from coachlab.storage.db import open_engine
 from coachlab.storage.recorder import load_session
+from coachlab.storage.studies import run_for_session
 from coachlab.storage.writer import BatchWriter
 from coachlab.teaching.events import Control, KeyDown, KeyUp
 from coachlab.teaching.session import AGENTS, SessionConfig
@@ -53,6 +63,12 @@ from coachlab.teaching.session import AGENTS, SessionConfig
 log = logging.getLogger(__name__)
 
 WEB_DIR = Path(coachlab.web.__file__).parent
+#: Largest seed a session accepts (it is stored in a signed 64-bit column).
+SEED_MAX = 2**63 - 1
+#: Close code when the server ends a session while a viewer is connected (withdrawn, closed).
+CLOSE_SESSION_ENDED = 4410
+#: Close code of an unexpected server error on one connection (RFC 6455 section 7.4.1).
+CLOSE_INTERNAL = 1011
 
 
 def available_tasks() -> list[str]:
@@ -80,7 +96,9 @@ class SessionCreate(BaseModel):
     task: str = "cartpole"
     agent: Literal["coach", "sequential", "simultaneous"] = "coach"
     mode: Literal["teach", "teleop"] = "teach"
-    seed: int | None = Field(default=None, description="Random seed; None picks one.")
+    seed: Annotated[StrictInt, Field(ge=0, le=SEED_MAX)] | None = Field(
+        default=None, description="Random seed (an integer, 0..2**63-1); None picks one."
+    )
     max_episodes: int | None = Field(default=None, ge=1)
     max_steps: int | None = Field(default=None, ge=1, description="Episode horizon override.")
     n_coach_episodes: int | None = Field(default=None, ge=0)
@@ -122,22 +140,7 @@ class SessionPublic(BaseModel):
     config: dict[str, Any]
 
 
-def _check_token(request: Request, settings: Settings) -> None:
-    """Enforce ``free_sessions`` for session creation."""
-    if settings.free_sessions == "on":
-        return
-    if settings.free_sessions == "off":
-        raise HTTPException(403, "free sessions are disabled on this server")
-    given = request.headers.get("x-admin-token") or request.query_params.get("token") or ""
-    auth = request.headers.get("authorization", "")
-    if auth.lower().startswith("bearer "):
-        given = auth[7:]
-    expected = settings.admin_token or ""
-    if not expected or not secrets.compare_digest(given.encode(), expected.encode()):
-        raise HTTPException(401, "an admin token is required to create sessions")
-
-
-def create_app(settings: Settings | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None) -> FastAPI:  # noqa: C901 - closures
     """Build the application (settings default to the environment's)."""
     settings = settings or Settings()
 
@@ -170,7 +173,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app = FastAPI(title="coachlab", version=__version__, lifespan=lifespan)
     app.state.settings = settings
+    app.state.auth = AdminAuth(app, settings)
+    app.state.free_sessions = FreeSessions(settings)
+    install_security(app, settings, WEB_DIR)
     app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
+    app.include_router(build_auth_router())
     # Studies; sets app.state.session_guard, which the session endpoints below consult.
     install_studies(app, settings)
     app.include_router(build_experiments_router())
@@ -207,24 +214,45 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "free_sessions": settings.free_sessions,
         }
 
-    @app.post("/api/sessions", status_code=201)
+    @app.post(
+        "/api/sessions",
+        status_code=201,
+        responses={
+            **AUTH_ERRORS,
+            403: {"model": ErrorOut, "description": "Free sessions are off on this server."},
+            429: {
+                "model": ErrorOut,
+                "description": "This client holds its most free sessions, or too many failed "
+                "credentials.",
+            },
+            503: {"model": ErrorOut, "description": "No free session slot left."},
+        },
+    )
     async def create_session(body: SessionCreate, request: Request) -> SessionCreated:
-        _check_token(request, settings)
+        """Start a free session (who may: ``COACHLAB_FREE_SESSIONS``; see free_sessions.py)."""
         if body.task not in available_tasks():
             raise HTTPException(422, f"unknown task {body.task!r}; known: {available_tasks()}")
         config = _session_config(body, settings)
         manager: SessionManager = app.state.manager
-        try:
-            live = await manager.create(config)
-        except RuntimeError as exc:
-            raise HTTPException(503, str(exc)) from exc
+        free: FreeSessions = app.state.free_sessions
+        async with free.slot(request, manager) as made:
+            try:
+                live = await manager.create(config)
+            except RuntimeError as exc:
+                raise HTTPException(503, str(exc)) from exc
+            live.idle_timeout = settings.free_idle_timeout
+            made.append(live.id)
         return SessionCreated(
             session_id=live.id,
             ws_path=f"/ws/teach/{live.id}",
-            teach_url=str(request.url_for("teach_page", session_id=live.id)),
+            teach_url=f"{public_base(request)}/teach/{live.id}",
         )
 
-    @app.get("/api/sessions/{session_id}", dependencies=[Depends(_session_access)])
+    @app.get(
+        "/api/sessions/{session_id}",
+        dependencies=[Depends(session_access)],
+        responses={404: {"model": ErrorOut, "description": "No session with this id."}},
+    )
     async def get_session(session_id: str) -> SessionPublic:
         manager: SessionManager = app.state.manager
         live = manager.get(session_id)
@@ -266,9 +294,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.websocket("/ws/teach/{session_id}")
     async def teach_socket(ws: WebSocket, session_id: str) -> None:
+        if not origin_allowed(ws):
+            # Refused before the handshake completes (the browser sees HTTP 403).
+            await ws.close(CLOSE_POLICY, "origin not allowed")
+            return
         manager: SessionManager = app.state.manager
         live = None
-        if await _may_reach(app, ws, session_id):
+        if await may_reach_session(ws, session_id):
             live = manager.get(session_id) or await _resumed(app, session_id)
         await ws.accept()
         if live is None:
@@ -309,23 +341,22 @@ async def _resumed(app: FastAPI, session_id: str) -> LiveSession | None:
     logged = await asyncio.to_thread(load_session, app.state.engine, session_id)
     if logged is None:
         return None
+    manager: SessionManager = app.state.manager
+    is_free = await asyncio.to_thread(run_for_session, app.state.engine, session_id) is None
+    if is_free:
+        try:
+            app.state.free_sessions.check_capacity(manager)
+        except HTTPException:
+            log.warning("cannot resume free session %s: no free slot left", session_id)
+            return None
     try:
-        return await app.state.manager.resume(logged)
+        live = await manager.resume(logged)
     except RuntimeError:
         log.warning("cannot resume session %s: the server is full", session_id)
         return None
-
-
-async def _may_reach(app: FastAPI, conn: HTTPConnection, session_id: str) -> bool:
-    """Ask the access hook (``app.state.session_guard``, set by the studies) about a session."""
-    guard = getattr(app.state, "session_guard", None)
-    return True if guard is None else bool(await guard(conn, session_id))
-
-
-async def _session_access(request: Request, session_id: str) -> None:
-    """Dependency: 404 for a session the caller may not reach (the same answer as unknown)."""
-    if not await _may_reach(request.app, request, session_id):
-        raise HTTPException(404, f"no session {session_id!r}")
+    if live is not None and is_free:
+        live.idle_timeout = app.state.settings.free_idle_timeout
+    return live
 
 
 async def _sender(conn: Connection) -> None:
@@ -375,8 +406,9 @@ def _dispatch(live: LiveSession, conn: Connection, text: str) -> None:
     """Parse one text frame and feed it to the session (errors go back to the client)."""
     try:
         data = json.loads(text)
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        _error(conn, "bad_json", "frames must be JSON text")
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
+        # RecursionError: nesting deeper than the parser's stack ("[" * 4000 fits in a frame).
+        _error(conn, "bad_json", "frames must be JSON text (objects nested at most a few deep)")
         return
     if not isinstance(data, dict) or data.get("type") not in ("key", "control", "ping"):
         kind = data.get("type") if isinstance(data, dict) else None
@@ -440,6 +472,8 @@ async def serve_connection(ws: WebSocket, live: LiveSession, settings: Settings)
             if sender in done:
                 if not sender.cancelled() and sender.exception() is not None:
                     log.info("session %s: send failed: %s", live.id, sender.exception())
+                else:  # the server closed the session (withdrawn, deleted, idle, shutdown)
+                    close_code, reason = CLOSE_SESSION_ENDED, "the session was closed"
                 await _drain(ws, receive, live, conn, settings)
                 break
             message = receive.result()
@@ -473,6 +507,9 @@ async def serve_connection(ws: WebSocket, live: LiveSession, settings: Settings)
         pass
     except RuntimeError as exc:  # starlette raises this once the socket is gone
         log.info("session %s: connection ended: %s", live.id, exc)
+    except Exception:  # noqa: BLE001 - a bug handling one frame: close cleanly, keep the session
+        log.exception("session %s: connection failed", live.id)
+        close_code, reason = CLOSE_INTERNAL, "internal error"
     finally:
         live.detach(conn)
         sender.cancel()

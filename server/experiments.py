@@ -34,13 +34,13 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, HTTPException, Query, Request, Security
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import PlainTextResponse, Response
-from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 from sqlalchemy import Engine
 
 from coachlab import __version__
+from coachlab.server.auth import AUTH_ERRORS, ErrorOut, researcher, session_access
 from coachlab.server.settings import Settings
 from coachlab.sims.registry import task_names
 from coachlab.storage.experiments import (
@@ -222,12 +222,6 @@ class PlotList(BaseModel):
     plots: list[str]
 
 
-class ErrorOut(BaseModel):
-    """An error (HTTP status code says which)."""
-
-    detail: str
-
-
 class SimulatedTeacherIn(BaseModel):
     """Body of ``POST /api/sessions/{id}/simulated-teacher``: the teacher's parameters."""
 
@@ -254,10 +248,7 @@ class SimulatedTeacherPublic(BaseModel):
     config: dict[str, Any]
 
 
-ERRORS: dict[int | str, dict[str, Any]] = {
-    401: {"model": ErrorOut, "description": "Missing or wrong admin token."},
-    403: {"model": ErrorOut, "description": "The experiments API is disabled (no admin token)."},
-}
+ERRORS: dict[int | str, dict[str, Any]] = AUTH_ERRORS
 NOT_FOUND: dict[int | str, dict[str, Any]] = {
     404: {"model": ErrorOut, "description": "No experiment with this id."}
 }
@@ -786,32 +777,6 @@ def total_rollouts(spec: ExperimentSpec) -> int:
 
 # ---------------------------------------------------------------------- the router
 
-_api_key = APIKeyHeader(
-    name="X-Admin-Token", auto_error=False, description="The server's COACHLAB_ADMIN_TOKEN."
-)
-_bearer = HTTPBearer(auto_error=False, description="The admin token as a bearer token.")
-
-
-def require_admin(
-    request: Request,
-    key: Annotated[str | None, Security(_api_key)] = None,
-    bearer: Annotated[HTTPAuthorizationCredentials | None, Security(_bearer)] = None,
-) -> None:
-    """Dependency: the request carries the admin token (X-Admin-Token or Bearer).
-
-    Raises:
-        HTTPException: 403 when the server has no admin token, 401 when it is missing or wrong.
-    """
-    settings: Settings = request.app.state.settings
-    expected = settings.admin_token
-    if not expected:
-        raise HTTPException(403, "the experiments API is disabled: set COACHLAB_ADMIN_TOKEN")
-    given = key or (bearer.credentials if bearer is not None else "")
-    if not given or not secrets.compare_digest(given.encode(), expected.encode()):
-        raise HTTPException(
-            401, "an admin token is required", headers={"WWW-Authenticate": "Bearer"}
-        )
-
 
 def _service(request: Request) -> ExperimentService:
     service: ExperimentService = request.app.state.experiments
@@ -834,7 +799,7 @@ def _not_done(row: ExperimentRow) -> HTTPException:
 
 router = APIRouter()
 """The ``/api/experiments`` and simulated-teacher routes (state comes from ``app.state``)."""
-admin = [Depends(require_admin)]
+admin = [Depends(researcher)]
 
 
 @router.post(
@@ -1036,6 +1001,7 @@ async def get_plot(experiment_id: str, name: str, request: Request) -> Response:
     "/api/sessions/{session_id}/simulated-teacher",
     status_code=201,
     tags=["sessions"],
+    dependencies=[Depends(session_access)],
     responses={
         404: {"model": ErrorOut, "description": "No live session with this id."},
         409: {"model": ErrorOut, "description": "The session has finished."},
@@ -1045,7 +1011,10 @@ async def get_plot(experiment_id: str, name: str, request: Request) -> Response:
 async def mark_simulated(
     session_id: str, body: SimulatedTeacherIn, request: Request
 ) -> SimulatedTeacherPublic:
-    """Record a simulated teacher (the session id is the capability, as for the websocket).
+    """Record a simulated teacher (with the websocket's access check).
+
+    A study's session needs its participant's token or a researcher's credentials; without
+    them it looks exactly like an unknown one.
 
     ``coachlab teacher`` calls this before it connects, so logs and exports can tell
     simulated from human teaching (table ``simulated_teachers``).
@@ -1068,6 +1037,7 @@ async def mark_simulated(
 @router.get(
     "/api/sessions/{session_id}/simulated-teacher",
     tags=["sessions"],
+    dependencies=[Depends(session_access)],
     responses={404: {"model": ErrorOut, "description": "Not taught by a simulated teacher."}},
     summary="The simulated teachers of a session",
 )

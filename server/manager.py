@@ -141,6 +141,8 @@ class LiveSession:
         self.connections: set[Connection] = set()
         # Control actions clients may not send (a study fixes speed, mode and episode count).
         self.locked_controls: frozenset[str] = frozenset()
+        # Close after this long without a viewer [s] (None: the server's idle_timeout).
+        self.idle_timeout: float | None = None
         self.created_at = time.time()
         self.last_connected = time.monotonic()
         self.is_auto_paused = False
@@ -470,10 +472,12 @@ class SessionManager:
 
     async def _sweep(self) -> None:
         while True:
-            await asyncio.sleep(min(30.0, self.settings.idle_timeout))
+            s = self.settings
+            await asyncio.sleep(min(30.0, s.idle_timeout, s.free_idle_timeout))
             now = time.monotonic()
             for session_id, live in list(self.sessions.items()):
                 idle = now - live.last_connected
-                if not live.connections and idle > self.settings.idle_timeout:
+                limit = live.idle_timeout if live.idle_timeout is not None else s.idle_timeout
+                if not live.connections and idle > limit:
                     log.info("closing idle session %s", session_id)
                     await self.close(session_id, "idle")

@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Literal, Self
 
-from pydantic import Field
+from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+#: Admin tokens that are examples, not secrets (refused in production).
+DEFAULT_SECRETS = frozenset({"", "change-me", "changeme", "admin", "secret", "password", "test"})
+#: Shortest admin token production mode accepts [characters].
+MIN_SECRET_LENGTH = 16
 
 
 class Settings(BaseSettings):
@@ -25,10 +30,32 @@ class Settings(BaseSettings):
     """Folder for the default SQLite file and other data."""
     database_url: str | None = None
     """Any SQLAlchemy URL; None = SQLite file ``<data_dir>/coachlab.db`` in WAL mode."""
+    env: Literal["development", "production"] = "development"
+    """``COACHLAB_ENV``: production refuses a default or empty admin token, turns free
+    sessions off, requires ``public_url`` and marks cookies secure."""
     admin_token: str | None = None
-    """Token for admin actions (and for free sessions when ``free_sessions`` = token)."""
-    free_sessions: Literal["on", "off", "token"] = "on"
-    """Who may create sessions from the landing page / REST: anyone, nobody, admin token."""
+    """Bootstrap and scripting credential of the administrator (header only, never in a URL)."""
+    free_sessions: Literal["on", "off", "token", "local"] = "local"
+    """Who may create sessions outside a study: anyone (on), nobody (off), a researcher's
+    credential (token), or local: clients on this machine (loopback, not through a proxy)
+    freely and everyone else with a researcher's credential."""
+    reserved_study_sessions: int = Field(default=40, ge=0)
+    """Live-session slots free sessions may not take (kept for study participants)."""
+    max_free_sessions_per_client: int = Field(default=3, ge=1)
+    """Most live free sessions one client address may hold at once."""
+    free_idle_timeout: float = Field(default=300.0, gt=0)
+    """Close a free session nobody was connected to for this long [s] (it resumes from its
+    log when its page reconnects)."""
+    public_url: str | None = None
+    """The address participants use, e.g. ``https://study.example.org/coachlab``: invite links
+    and teach URLs are built from it instead of the request's (forgeable) Host header."""
+    allowed_hosts: list[str] | None = None
+    """Host headers accepted (None: loopback names, ``host`` and the host of ``public_url``;
+    ``["*"]`` accepts any)."""
+    allowed_origins: list[str] = Field(default_factory=list)
+    """Extra browser origins allowed to open websockets (the app's own origin always is)."""
+    auth_failures_per_minute: int = Field(default=10, ge=1)
+    """Failed logins or tokens one client address may send per minute before 429."""
     viser: bool = True
     """Run the viser 3-D view (the page falls back to a 2-D canvas without it)."""
     viser_host: str = "127.0.0.1"
@@ -42,7 +69,7 @@ class Settings(BaseSettings):
     max_sessions: int = 200
     """Most live sessions at once."""
     idle_timeout: float = 3600.0
-    """Close a live session nobody was connected to for this long [s]."""
+    """Close a live study session nobody was connected to for this long [s]."""
     max_message_bytes: int = Field(default=4096, ge=64)
     """Largest client frame; bigger frames close the connection with code 1009."""
     max_messages_per_second: float = Field(default=60.0, gt=0)
@@ -63,6 +90,36 @@ class Settings(BaseSettings):
     """On start, resume experiments a previous server left unfinished (else mark them)."""
     ray_address: str | None = None
     """Default Ray address for experiments with executor "ray" (None = a local Ray instance)."""
+
+    @model_validator(mode="after")
+    def _production(self) -> Self:
+        """Production mode: a real secret, a public URL, no free sessions.
+
+        Raises:
+            ValueError: A default, short or missing admin token, or no ``public_url``.
+        """
+        if self.env != "production":
+            return self
+        token = self.admin_token or ""
+        if token.lower() in DEFAULT_SECRETS or len(token) < MIN_SECRET_LENGTH:
+            raise ValueError(
+                "COACHLAB_ENV=production needs COACHLAB_ADMIN_TOKEN set to a random secret of "
+                f"at least {MIN_SECRET_LENGTH} characters (e.g. python -c 'import secrets; "
+                "print(secrets.token_urlsafe(32))'), not a default or empty one"
+            )
+        if not self.public_url:
+            raise ValueError(
+                "COACHLAB_ENV=production needs COACHLAB_PUBLIC_URL (the https address "
+                "participants use); links are never built from the request's Host header"
+            )
+        if self.free_sessions != "token":  # "token" keeps them for logged-in researchers
+            self.free_sessions = "off"
+        return self
+
+    @property
+    def is_production(self) -> bool:
+        """Whether ``env`` is production (secure cookies, no free sessions)."""
+        return self.env == "production"
 
     def resolved_database_url(self) -> str:
         """The database URL to use (creating the data folder for the default SQLite file)."""

@@ -37,10 +37,12 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.requests import HTTPConnection
 
 import coachlab.web
-from coachlab.server.auth import ADMIN_COOKIE, PARTICIPANT_COOKIE, AdminAuth, participant_token
+from coachlab.server.auth import PARTICIPANT_COOKIE, AdminAuth, is_token_shaped, participant_token
+from coachlab.server.security import public_base
 from coachlab.server.settings import Settings
 from coachlab.storage import export as exports
 from coachlab.storage import studies as st
+from coachlab.storage import users
 from coachlab.storage.models import ParticipantRow, StudyRow, StudyRunRow
 from coachlab.teaching.latin import participant_seed
 
@@ -77,14 +79,6 @@ class StudyPatch(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     status: Literal["open", "closed"]
-
-
-class Login(BaseModel):
-    """Body of ``POST /api/auth/login``."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    token: str = Field(max_length=256)
 
 
 class Consent(BaseModel):
@@ -248,7 +242,7 @@ class StudyService:
         self.settings = settings
         self.auth = auth
         self.last_seen: dict[str, float] = {}
-        self._owners: dict[str, str] = {}
+        self._owners: dict[str, tuple[str, str]] = {}  # session -> (participant, study)
         self._locks: dict[str, asyncio.Lock] = {}
 
     # ------------------------------------------------------------------ app resources
@@ -276,17 +270,18 @@ class StudyService:
             run = await asyncio.to_thread(st.run_for_session, self.engine, session_id)
             if run is None:
                 return True  # not a study session
-            owner = self._owners[session_id] = run.participant_id
-        if self.auth.is_admin(conn):
+            owner = self._owners[session_id] = (run.participant_id, run.study_id)
+        account = await self.auth.maybe_account(conn)
+        if account is not None and await self.auth.may_manage(account, owner[1]):
             return True
         token = participant_token(conn)
         if not token:
             return False
         try:
-            p = await asyncio.to_thread(st.participant_by_token, self.engine, token)
-        except st.StudyError:
+            p = await self.auth.participant_by_token(conn, token)
+        except HTTPException:
             return False
-        return p.id == owner
+        return p.id == owner[0]
 
     async def participant(self, conn: HTTPConnection) -> tuple[ParticipantRow, StudyRow]:
         """The participant a request comes from, and their study.
@@ -297,7 +292,7 @@ class StudyService:
         token = participant_token(conn)
         if not token:
             raise HTTPException(401, "open your personal invite link to take part")
-        p = await _db(st.participant_by_token, self.engine, token)
+        p = await self.auth.participant_by_token(conn, token)
         study = await _db(st.get_study, self.engine, p.study_id)
         if study.status != "open" and p.status != "completed":
             raise HTTPException(403, "this study is closed; thank you for your interest")
@@ -433,7 +428,7 @@ class StudyService:
         condition = "practice" if step.kind == "practice" else step.condition
         # The condition fixes these; the page hides them and the server refuses them.
         live.locked_controls = frozenset({"speed", "mode", "end_episode"})
-        self._owners[live.id] = p.id
+        self._owners[live.id] = (p.id, study.id)
         writer = getattr(self.app.state, "writer", None)
         if writer is not None:
             writer.update_session(
@@ -489,7 +484,7 @@ class StudyService:
 
 def install_studies(app: FastAPI, settings: Settings) -> StudyService:
     """Add the study routers and pages to ``app`` and set ``app.state.session_guard``."""
-    auth = AdminAuth(settings.admin_token)
+    auth: AdminAuth = app.state.auth
     service = StudyService(app, settings, auth)
     app.state.admin_auth = auth
     app.state.studies = service
@@ -499,7 +494,6 @@ def install_studies(app: FastAPI, settings: Settings) -> StudyService:
     async def _definition_error(request: Request, exc: _DefinitionHTTP) -> JSONResponse:
         return JSONResponse({"detail": exc.detail, "errors": exc.errors}, status_code=422)
 
-    app.include_router(_auth_router(service))
     app.include_router(_admin_router(service))
     app.include_router(_participant_router(service))
     app.include_router(_pages_router(service))
@@ -509,40 +503,6 @@ def install_studies(app: FastAPI, settings: Settings) -> StudyService:
 # --------------------------------------------------------------------------- routers
 
 
-def _auth_router(service: StudyService) -> APIRouter:
-    router = APIRouter(prefix="/api/auth", tags=["auth"])
-
-    @router.post("/login")
-    async def login(request: Request) -> JSONResponse:
-        body = await _json_body(request, Login, 4096)
-        cookie = service.auth.login(body.token)
-        if cookie is None:
-            raise HTTPException(401, "wrong admin token")
-        response = JSONResponse({"ok": True})
-        response.set_cookie(
-            ADMIN_COOKIE,
-            cookie,
-            httponly=True,
-            samesite="strict",
-            secure=request.url.scheme == "https",
-            max_age=12 * 3600,
-        )
-        return response
-
-    @router.post("/logout")
-    async def logout(request: Request) -> JSONResponse:
-        service.auth.logout(request.cookies.get(ADMIN_COOKIE))
-        response = JSONResponse({"ok": True})
-        response.delete_cookie(ADMIN_COOKIE)
-        return response
-
-    @router.get("/status")
-    async def status(request: Request) -> dict[str, Any]:
-        return {"is_admin": service.auth.is_admin(request)}
-
-    return router
-
-
 def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closure per endpoint
     router = APIRouter(prefix="/api", tags=["studies"])
 
@@ -550,8 +510,11 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         return service.engine
 
     async def study_of(request: Request, study_id: str) -> StudyRow:
-        service.auth.require(request)
-        return await _db(st.get_study, eng(), study_id)
+        account = await service.auth.require(request)
+        row = await _db(st.get_study, eng(), study_id)
+        if not await service.auth.may_manage(account, row.id):
+            raise HTTPException(404, f"no study {study_id!r}")  # theirs looks like unknown
+        return row
 
     async def definition_from(request: Request) -> st.StudyDefinition:
         raw = await _body(request)
@@ -565,15 +528,20 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
 
     @router.get("/studies")
     async def list_studies(request: Request) -> dict[str, Any]:
-        service.auth.require(request)
+        account = await service.auth.require(request)
         rows = await _db(st.list_studies, eng())
+        if not account.is_admin:
+            assert account.user_id is not None
+            mine = await asyncio.to_thread(users.owned_studies, eng(), account.user_id)
+            rows = [(r, c) for r, c in rows if r.id in mine]
         return {"studies": [_study_public(r, c) for r, c in rows]}
 
     @router.post("/studies", status_code=201)
     async def create_study(request: Request) -> dict[str, Any]:
-        service.auth.require(request)
+        account = await service.auth.require(request)
         definition = await definition_from(request)
         row = await _db(st.create_study, eng(), definition)
+        await asyncio.to_thread(users.set_study_owner, eng(), row.id, account)
         return _study_public(row, {})
 
     @router.get("/studies/{study_id}")
@@ -627,7 +595,7 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         body = await _json_body(request, ParticipantsCreate)
         new = await _db(st.add_participants, eng(), study_id, body.n, labels=body.labels)
         d = st.definition_of(row)
-        base = str(request.base_url).rstrip("/")
+        base = public_base(request)
         return {
             "participants": [
                 {**_participant_public(n.row, d), "token": n.token, "link": f"{base}/p/{n.token}"}
@@ -663,7 +631,7 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
     async def reissue_link(request: Request, study_id: str, participant_id: str) -> Any:
         await study_of(request, study_id)
         token = await _db(st.reissue_token, eng(), study_id, participant_id)
-        base = str(request.base_url).rstrip("/")
+        base = public_base(request)
         return {"token": token, "link": f"{base}/p/{token}"}
 
     @router.get("/studies/{study_id}/export")
@@ -899,12 +867,12 @@ def _participant_router(service: StudyService) -> APIRouter:  # noqa: C901 - clo
         if not body.confirm:
             raise HTTPException(422, "confirm: set to true to withdraw and delete your data")
         try:
-            p = await _db(st.participant_by_token, service.engine, token)
+            p = await service.auth.participant_by_token(request, token)
         except HTTPException as exc:
             if exc.status_code != 410:
                 raise
             # An expired link may still withdraw: look it up ignoring the expiry.
-            p = await _db(st.participant_by_token, service.engine, token, now=0.0)
+            p = await service.auth.participant_by_token(request, token, now=0.0)
         async with service._lock(p.id):
             sessions = await _db(st.participant_session_ids, service.engine, p.id)
             await service.close_sessions(sessions)
@@ -923,8 +891,8 @@ def _participant_router(service: StudyService) -> APIRouter:  # noqa: C901 - clo
 def _pages_router(service: StudyService) -> APIRouter:
     router = APIRouter(include_in_schema=False)
 
-    def admin_page(request: Request, name: str) -> Response:
-        if not service.auth.is_admin(request):
+    async def admin_page(request: Request, name: str) -> Response:
+        if await service.auth.maybe_account(request) is None:
             target = request.url.path
             return RedirectResponse(f"/admin/login?next={target}", status_code=303)
         return FileResponse(WEB_DIR / name)
@@ -935,22 +903,22 @@ def _pages_router(service: StudyService) -> APIRouter:
 
     @router.get("/admin", response_class=HTMLResponse)
     async def admin_home(request: Request) -> Response:
-        return admin_page(request, "study_admin.html")
+        return await admin_page(request, "study_admin.html")
 
     @router.get("/admin/studies/{study_id}", response_class=HTMLResponse)
     async def admin_study(request: Request, study_id: str) -> Response:
-        return admin_page(request, "study_detail.html")
+        return await admin_page(request, "study_detail.html")
 
     @router.get("/p/{token}", response_class=HTMLResponse)
     async def invite(request: Request, token: str) -> Response:
         response = FileResponse(WEB_DIR / "study_participant.html")
-        if 0 < len(token) <= 128:
+        if is_token_shaped(token):  # anything else cannot be a token (nor a latin-1 cookie)
             response.set_cookie(
                 PARTICIPANT_COOKIE,
                 token,
                 httponly=True,
                 samesite="lax",
-                secure=request.url.scheme == "https",
+                secure=service.settings.is_production or request.url.scheme == "https",
                 max_age=90 * 86400,
             )
         response.headers["Referrer-Policy"] = "no-referrer"

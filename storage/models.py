@@ -253,6 +253,57 @@ class StudyEventRow(Base):
     detail: Mapped[dict[str, Any]] = mapped_column(JSON)
 
 
+class UserRow(Base):
+    """A researcher account: login name, argon2 password hash and role."""
+
+    __tablename__ = "users"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    username: Mapped[str] = mapped_column(String(64), unique=True)
+    password_hash: Mapped[str] = mapped_column(String(255))
+    """argon2id hash in PHC string form (``$argon2id$v=19$...``)."""
+    role: Mapped[str] = mapped_column(String(16))
+    """admin (everything) or researcher (their own studies only)."""
+    created_at: Mapped[float] = mapped_column(Float)
+
+
+class LoginSessionRow(Base):
+    """A browser login (the cookie's sha256 only); survives a server restart."""
+
+    __tablename__ = "login_sessions"
+
+    token_hash: Mapped[str] = mapped_column(String(64), primary_key=True)
+    user_id: Mapped[str | None] = mapped_column(
+        ForeignKey("users.id", ondelete="CASCADE"), nullable=True, index=True
+    )
+    """None for a login with the bootstrap admin token."""
+    role: Mapped[str] = mapped_column(String(16))
+    created_at: Mapped[float] = mapped_column(Float)
+    expires_at: Mapped[float] = mapped_column(Float, index=True)
+
+
+class ApiTokenRow(Base):
+    """A researcher's API token for scripts (its sha256 only; shown once when made)."""
+
+    __tablename__ = "api_tokens"
+
+    token_hash: Mapped[str] = mapped_column(String(64), primary_key=True)
+    user_id: Mapped[str] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), index=True)
+    name: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[float] = mapped_column(Float)
+
+
+class StudyOwnerRow(Base):
+    """Which researcher account made a study (studies made with the admin token have none)."""
+
+    __tablename__ = "study_owners"
+
+    study_id: Mapped[str] = mapped_column(
+        ForeignKey("studies.id", ondelete="CASCADE"), primary_key=True
+    )
+    user_id: Mapped[str] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), index=True)
+
+
 #: Insert order within a batch, so children never precede their session row.
 TABLE_ORDER: tuple[type[Base], ...] = (
     TeachingSessionRow,

@@ -220,9 +220,15 @@ def test_unauthorised_access(server, tmp_path):
     assert httpx.delete(f"{server.url}/api/experiments/abc").status_code == 401
     r = create(server, body, headers={"Authorization": f"Bearer {TOKEN}"})
     assert r.status_code == 201
+    # No configured token: one is generated and written (owner-only) to the data folder, never
+    # logged; requests without it are refused, with it accepted.
     with ServerThread(settings_for(tmp_path, admin_token=None)) as srv:
-        r = create(srv, body)
-        assert r.status_code == 403 and "COACHLAB_ADMIN_TOKEN" in r.json()["detail"]
+        assert create(srv, body).status_code == 401
+        token_file = srv.settings.data_dir / "admin-token"
+        assert token_file.stat().st_mode & 0o077 == 0
+        generated = token_file.read_text().strip()
+        assert srv.app.state.auth.generated_token == generated
+        assert create(srv, body, headers={"X-Admin-Token": generated}).status_code == 201
 
 
 def test_openapi_documents_models_and_errors(server):

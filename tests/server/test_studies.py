@@ -63,7 +63,10 @@ TLX = {"mental": 50, "physical": 10, "temporal": 30, "performance": 20, "effort"
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     data = tmp_path_factory.mktemp("data")
-    settings = Settings(port=0, data_dir=data, viser=False, admin_token=ADMIN)
+    # These tests send many wrong credentials on purpose: no throttle (tested in test_security).
+    settings = Settings(
+        port=0, data_dir=data, viser=False, admin_token=ADMIN, auth_failures_per_minute=100_000
+    )
     srv = ServerThread(settings).start()
     yield srv
     srv.stop()
@@ -161,7 +164,7 @@ def test_login_cookie_logout_and_pages(server):
         cookie = r.cookies.get("coachlab_admin")
         assert cookie and cookie != ADMIN, "the cookie is a login id, not the token"
         assert "httponly" in r.headers["set-cookie"].lower()
-        assert c.get("/api/auth/status").json() == {"is_admin": True}
+        assert c.get("/api/auth/status").json()["is_admin"] is True
         assert c.get("/api/studies").status_code == 200
         assert c.get("/admin").status_code == 200
         c.post("/api/auth/logout")
