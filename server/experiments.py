@@ -1003,7 +1003,7 @@ async def get_plot(experiment_id: str, name: str, request: Request) -> Response:
     tags=["sessions"],
     dependencies=[Depends(session_access)],
     responses={
-        404: {"model": ErrorOut, "description": "No live session with this id."},
+        404: {"model": ErrorOut, "description": "No live session with this id (or not yours)."},
         409: {"model": ErrorOut, "description": "The session has finished."},
     },
     summary="Mark a live session as taught by a simulated teacher",
@@ -1022,7 +1022,7 @@ async def mark_simulated(
     service = _service(request)
     live = request.app.state.manager.get(session_id)
     if live is None:
-        raise HTTPException(404, f"no live session {session_id!r}")
+        raise HTTPException(404, f"no session {session_id!r}")  # as session_access says
     if live.session.is_finished:
         raise HTTPException(409, f"session {session_id} has finished")
     writer: BatchWriter = request.app.state.writer
@@ -1038,7 +1038,12 @@ async def mark_simulated(
     "/api/sessions/{session_id}/simulated-teacher",
     tags=["sessions"],
     dependencies=[Depends(session_access)],
-    responses={404: {"model": ErrorOut, "description": "Not taught by a simulated teacher."}},
+    responses={
+        404: {
+            "model": ErrorOut,
+            "description": "No such session, not yours, or not taught by a simulated teacher.",
+        }
+    },
     summary="The simulated teachers of a session",
 )
 async def get_simulated(session_id: str, request: Request) -> list[SimulatedTeacherPublic]:
@@ -1046,7 +1051,8 @@ async def get_simulated(session_id: str, request: Request) -> list[SimulatedTeac
     service = _service(request)
     rows = await asyncio.to_thread(service.store.simulated_teachers, session_id)
     if not rows:
-        raise HTTPException(404, f"session {session_id!r} has no simulated teacher")
+        # The same answer as an unknown or unreachable session (session_access).
+        raise HTTPException(404, f"no session {session_id!r}")
     return [
         SimulatedTeacherPublic(
             session_id=r.session_id, created_at=r.created_at, client=r.client, config=r.config
