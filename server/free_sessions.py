@@ -4,8 +4,9 @@
 machine may, so ``make run`` works, and anyone else needs a researcher's credential. Free
 sessions may take at most ``max_sessions - reserved_study_sessions`` live slots in total (the
 rest are kept for study participants), one client address at most
-``max_free_sessions_per_client`` of them (researchers and local clients are exempt), and each closes after ``free_idle_timeout`` seconds
-without a viewer (its page resumes it from the log on reconnect).
+``max_free_sessions_per_client`` of them (researchers and local clients are exempt), and each
+closes after ``free_idle_timeout`` seconds without a viewer (its page resumes it from the log
+on reconnect).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Security of the edge, over a real uvicorn server on loopback (issue 11 items 3-7, 10, 11, 13, 14).
+"""Security of the edge over a real uvicorn server on loopback (issue 11 items 3-7, 10-11, 13-14).
 
 Remote clients are simulated with ``X-Forwarded-For``: uvicorn trusts it from 127.0.0.1 (its
 default ``forwarded_allow_ips``), exactly as behind a reverse proxy on the same machine.
@@ -59,7 +59,8 @@ def study_session(srv, name: str) -> tuple[str, str]:
     r = httpx.post(f"{srv.url}/api/studies/{study_id}/participants", json={"n": 1}, headers=AUTH)
     token = r.json()["participants"][0]["token"]
     p = {"X-Participant-Token": token}
-    assert httpx.post(srv.url + "/api/participant/consent", json={"agree": True}, headers=p).is_success
+    r = httpx.post(srv.url + "/api/participant/consent", json={"agree": True}, headers=p)
+    assert r.status_code == 200, r.text
     r = httpx.post(srv.url + "/api/participant/start", headers=p, timeout=30)
     assert r.status_code == 200, r.text
     return token, r.json()["session_id"]
