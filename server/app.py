@@ -20,7 +20,7 @@ from typing import Annotated, Any, Literal
 from fastapi import Depends, FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, HTMLResponse
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError
 from sqlalchemy import Engine
 
 import coachlab.web
@@ -37,6 +37,7 @@ from coachlab.server.experiments import ExperimentService
 from coachlab.server.experiments import build_router as build_experiments_router
 from coachlab.server.free_sessions import FreeSessions
 from coachlab.server.manager import MAX_OUTBOX, Connection, LiveSession, SessionManager
+from coachlab.server.openapi import JsonFloat, JsonInt, install_openapi
 from coachlab.server.protocol import (
     CLOSE_POLICY,
     CLOSE_TOO_BIG,
@@ -96,19 +97,21 @@ class SessionCreate(BaseModel):
     task: str = "cartpole"
     agent: Literal["coach", "sequential", "simultaneous"] = "coach"
     mode: Literal["teach", "teleop"] = "teach"
-    seed: Annotated[StrictInt, Field(ge=0, le=SEED_MAX)] | None = Field(
+    seed: Annotated[JsonInt, Field(ge=0, le=SEED_MAX)] | None = Field(
         default=None, description="Random seed (an integer, 0..2**63-1); None picks one."
     )
-    max_episodes: int | None = Field(default=None, ge=1)
-    max_steps: int | None = Field(default=None, ge=1, description="Episode horizon override.")
-    n_coach_episodes: int | None = Field(default=None, ge=0)
-    credit_low: float | None = Field(
-        default=None, ge=0, le=2, description="Shortest assumed reaction delay [s] (0.2)."
+    max_episodes: Annotated[JsonInt, Field(ge=1)] | None = None
+    max_steps: Annotated[JsonInt, Field(ge=1)] | None = Field(
+        default=None, description="Episode horizon override."
     )
-    credit_high: float | None = Field(
-        default=None, ge=0, le=2, description="Longest assumed reaction delay [s] (0.6)."
+    n_coach_episodes: Annotated[JsonInt, Field(ge=0)] | None = None
+    credit_low: Annotated[JsonFloat, Field(ge=0, le=2)] | None = Field(
+        default=None, description="Shortest assumed reaction delay [s] (0.2)."
     )
-    immediate_credit: bool = Field(
+    credit_high: Annotated[JsonFloat, Field(ge=0, le=2)] | None = Field(
+        default=None, description="Longest assumed reaction delay [s] (0.6)."
+    )
+    immediate_credit: StrictBool = Field(
         default=False,
         description="Credit corrections to the current step (a simulated teacher with no delay).",
     )
@@ -176,6 +179,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:  # noqa: C901 - clo
     app.state.auth = AdminAuth(app, settings)
     app.state.free_sessions = FreeSessions(settings)
     install_security(app, settings, WEB_DIR)
+    install_openapi(app)
     app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
     app.include_router(build_auth_router())
     # Studies; sets app.state.session_guard, which the session endpoints below consult.

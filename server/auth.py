@@ -73,12 +73,20 @@ AUTH_ERRORS: dict[int | str, dict[str, Any]] = {
 
 
 def bearer(conn: HTTPConnection) -> str | None:
-    """The researcher token a request presents in its headers (Bearer or X-Admin-Token)."""
+    """The researcher token a request presents in its headers (Bearer or X-Admin-Token).
+
+    None when it presents none; "" (wrong) for another Authorization scheme, or when both
+    headers are sent and disagree.
+    """
     auth = conn.headers.get("authorization")
-    if auth is not None:
-        scheme, _, value = auth.partition(" ")
-        return value.strip() if scheme.lower() == "bearer" else ""
-    return conn.headers.get("x-admin-token")
+    key = conn.headers.get("x-admin-token")
+    if auth is None:
+        return key
+    scheme, _, value = auth.partition(" ")
+    token = value.strip() if scheme.lower() == "bearer" else ""
+    if key is not None and not secrets.compare_digest(key.encode(), token.encode()):
+        return ""
+    return token
 
 
 def is_token_shaped(token: str) -> bool:
@@ -283,14 +291,21 @@ async def session_access(request: Request, session_id: str) -> None:
 # --------------------------------------------------------------------------- login router
 
 
-class Login(BaseModel):
-    """Body of ``POST /api/auth/login``: a username and password, or the admin token."""
+class PasswordLogin(BaseModel):
+    """Body of ``POST /api/auth/login`` for an account."""
 
     model_config = ConfigDict(extra="forbid")
 
-    username: str | None = Field(default=None, max_length=64)
-    password: str | None = Field(default=None, max_length=users.MAX_PASSWORD)
-    token: str | None = Field(default=None, max_length=MAX_CREDENTIAL)
+    username: str = Field(max_length=64)
+    password: str = Field(max_length=users.MAX_PASSWORD)
+
+
+class TokenLogin(BaseModel):
+    """Body of ``POST /api/auth/login`` with the bootstrap admin token."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    token: str = Field(max_length=MAX_CREDENTIAL)
 
 
 class LoginOut(BaseModel):
@@ -316,26 +331,25 @@ def build_auth_router() -> APIRouter:
 
     @router.post(
         "/login",
+        response_model=LoginOut,
         responses={
             401: {"model": ErrorOut, "description": "Wrong username, password or token."},
             429: AUTH_ERRORS[429],
         },
     )
-    async def login(body: Login, request: Request) -> JSONResponse:
+    async def login(body: PasswordLogin | TokenLogin, request: Request) -> JSONResponse:
         """Log in; sets the HTTP-only login cookie (survives a server restart)."""
         auth = auth_of(request)
         auth.throttle.check(request, "login")
-        if body.token is not None and body.username is None and body.password is None:
+        if isinstance(body, TokenLogin):
             account = ADMIN_TOKEN_ACCOUNT if auth.is_token(body.token) else None
-        elif body.username is not None and body.password is not None and body.token is None:
+        else:
             auth.throttle.check(request, "login-user", key=body.username)
             account = await asyncio.to_thread(
                 users.verify_password, auth.engine, body.username, body.password
             )
             if account is None:
                 auth.throttle.failed(request, "login-user", key=body.username)
-        else:
-            raise HTTPException(422, "send either {username, password} or {token}")
         if account is None:
             auth.throttle.failed(request, "login")
             log.info("failed login from %s", client_key(request))

@@ -29,7 +29,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -76,6 +76,10 @@ Status = Literal["queued", "running", "done", "failed", "cancelled", "interrupte
 # ---------------------------------------------------------------------- API models
 
 
+#: Largest count field of an experiment spec (runs, rollouts, episodes).
+MAX_FIELD = 1_000_000
+
+
 class ExperimentCreate(BaseModel):
     """Body of ``POST /api/experiments`` (fields as ``coachlab experiment``'s options)."""
 
@@ -94,16 +98,30 @@ class ExperimentCreate(BaseModel):
         max_length=10,
         description="Mistake probabilities of the simulated teacher (PS agents run once).",
     )
-    n_runs: int = Field(default=10, ge=1, description="Independent runs per agent and eta.")
-    n_rollouts: int = Field(default=100, ge=1, description="Rollouts per run.")
-    seed: int = Field(default=0, ge=0, description="Master seed (same seed = same curves).")
+    # Upper bounds keep the budget check (which walks the blocks) cheap on absurd input; the
+    # budget cap (COACHLAB_MAX_EXPERIMENT_ROLLOUTS) is the real limit.
+    n_runs: int = Field(
+        default=10, ge=1, le=MAX_FIELD, description="Independent runs per agent and eta."
+    )
+    n_rollouts: int = Field(default=100, ge=1, le=MAX_FIELD, description="Rollouts per run.")
+    seed: int = Field(
+        default=0, ge=0, le=2**63 - 1, description="Master seed (same seed = same curves)."
+    )
     runs_per_block: int = Field(
-        default=25, ge=1, description="Runs per work unit; part of the experiment's identity."
+        default=25,
+        ge=1,
+        le=MAX_FIELD,
+        description="Runs per work unit; part of the experiment's identity.",
     )
     sigma0: float | None = Field(default=None, gt=0, description="PS exploration std.")
-    n_coach_episodes: int = Field(default=50, ge=0, description="Sequential: COACH rollouts.")
+    n_coach_episodes: int = Field(
+        default=50, ge=0, le=MAX_FIELD, description="Sequential: COACH rollouts."
+    )
     advice_rollouts: int | None = Field(
-        default=None, ge=0, description="Teacher advises only in the first this-many rollouts."
+        default=None,
+        ge=0,
+        le=MAX_FIELD,
+        description="Teacher advises only in the first this-many rollouts.",
     )
     epsilon0: float = Field(default=0.6, ge=0, le=1, description="Initial advice probability.")
     delay_steps: int = Field(default=0, ge=0, le=100, description="Reaction delay [steps].")
@@ -771,8 +789,13 @@ class ExperimentService:
 
 
 def total_rollouts(spec: ExperimentSpec) -> int:
-    """Rollouts of a whole experiment (the budget the cap applies to)."""
-    return sum(b.n_runs for b in blocks(spec)) * spec.n_rollouts
+    """Rollouts of a whole experiment (the budget the cap applies to).
+
+    Every (agent, eta) pair of :func:`blocks` runs ``n_runs`` runs, so the pairs are counted on a
+    one-run spec: the check costs the same for 10 runs as for 10**6.
+    """
+    pairs = len(blocks(replace(spec, n_runs=1, runs_per_block=1)))
+    return pairs * spec.n_runs * spec.n_rollouts
 
 
 # ---------------------------------------------------------------------- the router

@@ -37,7 +37,14 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.requests import HTTPConnection
 
 import coachlab.web
-from coachlab.server.auth import PARTICIPANT_COOKIE, AdminAuth, is_token_shaped, participant_token
+from coachlab.server.auth import (
+    AUTH_ERRORS,
+    PARTICIPANT_COOKIE,
+    AdminAuth,
+    ErrorOut,
+    is_token_shaped,
+    participant_token,
+)
 from coachlab.server.security import public_base
 from coachlab.server.settings import Settings
 from coachlab.storage import export as exports
@@ -59,6 +66,28 @@ ONLINE_WINDOW = 10.0
 PRACTICE_SALT = 1000
 
 T = TypeVar("T")
+
+_ERR = {"model": ErrorOut}
+#: Documented answers of the researcher endpoints (see the module docstring).
+STUDY_ERRORS: dict[int | str, dict[str, Any]] = {
+    **AUTH_ERRORS,
+    404: {**_ERR, "description": "Unknown (or not your) study, participant or session."},
+    409: {**_ERR, "description": "Contradicts the current state."},
+    413: {**_ERR, "description": "Request body too large."},
+    422: {**_ERR, "description": "Invalid input (the message names the field)."},
+}
+#: Documented answers of the participant endpoints.
+PARTICIPANT_ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {**_ERR, "description": "No invite token."},
+    403: {**_ERR, "description": "The study is closed."},
+    404: {**_ERR, "description": "Unknown, withdrawn or replaced invite token."},
+    409: {**_ERR, "description": "Not possible at the current step."},
+    410: {**_ERR, "description": "The invite link expired."},
+    413: {**_ERR, "description": "Request body too large."},
+    422: {**_ERR, "description": "Invalid input (the message names the field)."},
+    429: AUTH_ERRORS[429],
+}
+ZIP = {200: {"description": "A zip archive.", "content": {"application/zip": {}}}}
 
 
 # --------------------------------------------------------------------------- API models
@@ -504,7 +533,7 @@ def install_studies(app: FastAPI, settings: Settings) -> StudyService:
 
 
 def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closure per endpoint
-    router = APIRouter(prefix="/api", tags=["studies"])
+    router = APIRouter(prefix="/api", tags=["studies"], responses=STUDY_ERRORS)
 
     def eng() -> Any:
         return service.engine
@@ -634,7 +663,7 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         base = public_base(request)
         return {"token": token, "link": f"{base}/p/{token}"}
 
-    @router.get("/studies/{study_id}/export")
+    @router.get("/studies/{study_id}/export", response_class=StreamingResponse, responses=ZIP)
     async def export_study(request: Request, study_id: str) -> StreamingResponse:
         row = await study_of(request, study_id)
         stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
@@ -645,7 +674,11 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         )
         return await respond()
 
-    @router.get("/studies/{study_id}/sessions/{session_id}/export")
+    @router.get(
+        "/studies/{study_id}/sessions/{session_id}/export",
+        response_class=StreamingResponse,
+        responses=ZIP,
+    )
     async def export_study_session(request: Request, study_id: str, session_id: str) -> Any:
         await study_of(request, study_id)
         run = await _db(st.run_for_session, eng(), session_id)
@@ -653,7 +686,7 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
             raise HTTPException(404, "no such session in this study")
         return await _session_zip(service, session_id)
 
-    @router.get("/sessions/{session_id}/export")
+    @router.get("/sessions/{session_id}/export", response_class=StreamingResponse, responses=ZIP)
     async def export_session(request: Request, session_id: str) -> Any:
         if not await service.session_guard(request, session_id):
             raise HTTPException(404, "no such session")
@@ -671,7 +704,11 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         raw = await _db(st.episode_costs, eng(), study_id)
         return {"per_participant": raw, "aggregate": st.aggregate_curves(raw)}
 
-    @router.get("/studies/{study_id}/curves.png")
+    @router.get(
+        "/studies/{study_id}/curves.png",
+        response_class=Response,
+        responses={200: {"description": "The plot.", "content": {"image/png": {}}}},
+    )
     async def curves_png(request: Request, study_id: str) -> Response:
         row = await study_of(request, study_id)
         await service.flush()
@@ -795,7 +832,9 @@ def _plot_curves(title: str, raw: dict[str, dict[str, list[float]]]) -> bytes:
 
 
 def _participant_router(service: StudyService) -> APIRouter:  # noqa: C901 - closures
-    router = APIRouter(prefix="/api/participant", tags=["participant"])
+    router = APIRouter(
+        prefix="/api/participant", tags=["participant"], responses=PARTICIPANT_ERRORS
+    )
 
     @router.get("")
     async def state(request: Request) -> dict[str, Any]:
