@@ -20,6 +20,7 @@ COMMANDS: dict[str, str] = {
     "replay": "coachlab.commands.replay",
     "study": "coachlab.commands.study",
     "teacher": "coachlab.commands.teacher",
+    "user": "coachlab.commands.user",
 }
 
 

@@ -64,7 +64,7 @@ class ErrorOut(BaseModel):
     detail: str
 
 
-#: OpenAPI responses of every endpoint behind :func:`researcher` / :func:`admin`.
+#: OpenAPI responses of every endpoint behind :func:`researcher`.
 AUTH_ERRORS: dict[int | str, dict[str, Any]] = {
     401: {"model": ErrorOut, "description": "Missing, wrong or expired researcher credentials."},
     403: {"model": ErrorOut, "description": "Credentials without the needed role."},
@@ -261,15 +261,6 @@ async def researcher(
 ) -> Account:
     """Dependency: the request is a researcher's (any role); see :meth:`AdminAuth.require`."""
     return await auth_of(request).require(request)
-
-
-async def admin(
-    request: Request,
-    _key: Annotated[str | None, Security(_api_key)] = None,
-    _bearer_: Annotated[HTTPAuthorizationCredentials | None, Security(_bearer)] = None,
-) -> Account:
-    """Dependency: the request is an admin's; see :meth:`AdminAuth.require`."""
-    return await auth_of(request).require(request, admin=True)
 
 
 async def may_reach_session(conn: HTTPConnection, session_id: str) -> bool:

@@ -33,6 +33,7 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
 def run(args: argparse.Namespace) -> int:
     """Build the settings, print the URL and serve until interrupted."""
     import uvicorn  # noqa: PLC0415 - keep `coachlab --help` fast
+    from pydantic import ValidationError  # noqa: PLC0415
 
     from coachlab.server.app import create_app  # noqa: PLC0415
     from coachlab.server.settings import Settings  # noqa: PLC0415
@@ -53,7 +54,10 @@ def run(args: argparse.Namespace) -> int:
         overrides["viser"] = False
     if args.viser_port is not None:
         overrides["viser_port"] = args.viser_port
-    settings = Settings(**overrides)  # type: ignore[arg-type]
+    try:
+        settings = Settings(**overrides)  # type: ignore[arg-type]
+    except ValidationError as exc:  # e.g. production without a secret (never echo the input)
+        raise UsageError("; ".join(e["msg"] for e in exc.errors(include_input=False))) from None
     app = create_app(settings)
     shown = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
     database = settings.resolved_database_url()
