@@ -902,16 +902,16 @@ def _participant_router(service: StudyService) -> APIRouter:  # noqa: C901 - clo
         token = participant_token(request)
         if not token:
             raise HTTPException(401, "open your personal invite link to withdraw")
-        body = await _json_body(request, Withdraw, 4096)
-        if not body.confirm:
-            raise HTTPException(422, "confirm: set to true to withdraw and delete your data")
-        try:
+        try:  # who first, then what (the access matrix: authentication before validation)
             p = await service.auth.participant_by_token(request, token)
         except HTTPException as exc:
             if exc.status_code != 410:
                 raise
             # An expired link may still withdraw: look it up ignoring the expiry.
             p = await service.auth.participant_by_token(request, token, now=0.0)
+        body = await _json_body(request, Withdraw, 4096)
+        if not body.confirm:
+            raise HTTPException(422, "confirm: set to true to withdraw and delete your data")
         async with service._lock(p.id):
             sessions = await _db(st.participant_session_ids, service.engine, p.id)
             await service.close_sessions(sessions)
