@@ -509,10 +509,10 @@ async def serve_connection(ws: WebSocket, live: LiveSession, settings: Settings)
                 break
     except WebSocketDisconnect:
         pass
-    except RuntimeError as exc:  # starlette raises this once the socket is gone
-        log.info("session %s: connection ended: %s", live.id, exc)
-    except Exception:  # noqa: BLE001 - a bug handling one frame: close cleanly, keep the session
-        log.exception("session %s: connection failed", live.id)
+    except Exception as exc:  # noqa: BLE001 - close cleanly (if still open), keep the session
+        # Starlette raises RuntimeError once the socket is gone (then the close is a no-op);
+        # anything else is a bug handling one frame.
+        log.info("session %s: connection ended: %r", live.id, exc)
         close_code, reason = CLOSE_INTERNAL, "internal error"
     finally:
         live.detach(conn)
