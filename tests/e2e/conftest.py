@@ -7,6 +7,24 @@ import pytest
 CHROMIUM = "/usr/bin/chromium"
 
 
+class CspBypassingBrowser:
+    """The browser, whose new pages bypass the pages' Content-Security-Policy by default.
+
+    The tests' ``page.wait_for_function("...")`` evaluates strings in the page, which the CSP
+    forbids (no 'unsafe-eval'); tests/e2e/test_csp.py opens the pages under their real CSP.
+    """
+
+    def __init__(self, browser) -> None:
+        self._browser = browser
+
+    def new_page(self, **kwargs):
+        kwargs.setdefault("bypass_csp", True)
+        return self._browser.new_page(**kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self._browser, name)
+
+
 @pytest.fixture(scope="module")
 def browser():
     if not os.path.exists(CHROMIUM):
@@ -19,5 +37,5 @@ def browser():
             headless=True,
             args=["--no-sandbox", "--headless=new", "--disable-gpu", "--disable-dev-shm-usage"],
         )
-        yield b
+        yield CspBypassingBrowser(b)
         b.close()
