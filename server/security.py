@@ -235,21 +235,29 @@ def redact_url(target: str) -> str:
 
 
 class RedactingFilter(logging.Filter):
-    """Rewrites the request target of uvicorn's access log lines with :func:`redact_url`."""
+    """Rewrites request targets in uvicorn's log lines with :func:`redact_url`.
+
+    The access log (``client - "GET <target> HTTP/1.1" 200``) and the websocket lines of the
+    error log (``client - "WebSocket <target>" [accepted]``) carry the target as an argument
+    that starts with "/".
+    """
 
     def filter(self, record: logging.LogRecord) -> bool:
         """Redact in place; never drops a record."""
         args: Any = record.args
-        if isinstance(args, tuple) and len(args) >= 3 and isinstance(args[2], str):
-            record.args = (*args[:2], redact_url(args[2]), *args[3:])
+        if isinstance(args, tuple) and any(isinstance(a, str) and a[:1] == "/" for a in args):
+            record.args = tuple(
+                redact_url(a) if isinstance(a, str) and a[:1] == "/" else a for a in args
+            )
         return True
 
 
 def install_log_redaction() -> None:
-    """Attach :class:`RedactingFilter` to uvicorn's access logger (once)."""
-    access = logging.getLogger("uvicorn.access")
-    if not any(isinstance(f, RedactingFilter) for f in access.filters):
-        access.addFilter(RedactingFilter())
+    """Attach :class:`RedactingFilter` to uvicorn's access and error loggers (once)."""
+    for name in ("uvicorn.access", "uvicorn.error"):
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, RedactingFilter) for f in logger.filters):
+            logger.addFilter(RedactingFilter())
 
 
 # --------------------------------------------------------------------------- throttle

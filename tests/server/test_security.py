@@ -194,15 +194,20 @@ def test_access_log_has_no_secrets(tmp_path):
     try:
         with ServerThread(settings(tmp_path), log_level="info") as srv:
             # (uvicorn configures its loggers when it starts)
-            logging.getLogger("uvicorn.access").addHandler(handler)
+            for name in ("uvicorn.access", "uvicorn.error"):
+                logging.getLogger(name).addHandler(handler)
             token, sid = study_session(srv, "logs")
             httpx.get(f"{srv.url}/p/{token}")
             httpx.get(f"{srv.url}/api/sessions/{sid}", headers=AUTH)
             httpx.post(f"{srv.url}/api/sessions?token={ADMIN}", json={})
+            with connect(f"{srv.ws_url}/ws/teach/{sid}", additional_headers=AUTH) as ws:
+                ws.recv(10)
     finally:
-        logging.getLogger("uvicorn.access").removeHandler(handler)
+        for name in ("uvicorn.access", "uvicorn.error"):
+            logging.getLogger(name).removeHandler(handler)
     text = "\n".join(lines)
     assert "/p/~" in text and "/api/sessions/~" in text, text  # the requests were logged
+    assert '"WebSocket /ws/teach/~' in text, text
     for secret in (token, sid, ADMIN):
         assert secret not in text
 
