@@ -26,6 +26,14 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.add_argument("--data-dir", type=Path, default=None, help="data folder (default ./data)")
     p.add_argument("--no-viser", action="store_true", help="no 3-D view (2-D canvas only)")
     p.add_argument("--viser-port", type=int, default=None, help="first viser port (8080)")
+    p.add_argument(
+        "--free-sessions",
+        choices=["local", "on", "token", "off"],
+        default=None,
+        help="who may start sessions outside a study: local (default: this machine; others "
+        "need a researcher login), on (anyone), token (researchers), off",
+    )
+    p.add_argument("--public-url", default=None, help="address participants use (for links)")
     p.add_argument("--log-level", default="info", help="uvicorn log level")
     p.set_defaults(func=run)
 
@@ -54,6 +62,10 @@ def run(args: argparse.Namespace) -> int:
         overrides["viser"] = False
     if args.viser_port is not None:
         overrides["viser_port"] = args.viser_port
+    if args.free_sessions is not None:
+        overrides["free_sessions"] = args.free_sessions
+    if args.public_url is not None:
+        overrides["public_url"] = args.public_url
     try:
         settings = Settings(**overrides)  # type: ignore[arg-type]
     except ValidationError as exc:  # e.g. production without a secret (never echo the input)
