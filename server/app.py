@@ -17,7 +17,15 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from fastapi import Depends, FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi import (
+    Depends,
+    FastAPI,
+    HTTPException,
+    Request,
+    Response,
+    WebSocket,
+    WebSocketDisconnect,
+)
 from fastapi.responses import FileResponse, HTMLResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError
@@ -42,6 +50,7 @@ from coachlab.server.protocol import (
     CLOSE_POLICY,
     CLOSE_TOO_BIG,
     CLOSE_UNKNOWN_SESSION,
+    MAX_CLIENT_INT,
     ControlMsg,
     ErrorMsg,
     KeyMsg,
@@ -64,8 +73,6 @@ from coachlab.teaching.session import AGENTS, SessionConfig
 log = logging.getLogger(__name__)
 
 WEB_DIR = Path(coachlab.web.__file__).parent
-#: Largest seed a session accepts (it is stored in a signed 64-bit column).
-SEED_MAX = 2**63 - 1
 #: Close code when the server ends a session while a viewer is connected (withdrawn, closed).
 CLOSE_SESSION_ENDED = 4410
 #: Close code of an unexpected server error on one connection (RFC 6455 section 7.4.1).
@@ -89,6 +96,55 @@ def available_tasks() -> list[str]:
     return out
 
 
+#: How long a row the database refused keeps ``/api/health`` at "degraded" [s].
+DEGRADED_FOR = 600.0
+
+
+def health_report(writer: BatchWriter, now: float | None = None) -> tuple[str, list[str]]:
+    """How the session log is doing.
+
+    Returns:
+        ``(status, problems)``: ok, degraded (rows refused lately, database unreachable) or
+        failing (logging stopped), and what is wrong, in words.
+    """
+    now = time.time() if now is None else now
+    problems = []
+    if writer.error is not None:
+        problems.append(f"session logging stopped: {writer.error}")
+    if writer.retrying is not None:
+        problems.append(f"database unreachable, retrying ({writer.backlog} rows waiting)")
+    if writer.last_failure_at is not None and now - writer.last_failure_at < DEGRADED_FOR:
+        problems.append(
+            f"{writer.n_errors} rows could not be written; the last "
+            f"{now - writer.last_failure_at:.0f} s ago (see the server log)"
+        )
+    if not writer.is_alive:
+        return "failing", problems
+    return ("degraded" if problems else "ok"), problems
+
+
+async def health(request: Request, response: Response) -> dict[str, Any]:
+    """``GET /api/health``: the server and its session log (503 once logging has stopped)."""
+    manager: SessionManager = request.app.state.manager
+    writer: BatchWriter = request.app.state.writer
+    status, problems = health_report(writer)
+    if status == "failing":
+        response.status_code = 503  # logging has stopped: take this server out of service
+    return {
+        "status": status,
+        "problems": problems,
+        "version": __version__,
+        "live_sessions": len(manager.sessions),
+        "db_backlog": writer.backlog,
+        "db_errors": writer.n_errors,
+        "db_last_error_at": writer.last_failure_at,
+        "db_retrying": writer.retrying,
+        "db_writer_alive": writer.is_alive,
+        "db_writer_deaths": writer.n_deaths,
+        "viser": request.app.state.settings.viser and request.app.state.view.error is None,
+    }
+
+
 class SessionCreate(BaseModel):
     """Body of ``POST /api/sessions``."""
 
@@ -97,8 +153,9 @@ class SessionCreate(BaseModel):
     task: str = "cartpole"
     agent: Literal["coach", "sequential", "simultaneous"] = "coach"
     mode: Literal["teach", "teleop"] = "teach"
-    seed: Annotated[JsonInt, Field(ge=0, le=SEED_MAX)] | None = Field(
-        default=None, description="Random seed (an integer, 0..2**63-1); None picks one."
+    seed: Annotated[JsonInt, Field(ge=0, le=MAX_CLIENT_INT)] | None = Field(
+        default=None,
+        description="Random seed (0 ... 2**31 - 1, the log's integer range); None picks one.",
     )
     max_episodes: Annotated[JsonInt, Field(ge=1)] | None = None
     max_steps: Annotated[JsonInt, Field(ge=1)] | None = Field(
@@ -194,20 +251,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:  # noqa: C901 - clo
     async def teach_page(session_id: str) -> FileResponse:
         return FileResponse(WEB_DIR / "teach.html")
 
-    @app.get("/api/health")
-    async def health() -> dict[str, Any]:
-        manager: SessionManager = app.state.manager
-        writer: BatchWriter = app.state.writer
-        return {
-            "status": "ok",
-            "version": __version__,
-            "live_sessions": len(manager.sessions),
-            "db_backlog": writer.backlog,
-            "db_errors": writer.n_errors,
-            "db_writer_alive": writer.is_alive,
-            "db_writer_deaths": writer.n_deaths,
-            "viser": settings.viser and app.state.view.error is None,
-        }
+    app.add_api_route(
+        "/api/health",
+        health,
+        methods=["GET"],
+        responses={503: {"description": "Session logging has stopped (same body)."}},
+    )
 
     @app.get("/api/tasks")
     async def tasks() -> dict[str, Any]:

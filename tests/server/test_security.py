@@ -80,7 +80,10 @@ def test_free_sessions_local_by_default_and_token_gated_for_remote_clients(serve
     assert r.status_code == 401
 
 
-def test_free_sessions_per_client_cap_and_slots_kept_for_studies(tmp_path):
+@pytest.mark.reliability
+def test_free_sessions_per_client_cap_and_slots_kept_for_studies(tmp_path, figures):
+    """Anonymous clients fill the free sessions (6 slots, 2 kept for studies, 2 per address):
+    the third per address gets 429, the fifth overall 503, and a participant still starts."""
     s = settings(
         tmp_path,
         free_sessions="on",
@@ -89,18 +92,31 @@ def test_free_sessions_per_client_cap_and_slots_kept_for_studies(tmp_path):
         max_free_sessions_per_client=2,
     )
     with ServerThread(s) as srv:
+        codes: list[int] = []
+
+        def ask(headers: dict) -> int:
+            codes.append(new_session(srv, headers).status_code)
+            return codes[-1]
+
         a = {"X-Forwarded-For": "198.51.100.1"}
-        assert [new_session(srv, a).status_code for _ in range(3)] == [201, 201, 429]
+        assert [ask(a) for _ in range(3)] == [201, 201, 429]
         b = {"X-Forwarded-For": "198.51.100.2"}
-        assert [new_session(srv, b).status_code for _ in range(2)] == [201, 201]
+        assert [ask(b) for _ in range(2)] == [201, 201]
         # 4 live = 6 - 2 reserved: free sessions are full even for a new client ...
         r = new_session(srv, {"X-Forwarded-For": "198.51.100.3"})
+        codes.append(r.status_code)
         assert r.status_code == 503 and "study" in r.json()["detail"]
         # ... and a researcher, but a study participant still gets a session.
-        assert new_session(srv, AUTH).status_code == 503
+        assert ask(AUTH) == 503
         _, sid = study_session(srv, "reserved")
         assert srv.app.state.manager.get(sid) is not None
         assert len(srv.app.state.manager.sessions) == 5
+        figures(
+            free_sessions_made=codes.count(201),
+            refused_429=codes.count(429),
+            refused_503=codes.count(503),
+            live_sessions_at_end=len(srv.app.state.manager.sessions),
+        )
 
 
 def test_production_mode_refuses_default_secrets_and_turns_free_sessions_off(tmp_path):
@@ -216,10 +232,11 @@ def test_access_log_has_no_secrets(tmp_path):
 
 
 def test_bad_seeds_are_422_not_500(server):
-    for seed in (-1, 2**64, 2**63, False, "1", 1.5):
+    for seed in (-1, 2**64, 2**31, False, True, "1", 1.5):  # the log keeps 32-bit integers
         r = new_session(server, task="cartpole", seed=seed)
         assert r.status_code == 422, (seed, r.text)
-    assert new_session(server, seed=2**63 - 1).status_code == 201
+    assert new_session(server, seed=2**31 - 1).status_code == 201
+    assert new_session(server, seed=7.0).status_code == 201  # an integer, as JSON Schema says
 
 
 def test_invite_path_that_is_not_a_token_sets_no_cookie(server):
@@ -288,7 +305,10 @@ def test_security_headers_on_pages_and_api(server):
 # --------------------------------------------------------------------------- item 6
 
 
-def test_failed_credentials_are_throttled_per_client(tmp_path):
+@pytest.mark.reliability
+def test_failed_credentials_are_throttled_per_client(tmp_path, figures):
+    """Wrong logins, Bearer tokens and invite tokens from one address: after 5 a minute, 429
+    for that address even with the right credential; another address is unaffected."""
     with ServerThread(settings(tmp_path, auth_failures_per_minute=5)) as srv:
         token, _ = study_session(srv, "throttle")
         me = {"X-Forwarded-For": "192.0.2.10"}
@@ -312,3 +332,4 @@ def test_failed_credentials_are_throttled_per_client(tmp_path):
         assert codes == [404] * 5 + [429]
         assert httpx.get(state, headers={**me, "X-Participant-Token": token}).status_code == 429
         assert httpx.get(state, headers={**other, "X-Participant-Token": token}).status_code == 200
+        figures(limit_per_minute=srv.settings.auth_failures_per_minute, kinds_tested=3)

@@ -146,15 +146,20 @@ def allowed(kind: str, who: str, status: int, path: str = "") -> bool:
     raise AssertionError(kind)
 
 
-def test_every_operation_against_every_credential(world):
+@pytest.mark.reliability
+def test_every_operation_against_every_credential(world, figures):
+    """Every operation of /openapi.json x 8 credentials (none, wrong Bearer / X-Admin-Token /
+    cookies / invite token, a participant's, another participant's, an expired one): researcher
+    endpoints 401/403, another's study session 404 like an unknown one, expired invite 410."""
     srv, ids, tokens = world
     spec = httpx.get(srv.url + "/openapi.json").json()
-    n_checked = 0
+    n_checked = n_ops = 0
     failures = []
     for template, item in sorted(spec["paths"].items()):
         kind = kind_of(template)
         path = template.format(**ids)
         for method in sorted(item):
+            n_ops += 1
             for who, headers in credentials(tokens).items():
                 destructive = method in ("delete",) or path.endswith("/withdraw")
                 if kind in ("public", "participant") and who == "participant" and destructive:
@@ -167,6 +172,7 @@ def test_every_operation_against_every_credential(world):
                     failures.append((method.upper(), path, who, r.status_code, r.text[:120]))
     assert not failures, "\n".join(map(str, failures))
     assert n_checked >= 40 * 8 - 10
+    figures(operations=n_ops, requests=n_checked, wrong_answers=len(failures))
     # Researcher credentials do reach the researcher and session operations (a control).
     for path in (f"/api/studies/{ids['study_id']}", f"/api/sessions/{ids['session_id']}"):
         assert httpx.get(srv.url + path, headers=AUTH).status_code == 200

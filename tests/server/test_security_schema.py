@@ -9,6 +9,7 @@ left out: cross-field rules such as credit_low <= credit_high cannot be said in 
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import time
@@ -61,8 +62,12 @@ def schemathesis(srv, *headers: str) -> subprocess.CompletedProcess[str]:
 
 
 @pytest.mark.slow
+@pytest.mark.reliability
 @pytest.mark.parametrize("auth", [False, True], ids=["no-auth", "admin"])
-def test_schemathesis_finds_no_server_error_and_no_schema_violation(server, auth):
+def test_schemathesis_finds_no_server_error_and_no_schema_violation(server, auth, figures):
+    """schemathesis (examples, coverage, fuzzing, stateful phases; seed 11) against
+    /openapi.json, without credentials and with the admin token: no 5xx, only documented
+    status codes and content types, every body valid against its documented schema."""
     headers = [f"Authorization: Bearer {ADMIN}"] if auth else []
     run = schemathesis(server, *headers)
     out = run.stdout + run.stderr
@@ -70,6 +75,9 @@ def test_schemathesis_finds_no_server_error_and_no_schema_violation(server, auth
     assert "Server error" not in out
     tested = [line for line in out.splitlines() if "Tested:" in line]
     assert tested and int(tested[0].split()[-1]) >= 30, out[-2000:]  # every operation ran
+    cases = re.search(r"(\d+) generated", out)
+    assert cases is not None, out[-2000:]
+    figures(operations=int(tested[0].split()[-1]), cases=int(cases.group(1)), server_errors=0)
 
 
 def resolve(node, spec):

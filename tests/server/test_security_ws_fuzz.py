@@ -86,6 +86,7 @@ class Client:
         self.ws: ClientConnection | None = None
         self.n_closed = 0
         self.n_ping = 0
+        self.n_sent = 0
 
     def socket(self) -> ClientConnection:
         if self.ws is None:
@@ -103,7 +104,11 @@ class Client:
 
 
 @pytest.mark.slow
-def test_fuzzed_frames_never_break_the_connection_or_the_server(server):
+@pytest.mark.reliability
+def test_fuzzed_frames_never_break_the_connection_or_the_server(server, figures):
+    """Hypothesis frames (random JSON messages, huge numbers, NaN, 6000-deep nesting, binary,
+    oversized text) on one teach websocket: each answered, or closed with 1008/1009 and a close
+    frame; never dropped; the server healthy and the session live afterwards."""
     r = httpx.post(server.url + "/api/sessions", json={"max_steps": 50}, timeout=30)
     session_id = r.json()["session_id"]
     client = Client(server, session_id)
@@ -119,6 +124,7 @@ def test_fuzzed_frames_never_break_the_connection_or_the_server(server):
         ws = client.socket()
         try:
             ws.send(frame)
+            client.n_sent += 1
             client.check_alive()
         except ConnectionClosed as exc:
             client.ws = None
@@ -131,3 +137,9 @@ def test_fuzzed_frames_never_break_the_connection_or_the_server(server):
     health = httpx.get(server.url + "/api/health").json()
     assert health["db_errors"] == 0 and health["db_writer_alive"]
     assert httpx.get(f"{server.url}/api/sessions/{session_id}").json()["status"] == "live"
+    figures(
+        frames_sent=client.n_sent,
+        closed_by_policy=client.n_closed,
+        closed_without_frame=0,
+        db_errors=health["db_errors"],
+    )
