@@ -50,26 +50,29 @@ def server(tmp_path_factory):
     srv.stop()
 
 
-def schemathesis(srv, *headers: str) -> subprocess.CompletedProcess[str]:
+def schemathesis(srv, cwd: Path, *headers: str) -> subprocess.CompletedProcess[str]:
     exe = Path(sys.executable).with_name("schemathesis")
     args = [str(exe), "run", f"{srv.url}/openapi.json", "--checks", CHECKS]
     args += ["-n", str(MAX_EXAMPLES), "--max-time", str(MAX_TIME), "--seed", "11"]
     args += ["--workers", "1", "--request-timeout", "30", "--warnings", "off"]
+    args += ["--generation-database", "none"]  # each run stands alone (no replayed crashes)
     for h in headers:
         args += ["-H", h]
     env = {**os.environ, "NO_COLOR": "1", "SCHEMATHESIS_HOOKS": ""}
-    return subprocess.run(args, capture_output=True, text=True, timeout=240, env=env)
+    return subprocess.run(args, capture_output=True, text=True, timeout=240, env=env, cwd=cwd)
 
 
 @pytest.mark.slow
 @pytest.mark.reliability
 @pytest.mark.parametrize("auth", [False, True], ids=["no-auth", "admin"])
-def test_schemathesis_finds_no_server_error_and_no_schema_violation(server, auth, figures):
+def test_schemathesis_finds_no_server_error_and_no_schema_violation(
+    server, auth, figures, tmp_path
+):
     """schemathesis (examples, coverage, fuzzing, stateful phases; seed 11) against
     /openapi.json, without credentials and with the admin token: no 5xx, only documented
     status codes and content types, every body valid against its documented schema."""
     headers = [f"Authorization: Bearer {ADMIN}"] if auth else []
-    run = schemathesis(server, *headers)
+    run = schemathesis(server, tmp_path, *headers)
     out = run.stdout + run.stderr
     assert run.returncode == 0, out[-6000:]
     assert "Server error" not in out
