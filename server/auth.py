@@ -157,7 +157,7 @@ class AdminAuth:
             self.throttle.check(conn, "bearer")
             found = await self._header_account(conn, token)
             if found is None:
-                self.throttle.failed(conn, "bearer")
+                self.throttle.failed(conn, "bearer", token)
             return found
         cookie = conn.cookies.get(ADMIN_COOKIE)
         if not cookie:
@@ -167,7 +167,7 @@ class AdminAuth:
         self.throttle.check(conn, "login")
         found = await asyncio.to_thread(users.login_account, self.engine, cookie)
         if found is None:
-            self.throttle.failed(conn, "login")
+            self.throttle.failed(conn, "login", cookie)
         return found
 
     async def maybe_account(self, conn: HTTPConnection) -> Account | None:
@@ -221,7 +221,7 @@ class AdminAuth:
             return await asyncio.to_thread(st.participant_by_token, self.engine, token, now=now)
         except st.StudyError as exc:
             if exc.status == 404:
-                self.throttle.failed(conn, "participant")
+                self.throttle.failed(conn, "participant", token)
             raise HTTPException(exc.status, str(exc)) from None
 
 
@@ -340,9 +340,10 @@ def build_auth_router() -> APIRouter:
                 users.verify_password, auth.engine, body.username, body.password
             )
             if account is None:
-                auth.throttle.failed(request, "login-user", key=body.username)
+                auth.throttle.failed(request, "login-user", body.password, key=body.username)
         if account is None:
-            auth.throttle.failed(request, "login")
+            attempt = body.token if isinstance(body, TokenLogin) else body.password
+            auth.throttle.failed(request, "login", f"{getattr(body, 'username', '')}\0{attempt}")
             log.info("failed login from %s", client_key(request))
             raise HTTPException(401, "wrong username, password or token")
         cookie = await asyncio.to_thread(users.new_login, auth.engine, account, LOGIN_LIFETIME)

@@ -15,6 +15,7 @@ import hashlib
 import ipaddress
 import logging
 import re
+import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -268,12 +269,20 @@ class AuthThrottle:
 
     Call :meth:`check` before looking a credential up and :meth:`failed` when it was wrong; a
     client over the limit gets 429 for every credential of that kind until the window moves on,
-    even the right one.
+    even the right one. Only *distinct* wrong credentials count: guessing needs new ones, while
+    a page that keeps polling with a withdrawn link (many participants share one lab address)
+    must not lock everyone out.
     """
+
+    #: Length of the window [s] (the item below is per minute).
+    WINDOW = 60.0
+    #: Most remembered wrong credentials (older ones are forgotten first).
+    MAX_REMEMBERED = 100_000
 
     def __init__(self, per_minute: int) -> None:
         self._limiter = MovingWindowRateLimiter(MemoryStorage())
         self._item = RateLimitItemPerMinute(per_minute)
+        self._recent: dict[str, float] = {}
 
     def is_blocked(self, conn: HTTPConnection, kind: str, key: str | None = None) -> bool:
         """Whether this client (or ``key``, e.g. a user name, from anywhere) is over the limit."""
@@ -292,9 +301,25 @@ class AuthThrottle:
                 headers={"Retry-After": "60"},
             )
 
-    def failed(self, conn: HTTPConnection, kind: str, key: str | None = None) -> None:
-        """Count one failed attempt of ``kind`` by this client (or against ``key``)."""
-        self._limiter.hit(self._item, kind, key or client_key(conn))
+    def failed(
+        self, conn: HTTPConnection, kind: str, credential: str, key: str | None = None
+    ) -> None:
+        """Count a wrong ``credential`` of ``kind`` by this client (or against ``key``).
+
+        The same wrong credential again within the window is not counted again.
+        """
+        who = key or client_key(conn)
+        seen = hashlib.sha256(f"{kind}\0{who}\0{credential}".encode()).hexdigest()
+        now = time.monotonic()
+        if now - self._recent.get(seen, -self.WINDOW) < self.WINDOW:
+            return
+        if len(self._recent) >= self.MAX_REMEMBERED:
+            cutoff = now - self.WINDOW
+            self._recent = {k: t for k, t in self._recent.items() if t > cutoff}
+            while len(self._recent) >= self.MAX_REMEMBERED:
+                self._recent.pop(next(iter(self._recent)))
+        self._recent[seen] = now
+        self._limiter.hit(self._item, kind, who)
 
 
 def install_security(app: FastAPI, settings: Settings, web_dir: Path) -> None:

@@ -307,29 +307,42 @@ def test_security_headers_on_pages_and_api(server):
 
 @pytest.mark.reliability
 def test_failed_credentials_are_throttled_per_client(tmp_path, figures):
-    """Wrong logins, Bearer tokens and invite tokens from one address: after 5 a minute, 429
-    for that address even with the right credential; another address is unaffected."""
+    """Distinct wrong logins, Bearer tokens and invite tokens from one address: after 5 a
+    minute, 429 for that address even with the right credential; another address is
+    unaffected; one stale link polled 20 times counts once (a lab shares one address)."""
     with ServerThread(settings(tmp_path, auth_failures_per_minute=5)) as srv:
         token, _ = study_session(srv, "throttle")
         me = {"X-Forwarded-For": "192.0.2.10"}
         other = {"X-Forwarded-For": "192.0.2.11"}
+        lab = {"X-Forwarded-For": "192.0.2.12"}
         login = srv.url + "/api/auth/login"
-        codes = [httpx.post(login, json={"token": "no"}, headers=me).status_code for _ in range(6)]
+        codes = [
+            httpx.post(login, json={"token": f"no{i}"}, headers=me).status_code for i in range(6)
+        ]
         assert codes == [401] * 5 + [429]
         assert httpx.post(login, json={"token": ADMIN}, headers=me).status_code == 429
         assert httpx.post(login, json={"token": ADMIN}, headers=other).status_code == 200
 
         studies = srv.url + "/api/studies"
-        bad = {**me, "Authorization": "Bearer nope"}
-        codes = [httpx.get(studies, headers=bad).status_code for _ in range(6)]
+        codes = [
+            httpx.get(studies, headers={**me, "Authorization": f"Bearer no{i}"}).status_code
+            for i in range(6)
+        ]
         assert codes == [401] * 5 + [429]
         assert httpx.get(studies, headers={**me, **AUTH}).status_code == 429
         assert httpx.get(studies, headers={**other, **AUTH}).status_code == 200
 
         state = srv.url + "/api/participant"
-        bad = {**me, "X-Participant-Token": "nope"}
-        codes = [httpx.get(state, headers=bad).status_code for _ in range(6)]
+        codes = [
+            httpx.get(state, headers={**me, "X-Participant-Token": f"no{i}"}).status_code
+            for i in range(6)
+        ]
         assert codes == [404] * 5 + [429]
         assert httpx.get(state, headers={**me, "X-Participant-Token": token}).status_code == 429
         assert httpx.get(state, headers={**other, "X-Participant-Token": token}).status_code == 200
+
+        stale = {**lab, "X-Participant-Token": "withdrawn-link"}
+        polled = [httpx.get(state, headers=stale).status_code for _ in range(20)]
+        assert polled == [404] * 20
+        assert httpx.get(state, headers={**lab, "X-Participant-Token": token}).status_code == 200
         figures(limit_per_minute=srv.settings.auth_failures_per_minute, kinds_tested=3)
