@@ -51,9 +51,6 @@ class FreeSessions:
         await auth_of(conn).require(conn)
         return True
 
-    def _live(self, manager: Any, ids: set[str]) -> set[str]:
-        return {sid for sid in ids if manager.get(sid) is not None}
-
     def check_capacity(self, manager: Any, n_pending: int = 0) -> None:
         """Raise 503 when free sessions have used their share of the live slots.
 
@@ -82,8 +79,8 @@ class FreeSessions:
         key = client_key(conn)
         pending = sum(self._pending.values())
         self.check_capacity(manager, pending)
-        mine = self._by_client.get(key, set())
-        mine = self._by_client[key] = self._live(manager, mine)
+        mine = self._by_client.setdefault(key, set())
+        mine -= {sid for sid in mine if manager.get(sid) is None}  # in place: shared by calls
         if not is_exempt and len(mine) + self._pending.get(key, 0) >= (
             self.settings.max_free_sessions_per_client
         ):
@@ -102,3 +99,5 @@ class FreeSessions:
             if not self._pending[key]:
                 del self._pending[key]
             mine.update(made)
+            if not mine and key not in self._pending:
+                self._by_client.pop(key, None)  # forget addresses with nothing live

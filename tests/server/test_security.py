@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+from concurrent.futures import ThreadPoolExecutor
 
 import httpx
 import pytest
@@ -117,6 +118,15 @@ def test_free_sessions_per_client_cap_and_slots_kept_for_studies(tmp_path, figur
             refused_503=codes.count(503),
             live_sessions_at_end=len(srv.app.state.manager.sessions),
         )
+
+
+def test_per_client_cap_holds_for_parallel_requests(tmp_path):
+    s = settings(tmp_path, free_sessions="on", max_free_sessions_per_client=2)
+    with ServerThread(s) as srv:
+        who = {"X-Forwarded-For": "198.51.100.9"}
+        with ThreadPoolExecutor(8) as pool:
+            codes = sorted(pool.map(lambda _: new_session(srv, who).status_code, range(8)))
+        assert codes == [201, 201] + [429] * 6
 
 
 def test_production_mode_refuses_default_secrets_and_turns_free_sessions_off(tmp_path):
