@@ -1,5 +1,6 @@
 """The access matrix: every operation of /openapi.json (and the teach websocket) x no / wrong /
-participant / other participant's / expired credentials, over a real server on loopback.
+participant / other participant's / expired credentials (invite and researcher login), over a
+real server on loopback.
 
 Every operation is classified by who may use it; an operation the table does not know fails the
 test, so a new endpoint has to be placed in the matrix.
@@ -17,8 +18,10 @@ from sqlalchemy.orm import Session
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from coachlab.server.auth import ADMIN_TOKEN_ACCOUNT
 from coachlab.server.runner import ServerThread
 from coachlab.server.settings import Settings
+from coachlab.storage import users
 from coachlab.storage.db import open_engine
 from coachlab.storage.models import ParticipantRow
 
@@ -96,6 +99,8 @@ def world(tmp_path_factory):
             .values(expires_at=time.time() - 60)
         )
         db.commit()
+    # A researcher login that has expired (its row is still in login_sessions).
+    tokens["expired-login"] = users.new_login(engine, ADMIN_TOKEN_ACCOUNT, lifetime=-60.0)
     body = {"task": "cartpole", "agents": ["coach"], "n_runs": 1, "n_rollouts": 1}
     ids["experiment_id"] = httpx.post(srv.url + "/api/experiments", json=body, headers=AUTH).json()[
         "id"
@@ -117,6 +122,7 @@ def credentials(tokens: dict[str, str]) -> dict[str, dict[str, str]]:
         "participant": {"X-Participant-Token": tokens["p1"]},
         "other-participant": {"X-Participant-Token": tokens["p2"]},
         "expired": {"X-Participant-Token": tokens["expired"]},
+        "expired-login": {"Cookie": f"coachlab_admin={tokens['expired-login']}"},
     }
 
 
@@ -135,6 +141,7 @@ def allowed(kind: str, who: str, status: int, path: str = "") -> bool:
             "none": {401},
             "wrong-bearer": {401},
             "wrong-admin-header": {401},
+            "expired-login": {401},
             "wrong-cookie": {404},
             "wrong-participant": {404},
             "expired": {410},
@@ -148,9 +155,10 @@ def allowed(kind: str, who: str, status: int, path: str = "") -> bool:
 
 @pytest.mark.reliability
 def test_every_operation_against_every_credential(world, figures):
-    """Every operation of /openapi.json x 8 credentials (none, wrong Bearer / X-Admin-Token /
-    cookies / invite token, a participant's, another participant's, an expired one): researcher
-    endpoints 401/403, another's study session 404 like an unknown one, expired invite 410."""
+    """Every operation of /openapi.json x 9 credentials (none, wrong Bearer / X-Admin-Token /
+    cookies / invite token, a participant's, another participant's, an expired invite, an
+    expired researcher login): researcher endpoints 401/403, another's study session 404 like
+    an unknown one, expired invite 410."""
     srv, ids, tokens = world
     spec = httpx.get(srv.url + "/openapi.json").json()
     n_checked = n_ops = 0
@@ -171,7 +179,7 @@ def test_every_operation_against_every_credential(world, figures):
                 if not allowed(kind, who, r.status_code, path):
                     failures.append((method.upper(), path, who, r.status_code, r.text[:120]))
     assert not failures, "\n".join(map(str, failures))
-    assert n_checked >= 40 * 8 - 10
+    assert n_checked >= 40 * 9 - 10
     figures(operations=n_ops, requests=n_checked, wrong_answers=len(failures))
     # Researcher credentials do reach the researcher and session operations (a control).
     for path in (f"/api/studies/{ids['study_id']}", f"/api/sessions/{ids['session_id']}"):
