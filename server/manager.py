@@ -26,7 +26,7 @@ import logging
 import secrets
 import time
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -148,6 +148,10 @@ class LiveSession:
         self.locked_controls: frozenset[str] = frozenset()
         # Close after this long without a viewer [s] (None: the server's idle_timeout).
         self.idle_timeout: float | None = None
+        # Called as observer(event, effects) after each handled event (a study's pacing/clock).
+        self.observers: list[Callable[[Event, list[Effect]], None]] = []
+        # A blinded study session: hello and state messages leave out the agent and its phase.
+        self.is_blinded = False
         self.created_at = time.time()
         self.last_connected = time.monotonic()
         self.is_auto_paused = False
@@ -227,6 +231,8 @@ class LiveSession:
         """Feed an event to the session and carry out its effects."""
         effects = self.session.handle(event)
         self._carry_out(effects, origin, event)
+        for observer in self.observers:
+            observer(event, effects)
         if not isinstance(event, Tick):
             self._update_running()
 
@@ -266,7 +272,7 @@ class LiveSession:
                         steps=effect.n_steps,
                         reason=effect.reason,
                         mode=effect.mode,
-                        phase=effect.phase,
+                        phase="" if self.is_blinded else effect.phase,
                         n_feedback=effect.n_feedback,
                     )
                 )
@@ -329,7 +335,7 @@ class LiveSession:
                 "cost_so_far": round(frame.cost_so_far, 6),
                 "held": list(frame.held),
                 "mode": frame.mode,
-                "phase": frame.phase,
+                "phase": "" if self.is_blinded else frame.phase,
                 "paused": frame.is_paused,
                 "finished": frame.is_finished,
                 "speed": frame.speed,
@@ -346,7 +352,7 @@ class LiveSession:
         return HelloMsg(
             session_id=self.id,
             task=spec.name,
-            agent=self.config.agent,
+            agent="" if self.is_blinded else self.config.agent,
             mode=self.session.mode,
             dt=spec.dt,
             keymap=[KeyBindingInfo(key=b.key, label=b.label) for b in self.session.keymap.bindings],
