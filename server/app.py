@@ -47,7 +47,9 @@ from coachlab.server.free_sessions import FreeSessions
 from coachlab.server.manager import MAX_OUTBOX, Connection, LiveSession, SessionManager
 from coachlab.server.openapi import JsonFloat, JsonInt, install_openapi
 from coachlab.server.protocol import (
+    CLOSE_INTERNAL,
     CLOSE_POLICY,
+    CLOSE_SESSION_ENDED,
     CLOSE_TOO_BIG,
     CLOSE_UNKNOWN_SESSION,
     MAX_CLIENT_INT,
@@ -73,10 +75,6 @@ from coachlab.teaching.session import AGENTS, SessionConfig
 log = logging.getLogger(__name__)
 
 WEB_DIR = Path(coachlab.web.__file__).parent
-#: Close code when the server ends a session while a viewer is connected (withdrawn, closed).
-CLOSE_SESSION_ENDED = 4410
-#: Close code of an unexpected server error on one connection (RFC 6455 section 7.4.1).
-CLOSE_INTERNAL = 1011
 
 
 def available_tasks() -> list[str]:

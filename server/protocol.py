@@ -249,6 +249,10 @@ CLOSE_UNKNOWN_SESSION = 4404
 CLOSE_POLICY = 1008
 CLOSE_TOO_BIG = 1009
 CLOSE_GOING_AWAY = 1001
+#: The server ended the session while a viewer was connected (withdrawn, deleted, idle, done).
+CLOSE_SESSION_ENDED = 4410
+#: An unexpected server error on one connection (the session goes on).
+CLOSE_INTERNAL = 1011
 
 
 def _type_name(schema: dict[str, object], defs: dict[str, object]) -> str:
@@ -312,9 +316,15 @@ def render_markdown() -> str:
         "`pong` for each `ping` and `error` for a refused frame. A refused frame never ends the "
         "session.",
         "",
-        "Close codes: 4404 unknown session; 1009 frame larger than the limit; 1008 flood "
-        "(far more messages per second than the limit) or a backlog the client does not read; "
-        "1001 server shutting down.",
+        "Close codes: 4404 unknown session (or a study session this client may not reach); "
+        "1009 frame larger than the limit; 1008 flood (far more messages per second than the "
+        "limit) or a backlog the client does not read; 4410 the server ended the session while "
+        "connected (the participant withdrew or was deleted, the step finished, the session "
+        "was closed idle or the server stopped; reconnecting resumes a free session from its "
+        "log); 1011 an unexpected server error on this connection (the session goes on); 1001 "
+        "or 1012 the server is shutting down. A page of another origin is refused before the "
+        "handshake (HTTP 403). A frame nested too deeply to parse gets an `error` "
+        "`bad_json`, like any frame that is not JSON.",
         "",
         "## Client to server",
         "",
