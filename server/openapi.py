@@ -19,6 +19,8 @@ from pydantic import BeforeValidator
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
 
+from coachlab.server.security import app_path
+
 
 def _json_number(value: Any) -> Any:
     """Refuse what JSON Schema's integer/number does not allow but pydantic would coerce."""
@@ -99,7 +101,7 @@ def install_openapi(app: FastAPI) -> None:
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> Response:
         if exc.status_code == 405:
-            methods = methods_of(request.url.path[len(request.scope.get("root_path", "")) :])
+            methods = methods_of(app_path(request.scope))
             if methods:
                 exc.headers = {**(exc.headers or {}), "Allow": ", ".join(sorted(methods))}
         return await http_exception_handler(request, exc)

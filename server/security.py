@@ -64,6 +64,14 @@ def is_local_client(conn: HTTPConnection) -> bool:
         return False
 
 
+def app_path(scope: Scope) -> str:
+    """The request path below the app's root path (Starlette may or may not include it)."""
+    path, root = scope.get("path", "/"), scope.get("root_path", "")
+    if root and path.startswith(root):
+        path = path[len(root) :]
+    return path or "/"
+
+
 # --------------------------------------------------------------------------- host and origin
 
 
@@ -159,6 +167,24 @@ def content_security_policy(script_hashes: Iterable[str], frame_sources: Iterabl
     )
 
 
+#: Paths of FastAPI's interactive API pages, which load Swagger UI / ReDoc from a CDN and start
+#: them with an inline script (FastAPI's defaults): they get :data:`DOCS_CSP` instead.
+DOCS_PATHS = ("/docs", "/docs/oauth2-redirect", "/redoc")
+DOCS_CSP = "; ".join(
+    [
+        "default-src 'self'",
+        "script-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net",
+        "style-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net https://fonts.googleapis.com",
+        "font-src 'self' https://fonts.gstatic.com",
+        "img-src 'self' data: https://fastapi.tiangolo.com https://cdn.redoc.ly",
+        "worker-src 'self' blob:",
+        "connect-src 'self'",
+        "frame-ancestors 'self'",
+        "object-src 'none'",
+    ]
+)
+
+
 class SecurityHeaders:
     """ASGI middleware adding the security headers to every HTTP response.
 
@@ -186,7 +212,10 @@ class SecurityHeaders:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        csp = content_security_policy(self.hashes, self._frame_sources(scope))
+        if app_path(scope) in DOCS_PATHS:
+            csp = DOCS_CSP  # they show no user data and take no secret but the one typed in
+        else:
+            csp = content_security_policy(self.hashes, self._frame_sources(scope))
 
         async def send_with_headers(message: Message) -> None:
             if message["type"] == "http.response.start":

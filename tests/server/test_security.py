@@ -310,6 +310,13 @@ def test_security_headers_on_pages_and_api(server):
         csp = h["content-security-policy"]
         assert "frame-ancestors 'self'" in csp and "default-src 'self'" in csp
         assert "'unsafe-inline'" not in csp
+    # FastAPI's Swagger UI (CDN assets, inline start script) keeps working under its own CSP.
+    docs_csp = httpx.get(server.url + "/docs").headers["content-security-policy"]
+    assert "https://cdn.jsdelivr.net" in docs_csp and "frame-ancestors 'self'" in docs_csp
+    assert (
+        "https://cdn.jsdelivr.net"
+        not in httpx.get(server.url + "/").headers["content-security-policy"]
+    )
 
 
 # --------------------------------------------------------------------------- item 6
