@@ -156,7 +156,7 @@ def test_participant_flow_in_the_browser_and_export_row_by_row(browser, server):
     admin.fill("#token", ADMIN)
     admin.click("button[type=submit]")
     admin.wait_for_url(f"**/admin/studies/{study_id}")
-    admin.wait_for_function("window.coachlabStudy.polls() > 0")
+    admin.wait_for_function("window.coachlabStudy?.polls() > 0")  # (still on the login page?)
     row = admin.inner_text(f"tr[data-id='{p1['id']}']")
     assert "P01" in row and "completed" in row and "coach → simultaneous" in row
     admin.wait_for_function("document.getElementById('plot').naturalWidth > 0")
@@ -458,7 +458,7 @@ def test_admin_page_shows_the_yaml_as_written_without_sideways_scrolling(browser
     page.goto(f"{server.url}/admin/studies/{r.json()['id']}")
     page.fill("#token", ADMIN)
     page.click("button[type=submit]")
-    page.wait_for_function("document.getElementById('definition').textContent.length > 0")
+    page.wait_for_function("document.getElementById('definition')?.textContent.length > 0")
     assert page.inner_text("#definition").startswith("name: long-consent\nconsent: I agree")
     overflow = page.evaluate(
         "document.scrollingElement.scrollWidth - document.scrollingElement.clientWidth"
