@@ -39,10 +39,19 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.requests import HTTPConnection
 
 import coachlab.web
-from coachlab.server.auth import ADMIN_COOKIE, PARTICIPANT_COOKIE, AdminAuth, participant_token
+from coachlab.server.auth import (
+    AUTH_ERRORS,
+    PARTICIPANT_COOKIE,
+    AdminAuth,
+    ErrorOut,
+    is_token_shaped,
+    participant_token,
+)
+from coachlab.server.security import public_base
 from coachlab.server.settings import Settings
 from coachlab.storage import export as exports
 from coachlab.storage import studies as st
+from coachlab.storage import users
 from coachlab.storage.models import ParticipantRow, StudyRow, StudyRunRow
 from coachlab.teaching.events import Control, ControlLogged, EpisodeEnded, FeedbackLogged
 from coachlab.teaching.latin import participant_seed
@@ -60,6 +69,28 @@ ONLINE_WINDOW = 10.0
 PRACTICE_SALT = 1000
 
 T = TypeVar("T")
+
+_ERR = {"model": ErrorOut}
+#: Documented answers of the researcher endpoints (see the module docstring).
+STUDY_ERRORS: dict[int | str, dict[str, Any]] = {
+    **AUTH_ERRORS,
+    404: {**_ERR, "description": "Unknown (or not your) study, participant or session."},
+    409: {**_ERR, "description": "Contradicts the current state."},
+    413: {**_ERR, "description": "Request body too large."},
+    422: {**_ERR, "description": "Invalid input (the message names the field)."},
+}
+#: Documented answers of the participant endpoints.
+PARTICIPANT_ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {**_ERR, "description": "No invite token."},
+    403: {**_ERR, "description": "The study is closed."},
+    404: {**_ERR, "description": "Unknown, withdrawn or replaced invite token."},
+    409: {**_ERR, "description": "Not possible at the current step."},
+    410: {**_ERR, "description": "The invite link expired."},
+    413: {**_ERR, "description": "Request body too large."},
+    422: {**_ERR, "description": "Invalid input (the message names the field)."},
+    429: AUTH_ERRORS[429],
+}
+ZIP = {200: {"description": "A zip archive.", "content": {"application/zip": {}}}}
 
 
 # --------------------------------------------------------------------------- API models
@@ -80,14 +111,6 @@ class StudyPatch(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     status: Literal["open", "closed"]
-
-
-class Login(BaseModel):
-    """Body of ``POST /api/auth/login``."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    token: str = Field(max_length=256)
 
 
 class Consent(BaseModel):
@@ -404,7 +427,7 @@ class StudyService:
         self.auth = auth
         self.last_seen: dict[str, float] = {}
         """Participant id -> when their page last asked for its state [s since the epoch]."""
-        self._owners: dict[str, str] = {}
+        self._owners: dict[str, tuple[str, str]] = {}  # session -> (participant, study)
         self._locks: dict[str, asyncio.Lock] = {}
         self._pacers: dict[str, Pacer] = {}
         self._tasks: set[asyncio.Task[None]] = set()
@@ -434,17 +457,18 @@ class StudyService:
             run = await asyncio.to_thread(st.run_for_session, self.engine, session_id)
             if run is None:
                 return True  # not a study session
-            owner = self._owners[session_id] = run.participant_id
-        if self.auth.is_admin(conn):
+            owner = self._owners[session_id] = (run.participant_id, run.study_id)
+        account = await self.auth.maybe_account(conn)
+        if account is not None and await self.auth.may_manage(account, owner[1]):
             return True
         token = participant_token(conn)
         if not token:
             return False
         try:
-            p = await asyncio.to_thread(st.participant_by_token, self.engine, token)
-        except st.StudyError:
+            p = await self.auth.participant_by_token(conn, token)
+        except HTTPException:
             return False
-        return p.id == owner
+        return p.id == owner[0]
 
     async def participant(self, conn: HTTPConnection) -> tuple[ParticipantRow, StudyRow]:
         """The participant a request comes from, and their study.
@@ -455,7 +479,7 @@ class StudyService:
         token = participant_token(conn)
         if not token:
             raise HTTPException(401, "open your personal invite link to take part")
-        p = await _db(st.participant_by_token, self.engine, token)
+        p = await self.auth.participant_by_token(conn, token)
         study = await _db(st.get_study, self.engine, p.study_id)
         if study.status != "open" and p.status != "completed":
             raise HTTPException(403, "this study is closed; thank you for your interest")
@@ -638,7 +662,7 @@ class StudyService:
         # page hides them and the server refuses them. The session waits for Space.
         self._pacers[live.id] = Pacer(live, tdef, self._budget_reached)
         live.is_blinded = True  # the page's own messages do not name the agent or its phase
-        self._owners[live.id] = p.id
+        self._owners[live.id] = (p.id, study.id)
         writer = getattr(self.app.state, "writer", None)
         if writer is not None:
             writer.update_session(
@@ -695,7 +719,7 @@ class StudyService:
 
 def install_studies(app: FastAPI, settings: Settings) -> StudyService:
     """Add the study routers and pages to ``app`` and set ``app.state.session_guard``."""
-    auth = AdminAuth(settings.admin_token)
+    auth: AdminAuth = app.state.auth
     service = StudyService(app, settings, auth)
     app.state.admin_auth = auth
     app.state.studies = service
@@ -705,7 +729,6 @@ def install_studies(app: FastAPI, settings: Settings) -> StudyService:
     async def _definition_error(request: Request, exc: _DefinitionHTTP) -> JSONResponse:
         return JSONResponse({"detail": exc.detail, "errors": exc.errors}, status_code=422)
 
-    app.include_router(_auth_router(service))
     app.include_router(_admin_router(service))
     app.include_router(_participant_router(service))
     app.include_router(_pages_router(service))
@@ -715,49 +738,18 @@ def install_studies(app: FastAPI, settings: Settings) -> StudyService:
 # --------------------------------------------------------------------------- routers
 
 
-def _auth_router(service: StudyService) -> APIRouter:
-    router = APIRouter(prefix="/api/auth", tags=["auth"])
-
-    @router.post("/login")
-    async def login(request: Request) -> JSONResponse:
-        body = await _json_body(request, Login, 4096)
-        cookie = service.auth.login(body.token)
-        if cookie is None:
-            raise HTTPException(401, "wrong admin token")
-        response = JSONResponse({"ok": True})
-        response.set_cookie(
-            ADMIN_COOKIE,
-            cookie,
-            httponly=True,
-            samesite="strict",
-            secure=request.url.scheme == "https",
-            max_age=12 * 3600,
-        )
-        return response
-
-    @router.post("/logout")
-    async def logout(request: Request) -> JSONResponse:
-        service.auth.logout(request.cookies.get(ADMIN_COOKIE))
-        response = JSONResponse({"ok": True})
-        response.delete_cookie(ADMIN_COOKIE)
-        return response
-
-    @router.get("/status")
-    async def status(request: Request) -> dict[str, Any]:
-        return {"is_admin": service.auth.is_admin(request)}
-
-    return router
-
-
 def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closure per endpoint
-    router = APIRouter(prefix="/api", tags=["studies"])
+    router = APIRouter(prefix="/api", tags=["studies"], responses=STUDY_ERRORS)
 
     def eng() -> Any:
         return service.engine
 
     async def study_of(request: Request, study_id: str) -> StudyRow:
-        service.auth.require(request)
-        return await _db(st.get_study, eng(), study_id)
+        account = await service.auth.require(request)
+        row = await _db(st.get_study, eng(), study_id)
+        if not await service.auth.may_manage(account, row.id):
+            raise HTTPException(404, f"no study {study_id!r}")  # theirs looks like unknown
+        return row
 
     async def definition_from(request: Request) -> tuple[st.StudyDefinition, str]:
         raw = await _body(request)
@@ -771,15 +763,20 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
 
     @router.get("/studies")
     async def list_studies(request: Request) -> dict[str, Any]:
-        service.auth.require(request)
+        account = await service.auth.require(request)
         rows = await _db(st.list_studies, eng())
+        if not account.is_admin:
+            assert account.user_id is not None
+            mine = await asyncio.to_thread(users.owned_studies, eng(), account.user_id)
+            rows = [(r, c) for r, c in rows if r.id in mine]
         return {"studies": [_study_public(r, c) for r, c in rows]}
 
     @router.post("/studies", status_code=201)
     async def create_study(request: Request) -> dict[str, Any]:
-        service.auth.require(request)
+        account = await service.auth.require(request)
         definition, text = await definition_from(request)
         row = await _db(st.create_study, eng(), definition, source=text)
+        await asyncio.to_thread(users.set_study_owner, eng(), row.id, account)
         return _study_public(row, {})
 
     @router.get("/studies/{study_id}")
@@ -833,7 +830,7 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         body = await _json_body(request, ParticipantsCreate)
         new = await _db(st.add_participants, eng(), study_id, body.n, labels=body.labels)
         d = st.definition_of(row)
-        base = str(request.base_url).rstrip("/")
+        base = public_base(request)
         return {
             "participants": [
                 {**_participant_public(n.row, d), "token": n.token, "link": f"{base}/p/{n.token}"}
@@ -869,10 +866,10 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
     async def reissue_link(request: Request, study_id: str, participant_id: str) -> Any:
         await study_of(request, study_id)
         token = await _db(st.reissue_token, eng(), study_id, participant_id)
-        base = str(request.base_url).rstrip("/")
+        base = public_base(request)
         return {"token": token, "link": f"{base}/p/{token}"}
 
-    @router.get("/studies/{study_id}/export")
+    @router.get("/studies/{study_id}/export", response_class=StreamingResponse, responses=ZIP)
     async def export_study(request: Request, study_id: str) -> StreamingResponse:
         row = await study_of(request, study_id)
         folder = f"{exports.safe_name(row.name)}-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
@@ -883,7 +880,11 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         )
         return await respond()
 
-    @router.get("/studies/{study_id}/sessions/{session_id}/export")
+    @router.get(
+        "/studies/{study_id}/sessions/{session_id}/export",
+        response_class=StreamingResponse,
+        responses=ZIP,
+    )
     async def export_study_session(request: Request, study_id: str, session_id: str) -> Any:
         await study_of(request, study_id)
         run = await _db(st.run_for_session, eng(), session_id)
@@ -891,7 +892,7 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
             raise HTTPException(404, "no such session in this study")
         return await _session_zip(service, session_id)
 
-    @router.get("/sessions/{session_id}/export")
+    @router.get("/sessions/{session_id}/export", response_class=StreamingResponse, responses=ZIP)
     async def export_session(request: Request, session_id: str) -> Any:
         if not await service.session_guard(request, session_id):
             raise HTTPException(404, "no such session")
@@ -909,7 +910,11 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         raw = await _db(st.episode_costs, eng(), study_id)
         return {"per_participant": raw, "aggregate": st.aggregate_curves(raw)}
 
-    @router.get("/studies/{study_id}/curves.png")
+    @router.get(
+        "/studies/{study_id}/curves.png",
+        response_class=Response,
+        responses={200: {"description": "The plot.", "content": {"image/png": {}}}},
+    )
     async def curves_png(request: Request, study_id: str) -> Response:
         row = await study_of(request, study_id)
         await service.flush()
@@ -1042,7 +1047,9 @@ def _plot_curves(title: str, raw: dict[str, dict[str, list[float]]]) -> bytes:
 
 
 def _participant_router(service: StudyService) -> APIRouter:  # noqa: C901 - closures
-    router = APIRouter(prefix="/api/participant", tags=["participant"])
+    router = APIRouter(
+        prefix="/api/participant", tags=["participant"], responses=PARTICIPANT_ERRORS
+    )
 
     @router.get("")
     async def state(request: Request) -> dict[str, Any]:
@@ -1110,16 +1117,16 @@ def _participant_router(service: StudyService) -> APIRouter:  # noqa: C901 - clo
         token = participant_token(request)
         if not token:
             raise HTTPException(401, "open your personal invite link to withdraw")
-        body = await _json_body(request, Withdraw, 4096)
-        if not body.confirm:
-            raise HTTPException(422, "confirm: set to true to withdraw and delete your data")
-        try:
-            p = await _db(st.participant_by_token, service.engine, token)
+        try:  # who first, then what (the access matrix: authentication before validation)
+            p = await service.auth.participant_by_token(request, token)
         except HTTPException as exc:
             if exc.status_code != 410:
                 raise
             # An expired link may still withdraw: look it up ignoring the expiry.
-            p = await _db(st.participant_by_token, service.engine, token, now=0.0)
+            p = await service.auth.participant_by_token(request, token, now=0.0)
+        body = await _json_body(request, Withdraw, 4096)
+        if not body.confirm:
+            raise HTTPException(422, "confirm: set to true to withdraw and delete your data")
         async with service._lock(p.id):
             sessions = await _db(st.participant_session_ids, service.engine, p.id)
             await service.close_sessions(sessions)
@@ -1145,7 +1152,7 @@ def _set_participant_cookie(request: Request, response: Response, token: str) ->
         token,
         httponly=True,
         samesite="lax",
-        secure=request.url.scheme == "https",
+        secure=request.app.state.settings.is_production or request.url.scheme == "https",
         max_age=90 * 86400,
     )
 
@@ -1160,8 +1167,8 @@ def _message_page(title: str, text: str, status: int) -> HTMLResponse:
 def _pages_router(service: StudyService) -> APIRouter:  # noqa: C901 - closures
     router = APIRouter(include_in_schema=False)
 
-    def admin_page(request: Request, name: str) -> Response:
-        if not service.auth.is_admin(request):
+    async def admin_page(request: Request, name: str) -> Response:
+        if await service.auth.maybe_account(request) is None:
             target = request.url.path
             return RedirectResponse(f"/admin/login?next={target}", status_code=303)
         return FileResponse(WEB_DIR / name)
@@ -1172,16 +1179,16 @@ def _pages_router(service: StudyService) -> APIRouter:  # noqa: C901 - closures
 
     @router.get("/admin", response_class=HTMLResponse)
     async def admin_home(request: Request) -> Response:
-        return admin_page(request, "study_admin.html")
+        return await admin_page(request, "study_admin.html")
 
     @router.get("/admin/studies/{study_id}", response_class=HTMLResponse)
     async def admin_study(request: Request, study_id: str) -> Response:
-        return admin_page(request, "study_detail.html")
+        return await admin_page(request, "study_detail.html")
 
     @router.get("/p/{token}", response_class=HTMLResponse)
     async def invite(request: Request, token: str) -> Response:
         response = FileResponse(WEB_DIR / "study_participant.html")
-        if 0 < len(token) <= 128 and token.isascii():
+        if is_token_shaped(token):  # anything else cannot be a token (nor a latin-1 cookie)
             _set_participant_cookie(request, response, token)
         response.headers["Referrer-Policy"] = "no-referrer"
         return response
