@@ -14,6 +14,7 @@ __all__ = ["UsageError", "build_parser", "main"]
 
 #: Sub-command name -> module defining ``add_parser(subparsers)`` and ``run(args) -> int``.
 COMMANDS: dict[str, str] = {
+    "db": "coachlab.commands.db",
     "experiment": "coachlab.commands.experiment",
     "plot": "coachlab.commands.plot",
     "serve": "coachlab.commands.serve",

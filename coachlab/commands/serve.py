@@ -30,6 +30,20 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.set_defaults(func=run)
 
 
+def check_database(url: str) -> None:
+    """Refuse to serve a database whose schema is not the code's (an empty one is built).
+
+    Raises:
+        UsageError: With the command to run (``coachlab db upgrade``).
+    """
+    from coachlab.storage.db import SchemaOutOfDate, open_engine  # noqa: PLC0415
+
+    try:
+        open_engine(url).dispose()
+    except SchemaOutOfDate as exc:
+        raise UsageError(str(exc)) from exc
+
+
 def run(args: argparse.Namespace) -> int:
     """Build the settings, print the URL and serve until interrupted."""
     import uvicorn  # noqa: PLC0415 - keep `coachlab --help` fast
@@ -54,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
     if args.viser_port is not None:
         overrides["viser_port"] = args.viser_port
     settings = Settings(**overrides)  # type: ignore[arg-type]
+    check_database(settings.resolved_database_url())
     app = create_app(settings)
     shown = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
     database = settings.resolved_database_url()

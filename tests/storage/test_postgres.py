@@ -1,22 +1,12 @@
-"""The whole live path against a real PostgreSQL server (a throwaway cluster per test module).
-
-Skipped with the reason when PostgreSQL's binaries (Debian package ``postgresql``) or the
-``psycopg`` driver are missing; ``.ci/run`` installs both.
-"""
+"""The whole live path against a real PostgreSQL server (``pg_url``: tests/storage/conftest.py)."""
 
 from __future__ import annotations
 
 import glob
 import io
 import json
-import os
-import shutil
-import socket
-import subprocess
-import tempfile
 import time
 import zipfile
-from pathlib import Path
 
 import httpx
 import pytest
@@ -33,43 +23,6 @@ from coachlab.storage.models import EpisodeRow, FeedbackEventRow, TeachingSessio
 pytest.importorskip("psycopg", reason="the psycopg driver is not installed (coachlab[postgres])")
 BINARIES = sorted(glob.glob("/usr/lib/postgresql/*/bin"))
 pytestmark = pytest.mark.skipif(not BINARIES, reason="PostgreSQL is not installed (apt postgresql)")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-@pytest.fixture(scope="module")
-def pg_url():
-    bindir = BINARIES[-1]
-    # Not under pytest's tmp dir: that is private to root, and the server runs as `postgres`.
-    root = Path(tempfile.mkdtemp(prefix="coachlab-pg-"))
-    data = root / "data"
-    # PostgreSQL refuses to run as root: run the cluster as the `postgres` system user.
-    as_user = ["runuser", "-u", "postgres", "--"] if os.geteuid() == 0 else []
-    if as_user:
-        shutil.chown(root, "postgres")
-    port = _free_port()
-    subprocess.run(
-        [*as_user, f"{bindir}/initdb", "-D", str(data), "-U", "coachlab", "--auth=trust"],
-        check=True, capture_output=True,
-    )  # fmt: skip
-    opts = f"-p {port} -k {root} -c listen_addresses=127.0.0.1 -c fsync=off"
-    subprocess.run(
-        [*as_user, f"{bindir}/pg_ctl", "-D", str(data), "-o", opts, "-w", "-l",
-         str(root / "log"), "start"],
-        check=True, capture_output=True,
-    )  # fmt: skip
-    try:
-        yield f"postgresql+psycopg://coachlab@127.0.0.1:{port}/postgres"
-    finally:
-        subprocess.run(
-            [*as_user, f"{bindir}/pg_ctl", "-D", str(data), "-m", "fast", "stop"],
-            capture_output=True,
-        )  # fmt: skip
-        shutil.rmtree(root, ignore_errors=True)
 
 
 def test_live_session_logs_and_exports_on_postgres(pg_url, tmp_path):
