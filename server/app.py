@@ -28,7 +28,13 @@ import coachlab.web
 from coachlab import __version__
 from coachlab.server.experiments import ExperimentService
 from coachlab.server.experiments import build_router as build_experiments_router
-from coachlab.server.manager import MAX_OUTBOX, Connection, LiveSession, SessionManager
+from coachlab.server.manager import (
+    MAX_OUTBOX,
+    CapacityError,
+    Connection,
+    LiveSession,
+    SessionManager,
+)
 from coachlab.server.protocol import (
     CLOSE_POLICY,
     CLOSE_TOO_BIG,
@@ -40,9 +46,10 @@ from coachlab.server.protocol import (
     PongMsg,
     client_adapter,
 )
+from coachlab.server.rootpath import RootPathPages, normalize_root
 from coachlab.server.settings import Settings
 from coachlab.server.studies import install_studies
-from coachlab.server.view import ViewHub
+from coachlab.server.view import ViewHub, install_view_routes
 from coachlab.sims.registry import task_names
 from coachlab.storage.db import open_engine
 from coachlab.storage.recorder import load_session
@@ -147,9 +154,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         writer = BatchWriter(engine)
         view = ViewHub(
             enabled=settings.viser,
-            host=settings.viser_host,
-            first_port=settings.viser_port,
-            max_servers=settings.viser_max_servers,
+            max_views=settings.max_sessions,
+            show_panel=settings.view_panel,
         )
         view.start()
         manager = SessionManager(settings, writer, view)
@@ -168,9 +174,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             await asyncio.to_thread(view.stop)
             engine.dispose()
 
+    root = normalize_root(settings.root_path)
     app = FastAPI(title="coachlab", version=__version__, lifespan=lifespan)
     app.state.settings = settings
+    app.add_middleware(RootPathPages, root=root)  # routing and pages' links under the prefix
     app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
+    install_view_routes(app)  # the 3-D views, forwarded: /view/{session}/ and its websocket
     # Studies; sets app.state.session_guard, which the session endpoints below consult.
     install_studies(app, settings)
     app.include_router(build_experiments_router())
@@ -214,10 +223,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             raise HTTPException(422, f"unknown task {body.task!r}; known: {available_tasks()}")
         config = _session_config(body, settings)
         manager: SessionManager = app.state.manager
-        try:
-            live = await manager.create(config)
-        except RuntimeError as exc:
-            raise HTTPException(503, str(exc)) from exc
+        live = await _create_live(manager, config)
         return SessionCreated(
             session_id=live.id,
             ws_path=f"/ws/teach/{live.id}",
@@ -302,6 +308,17 @@ def _session_config(body: SessionCreate, settings: Settings) -> SessionConfig:
         )
     except ValueError as exc:
         raise HTTPException(422, str(exc)) from exc
+
+
+async def _create_live(manager: SessionManager, config: SessionConfig) -> LiveSession:
+    """Start a session, or 503 (with ``Retry-After`` when the server is at capacity)."""
+    try:
+        return await manager.create(config)
+    except CapacityError as exc:
+        headers = {"Retry-After": str(exc.retry_after)}
+        raise HTTPException(503, str(exc), headers=headers) from exc
+    except RuntimeError as exc:
+        raise HTTPException(503, str(exc)) from exc
 
 
 async def _resumed(app: FastAPI, session_id: str) -> LiveSession | None:

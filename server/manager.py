@@ -68,6 +68,20 @@ log = logging.getLogger(__name__)
 MAX_LAG = 0.25
 #: Reliable messages a connection may have unsent before it is closed as not reading.
 MAX_OUTBOX = 1000
+#: Seconds a refused client is told to wait (``Retry-After``): sessions end in minutes.
+CAPACITY_RETRY_AFTER = 60
+
+
+class CapacityError(RuntimeError):
+    """The server runs as many live sessions as it can hold at 50 Hz.
+
+    Attributes:
+        retry_after: Seconds to wait before trying again.
+    """
+
+    def __init__(self, message: str, *, retry_after: int) -> None:
+        super().__init__(message)
+        self.retry_after = retry_after
 
 
 @dataclass(eq=False)
@@ -136,7 +150,7 @@ class LiveSession:
         self.session = session if session is not None else TeachingSession(config)
         self.recorder = recorder
         self.view = view
-        self.viser_port: int | None = None
+        self.has_view = False
         self.pause_when_disconnected = pause_when_disconnected
         self.connections: set[Connection] = set()
         # Control actions clients may not send (a study fixes speed, mode and episode count).
@@ -272,7 +286,7 @@ class LiveSession:
             now = time.perf_counter()
             self.key_latency.extend(now - t for t in self._awaiting)
             self._awaiting.clear()
-        if self.view is not None and self.viser_port is not None:
+        if self.view is not None and self.has_view:
             self.view.push(self.id, self.session.state)
         if not self.connections:
             return
@@ -328,7 +342,7 @@ class LiveSession:
             ],
             camera_position=list(scene.camera_position),
             camera_look_at=list(scene.camera_look_at),
-            viser_port=self.viser_port,
+            view_path=f"view/{self.id}/" if self.has_view else None,
             costs=list(self.session.costs),
             max_episodes=self.config.max_episodes,
         )
@@ -373,14 +387,31 @@ class SessionManager:
         gc.freeze()
         self._janitor = asyncio.get_running_loop().create_task(self._sweep(), name="janitor")
 
-    async def create(self, config: SessionConfig) -> LiveSession:
-        """Create, log and start a session (its 3-D view starts in a worker thread).
+    def _check_capacity(self) -> None:
+        """Refuse a session beyond the measured capacity (``max_sessions``).
 
         Raises:
-            RuntimeError: When ``max_sessions`` sessions are live.
+            CapacityError: When ``max_sessions`` sessions are live.
         """
         if len(self.sessions) >= self.settings.max_sessions:
-            raise RuntimeError(f"too many live sessions ({self.settings.max_sessions})")
+            raise CapacityError(
+                f"the server is full: {len(self.sessions)} live sessions, the most it runs at "
+                f"50 Hz is {self.settings.max_sessions}; retry in a minute",
+                retry_after=CAPACITY_RETRY_AFTER,
+            )
+
+    async def create(self, config: SessionConfig, *, show_panel: bool | None = None) -> LiveSession:
+        """Create, log and start a session (its 3-D view starts in a worker thread).
+
+        Args:
+            config: The session.
+            show_panel: Show viser's developer panel in its 3-D view (None: the setting
+                ``view_panel``; study sessions should pass False).
+
+        Raises:
+            CapacityError: When ``max_sessions`` sessions are live.
+        """
+        self._check_capacity()
         session_id = secrets.token_hex(16)
         recorder = SessionRecorder(self.writer, session_id) if self.writer is not None else None
         live = LiveSession(
@@ -391,7 +422,9 @@ class SessionManager:
             pause_when_disconnected=self.settings.pause_when_disconnected,
         )
         if self.view is not None and self.view.enabled:
-            live.viser_port = await asyncio.to_thread(self.view.open, session_id, live._scene)
+            live.has_view = await asyncio.to_thread(
+                self.view.open, session_id, live._scene, show_panel=show_panel
+            )
         self.sessions[session_id] = live
         gc.freeze()  # the session's task, learner and buffers live as long as it: never walk them
         live.start()
@@ -409,7 +442,7 @@ class SessionManager:
         condition anew) are not resumed.
 
         Raises:
-            RuntimeError: When ``max_sessions`` sessions are live.
+            CapacityError: When ``max_sessions`` sessions are live.
         """
         if logged.status == "finished" or logged.meta.get("study_id") is not None:
             return None
@@ -417,8 +450,7 @@ class SessionManager:
             live = self.sessions.get(logged.session_id)
             if live is not None:
                 return live
-            if len(self.sessions) >= self.settings.max_sessions:
-                raise RuntimeError(f"too many live sessions ({self.settings.max_sessions})")
+            self._check_capacity()
             session, rerun = await asyncio.to_thread(
                 rebuild, logged.config, logged.inputs, len(logged.episodes)
             )
@@ -439,7 +471,7 @@ class SessionManager:
                 session=session,
             )
             if self.view is not None and self.view.enabled:
-                live.viser_port = await asyncio.to_thread(
+                live.has_view = await asyncio.to_thread(
                     self.view.open, logged.session_id, live._scene
                 )
             self.sessions[logged.session_id] = live

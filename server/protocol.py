@@ -97,7 +97,10 @@ class HelloMsg(_Message):
     bodies: list[BodyInfo]
     camera_position: list[float]
     camera_look_at: list[float]
-    viser_port: int | None = Field(description="Port of the 3-D view, None if unavailable.")
+    view_path: str | None = Field(
+        description="Path of the 3-D view's page relative to the app's root (``view/<id>/``), "
+        "None if unavailable."
+    )
     costs: list[float] = Field(description="Costs of the episodes so far.")
     max_episodes: int | None
 

@@ -40,6 +40,8 @@ class ServerThread:
             log_level=log_level,
             ws_max_size=max(65536, settings.max_message_bytes * 4),
             lifespan="on",
+            proxy_headers=True,
+            forwarded_allow_ips=settings.forwarded_allow_ips,
         )
         self.server = uvicorn.Server(config)
         self._thread = threading.Thread(target=self.server.run, name="uvicorn", daemon=True)

@@ -31,12 +31,14 @@ class Settings(BaseSettings):
     """Who may create sessions from the landing page / REST: anyone, nobody, admin token."""
     viser: bool = True
     """Run the viser 3-D view (the page falls back to a 2-D canvas without it)."""
-    viser_host: str = "127.0.0.1"
-    """Interface the viser servers listen on."""
-    viser_port: int = 8080
-    """First port of the viser servers (one per live session: viser_port, viser_port + 1, ...)."""
-    viser_max_servers: int = 8
-    """Most sessions with a 3-D view at once; further sessions use the 2-D canvas."""
+    view_panel: bool = False
+    """Show viser's developer panel (connection, Save Canvas, Reset View, Dev Settings, scene
+    tree) in the 3-D view; off by default and for study sessions."""
+    root_path: str = ""
+    """Public path prefix the app is served under behind a reverse proxy (e.g. ``/coachlab``;
+    empty: the host's root). The proxy may pass the prefix on or strip it."""
+    forwarded_allow_ips: str = "127.0.0.1"
+    """Proxies whose X-Forwarded-For/-Proto headers are trusted (comma-separated IPs, or *)."""
     pause_when_disconnected: bool = True
     """Stop a session's clock while nobody is connected to it."""
     max_sessions: int = 200

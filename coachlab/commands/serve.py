@@ -25,7 +25,9 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     )
     p.add_argument("--data-dir", type=Path, default=None, help="data folder (default ./data)")
     p.add_argument("--no-viser", action="store_true", help="no 3-D view (2-D canvas only)")
-    p.add_argument("--viser-port", type=int, default=None, help="first viser port (8080)")
+    p.add_argument(
+        "--root-path", default=None, help="public path prefix behind a proxy (e.g. /coachlab)"
+    )
     p.add_argument("--log-level", default="info", help="uvicorn log level")
     p.set_defaults(func=run)
 
@@ -63,16 +65,20 @@ def run(args: argparse.Namespace) -> int:
         overrides["data_dir"] = args.data_dir
     if args.db is not None:
         overrides["database_url"] = args.db if "://" in args.db else sqlite_url(args.db)
+    if args.root_path is not None:
+        overrides["root_path"] = args.root_path
     if args.no_viser:
         overrides["viser"] = False
-    if args.viser_port is not None:
-        overrides["viser_port"] = args.viser_port
     settings = Settings(**overrides)  # type: ignore[arg-type]
     check_database(settings.resolved_database_url())
     app = create_app(settings)
     shown = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
     database = settings.resolved_database_url()
-    print(f"coachlab: open http://{shown}:{settings.port}/  (database {database})", flush=True)
+    print(
+        f"coachlab: open http://{shown}:{settings.port}{settings.root_path}/  "
+        f"(database {database})",
+        flush=True,
+    )
     uvicorn.run(
         app,
         host=settings.host,
@@ -80,5 +86,7 @@ def run(args: argparse.Namespace) -> int:
         log_level=args.log_level,
         ws_max_size=max(65536, settings.max_message_bytes * 4),
         timeout_graceful_shutdown=5,
+        proxy_headers=True,
+        forwarded_allow_ips=settings.forwarded_allow_ips,
     )
     return 0

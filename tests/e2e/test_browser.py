@@ -10,7 +10,7 @@ import pytest
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from coachlab.server.runner import ServerThread, free_port
+from coachlab.server.runner import ServerThread
 from coachlab.server.settings import Settings
 from coachlab.storage.models import FeedbackEventRow
 
@@ -33,7 +33,7 @@ def wait_for(page, expr: str, timeout: float = 10.0):
 
 def test_teach_page_keys_are_logged_and_change_the_policy(browser, tmp_path):
     ARTIFACTS.mkdir(exist_ok=True)
-    settings = Settings(port=0, data_dir=tmp_path, viser=True, viser_port=free_port())
+    settings = Settings(port=0, data_dir=tmp_path, viser=True)
     with ServerThread(settings) as srv:
         sid = start_session(srv, max_steps=400)
         live = srv.app.state.manager.get(sid)
@@ -44,7 +44,7 @@ def test_teach_page_keys_are_logged_and_change_the_policy(browser, tmp_path):
         wait_for(page, "window.coachlab.frames() > 30")
         assert "connected" in page.inner_text("#conn")
         theta0 = live.session.theta
-        has_view = live.viser_port is not None
+        has_view = live.has_view
         if has_view:
             # Orbiting the 3-D view focuses the iframe; the page must get the keys back.
             page.click("#viser", position={"x": 200, "y": 200})

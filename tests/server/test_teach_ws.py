@@ -76,7 +76,7 @@ def test_hello_then_states_at_the_tick_rate(server):
         assert hello["type"] == "hello" and hello["protocol"] == PROTOCOL_VERSION
         assert hello["task"] == "cartpole" and hello["dt"] == 0.02
         assert [k["key"] for k in hello["keymap"]] == ["ArrowLeft", "ArrowRight"]
-        assert hello["viser_port"] is None  # viser disabled: the page draws the 2-D canvas
+        assert hello["view_path"] is None  # viser disabled: the page draws the 2-D canvas
         first = recv_until(ws, "state")
         StateMsg.model_validate(first)
         assert set(first["poses"]) == {"/track", "/cart", "/pole"}

@@ -3,6 +3,8 @@
 'use strict';
 
 const PROTOCOL = 1;
+// The app's path prefix behind a reverse proxy (defined by the server in every page).
+const ROOT = window.COACHLAB_ROOT || '';
 const sessionId = decodeURIComponent(location.pathname.split('/').filter(Boolean).pop());
 const $ = (id) => document.getElementById(id);
 const iframe = $('viser');
@@ -36,7 +38,7 @@ function send(msg) {
 
 function connect() {
   const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
-  ws = new WebSocket(`${proto}//${location.host}/ws/teach/${encodeURIComponent(sessionId)}`);
+  ws = new WebSocket(`${proto}//${location.host}${ROOT}/ws/teach/${encodeURIComponent(sessionId)}`);
   setConn('connecting', 'connecting');
   ws.onopen = () => {
     retryMs = 500;
@@ -190,14 +192,15 @@ $('reset').addEventListener('click', () => send({type: 'control', action: 'reset
 $('end').addEventListener('click', () => send({type: 'control', action: 'end_episode'}));
 $('speed').addEventListener('change', (e) => { send({type: 'control', action: 'speed', value: Number(e.target.value)}); e.target.blur(); });
 $('modesel').addEventListener('change', (e) => { send({type: 'control', action: 'mode', value: e.target.value}); e.target.blur(); });
-$('toggleview').addEventListener('click', () => showView(!use3d && !!hello?.viser_port));
+$('toggleview').addEventListener('click', () => showView(!use3d && !!hello?.view_path));
 for (const b of document.querySelectorAll('.controls button')) b.addEventListener('click', () => b.blur());
 
 // ---------------------------------------------------------------- views
 
 function setupView(msg) {
-  if (!msg.viser_port) { showView(false); return; }
-  const url = `${location.protocol}//${location.hostname}:${msg.viser_port}/`;
+  if (!msg.view_path) { showView(false); return; }
+  // Same origin as the page: the app forwards the view (and its websocket) to viser.
+  const url = `${ROOT}/${msg.view_path}`;
   if (iframe.dataset.src !== url) {
     iframe.dataset.src = url;
     iframe.dataset.loaded = '';
@@ -213,7 +216,7 @@ function showView(want3d) {
   iframe.hidden = !want3d;
   canvas.hidden = want3d;
   $('toggleview').textContent = want3d ? '2-D view' : '3-D view';
-  $('toggleview').disabled = !hello?.viser_port;
+  $('toggleview').disabled = !hello?.view_path;
   if (!want3d && lastState) drawScene(lastState);
 }
 
