@@ -4,7 +4,8 @@ Runs the real app (uvicorn in a thread of this process, SQLite log in a temp fol
 it from a *separate* client process (one asyncio websocket client per session that reads every
 frame and presses a key about three times a second), so the clients never compete with the server
 for its GIL. For every case (1, 10 and 50 sessions; the 3-D view off, and on with a viser client
-connected to every view) it reports:
+connected to every view through the app's relay, ``/view/{session}``, as a browser's iframe
+connects) it reports:
 
 - tick lateness (tick start minus its deadline) p50 / p99 / max, and as ratios against a
   *reference* measured at the same time in its own process: an empty asyncio loop (same loop type
@@ -15,7 +16,12 @@ connected to every view) it reports:
   within one tick), and the client's round trip key -> a state showing the correction;
 - state messages per second per client (target 50);
 - CPU per session: server process CPU / wall / sessions (the clients are not in it), and the
-  log writer process's CPU.
+  log writer process's CPU;
+- memory: the server process's resident set (RSS) after the sessions started and their clients
+  connected (``rssMiB``), the view process's (``viewMiB``), and per session (``mem/s``): the
+  server's growth since before the first session plus the whole view process, over sessions;
+- the view process's CPU (``viewpr``, a fraction of one core: all views together);
+- 3-D view frames per second each viser client received (``view/s``).
 
 ``python -m coachlab.bench.live [seconds]`` (default 6 s per case).
 """
@@ -26,7 +32,6 @@ import asyncio
 import json
 import multiprocessing as mp
 import os
-import sys
 import tempfile
 import time
 from multiprocessing.connection import Connection
@@ -37,7 +42,14 @@ import numpy as np
 
 DT = 0.02
 #: Session counts measured (DESIGN.md targets: 10 with p99 < 2 ms, 50 without missed ticks).
-CASES: tuple[tuple[int, bool], ...] = ((1, False), (10, False), (50, False), (1, True), (10, True))
+CASES: tuple[tuple[int, bool], ...] = (
+    (1, False),
+    (10, False),
+    (50, False),
+    (1, True),
+    (10, True),
+    (50, True),
+)
 
 
 def _new_loop() -> asyncio.AbstractEventLoop:
@@ -73,12 +85,12 @@ def _reference_main(seconds: float, out: Connection) -> None:
 
 async def _client(
     url: str, stop_at: float, key_every: float, viser_url: str | None
-) -> tuple[int, list[float]]:
+) -> tuple[int, list[float], int]:
     from websockets.asyncio.client import connect  # noqa: PLC0415
 
     n_states = 0
     rtts: list[float] = []
-    viser_task = None
+    viser_task: asyncio.Future[int] | None = None
     if viser_url is not None:
         viser_task = asyncio.ensure_future(_viser_client(viser_url, stop_at))
     async with connect(url, max_size=2**20) as ws:
@@ -101,22 +113,37 @@ async def _client(
                     rtts.append(time.perf_counter() - sent_at)
                     sent_at = None
                     next_key = time.perf_counter() + key_every
-    if viser_task is not None:
-        await viser_task
-    return n_states, rtts
+    n_frames = 0 if viser_task is None else await viser_task
+    return n_states, rtts, n_frames
 
 
-async def _viser_client(url: str, stop_at: float) -> None:
-    """Stand in for a browser's 3-D view: a viser websocket client that reads every frame."""
+def camera_message() -> bytes:
+    """The camera report a browser's viser client sends first (viser counts a client from it)."""
+    import msgspec.msgpack  # noqa: PLC0415 - viser's own wire format
+    from viser._messages import ViewerCameraMessage  # noqa: PLC0415
+
+    camera = ViewerCameraMessage(
+        wxyz=(1.0, 0.0, 0.0, 0.0), position=(3.0, 0.0, 1.0), fov=1.0, near=0.01, far=100.0,
+        image_height=480, image_width=640, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0),
+    )  # fmt: skip
+    return msgspec.msgpack.encode(camera.as_serializable_dict())
+
+
+async def _viser_client(url: str, stop_at: float) -> int:
+    """Stand in for a browser's 3-D view: reports a camera, then reads every frame; counts them."""
     import viser  # noqa: PLC0415
     from websockets.asyncio.client import connect  # noqa: PLC0415
 
+    n_frames = 0
     async with connect(url, max_size=2**24, subprotocols=[f"viser-v{viser.__version__}"]) as ws:
+        await ws.send(camera_message())
         while time.perf_counter() < stop_at:
             try:
                 await asyncio.wait_for(ws.recv(), timeout=0.2)
             except TimeoutError:
                 continue
+            n_frames += 1
+    return n_frames
 
 
 def _clients_main(
@@ -129,7 +156,7 @@ def _clients_main(
     """
     os.nice(10)
 
-    async def run() -> list[tuple[int, list[float]]]:
+    async def run() -> list[tuple[int, list[float], int]]:
         stop_at = time.perf_counter() + seconds
         return list(
             await asyncio.gather(
@@ -151,11 +178,21 @@ def _proc_cpu(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def _rss_mib(pid: int | str = "self") -> float:
+    """A process's resident set size [MiB] (default: this one)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
 def _pct(values: np.ndarray, q: float) -> float:
     return float(np.percentile(values, q) * 1e3) if values.size else float("nan")
 
 
-def run_case(n_sessions: int, seconds: float, *, viser: bool = False) -> dict[str, Any]:
+def run_case(
+    n_sessions: int, seconds: float, *, viser: bool = False, view_rate_hz: float = 50.0
+) -> dict[str, Any]:
     """Measure one configuration; returns the numbers printed by :func:`main`."""
     import httpx  # noqa: PLC0415
 
@@ -169,12 +206,12 @@ def run_case(n_sessions: int, seconds: float, *, viser: bool = False) -> dict[st
             port=0,
             data_dir=Path(tmp),
             viser=viser,
-            viser_port=18080,
-            viser_max_servers=max(8, n_sessions),
+            view_rate_hz=view_rate_hz,
             max_sessions=1000,
         )
         with ServerThread(settings) as srv:
             manager = srv.app.state.manager
+            rss0 = _rss_mib()
             ids = [
                 httpx.post(
                     srv.url + "/api/sessions", json={"task": "cartpole", "seed": i}, timeout=30
@@ -182,8 +219,9 @@ def run_case(n_sessions: int, seconds: float, *, viser: bool = False) -> dict[st
                 for i in range(n_sessions)
             ]
             urls = [f"{srv.ws_url}/ws/teach/{sid}" for sid in ids]
-            ports = [manager.get(sid).viser_port for sid in ids]
-            viser_urls = [None if p is None else f"ws://127.0.0.1:{p}" for p in ports]
+            viser_urls = [
+                f"{srv.ws_url}/view/{sid}" if manager.get(sid).has_view else None for sid in ids
+            ]
             cli_rx, cli_tx = ctx.Pipe(duplex=False)
             ref_rx, ref_tx = ctx.Pipe(duplex=False)
             clients = ctx.Process(
@@ -199,6 +237,9 @@ def run_case(n_sessions: int, seconds: float, *, viser: bool = False) -> dict[st
             time.sleep(0.3)  # reference process start-up
             writer = srv.app.state.writer
             writer_pid = getattr(writer, "pid", None)
+            hub = srv.app.state.view
+            view_pid = getattr(getattr(hub, "_proc", None), "pid", None)
+            vcpu0 = _proc_cpu(view_pid) if view_pid else 0.0
             cpu0, wall0 = time.process_time(), time.perf_counter()
             wcpu0 = _proc_cpu(writer_pid) if writer_pid else 0.0
             ticks0 = [manager.get(sid).n_ticks for sid in ids]
@@ -212,12 +253,19 @@ def run_case(n_sessions: int, seconds: float, *, viser: bool = False) -> dict[st
             key_lat = np.concatenate(
                 [np.array(manager.get(sid).key_latency) for sid in ids] + [np.zeros(0)]
             )
+            rss = _rss_mib()
+            hub = srv.app.state.view
+            view_pid = getattr(getattr(hub, "_proc", None), "pid", None)
+            view_rss = _rss_mib(view_pid) if view_pid else 0.0
+            vcpu = (_proc_cpu(view_pid) - vcpu0) if view_pid else float("nan")
             ref = np.array(ref_rx.recv())
             results = cli_rx.recv()
             clients.join(10)
             reference.join(10)
-    counts = np.array([c for c, _ in results], float)
-    rtts = np.array([r for _, rs in results for r in rs])
+    counts = np.array([c for c, _, _ in results], float)
+    rtts = np.array([r for _, rs, _ in results for r in rs])
+    frames = np.array([f for _, _, f in results], float)
+    client_s = warmup + seconds + 0.5
     expected = wall / DT
     return {
         "sessions": n_sessions,
@@ -236,9 +284,15 @@ def run_case(n_sessions: int, seconds: float, *, viser: bool = False) -> dict[st
         "key_max_ms": float(key_lat.max() * 1e3) if key_lat.size else float("nan"),
         "n_keys": int(key_lat.size),
         "rtt_p50_ms": _pct(rtts, 50),
-        "msgs_per_s": float(counts.mean() / (warmup + seconds + 0.5)),
+        "msgs_per_s": float(counts.mean() / client_s),
+        "view_frames_per_s": float(frames.mean() / client_s) if viser else float("nan"),
         "cpu_per_session": cpu / wall / n_sessions,
         "writer_cpu": wcpu / wall,
+        "view_rate_hz": view_rate_hz,
+        "view_cpu": vcpu / wall,
+        "rss_mib": rss,
+        "view_rss_mib": view_rss,
+        "mem_per_session_mib": (rss - rss0 + view_rss) / n_sessions,
     }
 
 
@@ -250,24 +304,48 @@ def _row(r: dict[str, Any]) -> str:
         f"{r['p99_ms'] / max(r['ref_p99_ms'], 1e-3):>6.1f} {r['p99_ms'] / 2.0:>6.2f} "
         f"{r['missed_late']:>4}/{r['n_ticks']:<6} {r['key_p50_ms']:>6.2f} {r['key_max_ms']:>6.2f} "
         f"{r['key_max_ms'] / (DT * 1e3):>5.2f} {r['rtt_p50_ms']:>6.1f} "
-        f"{r['msgs_per_s']:>5.1f} {r['cpu_per_session']:>6.1%} {r['writer_cpu']:>6.1%}"
+        f"{r['msgs_per_s']:>5.1f} {r['view_frames_per_s']:>6.1f} {r['cpu_per_session']:>6.1%} "
+        f"{r['writer_cpu']:>6.1%} {r['view_cpu']:>6.1%} {r['rss_mib']:>6.0f} "
+        f"{r['view_rss_mib']:>6.0f} {r['mem_per_session_mib']:>6.2f}"
     )
 
 
 HEADER = (
     "sess viser p50 ms p99 ms max ms ref99  refmax  p99/r p99/2ms missed/ticks key50  keymax "
-    "key/dt rtt50  msg/s cpu/s  writer"
+    "key/dt rtt50  msg/s view/s cpu/s  writer viewpr rssMiB viewMiB mem/s"
 )
 
 
-def main(seconds: float = 6.0) -> None:
-    """Print the live-loop table for every case in :data:`CASES`."""
-    print(f"live loop at 50 Hz, {seconds:.0f} s per case, SQLite log on, clients in a process")
+def main(argv: list[str] | None = None) -> None:
+    """Print the live-loop table (every case in :data:`CASES`, or the ones asked for).
+
+    ``python -m coachlab.bench.live [seconds] [--cases 1,10,50v] [--view-rate HZ] [--json FILE]``
+    (a case is a session count, ``v`` for 3-D views on); ``--json`` stores the rows.
+    """
+    import argparse  # noqa: PLC0415
+
+    parser = argparse.ArgumentParser(prog="python -m coachlab.bench.live")
+    parser.add_argument("seconds", nargs="?", type=float, default=6.0)
+    parser.add_argument("--cases", default=None, help="e.g. 1v,10v,50v (default: all)")
+    parser.add_argument("--view-rate", type=float, default=50.0, help="3-D view frames/s")
+    parser.add_argument("--json", default=None, help="write the rows to this file")
+    args = parser.parse_args(argv)
+    cases = CASES
+    if args.cases:
+        cases = tuple((int(c.rstrip("v")), c.endswith("v")) for c in args.cases.split(","))
+    print(f"live loop at 50 Hz, {args.seconds:.0f} s per case, SQLite log on, clients in a process")
     print("ref = empty asyncio loop sleeping to 50 Hz deadlines in its own process, same time")
+    print(f"3-D views at most {args.view_rate:g} frames/s; machine load {os.getloadavg()[0]:.1f}")
     print(HEADER)
-    for n, viser in CASES:
-        print(_row(run_case(n, seconds, viser=viser)), flush=True)
+    rows = []
+    for n, viser in cases:
+        row = run_case(n, args.seconds, viser=viser, view_rate_hz=args.view_rate)
+        row["load_avg"] = os.getloadavg()[0]
+        rows.append(row)
+        print(_row(row), flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
 
 
 if __name__ == "__main__":
-    main(float(sys.argv[1]) if len(sys.argv) > 1 else 6.0)
+    main()

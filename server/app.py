@@ -155,6 +155,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         view = ViewHub(
             enabled=settings.viser,
             max_views=settings.max_sessions,
+            rate_hz=settings.view_rate_hz,
             show_panel=settings.view_panel,
         )
         view.start()

@@ -423,7 +423,7 @@ class SessionManager:
         )
         if self.view is not None and self.view.enabled:
             live.has_view = await asyncio.to_thread(
-                self.view.open, session_id, live._scene, show_panel=show_panel
+                self.view.open, session_id, config, show_panel=show_panel
             )
         self.sessions[session_id] = live
         gc.freeze()  # the session's task, learner and buffers live as long as it: never walk them
@@ -472,7 +472,7 @@ class SessionManager:
             )
             if self.view is not None and self.view.enabled:
                 live.has_view = await asyncio.to_thread(
-                    self.view.open, logged.session_id, live._scene
+                    self.view.open, logged.session_id, logged.config
                 )
             self.sessions[logged.session_id] = live
             gc.freeze()

@@ -34,6 +34,8 @@ class Settings(BaseSettings):
     view_panel: bool = False
     """Show viser's developer panel (connection, Save Canvas, Reset View, Dev Settings, scene
     tree) in the 3-D view; off by default and for study sessions."""
+    view_rate_hz: float = Field(default=50.0, gt=0, le=60)
+    """Most frames per second each watched 3-D view is sent (the tick loop stays at 50 Hz)."""
     root_path: str = ""
     """Public path prefix the app is served under behind a reverse proxy (e.g. ``/coachlab``;
     empty: the host's root). The proxy may pass the prefix on or strip it."""

@@ -27,9 +27,15 @@ import contextlib
 import functools
 import gzip
 import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -37,6 +43,7 @@ import numpy as np
 from fastapi import APIRouter, HTTPException, Request, Response, WebSocket
 
 from coachlab.sims.base import FloatArray, Scene
+from coachlab.teaching.session import SessionConfig, build_task
 
 if TYPE_CHECKING:
     from fastapi import FastAPI
@@ -58,169 +65,65 @@ class _View:
     server: Any
     scene: Scene
     handles: dict[str, Any]
-    port: int
-    show_panel: bool
     latest: FloatArray | None = None
     drawn: FloatArray | None = None
-    lock: threading.Lock = field(default_factory=threading.Lock)
 
 
-class ViewHub:
-    """Owns the viser servers of the live sessions and the thread that updates them.
+class _Views:
+    """The view process's side: the viser servers and the thread that updates them."""
 
-    Args:
-        enabled: Run 3-D views at all.
-        max_views: Most views at once (further sessions draw the 2-D canvas).
-        rate_hz: Most pose updates per second sent to each watched view.
-        show_panel: Default for :meth:`open`'s ``show_panel``.
-    """
-
-    def __init__(
-        self,
-        *,
-        enabled: bool = True,
-        max_views: int = 64,
-        rate_hz: float = 50.0,
-        show_panel: bool = False,
-    ) -> None:
-        self.enabled = enabled
-        self.max_views = max_views
+    def __init__(self, rate_hz: float) -> None:
         self.period = 1.0 / rate_hz
-        self.show_panel = show_panel
-        self._views: dict[str, _View] = {}
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.error: str | None = None
+        self.views: dict[str, _View] = {}
+        self.lock = threading.Lock()
+        self.stopping = threading.Event()
         self.n_updates = 0
 
-    def start(self) -> None:
-        """Start the updater thread (viser itself starts per session, on demand)."""
-        if not self.enabled or self._thread is not None:
-            return
-        self._thread = threading.Thread(target=self._run, name="coachlab-view", daemon=True)
-        self._thread.start()
+    def open(self, session_id: str, config: SessionConfig) -> int:
+        """Start a loopback viser server drawing the session's scene; returns its port."""
+        import viser  # noqa: PLC0415 - heavy, only in the view process
 
-    def open(self, session_id: str, scene: Scene, *, show_panel: bool | None = None) -> bool:
-        """Start a loopback viser server for a session and draw its scene.
-
-        Blocking (viser binds a port and starts a thread): call it off the event loop.
-
-        Args:
-            session_id: The session.
-            scene: What to draw.
-            show_panel: Show viser's developer panel (None: the hub's default).
-
-        Returns:
-            Whether the session has a view.
-        """
-        if not self.enabled:
-            return False
-        with self._lock:
-            if session_id in self._views:
-                return True
-            if len(self._views) >= self.max_views:
-                return False
-        try:
-            import viser  # noqa: PLC0415 - heavy, optional at runtime
-
-            server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-            port = int(server.get_port())
-            handles = self._draw(server, scene)
-        except Exception as exc:  # noqa: BLE001 - the view is optional: never break the app
-            self.error = f"{type(exc).__name__}: {exc}"
-            log.warning("3-D view unavailable for session %s: %s", session_id, self.error)
-            return False
-        panel = self.show_panel if show_panel is None else show_panel
-        with self._lock:
-            self._views[session_id] = _View(server, scene, handles, port, panel)
-        return True
-
-    @staticmethod
-    def _draw(server: Any, scene: Scene) -> dict[str, Any]:
-        try:  # keep the iframe uncluttered: the teach page has its own controls
-            server.gui.configure_theme(
-                control_width="small", show_logo=False, show_share_button=False
-            )
-        except (AttributeError, TypeError, ValueError):
-            log.debug("this viser version cannot configure its theme")
-        server.scene.set_up_direction("+z")
-        server.initial_camera.position = scene.camera_position
-        server.initial_camera.look_at = scene.camera_look_at
-        server.scene.add_grid("/ground", width=10.0, height=10.0, position=(0.0, 0.0, -0.001))
-        handles: dict[str, Any] = {}
-        for body in scene.bodies:
-            name = "/bodies" + body.name.replace("/", "_")  # world poses: no parenting
-            if body.shape == "box":
-                x, y, z = body.size
-                handles[body.name] = server.scene.add_box(
-                    name, color=body.color, dimensions=(x, y, z)
-                )
-            elif body.shape == "cylinder":
-                radius, height = body.size[0], body.size[1]
-                handles[body.name] = server.scene.add_cylinder(
-                    name, radius=radius, height=height, color=body.color
-                )
-            else:
-                handles[body.name] = server.scene.add_icosphere(
-                    name, radius=body.size[0], color=body.color
-                )
-        return handles
-
-    def has_view(self, session_id: str) -> bool:
-        """Whether the session has a 3-D view."""
-        return session_id in self._views
-
-    def port(self, session_id: str) -> int | None:
-        """The session's internal (loopback) viser port, or None."""
-        view = self._views.get(session_id)
-        return None if view is None else view.port
-
-    def shows_panel(self, session_id: str) -> bool:
-        """Whether the session's view shows viser's developer panel."""
-        view = self._views.get(session_id)
-        return view is not None and view.show_panel
-
-    def n_clients(self, session_id: str) -> int:
-        """Browsers connected to the session's view."""
-        view = self._views.get(session_id)
-        return 0 if view is None else len(view.server.get_clients())
-
-    def push(self, session_id: str, state: FloatArray) -> None:
-        """Hand over a session's latest state (cheap; safe from any thread)."""
-        view = self._views.get(session_id)
-        if view is not None:
-            view.latest = state
+        scene = build_task(config).scene()
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        handles = _draw(server, scene)
+        with self.lock:
+            self.views[session_id] = _View(server, scene, handles)
+        return int(server.get_port())
 
     def close(self, session_id: str) -> None:
         """Stop a session's viser server."""
-        with self._lock:
-            view = self._views.pop(session_id, None)
+        with self.lock:
+            view = self.views.pop(session_id, None)
         if view is not None:
             try:
                 view.server.stop()
             except Exception:  # noqa: BLE001
                 log.exception("stopping viser for %s", session_id)
 
-    def stop(self) -> None:
-        """Stop the updater thread and every viser server."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(2.0)
-        for session_id in list(self._views):
-            self.close(session_id)
+    def n_clients(self, session_id: str) -> int:
+        """Browsers connected to a view (viser counts one from its first camera report)."""
+        view = self.views.get(session_id)
+        return 0 if view is None else len(view.server.get_clients())
 
-    def _run(self) -> None:
+    def take(self, states: dict[str, FloatArray]) -> None:
+        """New latest states (a batch from the app)."""
+        for session_id, state in states.items():
+            view = self.views.get(session_id)
+            if view is not None:
+                view.latest = state
+
+    def run(self) -> None:
+        """Send each watched view its newest state, at most every ``period``."""
         next_t = time.monotonic()
-        while not self._stop.is_set():
+        while not self.stopping.is_set():
             next_t += self.period
             delay = next_t - time.monotonic()
             if delay > 0:
-                self._stop.wait(delay)
+                self.stopping.wait(delay)
             else:
                 next_t = time.monotonic()
-            with self._lock:
-                views = list(self._views.items())
+            with self.lock:
+                views = list(self.views.items())
             for session_id, view in views:
                 state = view.latest
                 if state is None or state is view.drawn:
@@ -243,6 +146,263 @@ class ViewHub:
                     handle.wxyz = np.asarray(wxyz, float)
         view.drawn = state
         self.n_updates += 1
+
+
+def _draw(server: Any, scene: Scene) -> dict[str, Any]:
+    try:  # keep the iframe uncluttered: the teach page has its own controls
+        server.gui.configure_theme(control_width="small", show_logo=False, show_share_button=False)
+    except (AttributeError, TypeError, ValueError):
+        log.debug("this viser version cannot configure its theme")
+    server.scene.set_up_direction("+z")
+    server.initial_camera.position = scene.camera_position
+    server.initial_camera.look_at = scene.camera_look_at
+    server.scene.add_grid("/ground", width=10.0, height=10.0, position=(0.0, 0.0, -0.001))
+    handles: dict[str, Any] = {}
+    for body in scene.bodies:
+        name = "/bodies" + body.name.replace("/", "_")  # world poses: no parenting
+        if body.shape == "box":
+            x, y, z = body.size
+            handles[body.name] = server.scene.add_box(name, color=body.color, dimensions=(x, y, z))
+        elif body.shape == "cylinder":
+            radius, height = body.size[0], body.size[1]
+            handles[body.name] = server.scene.add_cylinder(
+                name, radius=radius, height=height, color=body.color
+            )
+        else:
+            handles[body.name] = server.scene.add_icosphere(
+                name, radius=body.size[0], color=body.color
+            )
+    return handles
+
+
+def _view_main(ctrl_fd: int, state_fd: int, rate_hz: float) -> None:
+    """View process: answer the app's requests; take its state batches; update the views."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the app decides when to stop (pipe EOF)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    logging.basicConfig(level=logging.WARNING, format="coachlab-view: %(message)s")
+    ctrl = Connection(ctrl_fd)
+    states = Connection(state_fd, writable=False)
+    views = _Views(rate_hz)
+
+    def receive_states() -> None:
+        with contextlib.suppress(EOFError, OSError):
+            while True:
+                views.take(states.recv())
+
+    threading.Thread(target=receive_states, name="states", daemon=True).start()
+    updater = threading.Thread(target=views.run, name="updater", daemon=True)
+    updater.start()
+    try:
+        while True:
+            try:
+                request = ctrl.recv()
+            except (EOFError, OSError):
+                break
+            kind, args = request[0], request[1:]
+            try:
+                if kind == "open":
+                    answer: Any = views.open(*args)
+                elif kind == "close":
+                    answer = views.close(*args)
+                elif kind == "clients":
+                    answer = views.n_clients(*args)
+                elif kind == "updates":
+                    answer = views.n_updates
+                else:
+                    break  # "stop"
+                ctrl.send(("ok", answer))
+            except Exception as exc:  # noqa: BLE001 - report it; the process carries on
+                ctrl.send(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        views.stopping.set()
+        updater.join(2.0)
+        for session_id in list(views.views):
+            views.close(session_id)
+
+
+class ViewHub:
+    """The app's handle on the 3-D views, which live in a process of their own.
+
+    viser's work (turning states into poses, encoding and sending its frames: ~0.4 ms of CPU per
+    frame, measured by bench/live.py) would otherwise hold the GIL against the tick loop, so a
+    child process (``python -m coachlab.server.view``) owns the viser servers and their updater,
+    and the app only sends it, at most ``rate_hz`` times a second, one batch of the latest
+    states of the sessions with a view. The app keeps what its routes need (each view's loopback
+    port and whether it shows the developer panel) and relays the browsers' websockets.
+
+    Args:
+        enabled: Run 3-D views at all.
+        max_views: Most views at once (further sessions draw the 2-D canvas).
+        rate_hz: Most frames per second each watched view is sent.
+        show_panel: Default for :meth:`open`'s ``show_panel``.
+    """
+
+    def __init__(
+        self,
+        *,
+        enabled: bool = True,
+        max_views: int = 64,
+        rate_hz: float = 50.0,
+        show_panel: bool = False,
+    ) -> None:
+        self.enabled = enabled
+        self.max_views = max_views
+        self.rate_hz = rate_hz
+        self.period = 1.0 / rate_hz
+        self.show_panel = show_panel
+        self._ports: dict[str, int] = {}
+        self._panels: dict[str, bool] = {}
+        self._latest: dict[str, FloatArray] = {}
+        self._lock = threading.Lock()  # one request at a time on the control pipe
+        self._stop = threading.Event()
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._ctrl: Connection | None = None
+        self._states: Connection | None = None
+        self._sender: threading.Thread | None = None
+        self.error: str | None = None
+
+    def start(self) -> None:
+        """Start the view process and the thread that sends it the states."""
+        if not self.enabled or self._proc is not None:
+            return
+        ctrl_parent, ctrl_child = socket.socketpair()
+        state_r, state_w = os.pipe()
+        cmd = [sys.executable, "-m", "coachlab.server.view", str(ctrl_child.fileno()),
+               str(state_r), str(self.rate_hz)]  # fmt: skip
+        try:
+            self._proc = subprocess.Popen(
+                cmd, pass_fds=(ctrl_child.fileno(), state_r), stdin=subprocess.DEVNULL
+            )
+        except OSError as exc:
+            self.error = f"cannot start the view process: {exc}"
+            log.warning("%s; sessions draw the 2-D canvas", self.error)
+            self.enabled = False
+            return
+        finally:
+            ctrl_child.close()
+            os.close(state_r)
+        self._ctrl = Connection(ctrl_parent.detach())
+        self._states = Connection(state_w, readable=False)
+        self._sender = threading.Thread(target=self._send_states, name="coachlab-view", daemon=True)
+        self._sender.start()
+
+    def _request(self, *request: Any) -> Any:
+        """Ask the view process; its answer (raises RuntimeError for its errors)."""
+        if self._ctrl is None:
+            raise RuntimeError(self.error or "the view process is not running")
+        with self._lock:
+            try:
+                self._ctrl.send(request)
+                status, answer = self._ctrl.recv()
+            except (EOFError, OSError) as exc:
+                self.error = f"the view process is gone: {exc}"
+                raise RuntimeError(self.error) from exc
+        if status != "ok":
+            raise RuntimeError(answer)
+        return answer
+
+    def open(
+        self, session_id: str, config: SessionConfig, *, show_panel: bool | None = None
+    ) -> bool:
+        """Start a session's view (blocking: call it off the event loop).
+
+        Args:
+            session_id: The session.
+            config: The session's configuration (its task's scene is drawn; a scene itself
+                cannot cross to the view process: its pose function is a closure).
+            show_panel: Show viser's developer panel (None: the hub's default).
+
+        Returns:
+            Whether the session has a view (False: disabled, full, or viser failed).
+        """
+        if not self.enabled or self._proc is None:
+            return False
+        if session_id in self._ports:
+            return True
+        if len(self._ports) >= self.max_views:
+            return False
+        try:
+            port = int(self._request("open", session_id, config))
+        except RuntimeError as exc:  # the view is optional: never break the app
+            self.error = str(exc)
+            log.warning("3-D view unavailable for session %s: %s", session_id, exc)
+            return False
+        self._panels[session_id] = self.show_panel if show_panel is None else show_panel
+        self._ports[session_id] = port
+        return True
+
+    def has_view(self, session_id: str) -> bool:
+        """Whether the session has a 3-D view."""
+        return session_id in self._ports
+
+    def port(self, session_id: str) -> int | None:
+        """The session's internal (loopback) viser port, or None."""
+        return self._ports.get(session_id)
+
+    def shows_panel(self, session_id: str) -> bool:
+        """Whether the session's view shows viser's developer panel."""
+        return self._panels.get(session_id, False)
+
+    def n_clients(self, session_id: str) -> int:
+        """Browsers connected to the session's view (asks the view process)."""
+        return int(self._request("clients", session_id)) if session_id in self._ports else 0
+
+    @property
+    def n_updates(self) -> int:
+        """Frames the view process has sent to watched views so far."""
+        return int(self._request("updates")) if self._proc is not None else 0
+
+    def push(self, session_id: str, state: FloatArray) -> None:
+        """Hand over a session's latest state (a dict assignment; safe from any thread)."""
+        if session_id in self._ports:
+            self._latest[session_id] = state
+
+    def close(self, session_id: str) -> None:
+        """Stop a session's view."""
+        if self._ports.pop(session_id, None) is None:
+            return
+        self._panels.pop(session_id, None)
+        self._latest.pop(session_id, None)
+        with contextlib.suppress(RuntimeError):
+            self._request("close", session_id)
+
+    def stop(self) -> None:
+        """Stop the sender thread and the view process (which stops every viser server)."""
+        self._stop.set()
+        if self._sender is not None:
+            self._sender.join(2.0)
+        for session_id in list(self._ports):
+            self.close(session_id)
+        if self._proc is not None:
+            with contextlib.suppress(RuntimeError):
+                self._request("stop")
+            for conn in (self._ctrl, self._states):
+                if conn is not None:
+                    conn.close()
+            try:
+                self._proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+            self._proc = None
+
+    def _send_states(self) -> None:
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            next_t += self.period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_t = time.monotonic()
+            if not self._latest or self._states is None:
+                continue
+            batch, self._latest = self._latest, {}
+            try:
+                self._states.send(batch)
+            except OSError as exc:
+                self.error = f"the view process is gone: {exc}"
+                log.warning("%s; 3-D views stop updating", self.error)
+                return
 
 
 # --------------------------------------------------------------------------- forwarding
@@ -343,3 +503,7 @@ async def relay(ws: WebSocket, upstream_url: str, subprotocol: str) -> None:
         await upstream.close()
         with contextlib.suppress(Exception):
             await ws.close()
+
+
+if __name__ == "__main__":
+    _view_main(int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]))

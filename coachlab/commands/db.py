@@ -1,5 +1,6 @@
 """``coachlab db``: the database's schema revision, migrations, backups.
 
+- ``coachlab db wait``: wait until the database accepts connections (a container's start);
 - ``coachlab db current``: the database's revision and the code's (exit 1 when they differ);
 - ``coachlab db upgrade``: migrate to the code's head (also a database made by release 0.1);
 - ``coachlab db dump FILE`` / ``coachlab db restore FILE``: every row to a portable file and back
@@ -15,7 +16,9 @@ from __future__ import annotations
 
 import argparse
 import tempfile
+import time
 from pathlib import Path
+from typing import Any
 
 from coachlab.cli import UsageError
 
@@ -30,6 +33,8 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     )
     p.add_argument("--db", default=None, help="SQLAlchemy URL or SQLite file (./data/coachlab.db)")
     actions = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    w = actions.add_parser("wait", help="wait until the database accepts connections")
+    w.add_argument("--timeout", type=float, default=60.0, help="give up after this long [s]")
     actions.add_parser("current", help="print the database's and the code's schema revision")
     u = actions.add_parser("upgrade", help="migrate the database to the code's schema")
     u.add_argument("--revision", default="head", help="target revision (head)")
@@ -65,6 +70,8 @@ def run(args: argparse.Namespace) -> int:  # noqa: C901 - one branch per action
     engine = make_engine(_url(args))
     shown = engine.url.render_as_string(hide_password=True)
     try:
+        if args.action == "wait":
+            return _wait(engine, args.timeout)
         if args.action == "current":
             state = schema_state(engine)
             print(f"database {shown}")
@@ -91,6 +98,24 @@ def run(args: argparse.Namespace) -> int:  # noqa: C901 - one branch per action
         raise UsageError(str(exc)) from exc
     finally:
         engine.dispose()
+
+
+def _wait(engine: Any, timeout: float) -> int:
+    """Try to connect every half second until it works (0) or ``timeout`` passed (1)."""
+    from sqlalchemy import text  # noqa: PLC0415
+    from sqlalchemy.exc import OperationalError  # noqa: PLC0415
+
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with engine.connect() as conn:
+                conn.execute(text("SELECT 1"))
+            return 0
+        except OperationalError as exc:
+            if time.monotonic() > deadline:
+                print(f"coachlab db wait: no database after {timeout:g} s: {exc.orig}")
+                return 1
+            time.sleep(0.5)
 
 
 def _revision(message: str) -> int:

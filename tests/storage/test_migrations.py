@@ -3,7 +3,7 @@
 ``data/release-0.1.sqlite`` is a database as release 0.1 left it (``create_all`` plus the
 ``schema_info`` row, no revision) with the rows of a real session and study
 (``data/make_release_db.py``). The PostgreSQL variants rebuild it in a fresh database of a
-throwaway cluster (``pg_url``, tests/storage/conftest.py): its tables as reflected from the file
+throwaway cluster (``pg_url``, tests/conftest.py): its tables as reflected from the file
 (types mapped to PostgreSQL's) and its rows.
 """
 

@@ -1,4 +1,4 @@
-"""The whole live path against a real PostgreSQL server (``pg_url``: tests/storage/conftest.py)."""
+"""The whole live path against a real PostgreSQL server (``pg_url``: tests/conftest.py)."""
 
 from __future__ import annotations
 

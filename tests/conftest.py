@@ -1,4 +1,4 @@
-"""A throwaway PostgreSQL cluster for the storage tests (one per test module).
+"""A throwaway PostgreSQL cluster for the tests that need one (one per test module).
 
 Skips with the reason when PostgreSQL's binaries (Debian package ``postgresql``) or the
 ``psycopg`` driver are missing; ``.ci/run`` installs both.
