@@ -316,6 +316,26 @@ HEADER = (
 )
 
 
+def markdown_table(rows: list[dict[str, Any]]) -> str:
+    """The docs' table (docs/deploy.md) of stored rows (``--json``), rendered, not typed."""
+    lines = [
+        "| sessions | 3-D view | tick p99 [ms] | ref p99 [ms] | late ticks | view frames/s | "
+        "app CPU/session | view process CPU | memory/session [MiB] | load |",
+        "|---:|:---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        view = f"{r['view_rate_hz']:g} Hz" if r["viser"] else "off"
+        frames = f"{r['view_frames_per_s']:.1f}" if r["viser"] else "-"
+        vcpu = f"{r['view_cpu']:.0%}" if r["viser"] else "-"
+        lines.append(
+            f"| {r['sessions']} | {view} | {r['p99_ms']:.1f} | {r['ref_p99_ms']:.1f} | "
+            f"{r['missed_late'] / max(r['n_ticks'], 1):.0%} | {frames} | "
+            f"{r['cpu_per_session']:.1%} | {vcpu} | {r['mem_per_session_mib']:.1f} | "
+            f"{r['load_avg']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Print the live-loop table (every case in :data:`CASES`, or the ones asked for).
 
@@ -329,7 +349,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cases", default=None, help="e.g. 1v,10v,50v (default: all)")
     parser.add_argument("--view-rate", type=float, default=50.0, help="3-D view frames/s")
     parser.add_argument("--json", default=None, help="write the rows to this file")
+    parser.add_argument("--render", nargs="+", default=None, help="print stored rows as markdown")
     args = parser.parse_args(argv)
+    if args.render:
+        print(markdown_table([r for f in args.render for r in json.loads(Path(f).read_text())]))
+        return
     cases = CASES
     if args.cases:
         cases = tuple((int(c.rstrip("v")), c.endswith("v")) for c in args.cases.split(","))

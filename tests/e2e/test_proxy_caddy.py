@@ -84,7 +84,11 @@ def caddy(tmp_path):
 
 
 def test_teach_page_through_caddy_https(browser, caddy):
-    srv, base = caddy
+    check_teach_page_through_proxy(browser, *caddy)
+
+
+def check_teach_page_through_proxy(browser, srv: ServerThread, base: str) -> None:
+    """Teach through the proxy at ``base`` (its HTTPS URL with the prefix); check everything."""
     r = httpx.post(base + "/api/sessions", json={"task": "cartpole", "seed": 4, "max_steps": 400},
                    verify=False)  # fmt: skip
     assert r.status_code == 201, r.text
