@@ -121,6 +121,7 @@ def _wait(engine: Any, timeout: float) -> int:
 def _revision(message: str) -> int:
     """Autogenerate a migration against a scratch SQLite database at the head."""
     from alembic import command  # noqa: PLC0415
+    from alembic.script import ScriptDirectory  # noqa: PLC0415
 
     from coachlab.storage.db import alembic_config, make_engine, upgrade  # noqa: PLC0415
 
@@ -128,6 +129,10 @@ def _revision(message: str) -> int:
         scratch = make_engine(str(Path(tmp) / "scratch.db"))
         upgrade(scratch)
         with scratch.begin() as conn:
-            command.revision(alembic_config(conn), message=message, autogenerate=True)
+            config = alembic_config(conn)
+            n_revisions = len(list(ScriptDirectory.from_config(config).walk_revisions()))
+            command.revision(
+                config, message=message, autogenerate=True, rev_id=f"{n_revisions + 1:04d}"
+            )
         scratch.dispose()
     return 0

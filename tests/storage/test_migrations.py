@@ -185,3 +185,25 @@ def test_serve_refuses_an_out_of_date_database_and_names_the_command(tmp_path):
     assert r.returncode == 2
     assert "run: coachlab db upgrade" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_revision_0002_drops_duplicated_inputs_keeping_the_first(tmp_path):
+    engine = make_engine(str(tmp_path / "old.db"))
+    upgrade(engine, "0001")
+    with engine.begin() as conn:
+        conn.execute(text(
+            "INSERT INTO teaching_sessions (id, created_at, task, agent, mode, seed, config, "
+            "code_version, status, n_episodes) VALUES ('s', 0, 'cartpole', 'coach', 'teach', 1, "
+            "'{}', 'v', 'live', 0)"
+        ))  # fmt: skip
+        for row_id, seq in ((1, 0), (2, 1), (3, 1), (4, 2)):  # id 3 re-logs seq 1
+            conn.execute(text(
+                "INSERT INTO feedback_events (id, session_id, seq, frame_id, i_episode, step, key, "
+                f"kind, h, is_applied) VALUES ({row_id}, 's', {seq}, 0, 0, 0, 'k', 'down', '[]', 1)"
+            ))  # fmt: skip
+    upgrade(engine)
+    with engine.connect() as conn:
+        kept = conn.execute(text("SELECT id, seq FROM feedback_events ORDER BY id")).all()
+    assert kept == [(1, 0), (2, 1), (4, 2)]
+    assert _diff(engine) == []
+    engine.dispose()
