@@ -62,7 +62,17 @@ def test_teach_page_keys_are_logged_and_change_the_policy(browser, tmp_path):
         # On-screen buttons work like keys.
         page.locator('#keys button[data-key="ArrowRight"]').click()
         wait_for(page, "window.coachlab.state().frame_id > 0")
-        assert page.evaluate("window.coachlab.unsaved()") > 0  # not "saved" before the disk
+        # Not "saved" before the disk: read the count in the same task that sends a key (no ack
+        # can arrive in between; reading it later races the writer's commit).
+        unsaved = page.evaluate(
+            """() => {
+              window.dispatchEvent(new KeyboardEvent('keydown', {key: 'ArrowLeft'}));
+              const n = window.coachlab.unsaved();
+              window.dispatchEvent(new KeyboardEvent('keyup', {key: 'ArrowLeft'}));
+              return n;
+            }"""
+        )
+        assert unsaved > 0
         # The page says a key is saved only once the server reported it stored.
         wait_for(page, "window.coachlab.unsaved() === 0")
         assert page.text_content("#saved") == "all keys saved"
@@ -82,6 +92,7 @@ def test_teach_page_keys_are_logged_and_change_the_policy(browser, tmp_path):
             "ArrowRight",
             "ArrowLeft",
             "ArrowRight",
+            "ArrowLeft",
         ], "one down per press (repeats suppressed), none lost to the iframe"
         assert all(r.client_time is not None and r.seen_frame_id is not None for r in downs)
         assert all(r.is_applied for r in downs)
