@@ -336,6 +336,38 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+#: Share of a core the live loop may use at capacity (headroom for bursts, GC, page loads).
+CORE_BUDGET = 0.75
+
+
+def capacity(rows: list[dict[str, Any]], budget: float = CORE_BUDGET) -> tuple[int, str]:
+    """Live sessions with a 3-D view the server holds at 50 Hz, from stored rows (``--json``).
+
+    The tick loop, the teach sockets and the view relay share the app process's one core (GIL),
+    and the views' rendering has the view process's core: each may spend ``budget`` of it. The
+    per-session costs are the largest 3-D view case below 50 sessions that kept its ticks (at
+    most 5 % late); a case with more sessions is not used, its CPU shares being what a starved
+    process got rather than what it needed.
+
+    Returns:
+        (sessions, how they were derived).
+    """
+    ok = [r for r in rows if r["viser"] and r["missed_late"] <= 0.05 * r["n_ticks"]]
+    if not ok:
+        raise ValueError("no 3-D view case kept its ticks; measure with fewer sessions")
+    r = max(ok, key=lambda row: row["sessions"])
+    app = budget / r["cpu_per_session"]
+    view = budget * r["sessions"] / r["view_cpu"]
+    n = int(min(app, view))
+    how = (
+        f"{r['sessions']} sessions, views at {r['view_rate_hz']:g} Hz: app process "
+        f"{r['cpu_per_session']:.2%} of a core per session -> {app:.0f}; view process "
+        f"{r['view_cpu'] / r['sessions']:.2%} per view -> {view:.0f}; budget {budget:.0%} of "
+        f"a core each; load average {r['load_avg']:.1f}"
+    )
+    return n, how
+
+
 def main(argv: list[str] | None = None) -> None:
     """Print the live-loop table (every case in :data:`CASES`, or the ones asked for).
 
@@ -350,7 +382,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--view-rate", type=float, default=50.0, help="3-D view frames/s")
     parser.add_argument("--json", default=None, help="write the rows to this file")
     parser.add_argument("--render", nargs="+", default=None, help="print stored rows as markdown")
+    parser.add_argument("--capacity", default=None, help="print the capacity from stored rows")
     args = parser.parse_args(argv)
+    if args.capacity:
+        n, how = capacity(json.loads(Path(args.capacity).read_text()))
+        print(f"capacity: {n} live sessions with a 3-D view ({how})")
+        return
     if args.render:
         print(markdown_table([r for f in args.render for r in json.loads(Path(f).read_text())]))
         return
