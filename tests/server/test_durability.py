@@ -68,7 +68,9 @@ def _free_port() -> int:
 
 
 def _serve(data: Path, port: int) -> subprocess.Popen[bytes]:
-    env = os.environ | {"COACHLAB_FREE_SESSIONS": "on"}
+    # More live sessions than the default capacity (max_sessions, measured with 3-D views watched):
+    # the load test runs 30 sessions, without 3-D views.
+    env = os.environ | {"COACHLAB_FREE_SESSIONS": "on", "COACHLAB_MAX_SESSIONS": "64"}
     cmd = [sys.executable, "-m", "coachlab.cli", "serve", "--host", "127.0.0.1"]
     cmd += ["--port", str(port), "--data-dir", str(data), "--no-viser"]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
