@@ -427,7 +427,7 @@ class StudyService:
         seed = participant_seed(study.seed, p.i_participant, salt)
         config = tdef.session_config(seed, sample_every=self.settings.sample_every)
         try:
-            live = await self.manager.create(config)
+            live = await self.manager.create(config, show_panel=False)  # never for participants
         except RuntimeError as exc:
             raise HTTPException(503, f"the server is busy, please retry shortly ({exc})") from exc
         condition = "practice" if step.kind == "practice" else step.condition

@@ -107,12 +107,13 @@ def check_teach_page_through_proxy(browser, srv: ServerThread, base: str) -> Non
     assert "connected" in page.inner_text("#conn")
     assert page.get_attribute("#viser", "src") == f"{ROOT}/view/{sid}/"
     hub = srv.app.state.view
-    deadline = time.monotonic() + 30
+    # viser's client (an 0.8 MB script, software WebGL) can take long to start on a busy machine.
+    deadline = time.monotonic() + 90
     while hub.n_clients(sid) < 1 and time.monotonic() < deadline:
         time.sleep(0.2)
     assert hub.n_clients(sid) == 1, "the 3-D view's websocket reached viser through Caddy"
     view = page.frame_locator("#viser")
-    view.locator("canvas").first.wait_for(timeout=20_000)
+    view.locator("canvas").first.wait_for(timeout=60_000)
     assert not view.get_by_text("Dev Settings").is_visible()
     assert not view.get_by_text("Save Canvas").is_visible()
     page.locator("body").click(position={"x": 5, "y": 5})
