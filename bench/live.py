@@ -382,11 +382,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--view-rate", type=float, default=50.0, help="3-D view frames/s")
     parser.add_argument("--json", default=None, help="write the rows to this file")
     parser.add_argument("--render", nargs="+", default=None, help="print stored rows as markdown")
-    parser.add_argument("--capacity", default=None, help="print the capacity from stored rows")
+    parser.add_argument(
+        "--capacity", nargs="+", default=None, help="print the capacity (least over the runs)"
+    )
     args = parser.parse_args(argv)
     if args.capacity:
-        n, how = capacity(json.loads(Path(args.capacity).read_text()))
-        print(f"capacity: {n} live sessions with a 3-D view ({how})")
+        runs = [capacity(json.loads(Path(f).read_text())) for f in args.capacity]
+        for f, (n, how) in zip(args.capacity, runs, strict=True):
+            print(f"{f}: {n} live sessions with a 3-D view ({how})")
+        print(f"capacity: {min(n for n, _ in runs)}")
         return
     if args.render:
         print(markdown_table([r for f in args.render for r in json.loads(Path(f).read_text())]))

@@ -43,10 +43,10 @@ class Settings(BaseSettings):
     """Proxies whose X-Forwarded-For/-Proto headers are trusted (comma-separated IPs, or *)."""
     pause_when_disconnected: bool = True
     """Stop a session's clock while nobody is connected to it."""
-    max_sessions: int = Field(default=29, ge=1)
+    max_sessions: int = Field(default=26, ge=1)
     """Most live sessions at once; the next gets 503 + Retry-After. Measured: what the app holds
     at 50 Hz with 3-D views on the project's 2-core machine (``python -m coachlab.bench.live
-    --capacity bench/results/live_views_50hz.json``, docs/deploy.md); re-measure per server."""
+    --capacity bench/results/live_views_50hz*.json``, docs/deploy.md); re-measure per server."""
     idle_timeout: float = 3600.0
     """Close a live session nobody was connected to for this long [s]."""
     max_message_bytes: int = Field(default=4096, ge=64)
