@@ -57,19 +57,22 @@ def _release_rows() -> dict[str, set[tuple[Any, ...]]]:
     return out
 
 
-def _rows(engine, names) -> dict[str, set[tuple[Any, ...]]]:
-    """Rows of ``names`` in ``engine``, JSON columns re-encoded as SQLite stored them."""
+def _rows(engine, release: dict[str, set[tuple[Any, ...]]]) -> dict[str, set[tuple[Any, ...]]]:
+    """The release's rows as found in ``engine``: the release's columns only (later revisions
+    add columns), JSON columns re-encoded as SQLite stored them."""
     metadata = MetaData()
-    metadata.reflect(engine, only=list(names))
+    metadata.reflect(engine, only=list(release))
+    con = sqlite3.connect(RELEASE_DB)
     out = {}
     with engine.connect() as conn:
-        for name in names:
+        for name in release:
             table = metadata.tables[name]
-            cols = [c.name for c in table.columns]
+            cols = [r[1] for r in con.execute(f"PRAGMA table_info({name})")]
             out[name] = {
                 tuple(zip(cols, (_plain(v) for v in row), strict=True))
-                for row in conn.execute(select(table))
+                for row in conn.execute(select(*(table.c[c] for c in cols)))
             }
+    con.close()
     return out
 
 

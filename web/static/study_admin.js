@@ -1,5 +1,7 @@
 // coachlab study admin: list studies, create one from a YAML/JSON definition.
 'use strict';
+// The app's path prefix behind a reverse proxy (the server defines it in every page).
+const APP_ROOT = window.COACHLAB_ROOT || '';
 
 const $ = (id) => document.getElementById(id);
 const EXAMPLE = `name: cartpole-hybrids
@@ -29,21 +31,21 @@ function esc(s) { return String(s ?? '').replace(/[&<>"']/g, (c) => ({'&': '&amp
 
 async function api(path, opts = {}) {
   const r = await fetch(path, opts);
-  if (r.status === 401) { location.href = '/admin/login?next=' + encodeURIComponent(location.pathname); throw new Error('login'); }
+  if (r.status === 401) { location.href = APP_ROOT + '/admin/login?next=' + encodeURIComponent(location.pathname); throw new Error('login'); }
   const body = r.headers.get('content-type')?.includes('json') ? await r.json() : null;
   if (!r.ok) { const e = new Error(body?.detail || r.statusText); e.body = body; throw e; }
   return body;
 }
 
 async function load() {
-  const {studies} = await api('/api/studies');
+  const {studies} = await api(APP_ROOT + '/api/studies');
   const tbody = $('studies').querySelector('tbody');
   tbody.replaceChildren();
   $('empty').hidden = studies.length > 0;
   for (const s of studies) {
     const n = Object.values(s.participants || {}).reduce((a, b) => a + b, 0);
     const tr = document.createElement('tr');
-    tr.innerHTML = `<td><a href="/admin/studies/${esc(s.id)}">${esc(s.name)}</a></td><td>${esc(s.status)}</td>
+    tr.innerHTML = `<td><a href="${APP_ROOT}/admin/studies/${esc(s.id)}">${esc(s.name)}</a></td><td>${esc(s.status)}</td>
       <td>${esc(s.conditions.join(', '))}</td><td>${esc(s.counterbalance)}</td><td>${n}</td>
       <td>${new Date(s.created_at * 1000).toLocaleString()}</td>`;
     tbody.append(tr);
@@ -57,12 +59,12 @@ $('create').addEventListener('click', async () => {
   const text = $('definition').value;
   const isJson = text.trim().startsWith('{');
   try {
-    const s = await api('/api/studies', {method: 'POST', headers: {'content-type': isJson ? 'application/json' : 'application/yaml'}, body: text});
-    location.href = '/admin/studies/' + s.id;
+    const s = await api(APP_ROOT + '/api/studies', {method: 'POST', headers: {'content-type': isJson ? 'application/json' : 'application/yaml'}, body: text});
+    location.href = APP_ROOT + '/admin/studies/' + s.id;
   } catch (e) {
     const errs = e.body?.errors;
     $('errors').textContent = errs ? errs.map((x) => `${x.path || '(document)'}${x.line ? ` (line ${x.line})` : ''}: ${x.message}`).join('\n') : e.message;
   }
 });
-$('logout').addEventListener('click', async () => { await fetch('/api/auth/logout', {method: 'POST'}); location.href = '/admin/login'; });
+$('logout').addEventListener('click', async () => { await fetch(APP_ROOT + '/api/auth/logout', {method: 'POST'}); location.href = APP_ROOT + '/admin/login'; });
 load();

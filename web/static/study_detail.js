@@ -1,6 +1,8 @@
 // coachlab study page: participants and invite links, live dashboard (polled), aggregate curves,
 // export, open/close, deletion.
 'use strict';
+// The app's path prefix behind a reverse proxy (the server defines it in every page).
+const APP_ROOT = window.COACHLAB_ROOT || '';
 
 const $ = (id) => document.getElementById(id);
 const studyId = decodeURIComponent(location.pathname.split('/').filter(Boolean).pop());
@@ -13,7 +15,7 @@ function esc(s) { return String(s ?? '').replace(/[&<>"']/g, (c) => ({'&': '&amp
 
 async function api(path, opts = {}) {
   const r = await fetch(path, opts);
-  if (r.status === 401) { location.href = '/admin/login?next=' + encodeURIComponent(location.pathname); throw new Error('login'); }
+  if (r.status === 401) { location.href = APP_ROOT + '/admin/login?next=' + encodeURIComponent(location.pathname); throw new Error('login'); }
   const body = r.headers.get('content-type')?.includes('json') ? await r.json() : null;
   if (!r.ok) throw new Error(body?.detail || r.statusText);
   return body;
@@ -22,7 +24,7 @@ async function api(path, opts = {}) {
 function say(text) { $('message').textContent = text; }
 
 async function loadStudy() {
-  study = await api(`/api/studies/${encodeURIComponent(studyId)}`);
+  study = await api(APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}`);
   document.title = `coachlab — ${study.name}`;
   $('title').textContent = study.name;
   $('status').textContent = study.status;
@@ -30,9 +32,15 @@ async function loadStudy() {
   const d = study.definition;
   $('summary').textContent = `${d.conditions.length} conditions (${study.conditions.join(', ')}), ` +
     `${study.counterbalance} order, tasks ${study.tasks.join(', ')}, seed ${study.seed}.`;
-  $('definition').textContent = JSON.stringify(d, null, 2);
-  $('export').href = `/api/studies/${encodeURIComponent(studyId)}/export`;
-  $('curvesjson').href = `/api/studies/${encodeURIComponent(studyId)}/curves`;
+  $('definition').textContent = study.source || JSON.stringify(d, null, 2);
+  if (study.open_link) {
+    const r = d.recruitment;
+    const q = [r.participant_param, r.study_param, r.session_param].map((n) => `${n}={{%${n}%}}`).join('&');
+    $('openlinkurl').textContent = `${location.origin}${study.open_link}?${q}`;
+    $('openlink').hidden = false;
+  }
+  $('export').href = APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}/export`;
+  $('curvesjson').href = APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}/curves`;
 }
 
 function sparkline(canvas, costs) {
@@ -59,7 +67,7 @@ function nowText(p) {
 
 async function poll() {
   try {
-    const d = await api(`/api/studies/${encodeURIComponent(studyId)}/dashboard`);
+    const d = await api(APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}/dashboard`);
     nPolls++;
     $('online').textContent = `${d.n_online} online`;
     const tbody = $('dash').querySelector('tbody');
@@ -71,38 +79,42 @@ async function poll() {
         tr = document.createElement('tr');
         tr.dataset.id = p.id;
         tr.innerHTML = `<td class="label"></td><td class="online"></td><td class="pstatus"></td><td class="order"></td>
-          <td class="now"></td><td class="episode"></td><td><canvas width="220" height="44"></canvas></td>
+          <td class="now"></td><td class="instep"></td><td class="seen"></td><td class="episode"></td><td><canvas width="220" height="44"></canvas></td>
           <td><button class="relink" title="replace the invite link (the old one stops working)">New link</button>
           <button class="del danger">Delete data</button></td>`;
         tr.querySelector('.relink').addEventListener('click', () => relink(p.id, p.label));
         tr.querySelector('.del').addEventListener('click', () => removeParticipant(p.id, p.label));
         tbody.append(tr);
       }
-      tr.querySelector('.label').textContent = p.label;
+      tr.querySelector('.label').textContent = p.label + (p.external_id ? ` (${p.external_id})` : '');
       tr.querySelector('.online').innerHTML = p.is_online ? '<span class="dot on"></span> online' : '<span class="dot"></span>';
       tr.querySelector('.pstatus').textContent = p.status;
       tr.querySelector('.order').textContent = p.order.join(' → ');
       tr.querySelector('.now').innerHTML = nowText(p);
       const live = p.live;
-      tr.querySelector('.episode').textContent = live ? `${live.episode + 1}${live.is_paused ? ' (paused)' : ''}${live.is_finished ? ' (done)' : ''}, step ${live.step}, ${live.n_feedback} keys` : '–';
+      const mmss = (s) => `${Math.floor(s / 60)}:${String(Math.floor(s % 60)).padStart(2, '0')}`;
+      const budget = live && live.running_s !== null ? ` · ${mmss(live.running_s)}${live.budget_s ? ' of ' + mmss(live.budget_s) : live.min_s ? ' (min ' + mmss(live.min_s) + ')' : ''} run` : '';
+      tr.querySelector('.episode').textContent = live ? `${live.episode + 1}${live.pace && live.pace !== 'running' ? ` (${live.pace})` : ''}, step ${live.step}, ${live.n_presses ?? 0} presses${budget}` : '–';
+      tr.querySelector('.instep').textContent = p.time_in_step_s !== null ? mmss(p.time_in_step_s) : '–';
+      tr.querySelector('.seen').textContent = p.last_seen ? `${mmss(Math.max(0, d.server_time - p.last_seen))} ago` : 'never';
       const current = live ? live.condition : p.step.condition;
       sparkline(tr.querySelector('canvas'), (current && p.curves[current]) || []);
     }
     for (const tr of [...tbody.children]) if (!keep.has(tr.dataset.id)) tr.remove();
-    if (nPolls % 10 === 1) $('plot').src = `/api/studies/${encodeURIComponent(studyId)}/curves.png?t=${Date.now()}`;
+    if (nPolls % 10 === 1) $('plot').src = APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}/curves.png?t=${Date.now()}`;
   } catch (e) { say(e.message); }
 }
 
 async function relink(id, label) {
   if (!confirm(`Replace ${label}'s invite link? The old link stops working.`)) return;
-  const r = await api(`/api/studies/${encodeURIComponent(studyId)}/participants/${id}/link`, {method: 'POST'});
+  const r = await api(APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}/participants/${id}/link`, {method: 'POST'});
   showLinks([{label, link: r.link}]);
 }
 
 async function removeParticipant(id, label) {
   if (!confirm(`Delete every row of ${label} (sessions, key presses, answers)? This cannot be undone.`)) return;
   try {
-    const r = await api(`/api/studies/${encodeURIComponent(studyId)}/participants/${id}`, {method: 'DELETE'});
+    const r = await api(APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}/participants/${id}`, {method: 'DELETE'});
     const n = Object.values(r.rows_removed).reduce((a, b) => a + b, 0);
     say(`Deleted ${label}: ${n} rows removed.`);
     poll();
@@ -122,7 +134,7 @@ function showLinks(items) {
 
 $('add').addEventListener('click', async () => {
   try {
-    const r = await api(`/api/studies/${encodeURIComponent(studyId)}/participants`, {method: 'POST',
+    const r = await api(APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}/participants`, {method: 'POST',
       headers: {'content-type': 'application/json'}, body: JSON.stringify({n: Number($('n').value)})});
     showLinks(r.participants);
     poll();
@@ -134,7 +146,7 @@ $('copyall').addEventListener('click', () => {
 });
 $('toggle').addEventListener('click', async () => {
   try {
-    await api(`/api/studies/${encodeURIComponent(studyId)}`, {method: 'PATCH', headers: {'content-type': 'application/json'},
+    await api(APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}`, {method: 'PATCH', headers: {'content-type': 'application/json'},
       body: JSON.stringify({status: study.status === 'open' ? 'closed' : 'open'})});
     loadStudy();
   } catch (e) { say(e.message); }
@@ -142,10 +154,10 @@ $('toggle').addEventListener('click', async () => {
 $('delete').addEventListener('click', async () => {
   if (!confirm(`Delete the study ${study.name} and all its data?`)) return;
   try {
-    await api(`/api/studies/${encodeURIComponent(studyId)}`, {method: 'DELETE'});
-    location.href = '/admin';
+    await api(APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}`, {method: 'DELETE'});
+    location.href = APP_ROOT + '/admin';
   } catch (e) { say(e.message); }
 });
-$('logout').addEventListener('click', async () => { await fetch('/api/auth/logout', {method: 'POST'}); location.href = '/admin/login'; });
+$('logout').addEventListener('click', async () => { await fetch(APP_ROOT + '/api/auth/logout', {method: 'POST'}); location.href = APP_ROOT + '/admin/login'; });
 
 loadStudy().then(() => { poll(); pollTimer = setInterval(poll, 1000); }).catch((e) => say(e.message));
