@@ -270,8 +270,11 @@ class ViewHub:
         cmd = [sys.executable, "-m", "coachlab.server.view", str(ctrl_child.fileno()),
                str(state_r), str(self.rate_hz)]  # fmt: skip
         try:
+            # Not in asyncio debug mode (the test suite sets it): viser queues its messages
+            # from the updater thread with call_soon, which debug mode refuses off the loop.
+            env = {k: v for k, v in os.environ.items() if k != "PYTHONASYNCIODEBUG"}
             self._proc = subprocess.Popen(
-                cmd, pass_fds=(ctrl_child.fileno(), state_r), stdin=subprocess.DEVNULL
+                cmd, pass_fds=(ctrl_child.fileno(), state_r), stdin=subprocess.DEVNULL, env=env
             )
         except OSError as exc:
             self.error = f"cannot start the view process: {exc}"
