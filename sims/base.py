@@ -7,9 +7,10 @@ A task is a set of pure, vectorised functions over a leading run axis: ``reset``
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal, Protocol, runtime_checkable
+from functools import cached_property
+from typing import Any, Literal, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -109,8 +110,99 @@ class TaskSpec:
 
     @property
     def action_bounds(self) -> tuple[FloatArray, FloatArray]:
-        """Action bounds as arrays ``((n_action,), (n_action,))``."""
+        """Action bounds as arrays ``((n_action,), (n_action,))`` (fresh copies)."""
         return np.asarray(self.action_low, float), np.asarray(self.action_high, float)
+
+    @cached_property
+    def bounds_arrays(self) -> tuple[FloatArray, FloatArray]:
+        """The action bounds as arrays made once (for kernels; do not write to them)."""
+        low, high = self.action_bounds
+        return low, high
+
+
+class TaskAlgebra(NamedTuple):
+    """A task's equations, written once as elementwise functions (see :mod:`coachlab.sims.ops`).
+
+    Each function takes the coefficient record first and *columns* after it: ``s[i]`` is state
+    variable i, ``u[j]`` action j, ``o[k]`` observed variable k (numpy: ``(n_rows,)`` arrays;
+    compiled: floats of one row). Results are tuples of columns (or one column).
+
+    Attributes:
+        coeffs: A NamedTuple of floats (and float arrays) the functions read.
+        step: ``(c, s, u) -> next state columns``; ``u`` is already within the action bounds.
+        cost: ``(c, s, u) -> step cost`` of taking ``u`` in ``s``.
+        failed: ``(c, s) -> bool``: the state ends the episode.
+        observe: ``(c, s) -> observed columns`` (what the RBF grid covers).
+        expert: ``(c, o) -> action columns`` of the task's own teacher, within bounds.
+        helpers: Task-module functions the above call (compiled along with them).
+    """
+
+    coeffs: Any
+    step: Callable[..., Any]
+    cost: Callable[..., Any]
+    failed: Callable[..., Any]
+    observe: Callable[..., Any]
+    expert: Callable[..., Any]
+    helpers: tuple[Callable[..., Any], ...] = ()
+
+
+def columns_to_rows(cols: Sequence[Any] | Any, n_rows: int, dtype: Any = np.float64) -> Any:
+    """Stack the columns an algebra function returned into ``(n_rows, n_cols)``.
+
+    A single column (not a tuple) gives ``(n_rows,)``; scalars are broadcast.
+    """
+    if isinstance(cols, tuple):
+        out = np.empty((n_rows, len(cols)), dtype)
+        for i, col in enumerate(cols):
+            out[:, i] = col  # broadcasts scalars
+        return out
+    single = np.empty(n_rows, dtype)
+    single[:] = cols
+    return single
+
+
+class AlgebraTask:
+    """The numpy (batched over rows) face of a task's :class:`TaskAlgebra`.
+
+    Subclasses set ``spec`` and ``algebra`` and add ``reset``, ``fail_cost`` and ``scene``.
+    """
+
+    spec: TaskSpec
+    algebra: TaskAlgebra
+
+    def step(self, states: FloatArray, actions: FloatArray) -> FloatArray:
+        """Advance ``(n_runs, n_state)`` states by dt; actions are clipped to the bounds."""
+        states = check_states(states, self.spec)
+        a = check_actions(actions, self.spec, states.shape[0])
+        alg = self.algebra
+        out: FloatArray = columns_to_rows(alg.step(alg.coeffs, states.T, a.T), states.shape[0])
+        return out
+
+    def step_cost(self, states: FloatArray, actions: FloatArray) -> FloatArray:
+        """Cost ``(n_runs,)`` of taking ``actions`` (within bounds) in ``states``."""
+        alg = self.algebra
+        a = np.asarray(actions, dtype=np.float64).reshape(states.shape[0], -1)
+        out: FloatArray = columns_to_rows(alg.cost(alg.coeffs, states.T, a.T), states.shape[0])
+        return out
+
+    def is_failed(self, states: FloatArray) -> BoolArray:
+        """Whether each state ends the episode early ``(n_runs,)``."""
+        alg = self.algebra
+        out: BoolArray = columns_to_rows(alg.failed(alg.coeffs, states.T), states.shape[0], bool)
+        return out
+
+    def observe(self, states: FloatArray) -> FloatArray:
+        """The policy's input ``(n_runs, n_obs)``."""
+        alg = self.algebra
+        out: FloatArray = columns_to_rows(alg.observe(alg.coeffs, states.T), states.shape[0])
+        return out
+
+    def expert_actions(self, obs: FloatArray) -> FloatArray:
+        """The task's own teacher on ``(n_runs, n_obs)`` observations: ``(n_runs, n_action)``."""
+        alg = self.algebra
+        obs = np.asarray(obs, dtype=np.float64)
+        out: FloatArray = columns_to_rows(alg.expert(alg.coeffs, obs.T), obs.shape[0])
+        return out
 
 
 @runtime_checkable
@@ -118,6 +210,7 @@ class Task(Protocol):
     """What every task offers. All array functions are vectorised over the leading run axis."""
 
     spec: TaskSpec
+    algebra: TaskAlgebra
 
     def reset(self, n_runs: int, *, rng: np.random.Generator | None = None) -> FloatArray:
         """Initial states ``(n_runs, n_state)``; ``rng`` adds the task's optional start noise."""
@@ -144,6 +237,10 @@ class Task(Protocol):
 
     def fail_cost(self, states: FloatArray, n_steps: NDArray[np.int64]) -> FloatArray:
         """Extra episode cost ``(n_runs,)`` charged when an episode fails after ``n_steps``."""
+        ...
+
+    def expert_actions(self, obs: FloatArray) -> FloatArray:
+        """The task's own teacher ``(n_runs, n_action)`` on ``(n_runs, n_obs)`` observations."""
         ...
 
     def scene(self) -> Scene:
@@ -193,6 +290,40 @@ def check_states(states: FloatArray, spec: TaskSpec) -> FloatArray:
     if not np.all(np.isfinite(s)):
         raise ValueError(f"{spec.name}: states must be finite")
     return s
+
+
+def discrete_lqr(
+    a: FloatArray,
+    b: FloatArray,
+    q: FloatArray,
+    r: FloatArray | float,
+    *,
+    max_iter: int,
+    tol: float,
+    relative: bool = False,
+) -> FloatArray:
+    """Discrete LQR gain K ``(n_action, n_state)`` of u = -K x, by Riccati value iteration.
+
+    Args:
+        a: ``(n_state, n_state)`` discrete dynamics.
+        b: ``(n_state, n_action)`` input matrix.
+        q: ``(n_state, n_state)`` state weight.
+        r: ``(n_action, n_action)`` input weight (or a scalar for one action).
+        max_iter: Most iterations.
+        tol: Stop when max |P_next - P| < tol (times max |P_next| if ``relative``).
+        relative: Whether ``tol`` is relative.
+    """
+    p = q.copy()
+    for _ in range(max_iter):
+        gain = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+        p_next = q + a.T @ p @ (a - b @ gain)
+        scale = np.max(np.abs(p_next)) if relative else 1.0
+        if np.max(np.abs(p_next - p)) < tol * scale:
+            p = p_next
+            break
+        p = p_next
+    out: FloatArray = np.asarray(np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a), dtype=np.float64)
+    return out
 
 
 def axis_angle_wxyz(axis: FloatArray, angle: float) -> FloatArray:
