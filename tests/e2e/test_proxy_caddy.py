@@ -90,7 +90,7 @@ def test_teach_page_through_caddy_https(browser, caddy):
 def check_teach_page_through_proxy(browser, srv: ServerThread, base: str) -> None:
     """Teach through the proxy at ``base`` (its HTTPS URL with the prefix); check everything."""
     r = httpx.post(base + "/api/sessions", json={"task": "cartpole", "seed": 4, "max_steps": 400},
-                   verify=False)  # fmt: skip
+                   verify=False, timeout=60)  # fmt: skip
     assert r.status_code == 201, r.text
     sid = r.json()["session_id"]
     # The app saw https and the prefix through the forwarded headers: its links are public ones.
