@@ -44,7 +44,13 @@ from coachlab.server.auth import (
 from coachlab.server.experiments import ExperimentService
 from coachlab.server.experiments import build_router as build_experiments_router
 from coachlab.server.free_sessions import FreeSessions
-from coachlab.server.manager import MAX_OUTBOX, Connection, LiveSession, SessionManager
+from coachlab.server.manager import (
+    MAX_OUTBOX,
+    CapacityError,
+    Connection,
+    LiveSession,
+    SessionManager,
+)
 from coachlab.server.openapi import JsonFloat, JsonInt, install_openapi
 from coachlab.server.protocol import (
     CLOSE_INTERNAL,
@@ -60,10 +66,11 @@ from coachlab.server.protocol import (
     PongMsg,
     client_adapter,
 )
+from coachlab.server.rootpath import RootPathPages, normalize_root
 from coachlab.server.security import install_security, origin_allowed, public_base
 from coachlab.server.settings import Settings
 from coachlab.server.studies import install_studies
-from coachlab.server.view import ViewHub
+from coachlab.server.view import ViewHub, install_view_routes
 from coachlab.sims.registry import task_names
 from coachlab.storage.db import open_engine
 from coachlab.storage.recorder import load_session
@@ -208,9 +215,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:  # noqa: C901 - clo
         writer = BatchWriter(engine)
         view = ViewHub(
             enabled=settings.viser,
-            host=settings.viser_host,
-            first_port=settings.viser_port,
-            max_servers=settings.viser_max_servers,
+            max_views=settings.max_sessions,
+            rate_hz=settings.view_rate_hz,
+            show_panel=settings.view_panel,
         )
         view.start()
         manager = SessionManager(settings, writer, view)
@@ -229,13 +236,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:  # noqa: C901 - clo
             await asyncio.to_thread(view.stop)
             engine.dispose()
 
+    root = normalize_root(settings.root_path)
     app = FastAPI(title="coachlab", version=__version__, lifespan=lifespan)
     app.state.settings = settings
     app.state.auth = AdminAuth(app, settings)
     app.state.free_sessions = FreeSessions(settings)
     install_security(app, settings, WEB_DIR)
     install_openapi(app)
+    app.add_middleware(RootPathPages, root=root)  # routing and pages' links under the prefix
     app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
+    install_view_routes(app)  # the 3-D views, forwarded: /view/{session}/ and its websocket
     app.include_router(build_auth_router())
     # Studies; sets app.state.session_guard, which the session endpoints below consult.
     install_studies(app, settings)
@@ -287,10 +297,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:  # noqa: C901 - clo
         manager: SessionManager = app.state.manager
         free: FreeSessions = app.state.free_sessions
         async with free.slot(request, manager) as made:
-            try:
-                live = await manager.create(config)
-            except RuntimeError as exc:
-                raise HTTPException(503, str(exc)) from exc
+            live = await _create_live(manager, config)
             live.idle_timeout = settings.free_idle_timeout
             made.append(live.id)
         return SessionCreated(
@@ -385,6 +392,17 @@ def _session_config(body: SessionCreate, settings: Settings) -> SessionConfig:
         )
     except ValueError as exc:
         raise HTTPException(422, str(exc)) from exc
+
+
+async def _create_live(manager: SessionManager, config: SessionConfig) -> LiveSession:
+    """Start a session, or 503 (with ``Retry-After`` when the server is at capacity)."""
+    try:
+        return await manager.create(config)
+    except CapacityError as exc:
+        headers = {"Retry-After": str(exc.retry_after)}
+        raise HTTPException(503, str(exc), headers=headers) from exc
+    except RuntimeError as exc:
+        raise HTTPException(503, str(exc)) from exc
 
 
 async def _resumed(app: FastAPI, session_id: str) -> LiveSession | None:

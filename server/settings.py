@@ -39,8 +39,9 @@ class Settings(BaseSettings):
     """Who may create sessions outside a study: anyone (on), nobody (off), a researcher's
     credential (token), or local: clients on this machine (loopback, not through a proxy)
     freely and everyone else with a researcher's credential."""
-    reserved_study_sessions: int = Field(default=40, ge=0)
-    """Live-session slots free sessions may not take (kept for study participants)."""
+    reserved_study_sessions: int = Field(default=10, ge=0)
+    """Live-session slots free sessions may not take (kept for study participants); must be
+    below ``max_sessions``."""
     max_free_sessions_per_client: int = Field(default=3, ge=1)
     """Most live free sessions one client address may hold at once."""
     free_idle_timeout: float = Field(default=300.0, gt=0)
@@ -58,16 +59,22 @@ class Settings(BaseSettings):
     """Failed logins or tokens one client address may send per minute before 429."""
     viser: bool = True
     """Run the viser 3-D view (the page falls back to a 2-D canvas without it)."""
-    viser_host: str = "127.0.0.1"
-    """Interface the viser servers listen on."""
-    viser_port: int = 8080
-    """First port of the viser servers (one per live session: viser_port, viser_port + 1, ...)."""
-    viser_max_servers: int = 8
-    """Most sessions with a 3-D view at once; further sessions use the 2-D canvas."""
+    view_panel: bool = False
+    """Show viser's developer panel (connection, Save Canvas, Reset View, Dev Settings, scene
+    tree) in the 3-D view; off by default and for study sessions."""
+    view_rate_hz: float = Field(default=50.0, gt=0, le=60)
+    """Most frames per second each watched 3-D view is sent (the tick loop stays at 50 Hz)."""
+    root_path: str = ""
+    """Public path prefix the app is served under behind a reverse proxy (e.g. ``/coachlab``;
+    empty: the host's root). The proxy may pass the prefix on or strip it."""
+    forwarded_allow_ips: str = "127.0.0.1"
+    """Proxies whose X-Forwarded-For/-Proto headers are trusted (comma-separated IPs, or *)."""
     pause_when_disconnected: bool = True
     """Stop a session's clock while nobody is connected to it."""
-    max_sessions: int = 200
-    """Most live sessions at once."""
+    max_sessions: int = Field(default=26, ge=1)
+    """Most live sessions at once; the next gets 503 + Retry-After. Measured: what the app holds
+    at 50 Hz with 3-D views on the project's 2-core machine (``python -m coachlab.bench.live
+    --capacity bench/results/live_views_50hz*.json``, docs/deploy.md); re-measure per server."""
     idle_timeout: float = 3600.0
     """Close a live study session nobody was connected to for this long [s]."""
     max_message_bytes: int = Field(default=4096, ge=64)
@@ -90,6 +97,21 @@ class Settings(BaseSettings):
     """On start, resume experiments a previous server left unfinished (else mark them)."""
     ray_address: str | None = None
     """Default Ray address for experiments with executor "ray" (None = a local Ray instance)."""
+
+    @model_validator(mode="after")
+    def _reserve_below_capacity(self) -> Self:
+        """Slots kept for studies must leave some for free sessions, or they can never start.
+
+        Raises:
+            ValueError: ``reserved_study_sessions`` >= ``max_sessions`` while free sessions
+                are allowed.
+        """
+        if self.free_sessions != "off" and self.reserved_study_sessions >= self.max_sessions:
+            raise ValueError(
+                f"reserved_study_sessions ({self.reserved_study_sessions}) must be below "
+                f"max_sessions ({self.max_sessions}) unless free_sessions is off"
+            )
+        return self
 
     @model_validator(mode="after")
     def _production(self) -> Self:

@@ -654,7 +654,7 @@ class StudyService:
         seed = participant_seed(study.seed, p.i_participant, salt)
         config = tdef.session_config(seed, sample_every=self.settings.sample_every)
         try:
-            live = await self.manager.create(config)
+            live = await self.manager.create(config, show_panel=False)  # never for participants
         except RuntimeError as exc:
             raise HTTPException(503, f"the server is busy, please retry shortly ({exc})") from exc
         condition = "practice" if step.kind == "practice" else step.condition
@@ -1170,7 +1170,8 @@ def _pages_router(service: StudyService) -> APIRouter:  # noqa: C901 - closures
     async def admin_page(request: Request, name: str) -> Response:
         if await service.auth.maybe_account(request) is None:
             target = request.url.path
-            return RedirectResponse(f"/admin/login?next={target}", status_code=303)
+            root = request.scope.get("root_path", "")
+            return RedirectResponse(f"{root}/admin/login?next={target}", status_code=303)
         return FileResponse(WEB_DIR / name)
 
     @router.get("/admin/login", response_class=HTMLResponse)
@@ -1227,7 +1228,8 @@ def _pages_router(service: StudyService) -> APIRouter:  # noqa: C901 - closures
             try:
                 p = await _db(st.participant_by_token, service.engine, token)
                 if p.study_id == study.id and p.external_id == ids["external_id"]:
-                    return RedirectResponse("/study", status_code=303)
+                    root = request.scope.get("root_path", "")
+                    return RedirectResponse(f"{root}/study", status_code=303)
             except HTTPException:
                 pass
         try:
@@ -1236,7 +1238,7 @@ def _pages_router(service: StudyService) -> APIRouter:  # noqa: C901 - closures
             if exc.status_code == 409:
                 return _message_page("You have already taken part", str(exc.detail), 409)
             raise
-        response = RedirectResponse("/study", status_code=303)
+        response = RedirectResponse(f"{request.scope.get('root_path', '')}/study", status_code=303)
         _set_participant_cookie(request, response, new[0].token)
         response.headers["Referrer-Policy"] = "no-referrer"
         return response

@@ -21,6 +21,10 @@ class CspBypassingBrowser:
         kwargs.setdefault("bypass_csp", True)
         return self._browser.new_page(**kwargs)
 
+    def new_context(self, **kwargs):
+        kwargs.setdefault("bypass_csp", True)
+        return self._browser.new_context(**kwargs)
+
     def __getattr__(self, name):
         return getattr(self._browser, name)
 

@@ -1,6 +1,8 @@
 // coachlab study page: participants and invite links, live dashboard (polled), aggregate curves,
 // export, open/close, deletion.
 'use strict';
+// The app's path prefix behind a reverse proxy (the server defines it in every page).
+const APP_ROOT = window.COACHLAB_ROOT || '';
 
 const $ = (id) => document.getElementById(id);
 const studyId = decodeURIComponent(location.pathname.split('/').filter(Boolean).pop());
@@ -13,7 +15,7 @@ function esc(s) { return String(s ?? '').replace(/[&<>"']/g, (c) => ({'&': '&amp
 
 async function api(path, opts = {}) {
   const r = await fetch(path, opts);
-  if (r.status === 401) { location.href = '/admin/login?next=' + encodeURIComponent(location.pathname); throw new Error('login'); }
+  if (r.status === 401) { location.href = APP_ROOT + '/admin/login?next=' + encodeURIComponent(location.pathname); throw new Error('login'); }
   const body = r.headers.get('content-type')?.includes('json') ? await r.json() : null;
   if (!r.ok) throw new Error(body?.detail || r.statusText);
   return body;
@@ -22,7 +24,7 @@ async function api(path, opts = {}) {
 function say(text) { $('message').textContent = text; }
 
 async function loadStudy() {
-  study = await api(`/api/studies/${encodeURIComponent(studyId)}`);
+  study = await api(APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}`);
   document.title = `coachlab — ${study.name}`;
   $('title').textContent = study.name;
   $('status').textContent = study.status;
@@ -37,8 +39,8 @@ async function loadStudy() {
     $('openlinkurl').textContent = `${location.origin}${study.open_link}?${q}`;
     $('openlink').hidden = false;
   }
-  $('export').href = `/api/studies/${encodeURIComponent(studyId)}/export`;
-  $('curvesjson').href = `/api/studies/${encodeURIComponent(studyId)}/curves`;
+  $('export').href = APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}/export`;
+  $('curvesjson').href = APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}/curves`;
 }
 
 function sparkline(canvas, costs) {
@@ -65,7 +67,7 @@ function nowText(p) {
 
 async function poll() {
   try {
-    const d = await api(`/api/studies/${encodeURIComponent(studyId)}/dashboard`);
+    const d = await api(APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}/dashboard`);
     nPolls++;
     $('online').textContent = `${d.n_online} online`;
     const tbody = $('dash').querySelector('tbody');
@@ -99,20 +101,20 @@ async function poll() {
       sparkline(tr.querySelector('canvas'), (current && p.curves[current]) || []);
     }
     for (const tr of [...tbody.children]) if (!keep.has(tr.dataset.id)) tr.remove();
-    if (nPolls % 10 === 1) $('plot').src = `/api/studies/${encodeURIComponent(studyId)}/curves.png?t=${Date.now()}`;
+    if (nPolls % 10 === 1) $('plot').src = APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}/curves.png?t=${Date.now()}`;
   } catch (e) { say(e.message); }
 }
 
 async function relink(id, label) {
   if (!confirm(`Replace ${label}'s invite link? The old link stops working.`)) return;
-  const r = await api(`/api/studies/${encodeURIComponent(studyId)}/participants/${id}/link`, {method: 'POST'});
+  const r = await api(APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}/participants/${id}/link`, {method: 'POST'});
   showLinks([{label, link: r.link}]);
 }
 
 async function removeParticipant(id, label) {
   if (!confirm(`Delete every row of ${label} (sessions, key presses, answers)? This cannot be undone.`)) return;
   try {
-    const r = await api(`/api/studies/${encodeURIComponent(studyId)}/participants/${id}`, {method: 'DELETE'});
+    const r = await api(APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}/participants/${id}`, {method: 'DELETE'});
     const n = Object.values(r.rows_removed).reduce((a, b) => a + b, 0);
     say(`Deleted ${label}: ${n} rows removed.`);
     poll();
@@ -132,7 +134,7 @@ function showLinks(items) {
 
 $('add').addEventListener('click', async () => {
   try {
-    const r = await api(`/api/studies/${encodeURIComponent(studyId)}/participants`, {method: 'POST',
+    const r = await api(APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}/participants`, {method: 'POST',
       headers: {'content-type': 'application/json'}, body: JSON.stringify({n: Number($('n').value)})});
     showLinks(r.participants);
     poll();
@@ -144,7 +146,7 @@ $('copyall').addEventListener('click', () => {
 });
 $('toggle').addEventListener('click', async () => {
   try {
-    await api(`/api/studies/${encodeURIComponent(studyId)}`, {method: 'PATCH', headers: {'content-type': 'application/json'},
+    await api(APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}`, {method: 'PATCH', headers: {'content-type': 'application/json'},
       body: JSON.stringify({status: study.status === 'open' ? 'closed' : 'open'})});
     loadStudy();
   } catch (e) { say(e.message); }
@@ -152,10 +154,10 @@ $('toggle').addEventListener('click', async () => {
 $('delete').addEventListener('click', async () => {
   if (!confirm(`Delete the study ${study.name} and all its data?`)) return;
   try {
-    await api(`/api/studies/${encodeURIComponent(studyId)}`, {method: 'DELETE'});
-    location.href = '/admin';
+    await api(APP_ROOT + `/api/studies/${encodeURIComponent(studyId)}`, {method: 'DELETE'});
+    location.href = APP_ROOT + '/admin';
   } catch (e) { say(e.message); }
 });
-$('logout').addEventListener('click', async () => { await fetch('/api/auth/logout', {method: 'POST'}); location.href = '/admin/login'; });
+$('logout').addEventListener('click', async () => { await fetch(APP_ROOT + '/api/auth/logout', {method: 'POST'}); location.href = APP_ROOT + '/admin/login'; });
 
 loadStudy().then(() => { poll(); pollTimer = setInterval(poll, 1000); }).catch((e) => say(e.message));

@@ -2,9 +2,11 @@
 // thanks. The server keeps the step, so a reload resumes; the invite token arrives in the URL
 // (/p/<token>, which also sets a cookie) or, on /study, from that cookie alone.
 'use strict';
+// The app's path prefix behind a reverse proxy (the server defines it in every page).
+const APP_ROOT = window.COACHLAB_ROOT || '';
 
 const $ = (id) => document.getElementById(id);
-const parts = location.pathname.split('/').filter(Boolean);
+const parts = location.pathname.slice(APP_ROOT.length).split('/').filter(Boolean);
 const token = parts[0] === 'p' && parts[1] ? decodeURIComponent(parts[1]) : null;
 let shownStep = null;
 let state = null;
@@ -34,7 +36,7 @@ function fatal(e) {
 
 async function refresh(force = false) {
   try {
-    state = await api('/api/participant');
+    state = await api(APP_ROOT + '/api/participant');
   } catch (e) { fatal(e); return; }
   $('studyname').textContent = state.study.title;
   document.title = state.study.title;
@@ -58,7 +60,7 @@ function render() {
       <label class="agree"><input type="checkbox" id="agree"> I have read the above and agree to take part.</label>
       <button id="next" disabled>Continue</button>`;
     $('agree').addEventListener('change', (e) => { $('next').disabled = !e.target.checked; });
-    $('next').addEventListener('click', () => act(() => api('/api/participant/consent', {agree: true})));
+    $('next').addEventListener('click', () => act(() => api(APP_ROOT + '/api/participant/consent', {agree: true})));
   } else if (s.kind === 'practice' || s.kind === 'condition') {
     const t = state.teaching;
     const minutes = t.minutes ? plural(t.minutes, 'minute') : null;
@@ -78,8 +80,8 @@ function render() {
       <button id="next" hidden>Continue</button>
       ${t.is_skippable ? '<button id="skip" class="link">Skip the practice</button>' : ''}`;
     $('start').addEventListener('click', startTeaching);
-    $('next').addEventListener('click', () => act(() => api('/api/participant/advance', {})));
-    $('skip')?.addEventListener('click', () => act(() => api('/api/participant/advance', {skip: true})));
+    $('next').addEventListener('click', () => act(() => api(APP_ROOT + '/api/participant/advance', {})));
+    $('skip')?.addEventListener('click', () => act(() => api(APP_ROOT + '/api/participant/advance', {skip: true})));
     updateTeaching();
   } else if (s.kind === 'questionnaire') {
     renderQuestionnaire(c, state.questionnaire, s);
@@ -105,8 +107,8 @@ function updateTeaching() {
 
 async function startTeaching() {
   try {
-    const r = await api('/api/participant/start', {});
-    location.href = r.teach_url;
+    const r = await api(APP_ROOT + '/api/participant/start', {});
+    location.href = APP_ROOT + r.teach_url;
   } catch (e) { say(e.message); }
 }
 
@@ -180,14 +182,14 @@ function renderQuestionnaire(c, q, s) {
       c.querySelector('fieldset.missing')?.scrollIntoView({block: 'center'});
       return;
     }
-    act(() => api('/api/participant/questionnaire', {questionnaire: q.name, answers}));
+    act(() => api(APP_ROOT + '/api/participant/questionnaire', {questionnaire: q.name, answers}));
   });
 }
 
 $('withdraw').addEventListener('click', async () => {
   if (!confirm('Withdraw from the study? Everything recorded about you will be deleted. This cannot be undone.')) return;
   try {
-    const r = await api('/api/participant/withdraw', {confirm: true});
+    const r = await api(APP_ROOT + '/api/participant/withdraw', {confirm: true});
     $('content').innerHTML = `<p class="thanks" id="withdrawn">${esc(r.message)}</p>`;
     $('progress').textContent = '';
     $('withdraw').hidden = true;

@@ -3,6 +3,8 @@
 'use strict';
 
 const PROTOCOL = 2;
+// The app's path prefix behind a reverse proxy (defined by the server in every page).
+const ROOT = window.COACHLAB_ROOT || '';
 const sessionId = decodeURIComponent(location.pathname.split('/').filter(Boolean).pop());
 const $ = (id) => document.getElementById(id);
 const iframe = $('viser');
@@ -79,7 +81,7 @@ function send(msg) {
 function connect() {
   if (isHidden) return;  // a study tab in the background stays disconnected (its clock stops)
   const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
-  ws = new WebSocket(`${proto}//${location.host}/ws/teach/${encodeURIComponent(sessionId)}`);
+  ws = new WebSocket(`${proto}//${location.host}${ROOT}/ws/teach/${encodeURIComponent(sessionId)}`);
   setConn('connecting', 'connecting');
   ws.onopen = () => {
     retryMs = 500;
@@ -337,14 +339,15 @@ $('reset').addEventListener('click', () => send({type: 'control', action: 'reset
 $('end').addEventListener('click', () => send({type: 'control', action: 'end_episode'}));
 $('speed').addEventListener('change', (e) => { send({type: 'control', action: 'speed', value: Number(e.target.value)}); e.target.blur(); });
 $('modesel').addEventListener('change', (e) => { send({type: 'control', action: 'mode', value: e.target.value}); e.target.blur(); });
-$('toggleview').addEventListener('click', () => showView(!use3d && !!hello?.viser_port));
+$('toggleview').addEventListener('click', () => showView(!use3d && !!hello?.view_path));
 for (const b of document.querySelectorAll('.controls button')) b.addEventListener('click', () => b.blur());
 
 // ---------------------------------------------------------------- views
 
 function setupView(msg) {
-  if (!msg.viser_port || (study && study.view === '2d')) { showView(false); return; }
-  const url = `${location.protocol}//${location.hostname}:${msg.viser_port}/`;
+  if (!msg.view_path || (study && study.view === '2d')) { showView(false); return; }
+  // Same origin as the page: the app forwards the view (and its websocket) to viser.
+  const url = `${ROOT}/${msg.view_path}`;
   if (iframe.dataset.src !== url) {
     iframe.dataset.src = url;
     iframe.dataset.loaded = '';
@@ -360,7 +363,7 @@ function showView(want3d) {
   iframe.hidden = !want3d;
   canvas.hidden = want3d;
   $('toggleview').textContent = want3d ? '2-D view' : '3-D view';
-  $('toggleview').disabled = !hello?.viser_port || (study && study.view === '2d');
+  $('toggleview').disabled = !hello?.view_path || (study && study.view === '2d');
   if (!want3d && lastState) drawScene(lastState);
 }
 
