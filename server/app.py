@@ -52,7 +52,7 @@ from coachlab.server.protocol import (
 from coachlab.server.settings import Settings
 from coachlab.server.studies import install_studies
 from coachlab.server.view import ViewHub
-from coachlab.sims.registry import task_names
+from coachlab.sims.registry import check_name, is_gym, task_names
 from coachlab.storage.db import open_engine
 from coachlab.storage.recorder import load_session
 from coachlab.storage.writer import BatchWriter
@@ -68,13 +68,13 @@ def available_tasks() -> list[str]:
     """Registered tasks whose module is importable (others land later)."""
     import importlib  # noqa: PLC0415
 
-    from coachlab.sims.registry import _TASKS  # noqa: PLC0415
+    from coachlab.sims.registry import module_of  # noqa: PLC0415
 
     out = []
     for name in task_names():
-        module_name = _TASKS[name].split(":")[0]
+        module_name = module_of(name)
         try:
-            importlib.import_module(module_name)
+            importlib.import_module(module_name or "")
         except ImportError:
             continue
         out.append(name)
@@ -260,8 +260,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.post("/api/sessions", status_code=201)
     async def create_session(body: SessionCreate, request: Request) -> SessionCreated:
         _check_token(request, settings)
-        if body.task not in available_tasks():
-            raise HTTPException(422, f"unknown task {body.task!r}; known: {available_tasks()}")
+        if not is_gym(body.task) and body.task not in available_tasks():
+            raise HTTPException(
+                422,
+                f"unknown task {body.task!r}; known: {available_tasks()}, or "
+                "gym:ENV_ID (a Gymnasium env with a Box action space)",
+            )
+        try:
+            await asyncio.to_thread(check_name, body.task)
+        except ValueError as exc:
+            raise HTTPException(422, str(exc)) from exc
         config = _session_config(body, settings)
         manager: SessionManager = app.state.manager
         try:

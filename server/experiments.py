@@ -42,7 +42,7 @@ from sqlalchemy import Engine
 
 from coachlab import __version__
 from coachlab.server.settings import Settings
-from coachlab.sims.registry import task_names
+from coachlab.sims.registry import check_name
 from coachlab.storage.experiments import (
     ACTIVE,
     UNFINISHED,
@@ -121,9 +121,7 @@ class ExperimentCreate(BaseModel):
     @field_validator("task")
     @classmethod
     def _known_task(cls, value: str) -> str:
-        if value not in task_names():
-            raise ValueError(f"unknown task {value!r}; known: {', '.join(task_names())}")
-        return value
+        return check_name(value)
 
     def to_spec(self) -> ExperimentSpec:
         """The experiment spec (raises ValueError for combinations pydantic cannot see)."""

@@ -28,6 +28,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from fastapi import WebSocket
@@ -67,6 +68,9 @@ log = logging.getLogger(__name__)
 
 #: Re-anchor the tick schedule after falling this far behind [s] (e.g. the process was stopped).
 MAX_LAG = 0.25
+#: Most rendered frames a second a session streams to its page (tasks without a 3-D scene that
+#: render themselves, e.g. gym: tasks); fewer if its ticks are slower [Hz].
+FRAME_HZ = 15.0
 #: Reliable messages a connection may have unsent before it is closed as not reading.
 MAX_OUTBOX = 1000
 
@@ -160,6 +164,13 @@ class LiveSession:
         self._running = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
         self._scene: Scene = self.session.task.scene()
+        # Tasks without a 3-D scene that render themselves (gym: tasks) stream their frames.
+        render = getattr(self.session.task, "render_frame", None)
+        self._render: Callable[[Any], str | None] | None = (
+            render if not self._scene.bodies and getattr(self.session.task, "can_render", False)
+            else None
+        )
+        self._last_render = -float("inf")
         self.n_feedback = 0
         # Logged inputs not yet confirmed on disk: (writer sequence number, input seq).
         self.unstored: deque[tuple[int, int]] = deque()
@@ -315,11 +326,30 @@ class LiveSession:
         for conn in self.connections:
             conn.send_state(text)
 
-    def state_json(self, frame: Frame) -> str:
-        """The ``state`` message of a frame (hot path: plain json, shape checked by a test)."""
+    def _frame_image(self, force: bool) -> str | None:
+        """A rendered frame (data URL) at most :data:`FRAME_HZ` times a second, or None."""
+        if self._render is None:
+            return None
+        now = time.monotonic()
+        if not force and now - self._last_render < 1.0 / FRAME_HZ:
+            return None
+        self._last_render = now
+        try:
+            return self._render(self.session.state)
+        except Exception:  # noqa: BLE001 - a broken renderer must not stop the session
+            log.exception("session %s: render failed; frames off", self.id)
+            self._render = None
+            return None
+
+    def state_json(self, frame: Frame, *, force_image: bool = False) -> str:
+        """The ``state`` message of a frame (hot path: plain json, shape checked by a test).
+
+        For a task that streams rendered frames it carries ``image`` (a JPEG data URL) at most
+        :data:`FRAME_HZ` times a second (always when ``force_image``, e.g. on connect).
+        """
         poses = self._scene.poses(self.session.state)
-        return json.dumps(
-            {
+        image = self._frame_image(force_image)
+        msg = {
                 "type": "state",
                 "frame_id": frame.frame_id,
                 "episode": frame.i_episode,
@@ -339,9 +369,10 @@ class LiveSession:
                 "speed": frame.speed,
                 "selection": frame.selection,
                 "n_corrections": frame.n_corrections,
-            },
-            separators=(",", ":"),
-        )
+            }
+        if image is not None:
+            msg["image"] = image
+        return json.dumps(msg, separators=(",", ":"))
 
     def hello(self) -> HelloMsg:
         """The ``hello`` message for a (re)connecting viewer."""
@@ -364,6 +395,7 @@ class LiveSession:
             camera_position=list(scene.camera_position),
             camera_look_at=list(scene.camera_look_at),
             viser_port=self.viser_port,
+            frames=self._render is not None,
             costs=list(self.session.costs),
             max_episodes=self.config.max_episodes,
             stored_seq=self.stored_seq,
@@ -376,7 +408,7 @@ class LiveSession:
         self.connections.add(conn)
         self.last_connected = time.monotonic()
         conn.send_reliable(self.hello().model_dump_json())
-        conn.send_state(self.state_json(self.session.frame()))
+        conn.send_state(self.state_json(self.session.frame(), force_image=True))
         if self.is_auto_paused:
             self.is_auto_paused = False
             self.handle(Control("resume", server_time=time.time(), source="server"))
@@ -444,7 +476,7 @@ class SessionManager:
             view=self.view,
             pause_when_disconnected=self.settings.pause_when_disconnected,
         )
-        if self.view is not None and self.view.enabled:
+        if self.view is not None and self.view.enabled and live._scene.bodies:
             live.viser_port = await asyncio.to_thread(self.view.open, session_id, live._scene)
         self.sessions[session_id] = live
         gc.freeze()  # the session's task, learner and buffers live as long as it: never walk them
@@ -493,7 +525,7 @@ class SessionManager:
                 session=session,
                 stored_seq=max((i.seq for i in logged.inputs), default=0),
             )
-            if self.view is not None and self.view.enabled:
+            if self.view is not None and self.view.enabled and live._scene.bodies:
                 live.viser_port = await asyncio.to_thread(
                     self.view.open, logged.session_id, live._scene
                 )

@@ -121,6 +121,11 @@ class HelloMsg(_Message):
     camera_position: list[float]
     camera_look_at: list[float]
     viser_port: int | None = Field(description="Port of the 3-D view, None if unavailable.")
+    frames: bool = Field(
+        default=False,
+        description="The task has no 3-D scene but renders itself: `state` messages carry "
+        "`image` frames (the 2-D view draws them).",
+    )
     costs: list[float] = Field(description="Costs of the episodes so far.")
     max_episodes: int | None
     stored_seq: int = Field(
@@ -156,6 +161,11 @@ class StateMsg(_Message):
     speed: float
     selection: int = Field(description="Selected action dimension (joint) of the key map.")
     n_corrections: int = Field(description="Corrections applied in this episode.")
+    image: str | None = Field(
+        default=None,
+        description="With hello.frames: the task drawn now, a JPEG data URL (at most "
+        "FRAME_HZ = 15 a second, downscaled to 320 px; absent in the other state messages).",
+    )
 
 
 class EpisodeEndMsg(_Message):

@@ -33,7 +33,7 @@ from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session
 
 from coachlab import __version__
-from coachlab.sims.registry import make, task_names
+from coachlab.sims.registry import check_name, is_gym, make, task_names
 from coachlab.storage.models import (
     ControlEventRow,
     EpisodeRow,
@@ -215,8 +215,7 @@ class TeachingDef(_Strict):
     @field_validator("task")
     @classmethod
     def _known_task(cls, value: str) -> str:
-        if value not in task_names():
-            raise ValueError(f"unknown task {value!r}; known: {', '.join(task_names())}")
+        check_name(value)
         return value
 
     @field_validator("params")
@@ -440,7 +439,7 @@ class StudyDefinition(_Strict):
     @field_validator("instructions", "key_labels")
     @classmethod
     def _known_tasks(cls, value: dict[str, Any]) -> dict[str, Any]:
-        unknown = sorted(set(value) - set(task_names()))
+        unknown = sorted(t for t in set(value) - set(task_names()) if not is_gym(t))
         if unknown:
             raise ValueError(
                 f"unknown task(s) {', '.join(unknown)}; known: {', '.join(task_names())}"

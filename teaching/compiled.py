@@ -22,11 +22,18 @@ from coachlab.teaching.rollout import Inputs, Rollout, TeacherDraws, TeacherRun
 def is_warm(task: Task) -> bool:
     """Whether the compiled kernel of ``task`` is compiled in this process already."""
     fastkernel = sys.modules.get("coachlab.teaching.fastkernel")
+    if task.algebra is None:  # e.g. gym: tasks (coachlab.sims.gymnasium_task): numpy only
+        return False
     return fastkernel is not None and bool(fastkernel.is_compiled(task.algebra))
 
 
 def driver_for(task: Task) -> Any:
-    """The task's compiled row loop (compiled on first call), or None without numba."""
+    """The task's compiled row loop (compiled on first call), or None without numba.
+
+    None too for tasks without an algebra (``gym:`` tasks step Python envs: numpy path only).
+    """
+    if task.algebra is None:
+        return None
     try:
         from coachlab.teaching import fastkernel
     except ImportError:

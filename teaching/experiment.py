@@ -24,7 +24,7 @@ import numpy as np
 
 from coachlab import __version__
 from coachlab.learners.search import SearchConfig
-from coachlab.sims.registry import make, task_names
+from coachlab.sims.registry import check_name, make
 from coachlab.teaching.agents import AGENTS, PS_AGENTS, AgentConfig, Curves, run_agent
 from coachlab.teaching.defaults import PS_SIGMA0
 from coachlab.teaching.teachers import load_teacher, teacher_cost
@@ -69,8 +69,7 @@ class ExperimentSpec:
     teacher: str = "auto"
 
     def __post_init__(self) -> None:
-        if self.task not in task_names():
-            raise ValueError(f"unknown task {self.task!r}; known: {', '.join(task_names())}")
+        check_name(self.task)  # ValueError naming what is wrong (gym: tasks included)
         if not self.agents:
             raise ValueError("at least one agent is needed")
         unknown = [a for a in self.agents if a not in (*AGENTS, "teacher")]
@@ -101,7 +100,12 @@ class ExperimentSpec:
 
     def resolved_sigma0(self) -> float:
         """PS exploration std used."""
-        return self.sigma0 if self.sigma0 is not None else PS_SIGMA0[self.task]
+        if self.sigma0 is not None:
+            return self.sigma0
+        if self.task in PS_SIGMA0:
+            return PS_SIGMA0[self.task]
+        low, high = make(self.task).spec.action_bounds  # other tasks: half the action range
+        return float(np.max(0.5 * (high - low)))
 
     def agent_config(self) -> AgentConfig:
         """The agents' configuration implied by this spec."""

@@ -170,7 +170,13 @@ def _pendulum_rule(key: str, state: FloatArray) -> FloatArray:
 
 
 def keymap_for(task: Task) -> KeyMap:
-    """The key map of a task (by its spec name; tasks not listed get a generic map)."""
+    """The key map of a task: its own ``keymap()`` if it has one (task plugins), else by its
+    spec name; other tasks get a generic map from their action dimensions (one action: left /
+    right; several: select a dimension, then left / right)."""
+    own = getattr(task, "keymap", None)
+    if callable(own):
+        custom: KeyMap = own()
+        return custom
     spec = task.spec
     if spec.name == "cartpole":
         return AxisKeyMap(spec.n_action, what="force on the cart (+ is right)")

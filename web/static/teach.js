@@ -394,10 +394,34 @@ function bodyOutline(body, pose) {
   return {poly: hull(pts)};
 }
 
+// Tasks without a 3-D scene that render themselves (hello.frames, e.g. gym: tasks) send JPEG
+// frames in some state messages (msg.image, at most 15 a second); the newest one is drawn.
+const frameImage = new Image();
+frameImage.addEventListener('load', () => { if (!use3d && lastState) drawScene(lastState); });
+
+function drawFrame(w, h) {
+  ctx.fillStyle = '#fafafa';
+  ctx.fillRect(0, 0, w, h);
+  if (frameImage.complete && frameImage.naturalWidth) {
+    const s = Math.min(w / frameImage.naturalWidth, h / frameImage.naturalHeight);
+    const iw = frameImage.naturalWidth * s, ih = frameImage.naturalHeight * s;
+    ctx.drawImage(frameImage, (w - iw) / 2, (h - ih) / 2, iw, ih);
+  }
+}
+
 function drawScene(msg) {
   if (!hello) return;
+  if (hello.frames && msg.image && frameImage.src !== msg.image) {
+    frameImage.src = msg.image;  // drawn once decoded (the load listener)
+    return;
+  }
   const w = canvas.width = canvas.clientWidth || 900;
   const h = canvas.height = canvas.clientHeight || 480;
+  if (hello.frames) {
+    drawFrame(w, h);
+    drawLabel(msg);
+    return;
+  }
   if (!viewBounds) {
     let x0 = Infinity, x1 = -Infinity, z0 = Infinity, z1 = -Infinity;
     for (const body of hello.bodies) {
@@ -429,6 +453,10 @@ function drawScene(msg) {
     ctx.closePath();
     ctx.fill();
   }
+  drawLabel(msg);
+}
+
+function drawLabel(msg) {
   ctx.fillStyle = '#333';
   ctx.font = '14px system-ui';
   const act = msg.action.map((v, i) => `${hello.action_names[i]} ${v.toFixed(2)}`).join('  ');
