@@ -167,7 +167,8 @@ class LiveSession:
         # Tasks without a 3-D scene that render themselves (gym: tasks) stream their frames.
         render = getattr(self.session.task, "render_frame", None)
         self._render: Callable[[Any], str | None] | None = (
-            render if not self._scene.bodies and getattr(self.session.task, "can_render", False)
+            render
+            if not self._scene.bodies and getattr(self.session.task, "can_render", False)
             else None
         )
         self._last_render = -float("inf")
@@ -350,26 +351,26 @@ class LiveSession:
         poses = self._scene.poses(self.session.state)
         image = self._frame_image(force_image)
         msg = {
-                "type": "state",
-                "frame_id": frame.frame_id,
-                "episode": frame.i_episode,
-                "step": frame.step,
-                "state": _r(frame.state),
-                "poses": {
-                    name: {"position": _r(pos), "wxyz": _r(q)} for name, (pos, q) in poses.items()
-                },
-                "action": _r(frame.action),
-                "h": _r(frame.h),
-                "cost_so_far": round(frame.cost_so_far, 6),
-                "held": list(frame.held),
-                "mode": frame.mode,
-                "phase": "" if self.is_blinded else frame.phase,
-                "paused": frame.is_paused,
-                "finished": frame.is_finished,
-                "speed": frame.speed,
-                "selection": frame.selection,
-                "n_corrections": frame.n_corrections,
-            }
+            "type": "state",
+            "frame_id": frame.frame_id,
+            "episode": frame.i_episode,
+            "step": frame.step,
+            "state": _r(frame.state),
+            "poses": {
+                name: {"position": _r(pos), "wxyz": _r(q)} for name, (pos, q) in poses.items()
+            },
+            "action": _r(frame.action),
+            "h": _r(frame.h),
+            "cost_so_far": round(frame.cost_so_far, 6),
+            "held": list(frame.held),
+            "mode": frame.mode,
+            "phase": "" if self.is_blinded else frame.phase,
+            "paused": frame.is_paused,
+            "finished": frame.is_finished,
+            "speed": frame.speed,
+            "selection": frame.selection,
+            "n_corrections": frame.n_corrections,
+        }
         if image is not None:
             msg["image"] = image
         return json.dumps(msg, separators=(",", ":"))

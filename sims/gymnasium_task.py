@@ -90,7 +90,9 @@ def _floats(key: str, value: str, n: int) -> tuple[float, ...]:
     try:
         out = tuple(float(v) for v in value.split(","))
     except ValueError as exc:
-        raise GymTaskError(f"option {key}: comma-separated numbers expected, got {value!r}") from exc
+        raise GymTaskError(
+            f"option {key}: comma-separated numbers expected, got {value!r}"
+        ) from exc
     if len(out) != n or not all(math.isfinite(v) for v in out):
         raise GymTaskError(f"option {key}: {n} finite numbers expected, got {value!r}")
     return out

@@ -21,6 +21,7 @@ import logging
 from collections.abc import Callable, Iterable
 from functools import lru_cache
 from importlib.metadata import EntryPoint, entry_points
+from urllib.parse import urlencode
 
 from coachlab.sims.base import Task
 
@@ -148,6 +149,28 @@ def make(name: str) -> Task:
         raise TypeError(f"task plugin {name} = {plugin.value} has spec.name {task.spec.name!r}")
     built: Task = task
     return built
+
+
+def with_options(name: str, options: Iterable[str]) -> str:
+    """``name`` with ``KEY=VALUE`` options (``--task-option``) appended as its query string.
+
+    ``with_options("gym:Pendulum-v1", ["centres=5"])`` is ``"gym:Pendulum-v1?centres=5"``.
+
+    Raises:
+        ValueError: For an option without ``=``, or options on a task that is not ``gym:``.
+    """
+    pairs = []
+    for option in options:
+        key, sep, value = option.partition("=")
+        if not sep or not key:
+            raise ValueError(f"expected KEY=VALUE, got {option!r}")
+        pairs.append((key, value))
+    if not pairs:
+        return name
+    if not is_gym(name):
+        raise ValueError(f"only {GYM_PREFIX}ENV_ID tasks take options, not {name!r}")
+    joiner = "&" if "?" in name else "?"
+    return name + joiner + urlencode(pairs, safe=",")
 
 
 def module_of(name: str) -> str | None:

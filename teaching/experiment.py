@@ -24,7 +24,7 @@ import numpy as np
 
 from coachlab import __version__
 from coachlab.learners.search import SearchConfig
-from coachlab.sims.registry import check_name, make
+from coachlab.sims.registry import check_name, is_gym, make
 from coachlab.teaching.agents import AGENTS, PS_AGENTS, AgentConfig, Curves, run_agent
 from coachlab.teaching.defaults import PS_SIGMA0
 from coachlab.teaching.teachers import load_teacher, teacher_cost
@@ -70,6 +70,12 @@ class ExperimentSpec:
 
     def __post_init__(self) -> None:
         check_name(self.task)  # ValueError naming what is wrong (gym: tasks included)
+        advised = [a for a in self.agents if a not in PS_AGENTS]
+        if is_gym(self.task) and advised:
+            raise ValueError(
+                f"{self.task} has no simulated teacher, so {', '.join(advised)} cannot run "
+                f"headless; use policy search ({', '.join(PS_AGENTS)}) or teach it live"
+            )
         if not self.agents:
             raise ValueError("at least one agent is needed")
         unknown = [a for a in self.agents if a not in (*AGENTS, "teacher")]

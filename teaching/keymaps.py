@@ -170,9 +170,12 @@ def _pendulum_rule(key: str, state: FloatArray) -> FloatArray:
 
 
 def keymap_for(task: Task) -> KeyMap:
-    """The key map of a task: its own ``keymap()`` if it has one (task plugins), else by its
-    spec name; other tasks get a generic map from their action dimensions (one action: left /
-    right; several: select a dimension, then left / right)."""
+    """The key map of a task.
+
+    Its own ``keymap()`` if it has one (task plugins), else by its spec name; other tasks get a
+    generic map from their action dimensions (one action: left / right; several: select a
+    dimension, then left / right).
+    """
     own = getattr(task, "keymap", None)
     if callable(own):
         custom: KeyMap = own()

@@ -81,6 +81,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--runs", type=int, help="independent runs per agent and eta (default 50)")
     p.add_argument("--rollouts", type=int, help="rollouts per run (default: preset's, else 500)")
     p.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
+    p.add_argument(
+        "--task-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="option of a gym:ENV_ID task (feature_low=..., centres=7, env.g=9.81; docs/tasks.md)",
+    )
     p.add_argument("--sigma0", type=float, help="PS exploration std [action units] (task default)")
     p.add_argument("--coach-episodes", type=int, help="Sequential: COACH rollouts before PS (50)")
     p.add_argument(
@@ -157,7 +164,13 @@ def _specs(args: argparse.Namespace) -> list[tuple[str, Any]]:
             raise UsageError(f"unknown preset {args.preset!r}; known: {', '.join(PRESETS)}, all")
         bases = [(n, dict(PRESETS[n])) for n in names]
     elif args.task:
-        bases = [("", {"task": args.task, "agents": ("pibb-cma", "coach")})]
+        from coachlab.sims.registry import with_options
+
+        try:
+            task = with_options(args.task, args.task_option)
+        except ValueError as exc:
+            raise UsageError(f"--task-option: {exc}") from exc
+        bases = [("", {"task": task, "agents": ("pibb-cma", "coach")})]
     else:
         raise UsageError("give a TASK (cartpole, pendulum, wedge, arm) or --preset")
     out = []

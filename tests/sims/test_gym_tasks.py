@@ -45,7 +45,7 @@ def raw_returns(env_id: str, seeds: list[int], policy: Any, n_steps: int, **kw: 
 
 
 def batch_seeds(rng_seed: int, n: int) -> list[int]:
-    """The env seeds ``GymTask.reset`` draws from ``default_rng(rng_seed)`` (its documented rule)."""
+    """The env seeds ``GymTask.reset`` draws from ``default_rng(rng_seed)`` (documented)."""
     return [int(s) for s in np.random.default_rng(rng_seed).integers(0, 2**31 - 1, size=n)]
 
 
@@ -90,9 +90,7 @@ def test_mountain_car_terminates_at_the_goal_like_the_raw_env() -> None:
         states = task.step(states, a)
         if task.is_failed(states)[0]:
             break
-    pump = raw_returns(
-        "MountainCarContinuous-v0", [0], lambda o: [1.0 if o[1] >= 0 else -1.0], 999
-    )
+    pump = raw_returns("MountainCarContinuous-v0", [0], lambda o: [1.0 if o[1] >= 0 else -1.0], 999)
     assert task.is_failed(states)[0] and steps < 998
     np.testing.assert_allclose(total, pump[0], rtol=1e-6)
     assert total < 0  # the +100 goal bonus outweighs the 0.1 u^2 action costs
