@@ -393,6 +393,9 @@ async def _sender(conn: Connection) -> None:
         conn.wake.clear()
         while conn.outbox and not conn.is_closed:
             await conn.ws.send_text(conn.outbox.popleft())
+        if conn.latest_frame is not None and not conn.is_closed:
+            picture, conn.latest_frame = conn.latest_frame, None
+            await conn.ws.send_text(picture)
         if conn.latest is not None and not conn.is_closed:
             text, conn.latest = conn.latest, None
             await conn.ws.send_text(text)

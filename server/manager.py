@@ -71,6 +71,13 @@ MAX_LAG = 0.25
 #: Most rendered frames a second a session streams to its page (tasks without a 3-D scene that
 #: render themselves, e.g. gym: tasks); fewer if its ticks are slower [Hz].
 FRAME_HZ = 15.0
+#: Rendering runs on the event loop, so after a frame that took d seconds the next waits at
+#: least FRAME_LOAD * d: rendering takes at most 1 / FRAME_LOAD of the loop's time (but a
+#: picture comes at least every FRAME_GAP_MAX seconds; the first render, which loads the
+#: renderer, is slow) [-].
+FRAME_LOAD = 5.0
+#: Longest wait between two pictures [s].
+FRAME_GAP_MAX = 1.0
 #: Reliable messages a connection may have unsent before it is closed as not reading.
 MAX_OUTBOX = 1000
 
@@ -82,12 +89,14 @@ class Connection:
     Attributes:
         ws: The socket.
         latest: The newest state frame not yet sent (coalesced: later frames overwrite it).
+        latest_frame: The newest rendered ``frame`` message not yet sent (coalesced too).
         outbox: Reliable messages not yet sent.
         wake: Set when there is something to send.
     """
 
     ws: WebSocket
     latest: str | None = None
+    latest_frame: str | None = None
     outbox: deque[str] = field(default_factory=deque)
     wake: asyncio.Event = field(default_factory=asyncio.Event)
     is_closed: bool = False
@@ -104,6 +113,11 @@ class Connection:
         if self.latest is not None:
             self.n_coalesced += 1
         self.latest = text
+        self.wake.set()
+
+    def send_frame(self, text: str) -> None:
+        """Offer the newest rendered picture (replacing an unsent older one)."""
+        self.latest_frame = text
         self.wake.set()
 
 
@@ -172,6 +186,7 @@ class LiveSession:
             else None
         )
         self._last_render = -float("inf")
+        self._render_gap = 1.0 / FRAME_HZ
         self.n_feedback = 0
         # Logged inputs not yet confirmed on disk: (writer sequence number, input seq).
         self.unstored: deque[tuple[int, int]] = deque()
@@ -324,32 +339,43 @@ class LiveSession:
         if not self.connections:
             return
         text = self.state_json(frame)
+        picture = self.frame_json(frame.frame_id, force=False)
         for conn in self.connections:
             conn.send_state(text)
+            if picture is not None:
+                conn.send_frame(picture)
 
     def _frame_image(self, force: bool) -> str | None:
-        """A rendered frame (data URL) at most :data:`FRAME_HZ` times a second, or None."""
+        """A rendered frame (data URL) at most :data:`FRAME_HZ` times a second, or None.
+
+        Slow renderers get fewer frames (see :data:`FRAME_LOAD`).
+        """
         if self._render is None:
             return None
         now = time.monotonic()
-        if not force and now - self._last_render < 1.0 / FRAME_HZ:
+        if not force and now - self._last_render < self._render_gap:
             return None
         self._last_render = now
         try:
-            return self._render(self.session.state)
+            image = self._render(self.session.state)
         except Exception:  # noqa: BLE001 - a broken renderer must not stop the session
             log.exception("session %s: render failed; frames off", self.id)
             self._render = None
             return None
+        took = time.monotonic() - now
+        self._render_gap = min(FRAME_GAP_MAX, max(1.0 / FRAME_HZ, FRAME_LOAD * took))
+        return image
 
-    def state_json(self, frame: Frame, *, force_image: bool = False) -> str:
-        """The ``state`` message of a frame (hot path: plain json, shape checked by a test).
+    def frame_json(self, frame_id: int, *, force: bool) -> str | None:
+        """A ``frame`` message (the rendered picture) when one is due (always if ``force``)."""
+        image = self._frame_image(force)
+        if image is None:
+            return None
+        return json.dumps({"type": "frame", "frame_id": frame_id, "image": image})
 
-        For a task that streams rendered frames it carries ``image`` (a JPEG data URL) at most
-        :data:`FRAME_HZ` times a second (always when ``force_image``, e.g. on connect).
-        """
+    def state_json(self, frame: Frame) -> str:
+        """The ``state`` message of a frame (hot path: plain json, shape checked by a test)."""
         poses = self._scene.poses(self.session.state)
-        image = self._frame_image(force_image)
         msg = {
             "type": "state",
             "frame_id": frame.frame_id,
@@ -371,8 +397,6 @@ class LiveSession:
             "selection": frame.selection,
             "n_corrections": frame.n_corrections,
         }
-        if image is not None:
-            msg["image"] = image
         return json.dumps(msg, separators=(",", ":"))
 
     def hello(self) -> HelloMsg:
@@ -409,7 +433,11 @@ class LiveSession:
         self.connections.add(conn)
         self.last_connected = time.monotonic()
         conn.send_reliable(self.hello().model_dump_json())
-        conn.send_state(self.state_json(self.session.frame(), force_image=True))
+        frame = self.session.frame()
+        conn.send_state(self.state_json(frame))
+        picture = self.frame_json(frame.frame_id, force=True)
+        if picture is not None:
+            conn.send_frame(picture)
         if self.is_auto_paused:
             self.is_auto_paused = False
             self.handle(Control("resume", server_time=time.time(), source="server"))

@@ -123,8 +123,8 @@ class HelloMsg(_Message):
     viser_port: int | None = Field(description="Port of the 3-D view, None if unavailable.")
     frames: bool = Field(
         default=False,
-        description="The task has no 3-D scene but renders itself: `state` messages carry "
-        "`image` frames (the 2-D view draws them).",
+        description="The task has no 3-D scene but renders itself: `frame` messages carry its "
+        "picture (the 2-D view draws them).",
     )
     costs: list[float] = Field(description="Costs of the episodes so far.")
     max_episodes: int | None
@@ -161,11 +161,6 @@ class StateMsg(_Message):
     speed: float
     selection: int = Field(description="Selected action dimension (joint) of the key map.")
     n_corrections: int = Field(description="Corrections applied in this episode.")
-    image: str | None = Field(
-        default=None,
-        description="With hello.frames: the task drawn now, a JPEG data URL (at most "
-        "FRAME_HZ = 15 a second, downscaled to 320 px; absent in the other state messages).",
-    )
 
 
 class EpisodeEndMsg(_Message):
@@ -223,6 +218,20 @@ class PongMsg(_Message):
     server_time: float = Field(description="Server wall clock [s since the epoch].")
 
 
+class FrameMsg(_Message):
+    """A task that renders itself (hello.frames, e.g. gym: tasks), drawn now.
+
+    Sent at most FRAME_HZ = 15 times a second (fewer for slow renderers) and at once on connect;
+    like `state`, a slow client only gets the newest.
+    """
+
+    type: Literal["frame"] = "frame"
+    frame_id: int = Field(description="The step it shows (as in `state`).")
+    image: str = Field(
+        description="JPEG data URL, at most 320 px on its longest side.", max_length=2_000_000
+    )
+
+
 class ErrorMsg(_Message):
     """A frame was refused; the session and the connection carry on."""
 
@@ -236,17 +245,25 @@ class ErrorMsg(_Message):
 
 
 ServerMessage = Annotated[
-    HelloMsg | StateMsg | EpisodeEndMsg | FeedbackAckMsg | StoredMsg | PongMsg | ErrorMsg,
+    HelloMsg
+    | StateMsg
+    | FrameMsg
+    | EpisodeEndMsg
+    | FeedbackAckMsg
+    | StoredMsg
+    | PongMsg
+    | ErrorMsg,
     Field(discriminator="type"),
 ]
 server_adapter: TypeAdapter[
-    HelloMsg | StateMsg | EpisodeEndMsg | FeedbackAckMsg | StoredMsg | PongMsg | ErrorMsg
+    HelloMsg | StateMsg | FrameMsg | EpisodeEndMsg | FeedbackAckMsg | StoredMsg | PongMsg | ErrorMsg
 ] = TypeAdapter(ServerMessage)
 
 CLIENT_MESSAGES: tuple[type[_Message], ...] = (KeyMsg, ControlMsg, PingMsg)
 SERVER_MESSAGES: tuple[type[_Message], ...] = (
     HelloMsg,
     StateMsg,
+    FrameMsg,
     EpisodeEndMsg,
     FeedbackAckMsg,
     StoredMsg,

@@ -407,7 +407,8 @@ class GymTask:
     def render_frame(self, state: FloatArray) -> str | None:
         """The env copy of ``state`` ``(n_state,)`` drawn now, as a JPEG data URL.
 
-        Downscaled so the longest side is at most :data:`FRAME_MAX_SIDE` px. None if the env
+        Downscaled by an integer factor so the longest side is at most :data:`FRAME_MAX_SIDE`
+        px. None if the env
         cannot render or its pool is closed.
         """
         if not self.can_render:
@@ -427,7 +428,9 @@ def encode_frame(rgb: NDArray[np.uint8], max_side: int = FRAME_MAX_SIDE) -> str:
     from PIL import Image  # noqa: PLC0415 (only live sessions with a view need Pillow)
 
     image = Image.fromarray(np.ascontiguousarray(rgb[..., :3], dtype=np.uint8))
-    image.thumbnail((max_side, max_side))
+    factor = math.ceil(max(image.size) / max_side)
+    if factor > 1:
+        image = image.reduce(factor)  # box filter by an integer factor: a fraction of a ms
     buf = io.BytesIO()
     image.save(buf, format="JPEG", quality=FRAME_QUALITY)
     return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode("ascii")

@@ -20,7 +20,7 @@ from sqlalchemy.orm import Session
 from websockets.sync.client import connect
 
 from coachlab.cli import main as cli_main
-from coachlab.server.protocol import HelloMsg, StateMsg, server_adapter
+from coachlab.server.protocol import FrameMsg, HelloMsg, StateMsg, server_adapter
 from coachlab.server.runner import ServerThread
 from coachlab.server.settings import Settings
 from coachlab.storage.db import open_engine
@@ -95,11 +95,12 @@ def test_pendulum_live_session_states_frames_keys_and_logged_episodes(server):
         assert hello.viser_port is None  # no 3-D scene: no viser view for this task
         assert [k.key for k in hello.keymap] == ["ArrowLeft", "ArrowRight"]
         assert hello.action_low == [-2.0] and hello.action_high == [2.0]
+        # A connecting viewer gets the picture at once (sent before the coalesced state).
+        picture = FrameMsg.model_validate(json.loads(ws.recv(timeout=10)))
         first = StateMsg.model_validate(recv_until(ws, "state"))
-        assert first.image is not None  # a connecting viewer gets a frame at once
         assert len(first.state) == 5  # pool, slot, cos theta, sin theta, theta_dot
         np.testing.assert_allclose(first.state[2] ** 2 + first.state[3] ** 2, 1.0, rtol=1e-5)
-        image = decode(first.image)
+        image = decode(picture.image)
         assert image.format == "JPEG" and max(image.size) <= 320
         ws.send(json.dumps({"type": "key", "key": "ArrowRight", "action": "down"}))
         ack = recv_until(ws, "feedback_ack")
@@ -109,8 +110,10 @@ def test_pendulum_live_session_states_frames_keys_and_logged_episodes(server):
         end = recv_until(ws, "episode_end", seen=states)
         assert end["steps"] == 40 and end["reason"] == "max_steps"
         assert end["cost"] > 0  # Pendulum-v1 rewards are <= 0, so costs are >= 0
-        images = [m for m in states if m["type"] == "state" and "image" in m]
-        assert images, "frames are streamed during the episode"
+        n_frames = sum(m["type"] == "frame" for m in states)
+        n_states = sum(m["type"] == "state" for m in states)
+        # Pictures stream during the episode, at most FRAME_HZ = 15 a second vs. 30 states.
+        assert 0 < n_frames < n_states, (n_frames, n_states)
     eps, keys = logged(server, sid)
     assert [e.i_episode for e in eps][:1] == [0]
     assert eps[0].n_steps == 40 and eps[0].cost == pytest.approx(end["cost"])

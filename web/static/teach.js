@@ -147,6 +147,9 @@ const handlers = {
     }
     if (!use3d) drawScene(msg);
   },
+  frame(msg) {
+    frameImage.src = msg.image;  // drawn once decoded (the load listener)
+  },
   episode_end(msg) {
     costs.push(msg.cost);
     drawCurve();
@@ -395,7 +398,7 @@ function bodyOutline(body, pose) {
 }
 
 // Tasks without a 3-D scene that render themselves (hello.frames, e.g. gym: tasks) send JPEG
-// frames in some state messages (msg.image, at most 15 a second); the newest one is drawn.
+// pictures in `frame` messages (at most 15 a second); the newest one is drawn.
 const frameImage = new Image();
 frameImage.addEventListener('load', () => { if (!use3d && lastState) drawScene(lastState); });
 
@@ -411,10 +414,6 @@ function drawFrame(w, h) {
 
 function drawScene(msg) {
   if (!hello) return;
-  if (hello.frames && msg.image && frameImage.src !== msg.image) {
-    frameImage.src = msg.image;  // drawn once decoded (the load listener)
-    return;
-  }
   const w = canvas.width = canvas.clientWidth || 900;
   const h = canvas.height = canvas.clientHeight || 480;
   if (hello.frames) {
