@@ -26,6 +26,14 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.add_argument("--data-dir", type=Path, default=None, help="data folder (default ./data)")
     p.add_argument("--no-viser", action="store_true", help="no 3-D view (2-D canvas only)")
     p.add_argument("--viser-port", type=int, default=None, help="first viser port (8080)")
+    p.add_argument(
+        "--free-sessions",
+        choices=["local", "on", "token", "off"],
+        default=None,
+        help="who may start sessions outside a study: local (default: this machine; others "
+        "need a researcher login), on (anyone), token (researchers), off",
+    )
+    p.add_argument("--public-url", default=None, help="address participants use (for links)")
     p.add_argument("--log-level", default="info", help="uvicorn log level")
     p.set_defaults(func=run)
 
@@ -33,6 +41,7 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
 def run(args: argparse.Namespace) -> int:
     """Build the settings, print the URL and serve until interrupted."""
     import uvicorn  # noqa: PLC0415 - keep `coachlab --help` fast
+    from pydantic import ValidationError  # noqa: PLC0415
 
     from coachlab.server.app import create_app  # noqa: PLC0415
     from coachlab.server.settings import Settings  # noqa: PLC0415
@@ -53,7 +62,14 @@ def run(args: argparse.Namespace) -> int:
         overrides["viser"] = False
     if args.viser_port is not None:
         overrides["viser_port"] = args.viser_port
-    settings = Settings(**overrides)  # type: ignore[arg-type]
+    if args.free_sessions is not None:
+        overrides["free_sessions"] = args.free_sessions
+    if args.public_url is not None:
+        overrides["public_url"] = args.public_url
+    try:
+        settings = Settings(**overrides)  # type: ignore[arg-type]
+    except ValidationError as exc:  # e.g. production without a secret (never echo the input)
+        raise UsageError("; ".join(e["msg"] for e in exc.errors(include_input=False))) from None
     app = create_app(settings)
     shown = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
     database = settings.resolved_database_url()
