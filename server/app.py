@@ -71,7 +71,7 @@ from coachlab.server.security import install_security, origin_allowed, public_ba
 from coachlab.server.settings import Settings
 from coachlab.server.studies import install_studies
 from coachlab.server.view import ViewHub, install_view_routes
-from coachlab.sims.registry import task_names
+from coachlab.sims.registry import check_name, is_gym, task_names
 from coachlab.storage.db import open_engine
 from coachlab.storage.recorder import load_session
 from coachlab.storage.studies import run_for_session
@@ -88,13 +88,13 @@ def available_tasks() -> list[str]:
     """Registered tasks whose module is importable (others land later)."""
     import importlib  # noqa: PLC0415
 
-    from coachlab.sims.registry import _TASKS  # noqa: PLC0415
+    from coachlab.sims.registry import module_of  # noqa: PLC0415
 
     out = []
     for name in task_names():
-        module_name = _TASKS[name].split(":")[0]
+        module_name = module_of(name)
         try:
-            importlib.import_module(module_name)
+            importlib.import_module(module_name or "")
         except ImportError:
             continue
         out.append(name)
@@ -291,8 +291,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:  # noqa: C901 - clo
     )
     async def create_session(body: SessionCreate, request: Request) -> SessionCreated:
         """Start a free session (who may: ``COACHLAB_FREE_SESSIONS``; see free_sessions.py)."""
-        if body.task not in available_tasks():
-            raise HTTPException(422, f"unknown task {body.task!r}; known: {available_tasks()}")
+        if not is_gym(body.task) and body.task not in available_tasks():
+            raise HTTPException(
+                422,
+                f"unknown task {body.task!r}; known: {available_tasks()}, or "
+                "gym:ENV_ID (a Gymnasium env with a Box action space)",
+            )
+        try:
+            await asyncio.to_thread(check_name, body.task)
+        except ValueError as exc:
+            raise HTTPException(422, str(exc)) from exc
         config = _session_config(body, settings)
         manager: SessionManager = app.state.manager
         free: FreeSessions = app.state.free_sessions
@@ -435,6 +443,9 @@ async def _sender(conn: Connection) -> None:
         conn.wake.clear()
         while conn.outbox and not conn.is_closed:
             await conn.ws.send_text(conn.outbox.popleft())
+        if conn.latest_frame is not None and not conn.is_closed:
+            picture, conn.latest_frame = conn.latest_frame, None
+            await conn.ws.send_text(picture)
         if conn.latest is not None and not conn.is_closed:
             text, conn.latest = conn.latest, None
             await conn.ws.send_text(text)

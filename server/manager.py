@@ -28,6 +28,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from fastapi import WebSocket
@@ -67,6 +68,16 @@ log = logging.getLogger(__name__)
 
 #: Re-anchor the tick schedule after falling this far behind [s] (e.g. the process was stopped).
 MAX_LAG = 0.25
+#: Most rendered frames a second a session streams to its page (tasks without a 3-D scene that
+#: render themselves, e.g. gym: tasks); fewer if its ticks are slower [Hz].
+FRAME_HZ = 15.0
+#: Rendering runs on the event loop, so after a frame that took d seconds the next waits at
+#: least FRAME_LOAD * d: rendering takes at most 1 / FRAME_LOAD of the loop's time (but a
+#: picture comes at least every FRAME_GAP_MAX seconds; the first render, which loads the
+#: renderer, is slow) [-].
+FRAME_LOAD = 5.0
+#: Longest wait between two pictures [s].
+FRAME_GAP_MAX = 1.0
 #: Reliable messages a connection may have unsent before it is closed as not reading.
 MAX_OUTBOX = 1000
 #: Seconds a refused client is told to wait (``Retry-After``): sessions end in minutes.
@@ -92,12 +103,14 @@ class Connection:
     Attributes:
         ws: The socket.
         latest: The newest state frame not yet sent (coalesced: later frames overwrite it).
+        latest_frame: The newest rendered ``frame`` message not yet sent (coalesced too).
         outbox: Reliable messages not yet sent.
         wake: Set when there is something to send.
     """
 
     ws: WebSocket
     latest: str | None = None
+    latest_frame: str | None = None
     outbox: deque[str] = field(default_factory=deque)
     wake: asyncio.Event = field(default_factory=asyncio.Event)
     is_closed: bool = False
@@ -114,6 +127,11 @@ class Connection:
         if self.latest is not None:
             self.n_coalesced += 1
         self.latest = text
+        self.wake.set()
+
+    def send_frame(self, text: str) -> None:
+        """Offer the newest rendered picture (replacing an unsent older one)."""
+        self.latest_frame = text
         self.wake.set()
 
 
@@ -176,6 +194,15 @@ class LiveSession:
         self._running = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
         self._scene: Scene = self.session.task.scene()
+        # Tasks without a 3-D scene that render themselves (gym: tasks) stream their frames.
+        render = getattr(self.session.task, "render_frame", None)
+        self._render: Callable[[Any], str | None] | None = (
+            render
+            if not self._scene.bodies and getattr(self.session.task, "can_render", False)
+            else None
+        )
+        self._last_render = -float("inf")
+        self._render_gap = 1.0 / FRAME_HZ
         self.n_feedback = 0
         # Logged inputs not yet confirmed on disk: (writer sequence number, input seq).
         self.unstored: deque[tuple[int, int]] = deque()
@@ -328,36 +355,65 @@ class LiveSession:
         if not self.connections:
             return
         text = self.state_json(frame)
+        picture = self.frame_json(frame.frame_id, force=False)
         for conn in self.connections:
             conn.send_state(text)
+            if picture is not None:
+                conn.send_frame(picture)
+
+    def _frame_image(self, force: bool) -> str | None:
+        """A rendered frame (data URL) at most :data:`FRAME_HZ` times a second, or None.
+
+        Slow renderers get fewer frames (see :data:`FRAME_LOAD`).
+        """
+        if self._render is None:
+            return None
+        now = time.monotonic()
+        if not force and now - self._last_render < self._render_gap:
+            return None
+        self._last_render = now
+        try:
+            image = self._render(self.session.state)
+        except Exception:  # noqa: BLE001 - a broken renderer must not stop the session
+            log.exception("session %s: render failed; frames off", self.id)
+            self._render = None
+            return None
+        took = time.monotonic() - now
+        self._render_gap = min(FRAME_GAP_MAX, max(1.0 / FRAME_HZ, FRAME_LOAD * took))
+        return image
+
+    def frame_json(self, frame_id: int, *, force: bool) -> str | None:
+        """A ``frame`` message (the rendered picture) when one is due (always if ``force``)."""
+        image = self._frame_image(force)
+        if image is None:
+            return None
+        return json.dumps({"type": "frame", "frame_id": frame_id, "image": image})
 
     def state_json(self, frame: Frame) -> str:
         """The ``state`` message of a frame (hot path: plain json, shape checked by a test)."""
         poses = self._scene.poses(self.session.state)
-        return json.dumps(
-            {
-                "type": "state",
-                "frame_id": frame.frame_id,
-                "episode": frame.i_episode,
-                "step": frame.step,
-                "state": _r(frame.state),
-                "poses": {
-                    name: {"position": _r(pos), "wxyz": _r(q)} for name, (pos, q) in poses.items()
-                },
-                "action": _r(frame.action),
-                "h": _r(frame.h),
-                "cost_so_far": round(frame.cost_so_far, 6),
-                "held": list(frame.held),
-                "mode": frame.mode,
-                "phase": "" if self.is_blinded else frame.phase,
-                "paused": frame.is_paused,
-                "finished": frame.is_finished,
-                "speed": frame.speed,
-                "selection": frame.selection,
-                "n_corrections": frame.n_corrections,
+        msg = {
+            "type": "state",
+            "frame_id": frame.frame_id,
+            "episode": frame.i_episode,
+            "step": frame.step,
+            "state": _r(frame.state),
+            "poses": {
+                name: {"position": _r(pos), "wxyz": _r(q)} for name, (pos, q) in poses.items()
             },
-            separators=(",", ":"),
-        )
+            "action": _r(frame.action),
+            "h": _r(frame.h),
+            "cost_so_far": round(frame.cost_so_far, 6),
+            "held": list(frame.held),
+            "mode": frame.mode,
+            "phase": "" if self.is_blinded else frame.phase,
+            "paused": frame.is_paused,
+            "finished": frame.is_finished,
+            "speed": frame.speed,
+            "selection": frame.selection,
+            "n_corrections": frame.n_corrections,
+        }
+        return json.dumps(msg, separators=(",", ":"))
 
     def hello(self) -> HelloMsg:
         """The ``hello`` message for a (re)connecting viewer."""
@@ -380,6 +436,7 @@ class LiveSession:
             camera_position=list(scene.camera_position),
             camera_look_at=list(scene.camera_look_at),
             view_path=f"view/{self.id}/" if self.has_view else None,
+            frames=self._render is not None,
             costs=list(self.session.costs),
             max_episodes=self.config.max_episodes,
             stored_seq=self.stored_seq,
@@ -392,7 +449,11 @@ class LiveSession:
         self.connections.add(conn)
         self.last_connected = time.monotonic()
         conn.send_reliable(self.hello().model_dump_json())
-        conn.send_state(self.state_json(self.session.frame()))
+        frame = self.session.frame()
+        conn.send_state(self.state_json(frame))
+        picture = self.frame_json(frame.frame_id, force=True)
+        if picture is not None:
+            conn.send_frame(picture)
         if self.is_auto_paused:
             self.is_auto_paused = False
             self.handle(Control("resume", server_time=time.time(), source="server"))
@@ -477,7 +538,7 @@ class SessionManager:
             view=self.view,
             pause_when_disconnected=self.settings.pause_when_disconnected,
         )
-        if self.view is not None and self.view.enabled:
+        if self.view is not None and self.view.enabled and live._scene.bodies:
             live.has_view = await asyncio.to_thread(
                 self.view.open, session_id, config, show_panel=show_panel
             )
@@ -527,7 +588,7 @@ class SessionManager:
                 session=session,
                 stored_seq=max((i.seq for i in logged.inputs), default=0),
             )
-            if self.view is not None and self.view.enabled:
+            if self.view is not None and self.view.enabled and live._scene.bodies:
                 live.has_view = await asyncio.to_thread(
                     self.view.open, logged.session_id, logged.config
                 )

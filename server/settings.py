@@ -99,21 +99,6 @@ class Settings(BaseSettings):
     """Default Ray address for experiments with executor "ray" (None = a local Ray instance)."""
 
     @model_validator(mode="after")
-    def _reserve_below_capacity(self) -> Self:
-        """Slots kept for studies must leave some for free sessions, or they can never start.
-
-        Raises:
-            ValueError: ``reserved_study_sessions`` >= ``max_sessions`` while free sessions
-                are allowed.
-        """
-        if self.free_sessions != "off" and self.reserved_study_sessions >= self.max_sessions:
-            raise ValueError(
-                f"reserved_study_sessions ({self.reserved_study_sessions}) must be below "
-                f"max_sessions ({self.max_sessions}) unless free_sessions is off"
-            )
-        return self
-
-    @model_validator(mode="after")
     def _production(self) -> Self:
         """Production mode: a real secret, a public URL, no free sessions.
 

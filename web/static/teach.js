@@ -149,6 +149,9 @@ const handlers = {
     }
     if (!use3d) drawScene(msg);
   },
+  frame(msg) {
+    frameImage.src = msg.image;  // drawn once decoded (the load listener)
+  },
   episode_end(msg) {
     costs.push(msg.cost);
     drawCurve();
@@ -397,10 +400,30 @@ function bodyOutline(body, pose) {
   return {poly: hull(pts)};
 }
 
+// Tasks without a 3-D scene that render themselves (hello.frames, e.g. gym: tasks) send JPEG
+// pictures in `frame` messages (at most 15 a second); the newest one is drawn.
+const frameImage = new Image();
+frameImage.addEventListener('load', () => { if (!use3d && lastState) drawScene(lastState); });
+
+function drawFrame(w, h) {
+  ctx.fillStyle = '#fafafa';
+  ctx.fillRect(0, 0, w, h);
+  if (frameImage.complete && frameImage.naturalWidth) {
+    const s = Math.min(w / frameImage.naturalWidth, h / frameImage.naturalHeight);
+    const iw = frameImage.naturalWidth * s, ih = frameImage.naturalHeight * s;
+    ctx.drawImage(frameImage, (w - iw) / 2, (h - ih) / 2, iw, ih);
+  }
+}
+
 function drawScene(msg) {
   if (!hello) return;
   const w = canvas.width = canvas.clientWidth || 900;
   const h = canvas.height = canvas.clientHeight || 480;
+  if (hello.frames) {
+    drawFrame(w, h);
+    drawLabel(msg);
+    return;
+  }
   if (!viewBounds) {
     let x0 = Infinity, x1 = -Infinity, z0 = Infinity, z1 = -Infinity;
     for (const body of hello.bodies) {
@@ -432,6 +455,10 @@ function drawScene(msg) {
     ctx.closePath();
     ctx.fill();
   }
+  drawLabel(msg);
+}
+
+function drawLabel(msg) {
   ctx.fillStyle = '#333';
   ctx.font = '14px system-ui';
   const act = msg.action.map((v, i) => `${hello.action_names[i]} ${v.toFixed(2)}`).join('  ');
