@@ -57,11 +57,14 @@ class FreeSessions:
         Raises:
             HTTPException: 503.
         """
+        if not self.settings.reserved_study_sessions:
+            return  # no slots kept: the manager's own capacity check says when it is full
         if len(manager.sessions) + n_pending >= self.limit:
             raise HTTPException(
                 503,
                 f"no free session slot left ({self.limit} of {self.settings.max_sessions} "
                 "live sessions; the rest are kept for study participants); try again later",
+                headers={"Retry-After": "60"},
             )
 
     @asynccontextmanager

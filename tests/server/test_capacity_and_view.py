@@ -23,7 +23,9 @@ def _create(srv: ServerThread) -> httpx.Response:
 
 
 def test_the_session_past_capacity_gets_503_with_retry_after_and_the_others_run(tmp_path):
-    settings = Settings(port=0, data_dir=tmp_path, viser=False, max_sessions=2, reserved_study_sessions=0)
+    settings = Settings(
+        port=0, data_dir=tmp_path, viser=False, max_sessions=2, reserved_study_sessions=0
+    )
     with ServerThread(settings) as srv:
         first, second = _create(srv), _create(srv)
         assert first.status_code == second.status_code == 201
