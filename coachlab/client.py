@@ -5,8 +5,8 @@ REST (``/api/experiments`` needs the server's admin token)::
     from coachlab.client import CoachlabClient
 
     with CoachlabClient("http://127.0.0.1:8000", token="s3cret") as api:
-        exp = api.create_experiment("cartpole", ["coach", "pibb-cma"], etas=[0.0, 0.2],
-                                    n_runs=10, n_rollouts=100, seed=1)
+        exp = api.create_experiment("cartpole", ["coach", "pibb-cma"], eta=[0.0, 0.2],
+                                    runs=10, rollouts=100, seed=1)
         exp = api.wait(exp.id, on_progress=lambda e: print(e.progress.fraction))
         table = api.curves(exp.id)          # the rows of curves.csv
         open("fig.png", "wb").write(api.plot(exp.id, "curves_eta0.2"))
@@ -199,29 +199,27 @@ class CoachlabClient:
 
     def create_experiment(
         self,
-        task: str,
-        agents: Sequence[str],
+        task: str | None = None,
+        agents: Sequence[str] | None = None,
         *,
-        etas: Sequence[float] = (0.0,),
-        n_runs: int = 10,
-        n_rollouts: int = 100,
-        seed: int = 0,
+        preset: str | None = None,
         **options: Any,
     ) -> Experiment:
-        """Queue an experiment (``options``: any other ``ExperimentCreate`` field).
+        """Queue an experiment; only what is given is sent, the rest takes the server's defaults.
+
+        Args:
+            task: cartpole, pendulum, wedge or arm (omit with ``preset``).
+            agents: Agent names (default: pibb-cma and coach).
+            preset: A paper figure (fig4, fig5, ...); the other options change it.
+            options: Any other option of ``coachlab experiment`` under the same name, e.g.
+                ``eta=[0, 0.2], runs=10, rollouts=100, seed=1, executor="ray"``.
 
         Raises:
             ApiError: 401/403 (token), 422 (invalid spec or budget over the cap), 429 (queue full).
         """
-        body = {
-            "task": task,
-            "agents": list(agents),
-            "etas": list(etas),
-            "n_runs": n_runs,
-            "n_rollouts": n_rollouts,
-            "seed": seed,
-            **options,
-        }
+        given = {"task": task, "agents": None if agents is None else list(agents), "preset": preset}
+        body = {k: v for k, v in given.items() if v is not None}
+        body.update({k: list(v) if isinstance(v, tuple) else v for k, v in options.items()})
         return Experiment.from_json(self._request("POST", "/api/experiments", json=body).json())
 
     def experiment(self, experiment_id: str) -> Experiment:

@@ -20,7 +20,6 @@ from __future__ import annotations
 import io
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -42,7 +41,7 @@ from sqlalchemy.orm import Mapped, Session, mapped_column
 
 from coachlab.storage.models import Base
 from coachlab.teaching.agents import Curves
-from coachlab.teaching.experiment import ExperimentSpec
+from coachlab.teaching.experiments.report import Outputs
 
 #: Statuses of an experiment. queued -> running -> done | failed | cancelled; a server that
 #: stops mid-run leaves it "interrupted" (resumed at the next start unless disabled).
@@ -63,7 +62,7 @@ class ExperimentRow(Base):
     finished_at: Mapped[float | None] = mapped_column(Float, nullable=True)
     status: Mapped[str] = mapped_column(String(16), index=True)
     spec: Mapped[dict[str, Any]] = mapped_column(JSON)
-    """``dataclasses.asdict`` of the :class:`ExperimentSpec`."""
+    """``dataclasses.asdict`` of the ``ExperimentSpec`` (older rows: the old field names)."""
     spec_key: Mapped[str] = mapped_column(String(16))
     executor: Mapped[str] = mapped_column(String(16))
     """local (the server's worker processes) or ray."""
@@ -136,18 +135,6 @@ def create_tables(engine: Engine) -> None:
     Base.metadata.create_all(engine, tables=[t.__table__ for t in TABLES])  # type: ignore[misc]
 
 
-def spec_from_dict(data: Mapping[str, Any]) -> ExperimentSpec:
-    """Inverse of ``dataclasses.asdict`` for an :class:`ExperimentSpec` (lists -> tuples).
-
-    Raises:
-        ValueError: If the spec is invalid.
-    """
-    values = dict(data)
-    values["agents"] = tuple(values["agents"])
-    values["etas"] = tuple(float(e) for e in values["etas"])
-    return ExperimentSpec(**values)
-
-
 def curves_to_bytes(curves: Curves) -> bytes:
     """Serialise a block's curves (compressed npz)."""
     buf = io.BytesIO()
@@ -161,27 +148,6 @@ def curves_from_bytes(data: bytes) -> Curves:
     """Inverse of :func:`curves_to_bytes`."""
     with np.load(io.BytesIO(data)) as npz:
         return Curves(npz["cost"], npz["policy_cost"], npz["n_feedback"])
-
-
-@dataclass(frozen=True)
-class ExperimentResults:
-    """What a finished experiment stores.
-
-    Attributes:
-        curves_csv: The text of ``curves.csv`` exactly as the CLI writes it.
-        curves_json: The same rows as a JSON document ``{"columns": [...], "rows": [...]}``.
-        summary: The content of ``summary.json``.
-        plots: PNG bytes by plot name.
-        teacher_cost: The teacher's own cost, if asked for.
-        wall_time: Compute time [s].
-    """
-
-    curves_csv: str
-    curves_json: str
-    summary: dict[str, Any]
-    plots: dict[str, bytes]
-    teacher_cost: float | None
-    wall_time: float
 
 
 class ExperimentStore:
@@ -262,8 +228,8 @@ class ExperimentStore:
             )
             return {name: curves_from_bytes(data) for name, data in rows}
 
-    def save_results(self, experiment_id: str, results: ExperimentResults) -> None:
-        """Store a finished experiment's results and mark it done."""
+    def save_results(self, experiment_id: str, results: Outputs) -> None:
+        """Store a finished experiment's outputs and mark it done."""
         with Session(self.engine) as db:
             db.execute(
                 delete(ExperimentPlotRow).where(ExperimentPlotRow.experiment_id == experiment_id)
@@ -279,8 +245,8 @@ class ExperimentStore:
                     curves_csv=results.curves_csv,
                     curves_json=results.curves_json,
                     summary=results.summary,
-                    teacher_cost=results.teacher_cost,
-                    wall_time=results.wall_time,
+                    teacher_cost=results.summary["teacher_cost"],
+                    wall_time=results.summary["wall_time_s"],
                     error=None,
                 )
             )

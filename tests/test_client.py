@@ -23,7 +23,7 @@ def test_experiment_round_trip(server):
     seen = []
     with CoachlabClient(server.url, token="abc") as api:
         exp = api.create_experiment(
-            "cartpole", ["coach", "teacher"], etas=[0.2], n_runs=2, n_rollouts=10, seed=4
+            "cartpole", ["coach", "teacher"], eta=[0.2], runs=2, rollouts=10, seed=4
         )
         assert exp.is_active and exp.progress.total == 20
         done = api.wait(exp.id, timeout=60, poll_s=0.1, on_progress=seen.append)
@@ -49,8 +49,8 @@ def test_experiment_round_trip(server):
 def test_errors_are_api_errors(server):
     with CoachlabClient(server.url, token="abc") as api:
         with pytest.raises(ApiError) as info:
-            api.create_experiment("cartpole", ["coach"], n_runs=0)
-        assert info.value.status == 422 and "n_runs" in str(info.value)
+            api.create_experiment("cartpole", ["coach"], runs=0)
+        assert info.value.status == 422 and "runs" in str(info.value)
         with pytest.raises(ApiError) as info:
             api.experiment("nope")
         assert info.value.status == 404

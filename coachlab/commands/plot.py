@@ -24,8 +24,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 def run(args: argparse.Namespace) -> int:
     """Load each folder and write the plots."""
-    from coachlab.teaching.plots import write_plots
-    from coachlab.teaching.report import read_curves
+    from coachlab.teaching.experiments.plots import write_plots
+    from coachlab.teaching.experiments.report import read_curves
 
     sets = []
     for d in args.dirs:

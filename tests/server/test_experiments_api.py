@@ -5,33 +5,44 @@ from __future__ import annotations
 import csv
 import io
 import time
+from dataclasses import MISSING, fields
 from pathlib import Path
 
 import httpx
 import pytest
 
+from coachlab.cli import build_parser
 from coachlab.cli import main as cli_main
 from coachlab.server.runner import ServerThread
 from coachlab.server.settings import Settings
+from coachlab.teaching.experiments.spec import ExperimentSpec, Placement
 
 TOKEN = "t0ken"
 AUTH = {"X-Admin-Token": TOKEN}
+#: Every option of the spec, under the one name the CLI and the REST API share.
 TINY = {
     "task": "cartpole",
-    "agents": ["coach", "pibb-cma"],
-    "etas": [0.0, 0.2],
-    "n_runs": 4,
-    "n_rollouts": 20,
-    "runs_per_block": 2,
+    "agents": ["coach", "pibb-cma", "sequential"],
+    "eta": [0.0, 0.2],
+    "runs": 4,
+    "rollouts": 20,
+    "block_runs": 2,
     "seed": 11,
+    "sigma0": 25.0,
+    "coach_episodes": 5,
+    "advice_rollouts": 15,
+    "epsilon0": 0.5,
+    "epsilon_decay": 0.9,
+    "delay": 3,
+    "teacher": "rbf",
 }
 #: Long enough to still be running when cancelled or interrupted (cart-pole, 5000-step episodes).
 LONG = {
     "task": "cartpole",
     "agents": ["pibb-cma"],
-    "n_runs": 8,
-    "n_rollouts": 3000,
-    "runs_per_block": 1,
+    "runs": 8,
+    "rollouts": 3000,
+    "block_runs": 1,
     "seed": 5,
 }
 
@@ -77,31 +88,20 @@ def wait_for(srv, experiment_id: str, pred, timeout: float = 60.0) -> dict:
     raise AssertionError(f"timed out; last status {info}")
 
 
-def cli_curves(tmp_path: Path, body: dict) -> str:
+def cli_argv(body: dict) -> list[str]:
+    """The ``coachlab experiment`` arguments of a REST body: each key is ``--key-with-dashes``
+    (the task positional), lists comma-separated; nothing is renamed."""
+    args = ["experiment"]
+    for key, value in body.items():
+        text = ",".join(str(v) for v in value) if isinstance(value, list) else str(value)
+        args += [text] if key == "task" else ["--" + key.replace("_", "-"), text]
+    return args
+
+
+def cli_curves(tmp_path: Path, body: dict) -> bytes:
     out = tmp_path / "cli"
-    args = [
-        "experiment",
-        body["task"],
-        "--agents",
-        ",".join(body["agents"]),
-        "--eta",
-        ",".join(str(e) for e in body.get("etas", [0.0])),
-        "--runs",
-        str(body["n_runs"]),
-        "--rollouts",
-        str(body["n_rollouts"]),
-        "--block-runs",
-        str(body["runs_per_block"]),
-        "--seed",
-        str(body["seed"]),
-        "--jobs",
-        "1",
-        "--no-progress",
-        "--out",
-        str(out),
-    ]
-    assert cli_main(args) == 0
-    return (out / "curves.csv").read_text()
+    assert cli_main([*cli_argv(body), "--jobs", "1", "--no-progress", "--out", str(out)]) == 0
+    return (out / "curves.csv").read_bytes()
 
 
 def test_tiny_experiment_progress_and_curves_identical_to_the_cli(server, tmp_path):
@@ -109,14 +109,15 @@ def test_tiny_experiment_progress_and_curves_identical_to_the_cli(server, tmp_pa
     assert r.status_code == 201, r.text
     created = r.json()
     assert created["status"] in ("queued", "running")
-    assert created["progress"]["total"] == (4 * 3) * 20  # coach at 2 etas + pibb-cma once
+    # coach and sequential at 2 etas, pibb-cma once: 5 x 4 runs x 20 rollouts
+    assert created["progress"]["total"] == 400
     seen = []
     info = wait_for(
         server, created["id"], lambda i: seen.append(i["progress"]) or i["status"] == "done"
     )
     assert info["progress"] == {
-        "done": 240,
-        "total": 240,
+        "done": 400,
+        "total": 400,
         "fraction": 1.0,
         "elapsed_s": None,
         "eta_s": 0.0,
@@ -125,13 +126,14 @@ def test_tiny_experiment_progress_and_curves_identical_to_the_cli(server, tmp_pa
     assert info["error"] is None and info["wall_time_s"] > 0
     base = f"{server.url}/api/experiments/{created['id']}"
 
-    csv_text = httpx.get(base + "/curves?format=csv", headers=AUTH).text
-    assert csv_text == cli_curves(tmp_path, TINY), "API curves differ from the CLI's curves.csv"
+    csv_bytes = httpx.get(base + "/curves?format=csv", headers=AUTH).content
+    assert csv_bytes == cli_curves(tmp_path, TINY), "API curves differ from the CLI's curves.csv"
+    csv_text = csv_bytes.decode()
 
     as_json = httpx.get(base + "/curves", headers=AUTH).json()
     rows = list(csv.reader(io.StringIO(csv_text)))
     assert as_json["columns"] == rows[0]
-    assert len(as_json["rows"]) == len(rows) - 1 == 320  # PS agents are repeated at each eta
+    assert len(as_json["rows"]) == len(rows) - 1 == 480  # PS agents are repeated at each eta
     for (agent, eta, run, i, cost, policy, n_fb), row in zip(
         as_json["rows"], rows[1:], strict=True
     ):
@@ -140,7 +142,8 @@ def test_tiny_experiment_progress_and_curves_identical_to_the_cli(server, tmp_pa
         assert formatted == row
 
     summary = httpx.get(base + "/summary", headers=AUTH).json()
-    assert summary["spec"]["seed"] == 11 and set(summary["results"]) == {"0", "0.2"}
+    assert summary["spec"] == TINY  # every field given, under the names the CLI took too
+    assert set(summary["results"]) == {"0", "0.2"}
     assert "coach" in summary["results"]["0.2"]["agents"]
     plots = httpx.get(base + "/plots", headers=AUTH).json()["plots"]
     assert set(plots) == {
@@ -157,6 +160,51 @@ def test_tiny_experiment_progress_and_curves_identical_to_the_cli(server, tmp_pa
     assert created["id"] in [e["id"] for e in listed]
     # A finished experiment cannot be cancelled.
     assert httpx.delete(base, headers=AUTH).status_code == 409
+
+
+def test_a_preset_with_overrides_gives_the_clis_bytes(server, tmp_path):
+    body = {"preset": "fig12", "runs": 2, "rollouts": 6, "block_runs": 1, "seed": 2}
+    r = create(server, body)
+    assert r.status_code == 201, r.text
+    spec = r.json()["spec"]
+    # fig12's own fields (typed here from the paper's Fig. 12 set-up), the body's on top
+    assert spec["task"] == "arm" and spec["advice_rollouts"] == 5 and spec["coach_episodes"] == 5
+    assert spec["runs"] == 2 and spec["rollouts"] == 6 and spec["epsilon0"] == 0.6
+    wait_for(server, r.json()["id"], lambda i: i["status"] == "done")
+    api_csv = httpx.get(
+        f"{server.url}/api/experiments/{r.json()['id']}/curves?format=csv", headers=AUTH
+    )
+    assert api_csv.content == cli_curves(tmp_path, body)
+
+
+def test_cli_flags_and_rest_body_are_generated_from_the_spec(server):
+    schema = httpx.get(server.url + "/openapi.json").json()["components"]["schemas"]
+    body = schema["ExperimentCreate"]["properties"]
+    assert "required" not in schema["ExperimentCreate"]  # every field has a default (or a preset)
+    parser = build_parser()._subparsers._group_actions[0].choices["experiment"]  # noqa: SLF001
+    actions = {a.dest: a for a in parser._actions}  # noqa: SLF001
+    spec_fields = [*fields(ExperimentSpec), *fields(Placement)]
+    names = {f.name for f in spec_fields}
+    assert set(body) == names | {"preset"}
+    assert set(actions) == names | {"preset", "help", "out", "jobs", "no_progress"}
+    for f in spec_fields:
+        action, prop = actions[f.name], body[f.name]
+        if f.default is MISSING:  # the task: positional, or from a preset
+            assert action.option_strings == [] and action.default is None
+            assert prop.get("default") is None  # FastAPI leaves a null default out
+            continue
+        assert action.option_strings == ["--" + f.name.replace("_", "-")]
+        assert action.default == f.default, f.name
+        default = list(f.default) if isinstance(f.default, tuple) else f.default
+        assert prop.get("default") == default, f.name
+        assert (
+            f.metadata["option"].help in action.help
+            and prop["description"] == action.help.split(" (default")[0]
+        )
+    # The issue's numbers, typed by hand: the CLI's 50 runs x 500 rollouts are the REST defaults.
+    assert body["runs"]["default"] == actions["runs"].default == 50
+    assert body["rollouts"]["default"] == actions["rollouts"].default == 500
+    assert body["eta"]["items"] == {"type": "number", "minimum": 0, "maximum": 1}
 
 
 def test_cancel_a_running_experiment(server):
@@ -176,7 +224,7 @@ def test_cancel_a_running_experiment(server):
     curves = httpx.get(f"{server.url}/api/experiments/{eid}/curves", headers=AUTH)
     assert curves.status_code == 409 and "cancelled" in curves.json()["detail"]
     # The workers are free again: a tiny experiment still runs to completion.
-    eid2 = create(server, {**TINY, "n_rollouts": 5, "agents": ["coach"]}).json()["id"]
+    eid2 = create(server, {**TINY, "rollouts": 5, "agents": ["coach"]}).json()["id"]
     assert wait_for(server, eid2, lambda i: i["status"] != "running")["status"] in (
         "done",
         "queued",
@@ -184,22 +232,26 @@ def test_cancel_a_running_experiment(server):
 
 
 def test_bad_input_and_unknown_ids(server):
-    r = create(server, {"task": "nope", "agents": ["coach"], "etas": [2]})
+    r = create(server, {"task": "nope", "agents": ["coach"], "eta": [2]})
     assert r.status_code == 422
     locs = [e["loc"] for e in r.json()["detail"]]
-    assert ["body", "task"] in locs and ["body", "etas", 0] in locs
+    assert ["body", "task"] in locs and ["body", "eta", 0] in locs
     r = create(server, {"task": "cartpole", "agents": []})
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "agents"]
-    r = create(server, {"task": "cartpole", "agents": ["coach"], "n_runs": 0})
-    assert r.json()["detail"][0]["loc"] == ["body", "n_runs"]
+    r = create(server, {"task": "cartpole", "agents": ["coach"], "runs": 0})
+    assert r.json()["detail"][0]["loc"] == ["body", "runs"]
+    r = create(server, {"agents": ["coach"]})
+    assert r.status_code == 422 and "give a task" in r.json()["detail"][0]["msg"]
+    r = create(server, {"task": "cartpole", "preset": "fig5"})
+    assert r.status_code == 422 and "not both" in r.json()["detail"][0]["msg"]
+    r = create(server, {"task": "cartpole", "address": "auto"})
+    assert r.status_code == 422 and "executor ray" in r.json()["detail"][0]["msg"]
     r = create(server, {"task": "cartpole", "agents": ["coach"], "bogus": 1})
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "bogus"]
-    r = create(
-        server, {"task": "cartpole", "agents": ["coach", "pibb"], "n_runs": 50, "n_rollouts": 1000}
-    )
-    assert r.status_code == 422
+    r = create(server, {"task": "cartpole", "agents": ["coach", "pibb"], "rollouts": 1000})
+    assert r.status_code == 422  # 2 agents x 50 runs (the default) x 1000 rollouts
     err = r.json()["detail"][0]
-    assert err["loc"] == ["body", "n_rollouts"] and "cap of 50000 rollouts" in err["msg"]
+    assert err["loc"] == ["body", "rollouts"] and "cap of 50000 rollouts" in err["msg"]
     assert "100000" in err["msg"]
     for path in ("", "/curves", "/curves?format=csv", "/summary", "/plots", "/plots/x.png"):
         r = httpx.get(f"{server.url}/api/experiments/doesnotexist{path}", headers=AUTH)
@@ -211,7 +263,7 @@ def test_bad_input_and_unknown_ids(server):
 
 
 def test_unauthorised_access(server, tmp_path):
-    body = {"task": "cartpole", "agents": ["coach"], "n_runs": 1, "n_rollouts": 1}
+    body = {"task": "cartpole", "agents": ["coach"], "runs": 1, "rollouts": 1}
     assert create(server, body, headers={}).status_code == 401
     assert create(server, body, headers={"X-Admin-Token": "wrong"}).status_code == 401
     for path in ("", "/abc", "/abc/curves", "/abc/summary", "/abc/plots", "/abc/plots/a.png"):
@@ -252,7 +304,7 @@ def test_openapi_documents_models_and_errors(server):
 
 def test_restart_during_an_experiment_resumes_it(tmp_path):
     data = tmp_path / "data"
-    body = {**LONG, "n_rollouts": 150, "n_runs": 4, "agents": ["coach"], "etas": [0.2]}
+    body = {**LONG, "rollouts": 150, "runs": 4, "agents": ["coach"], "eta": [0.2]}
     with ServerThread(settings_for(data, experiment_workers=1)) as srv:
         eid = create(srv, body).json()["id"]
         before = wait_for(
@@ -270,5 +322,5 @@ def test_restart_during_an_experiment_resumes_it(tmp_path):
         assert info["status"] in ("queued", "running") and info["n_resumes"] == 1
         assert info["progress"]["done"] >= kept, "finished blocks are not run again"
         info = wait_for(srv, eid, lambda i: i["status"] == "done", timeout=90)
-        csv_text = httpx.get(f"{srv.url}/api/experiments/{eid}/curves?format=csv", headers=AUTH)
-        assert csv_text.text == cli_curves(tmp_path, body)
+        csv_bytes = httpx.get(f"{srv.url}/api/experiments/{eid}/curves?format=csv", headers=AUTH)
+        assert csv_bytes.content == cli_curves(tmp_path, body)

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import io
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
 from coachlab.teaching.agents import Curves
+from coachlab.teaching.experiments.spec import LEGACY_NAMES
+
+CurveSet = tuple[str, dict[tuple[str, float], Curves], dict[str, Any]]
+"""``(label, curves, summary)`` of one results folder."""
 
 COLORS = {
     "cem": "tab:gray",
@@ -36,9 +41,9 @@ def _perfect_cost(task: str) -> float | None:
 
 
 def plot_curves(
-    sets: Sequence[tuple[str, dict[tuple[str, float], Curves], dict[str, Any]]],
+    sets: Sequence[CurveSet],
     eta: float,
-    path: Path,
+    path: Path | IO[bytes],
     *,
     which: str = "cost",
 ) -> None:
@@ -47,7 +52,7 @@ def plot_curves(
     Args:
         sets: ``(label, curves, summary)`` per results folder (several overlay; label prefixes).
         eta: Mistake probability to plot (PS agents are taken at whatever eta they have).
-        path: PNG file to write.
+        path: PNG file (or binary stream) to write.
         which: "cost" (executed rollouts, as the paper plots) or "policy_cost" (mean policy).
     """
     import matplotlib
@@ -59,7 +64,8 @@ def plot_curves(
     styles = ["-", "--", ":", "-."]
     task = ""
     for i_set, (label, curves, summary) in enumerate(sets):
-        spec = summary.get("spec", {})
+        # summary.json files written before the field names were shared use the old ones.
+        spec = {LEGACY_NAMES.get(k, k): v for k, v in summary.get("spec", {}).items()}
         task = spec.get("task", task)
         best = _perfect_cost(task)
         prefix = f"{label}: " if len(sets) > 1 else ""
@@ -89,8 +95,8 @@ def plot_curves(
             # Costs are bounded below by the task's perfect cost: do not draw the band past it.
             lower = mean - std if best is None else np.maximum(mean - std, best)
             ax.fill_between(x, lower, mean + std, color=color, alpha=0.15, lw=0)
-        if "sequential" in {a for a, _ in curves} and spec.get("n_coach_episodes"):
-            ax.axvline(spec["n_coach_episodes"], color=COLORS["sequential"], ls=":", lw=1)
+        if "sequential" in {a for a, _ in curves} and spec.get("coach_episodes"):
+            ax.axvline(spec["coach_episodes"], color=COLORS["sequential"], ls=":", lw=1)
         tcost = summary.get("teacher_cost")
         if tcost is not None:
             ax.axhline(tcost, color="k", ls="--", lw=1, label=prefix + "teacher policy")
@@ -100,19 +106,27 @@ def plot_curves(
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
-    fig.savefig(path)
+    fig.savefig(path, format="png")
     plt.close(fig)
 
 
-def write_plots(
-    sets: Sequence[tuple[str, dict[tuple[str, float], Curves], dict[str, Any]]], out_dir: Path
-) -> list[Path]:
-    """One PNG per eta and kind into ``out_dir``; returns the files written."""
+def render_plots(sets: Sequence[CurveSet]) -> dict[str, bytes]:
+    """One PNG per eta and kind, by name (``curves_eta0.2``, ``curves_eta0.2_policy``, ...)."""
     etas = sorted({e for _, curves, _ in sets for (_, e) in curves})
-    written = []
+    out = {}
     for eta in etas:
         for which, suffix in (("cost", ""), ("policy_cost", "_policy")):
-            path = out_dir / f"curves_eta{eta:g}{suffix}.png"
-            plot_curves(sets, eta, path, which=which)
-            written.append(path)
+            buf = io.BytesIO()
+            plot_curves(sets, eta, buf, which=which)
+            out[f"curves_eta{eta:g}{suffix}"] = buf.getvalue()
+    return out
+
+
+def write_plots(sets: Sequence[CurveSet], out_dir: Path) -> list[Path]:
+    """Write :func:`render_plots` into ``out_dir``; returns the files written."""
+    written = []
+    for name, png in render_plots(sets).items():
+        path = out_dir / f"{name}.png"
+        path.write_bytes(png)
+        written.append(path)
     return written

@@ -1,11 +1,17 @@
-"""Experiment outputs: curves.csv, summary.json (final costs, rollouts-to-threshold, speed-ups)."""
+"""Experiment outputs, made the same way for the CLI and the server.
+
+curves.csv and its JSON twin, summary.json (final costs, rollouts to the threshold, speed-ups),
+summary.md and the plots.
+"""
 
 from __future__ import annotations
 
 import csv
+import io
 import json
+import math
 import platform
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -14,31 +20,46 @@ import numpy as np
 from coachlab import __version__
 from coachlab.sims.base import FloatArray
 from coachlab.teaching.agents import PS_AGENTS, Curves
-from coachlab.teaching.experiment import CURVE_COLUMNS, Results
+from coachlab.teaching.experiments.runner import CURVE_COLUMNS, Results
 
 #: Rollouts averaged at the end of a curve for "final cost" (one PS update's worth).
 FINAL_WINDOW = 10
 
 
-def write_curves(results: Results, path: Path) -> None:
-    """Write curves.csv (columns :data:`CURVE_COLUMNS`; policy_cost empty where not evaluated)."""
-    tmp = path.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(CURVE_COLUMNS)
-        for agent, eta, run, i, cost, policy, n_fb in results.rows():
-            writer.writerow(
-                [
-                    agent,
-                    f"{eta:g}",
-                    run,
-                    i,
-                    f"{cost:.6g}",
-                    "" if np.isnan(policy) else f"{policy:.6g}",
-                    n_fb,
-                ]
-            )
-    tmp.replace(path)
+def curves_csv(results: Results) -> str:
+    """The text of curves.csv.
+
+    Columns :data:`CURVE_COLUMNS`, values to 6 significant digits, policy_cost empty where not
+    evaluated, CRLF line ends (the ``csv`` module's).
+    """
+    buf = io.StringIO()
+    writer = csv.writer(buf)
+    writer.writerow(CURVE_COLUMNS)
+    for agent, eta, run, i, cost, policy, n_fb in results.rows():
+        writer.writerow(
+            [
+                agent,
+                f"{eta:g}",
+                run,
+                i,
+                f"{cost:.6g}",
+                "" if np.isnan(policy) else f"{policy:.6g}",
+                n_fb,
+            ]
+        )
+    return buf.getvalue()
+
+
+def curves_json(results: Results) -> str:
+    """The rows of curves.csv as JSON ``{"columns": [...], "rows": [...]}``.
+
+    Made from :meth:`Results.rows`, at full precision; policy_cost null where not evaluated.
+    """
+    rows = [
+        [agent, eta, run, i, cost, None if math.isnan(policy) else policy, n_fb]
+        for agent, eta, run, i, cost, policy, n_fb in results.rows()
+    ]
+    return json.dumps({"columns": list(CURVE_COLUMNS), "rows": rows}, separators=(",", ":"))
 
 
 def read_curves(path: Path) -> dict[tuple[str, float], Curves]:
@@ -108,12 +129,12 @@ def summarise(
     curves = curves if curves is not None else results.curves
     ref = reference_agent(spec.learning_agents)
     per_eta: dict[str, Any] = {}
-    for eta in spec.etas:
+    for eta in spec.eta:
         entry: dict[str, Any] = {"agents": {}}
         threshold = None
         ref_reach = None
         if ref is not None:
-            ref_curves = curves[(ref, spec.etas[0])]
+            ref_curves = curves[(ref, spec.eta[0])]
             threshold, _ = final_stats(ref_curves.cost)
             ref_reach = rollouts_to_reach(ref_curves.cost, threshold)
             entry["threshold"] = {
@@ -124,7 +145,7 @@ def summarise(
                 "reference_rollouts": ref_reach,
             }
         for agent in spec.learning_agents:
-            c = curves[(agent, spec.etas[0] if agent in PS_AGENTS else eta)]
+            c = curves[(agent, spec.eta[0] if agent in PS_AGENTS else eta)]
             mean, std = final_stats(c.cost)
             info: dict[str, Any] = {"final_cost_mean": mean, "final_cost_std": std}
             finite = c.policy_cost[:, ~np.all(np.isnan(c.policy_cost), axis=0)]
@@ -149,13 +170,6 @@ def summarise(
     }
 
 
-def write_summary(results: Results, path: Path) -> dict[str, Any]:
-    """Write summary.json; returns its content."""
-    summary = summarise(results)
-    path.write_text(json.dumps(summary, indent=1))
-    return summary
-
-
 def speedup_table(summary: dict[str, Any]) -> str:
     """A plain-text table: agent, eta, final cost, rollouts to threshold, speed-up."""
     lines = [f"{'eta':>5} {'agent':<13} {'final cost':>18} {'to threshold':>13} {'speed-up':>9}"]
@@ -175,7 +189,7 @@ def markdown_summary(summary: dict[str, Any]) -> str:
     """A Markdown table per eta: final executed and mean-policy costs, reach, speed-up."""
     spec = summary["spec"]
     lines = [
-        f"**{spec['task']}**, {spec['n_runs']} runs x {spec['n_rollouts']} rollouts, "
+        f"**{spec['task']}**, {spec['runs']} runs x {spec['rollouts']} rollouts, "
         f"seed {spec['seed']}; teacher cost: "
         + ("-" if summary.get("teacher_cost") is None else f"{summary['teacher_cost']:.4g}")
         + f"; wall time {summary['wall_time_s']:.0f} s",
@@ -208,3 +222,44 @@ def markdown_summary(summary: dict[str, Any]) -> str:
             )
         lines.append("")
     return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class Outputs:
+    """Everything a finished experiment produces, in memory.
+
+    Attributes:
+        curves_csv: The text of curves.csv.
+        curves_json: The same rows as JSON (see :func:`curves_json`).
+        summary: The content of summary.json.
+        plots: PNG bytes by plot name (``curves_eta0.2``, ``curves_eta0.2_policy``, ...).
+    """
+
+    curves_csv: str
+    curves_json: str
+    summary: dict[str, Any]
+    plots: dict[str, bytes]
+
+
+def outputs(results: Results) -> Outputs:
+    """Make every output of an experiment (CPU-bound: the server runs it in a worker)."""
+    from coachlab.teaching.experiments.plots import render_plots
+
+    summary = summarise(results)
+    return Outputs(
+        curves_csv(results),
+        curves_json(results),
+        summary,
+        render_plots([("", results.curves, summary)]),
+    )
+
+
+def write_outputs(out: Outputs, folder: Path) -> None:
+    """Write curves.csv, summary.json, summary.md and the PNGs into ``folder``."""
+    tmp = folder / "curves.csv.tmp"
+    tmp.write_text(out.curves_csv, newline="")
+    tmp.replace(folder / "curves.csv")
+    (folder / "summary.json").write_text(json.dumps(out.summary, indent=1))
+    (folder / "summary.md").write_text(markdown_summary(out.summary) + "\n")
+    for name, png in out.plots.items():
+        (folder / f"{name}.png").write_bytes(png)

@@ -1,8 +1,9 @@
 """Run an experiment's blocks on a Ray cluster (optional extra ``coachlab[ray]``).
 
-Each block is one Ray task calling :func:`~coachlab.teaching.experiment.run_block`; blocks carry
-their own random streams, so the results are bit-for-bit those of the local process pool for the
-same spec and seed. Progress is reported per finished block (a block is ``runs_per_block`` runs).
+Each block is one Ray task calling :func:`~coachlab.teaching.experiments.blocks.run_block`;
+blocks carry their own random streams, so the results are bit-for-bit those of the local process
+pool for the same spec and seed. Progress is reported per finished block (a block is
+``block_runs`` runs); the stop token is polled every ``poll_s`` and cancels the tasks left.
 
 On a real cluster every node needs coachlab importable (the same version): install it on the
 nodes, or pass ``runtime_env={"pip": ["coachlab[ray]==<version>"]}``. Ray is imported lazily, so
@@ -11,18 +12,19 @@ importing this module costs nothing when Ray is not installed.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from coachlab.teaching.agents import Curves
-from coachlab.teaching.experiment import (
-    Block,
+from coachlab.teaching.experiments.blocks import Block, run_block
+from coachlab.teaching.experiments.executors import (
     ExperimentCancelled,
-    ExperimentSpec,
     Finish,
-    run_block,
+    ProgressSink,
+    StopToken,
 )
+from coachlab.teaching.experiments.spec import ExperimentSpec
 
 
 def _ray_block(spec: ExperimentSpec, block: Block) -> tuple[Block, Curves]:
@@ -41,21 +43,19 @@ def ray_available() -> bool:
 
 @dataclass
 class RayExecutor:
-    """A :class:`~coachlab.teaching.experiment.BlockExecutor` on Ray.
+    """An :class:`~coachlab.teaching.experiments.executors.Executor` on Ray.
 
     Attributes:
         address: Cluster address (``auto``, ``host:6379`` or ``ray://host:10001``); None starts
             a local Ray instance in this process (or reuses one already started).
         num_cpus: CPUs of a local instance (None = all); ignored when connecting to a cluster.
-        should_stop: Polled while waiting; True cancels the outstanding tasks.
         shutdown: Shut Ray down after the run if this executor started it.
         runtime_env: Passed to ``ray.init`` (e.g. to install coachlab on the nodes).
-        poll_s: How often to poll for finished tasks and ``should_stop`` [s].
+        poll_s: How often to poll for finished tasks and the stop token [s].
     """
 
     address: str | None = None
     num_cpus: int | None = None
-    should_stop: Callable[[], bool] | None = None
     shutdown: bool = True
     runtime_env: dict[str, Any] | None = None
     poll_s: float = 0.25
@@ -92,12 +92,13 @@ class RayExecutor:
         spec: ExperimentSpec,
         todo: Sequence[Block],
         finish: Finish,
-        progress: Callable[[int], None],
+        progress: ProgressSink,
+        stop: StopToken,
     ) -> None:
-        """Run every block of ``todo`` as a Ray task (see ``BlockExecutor``).
+        """Run every block of ``todo`` as a Ray task (see ``Executor``).
 
         Raises:
-            ExperimentCancelled: When ``should_stop`` turned True before every block was done.
+            ExperimentCancelled: When ``stop`` was set before every block was done.
             RuntimeError: If Ray is not installed.
         """
         started = self._connect()
@@ -106,7 +107,7 @@ class RayExecutor:
             task = ray.remote(_ray_block)
             pending: dict[Any, Block] = {task.remote(spec, block): block for block in todo}
             while pending:
-                if self.should_stop is not None and self.should_stop():
+                if stop.is_set():
                     for ref in pending:
                         ray.cancel(ref, force=True)
                     raise ExperimentCancelled(f"{len(pending)} block(s) not run")
@@ -114,8 +115,8 @@ class RayExecutor:
                 for ref in ready:
                     block, curves = ray.get(ref)
                     del pending[ref]
+                    progress(block.n_rollouts(spec))
                     finish(block, curves)
-                    progress(block.n_runs * spec.n_rollouts)
         finally:
             if started and self.shutdown:
                 ray.shutdown()
