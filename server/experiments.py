@@ -126,20 +126,30 @@ def _not_done(row: ExperimentRow) -> HTTPException:
     )
 
 
-router = APIRouter()
-"""The ``/api/experiments`` and simulated-teacher routes (state comes from ``app.state``)."""
-admin = [Depends(require_admin)]
+async def _done(request: Request, experiment_id: str) -> tuple[ExperimentService, ExperimentRow]:
+    """The service and a finished experiment's row (404 unknown, 409 not done)."""
+    service = _service(request)
+    row = await _row(service, experiment_id)
+    if row.status != "done":
+        raise _not_done(row)
+    return service, row
+
+
+router = APIRouter(
+    prefix="/api/experiments",
+    tags=["experiments"],
+    dependencies=[Depends(require_admin)],
+    responses=ERRORS,
+)
+"""The ``/api/experiments`` routes, for the admin token only (state comes from ``app.state``)."""
+teacher_router = APIRouter(tags=["sessions"])
+"""The simulated-teacher routes of live sessions (the session id is the capability)."""
 
 
 @router.post(
-    "/api/experiments",
+    "",
     status_code=201,
-    tags=["experiments"],
-    dependencies=admin,
-    responses={
-        **ERRORS,
-        429: {"model": ErrorOut, "description": "The experiment queue is full."},
-    },
+    responses={429: {"model": ErrorOut, "description": "The experiment queue is full."}},
     summary="Queue an experiment",
 )
 async def create_experiment(body: ExperimentCreate, request: Request) -> ExperimentPublic:
@@ -180,10 +190,7 @@ async def create_experiment(body: ExperimentCreate, request: Request) -> Experim
 
 
 @router.get(
-    "/api/experiments",
-    tags=["experiments"],
-    dependencies=admin,
-    responses=ERRORS,
+    "",
     summary="List experiments",
 )
 async def list_experiments(
@@ -196,10 +203,8 @@ async def list_experiments(
 
 
 @router.get(
-    "/api/experiments/{experiment_id}",
-    tags=["experiments"],
-    dependencies=admin,
-    responses={**ERRORS, **NOT_FOUND},
+    "/{experiment_id}",
+    responses=NOT_FOUND,
     summary="Status, progress and ETA",
 )
 async def get_experiment(experiment_id: str, request: Request) -> ExperimentPublic:
@@ -211,12 +216,9 @@ async def get_experiment(experiment_id: str, request: Request) -> ExperimentPubl
 
 
 @router.delete(
-    "/api/experiments/{experiment_id}",
+    "/{experiment_id}",
     status_code=202,
-    tags=["experiments"],
-    dependencies=admin,
     responses={
-        **ERRORS,
         **NOT_FOUND,
         409: {"model": ErrorOut, "description": "The experiment is not queued or running."},
     },
@@ -232,11 +234,8 @@ async def cancel_experiment(experiment_id: str, request: Request) -> ExperimentP
 
 
 @router.get(
-    "/api/experiments/{experiment_id}/curves",
-    tags=["experiments"],
-    dependencies=admin,
+    "/{experiment_id}/curves",
     responses={
-        **ERRORS,
         **NOT_FOUND,
         **NOT_DONE,
         200: {
@@ -253,10 +252,7 @@ async def get_curves(
     format: Annotated[Literal["json", "csv"], Query(description="json or csv")] = "json",
 ) -> CurvesPublic:
     """Every (agent, eta, run, rollout) cost, mean-policy cost and feedback count."""
-    service = _service(request)
-    row = await _row(service, experiment_id)
-    if row.status != "done":
-        raise _not_done(row)
+    service, row = await _done(request, experiment_id)
     text = await asyncio.to_thread(service.store.curves, experiment_id, format)
     if text is None:
         raise _not_done(row)
@@ -270,44 +266,33 @@ async def get_curves(
 
 
 @router.get(
-    "/api/experiments/{experiment_id}/summary",
-    tags=["experiments"],
-    dependencies=admin,
-    responses={**ERRORS, **NOT_FOUND, **NOT_DONE},
+    "/{experiment_id}/summary",
+    responses={**NOT_FOUND, **NOT_DONE},
     summary="summary.json",
 )
 async def get_summary(experiment_id: str, request: Request) -> SummaryPublic:
     """Final costs, rollouts to the threshold and speed-ups vs pure PS, per eta."""
-    service = _service(request)
-    row = await _row(service, experiment_id)
-    if row.status != "done" or row.summary is None:
+    _, row = await _done(request, experiment_id)
+    if row.summary is None:
         raise _not_done(row)
     return SummaryPublic.model_validate(row.summary)
 
 
 @router.get(
-    "/api/experiments/{experiment_id}/plots",
-    tags=["experiments"],
-    dependencies=admin,
-    responses={**ERRORS, **NOT_FOUND, **NOT_DONE},
+    "/{experiment_id}/plots",
+    responses={**NOT_FOUND, **NOT_DONE},
     summary="Plot names",
 )
 async def list_plots(experiment_id: str, request: Request) -> PlotList:
     """Names usable in ``/plots/{name}.png`` (one per eta, executed and mean-policy cost)."""
-    service = _service(request)
-    row = await _row(service, experiment_id)
-    if row.status != "done":
-        raise _not_done(row)
+    service, row = await _done(request, experiment_id)
     return PlotList(plots=await asyncio.to_thread(service.store.plot_names, experiment_id))
 
 
 @router.get(
-    "/api/experiments/{experiment_id}/plots/{name}.png",
-    tags=["experiments"],
-    dependencies=admin,
+    "/{experiment_id}/plots/{name}.png",
     response_class=Response,
     responses={
-        **ERRORS,
         404: {"model": ErrorOut, "description": "No such experiment or plot."},
         **NOT_DONE,
         200: {"content": {"image/png": {}}, "description": "The plot."},
@@ -316,10 +301,7 @@ async def list_plots(experiment_id: str, request: Request) -> PlotList:
 )
 async def get_plot(experiment_id: str, name: str, request: Request) -> Response:
     """Mean ± std of cost per rollout for every agent at one eta."""
-    service = _service(request)
-    row = await _row(service, experiment_id)
-    if row.status != "done":
-        raise _not_done(row)
+    service, row = await _done(request, experiment_id)
     png = await asyncio.to_thread(service.store.plot, experiment_id, name)
     if png is None:
         names = await asyncio.to_thread(service.store.plot_names, experiment_id)
@@ -327,10 +309,9 @@ async def get_plot(experiment_id: str, name: str, request: Request) -> Response:
     return Response(png, media_type="image/png")
 
 
-@router.post(
+@teacher_router.post(
     "/api/sessions/{session_id}/simulated-teacher",
     status_code=201,
-    tags=["sessions"],
     responses={
         404: {"model": ErrorOut, "description": "No live session with this id."},
         409: {"model": ErrorOut, "description": "The session has finished."},
@@ -360,9 +341,8 @@ async def mark_simulated(
     )
 
 
-@router.get(
+@teacher_router.get(
     "/api/sessions/{session_id}/simulated-teacher",
-    tags=["sessions"],
     responses={404: {"model": ErrorOut, "description": "Not taught by a simulated teacher."}},
     summary="The simulated teachers of a session",
 )
@@ -381,8 +361,11 @@ async def get_simulated(session_id: str, request: Request) -> list[SimulatedTeac
 
 
 def build_router() -> APIRouter:
-    """The router to include in the app."""
-    return router
+    """The routers to include in the app."""
+    out = APIRouter()
+    out.include_router(router)
+    out.include_router(teacher_router)
+    return out
 
 
 def _invalid(loc: tuple[str, ...], message: str) -> HTTPException:

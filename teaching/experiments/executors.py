@@ -1,8 +1,9 @@
 """Where an experiment's blocks run: one interface, with a stop token and a progress sink.
 
 An :class:`Executor` runs :func:`~coachlab.teaching.experiments.blocks.run_block` on every block
-it is given and hands each finished block to ``finish``; it reports rollouts done to a progress
-sink and stops early, raising :class:`ExperimentCancelled`, once its :class:`StopToken` is set.
+of a :class:`Job` and hands each finished block to the job's ``finish``; it reports rollouts done
+to the job's progress sink and stops early, raising :class:`ExperimentCancelled`, once the job's
+:class:`StopToken` is set.
 Blocks carry their own random streams, so every executor gives bit-for-bit the same results:
 
 - :class:`InProcess`: this thread (one job).
@@ -21,6 +22,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
 from multiprocessing import get_context
 from types import TracebackType
 from typing import Any, Protocol
@@ -60,29 +62,34 @@ class StopToken:
             raise ExperimentCancelled("stopped")
 
 
+@dataclass(frozen=True)
+class Job:
+    """Blocks to run for one experiment, and where their results and progress go.
+
+    Attributes:
+        spec: The experiment.
+        todo: Blocks to run.
+        finish: Call with each block and its curves as soon as it is done.
+        progress: Call with rollouts done; over a block they add up to its
+            :meth:`~coachlab.teaching.experiments.blocks.Block.n_rollouts`.
+        stop: Polled; once set, stop soon and raise :class:`ExperimentCancelled`.
+    """
+
+    spec: ExperimentSpec
+    todo: Sequence[Block]
+    finish: Finish
+    progress: ProgressSink
+    stop: StopToken
+
+
 class Executor(Protocol):
     """Where an experiment's blocks run (see the module docstring)."""
 
-    def run_blocks(
-        self,
-        spec: ExperimentSpec,
-        todo: Sequence[Block],
-        finish: Finish,
-        progress: ProgressSink,
-        stop: StopToken,
-    ) -> None:
-        """Run every block of ``todo``.
-
-        Args:
-            spec: The experiment.
-            todo: Blocks to run.
-            finish: Call with each block and its curves as soon as it is done.
-            progress: Call with rollouts done; over a block they add up to its
-                :meth:`~coachlab.teaching.experiments.blocks.Block.n_rollouts`.
-            stop: Polled; once set, stop soon and raise.
+    def run(self, job: Job) -> None:
+        """Run every block of ``job.todo``.
 
         Raises:
-            ExperimentCancelled: If ``stop`` was set before every block was done.
+            ExperimentCancelled: If ``job.stop`` was set before every block was done.
         """
         ...
 
@@ -118,23 +125,16 @@ class ThrottledProgress:
 class InProcess:
     """Runs the blocks one after the other in the calling thread."""
 
-    def run_blocks(
-        self,
-        spec: ExperimentSpec,
-        todo: Sequence[Block],
-        finish: Finish,
-        progress: ProgressSink,
-        stop: StopToken,
-    ) -> None:
-        """Run every block of ``todo`` (see :class:`Executor`); stops within one rollout."""
+    def run(self, job: Job) -> None:
+        """Run every block of the job (see :class:`Executor`); stops within one rollout."""
 
         def report(n: int) -> None:
-            progress(n)
-            stop.check()
+            job.progress(n)
+            job.stop.check()
 
-        for block in todo:
-            stop.check()
-            finish(block, run_block(spec, block, report))
+        for block in job.todo:
+            job.stop.check()
+            job.finish(block, run_block(job.spec, block, report))
 
 
 # ---------------------------------------------------------------------- worker processes
@@ -167,7 +167,7 @@ class WorkerPool:
     """An :class:`Executor` on a pool of ``workers`` spawned processes; a context manager.
 
     The processes start on first use and serve any number of runs, also concurrently (each
-    ``run_blocks`` call is one run with its own progress and cancellation). A pool whose worker
+    :meth:`run` is one job with its own progress and cancellation). A pool whose worker
     died is replaced at the next use.
 
     Args:
@@ -240,22 +240,15 @@ class WorkerPool:
         """Run ``fn(*args)`` in a worker (e.g. writing a finished experiment's outputs)."""
         return self._executor().submit(fn, *args)
 
-    def run_blocks(
-        self,
-        spec: ExperimentSpec,
-        todo: Sequence[Block],
-        finish: Finish,
-        progress: ProgressSink,
-        stop: StopToken,
-    ) -> None:
-        """Run every block of ``todo`` in the workers (see :class:`Executor`).
+    def run(self, job: Job) -> None:
+        """Run every block of the job in the workers (see :class:`Executor`).
 
         Progress is collected in this thread; a finished block tops its count up to
         :meth:`~coachlab.teaching.experiments.blocks.Block.n_rollouts`, so the counts are
         exact whatever arrives late.
 
         Raises:
-            ExperimentCancelled: If ``stop`` was set first; running blocks see it within
+            ExperimentCancelled: If ``job.stop`` was set first; running blocks see it within
                 about ``poll_s`` + 0.2 s.
             concurrent.futures.process.BrokenProcessPool: If a worker died (the pool is
                 replaced at the next use).
@@ -271,21 +264,21 @@ class WorkerPool:
                 name, n = inbox.get()
                 if name in reported:
                     reported[name] += n
-                    progress(n)
+                    job.progress(n)
 
         futures: set[Future[tuple[Block, Curves]]] = set()
         try:
-            for block in todo:
+            for block in job.todo:
                 reported[block.name] = 0
-                futures.add(pool.submit(_pool_block, run_id, spec, block))
+                futures.add(pool.submit(_pool_block, run_id, job.spec, block))
             while futures:
-                stop.check()
+                job.stop.check()
                 done, futures = wait(futures, timeout=self.poll_s, return_when=FIRST_COMPLETED)
                 collect()
                 for fut in done:
                     block, curves = fut.result()
-                    progress(block.n_rollouts(spec) - reported.pop(block.name))
-                    finish(block, curves)
+                    job.progress(block.n_rollouts(job.spec) - reported.pop(block.name))
+                    job.finish(block, curves)
         finally:
             if futures:
                 with contextlib.suppress(Exception):

@@ -12,18 +12,12 @@ importing this module costs nothing when Ray is not installed.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from coachlab.teaching.agents import Curves
 from coachlab.teaching.experiments.blocks import Block, run_block
-from coachlab.teaching.experiments.executors import (
-    ExperimentCancelled,
-    Finish,
-    ProgressSink,
-    StopToken,
-)
+from coachlab.teaching.experiments.executors import ExperimentCancelled, Job
 from coachlab.teaching.experiments.spec import ExperimentSpec
 
 
@@ -87,27 +81,20 @@ class RayExecutor:
             ray.init(num_cpus=self.num_cpus, **kwargs)
         return True
 
-    def run_blocks(
-        self,
-        spec: ExperimentSpec,
-        todo: Sequence[Block],
-        finish: Finish,
-        progress: ProgressSink,
-        stop: StopToken,
-    ) -> None:
-        """Run every block of ``todo`` as a Ray task (see ``Executor``).
+    def run(self, job: Job) -> None:
+        """Run every block of the job as a Ray task (see ``Executor``).
 
         Raises:
-            ExperimentCancelled: When ``stop`` was set before every block was done.
+            ExperimentCancelled: When ``job.stop`` was set before every block was done.
             RuntimeError: If Ray is not installed.
         """
         started = self._connect()
         ray = self._ray
         try:
             task = ray.remote(_ray_block)
-            pending: dict[Any, Block] = {task.remote(spec, block): block for block in todo}
+            pending: dict[Any, Block] = {task.remote(job.spec, b): b for b in job.todo}
             while pending:
-                if stop.is_set():
+                if job.stop.is_set():
                     for ref in pending:
                         ray.cancel(ref, force=True)
                     raise ExperimentCancelled(f"{len(pending)} block(s) not run")
@@ -115,8 +102,8 @@ class RayExecutor:
                 for ref in ready:
                     block, curves = ray.get(ref)
                     del pending[ref]
-                    progress(block.n_rollouts(spec))
-                    finish(block, curves)
+                    job.progress(block.n_rollouts(job.spec))
+                    job.finish(block, curves)
         finally:
             if started and self.shutdown:
                 ray.shutdown()

@@ -19,7 +19,7 @@ import numpy as np
 
 from coachlab.teaching.agents import PS_AGENTS, Curves
 from coachlab.teaching.experiments.blocks import Block, blocks, total_rollouts
-from coachlab.teaching.experiments.executors import Executor, InProcess, StopToken
+from coachlab.teaching.experiments.executors import Executor, InProcess, Job, StopToken
 from coachlab.teaching.experiments.spec import ExperimentSpec
 from coachlab.teaching.teachers import teacher_cost
 
@@ -179,7 +179,7 @@ def run_experiment(
 
     if remaining:
         runner = executor if executor is not None else InProcess()
-        runner.run_blocks(spec, remaining, finish, sink, stop or StopToken())
+        runner.run(Job(spec, remaining, finish, sink, stop or StopToken()))
     curves = _assemble(spec, done)
     tcost = teacher_cost(spec.task, spec.teacher) if "teacher" in spec.agents else None
     return Results(spec, curves, tcost, time.monotonic() - start)
