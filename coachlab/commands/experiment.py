@@ -82,6 +82,18 @@ def add_field_arguments(parser: argparse.ArgumentParser, infos: Sequence[FieldIn
         )
 
 
+def options_table() -> str:
+    """The Markdown table of the options in docs/api.md (a test keeps the doc current)."""
+    lines = ["| JSON key | flag | default | meaning |", "|---|---|---|---|"]
+    for cls in (ExperimentSpec, Placement):
+        for info in spec_fields(cls):
+            flag = "TASK (positional)" if info.required else "--" + info.name.replace("_", "-")
+            default = "none" if info.required else json.dumps(info.default)
+            meaning = info.option.help.replace("|", "/")
+            lines.append(f"| `{info.name}` | `{flag}` | `{default}` | {meaning} |")
+    return "\n".join(lines)
+
+
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the sub-command."""
     p = sub.add_parser(

@@ -15,6 +15,8 @@ from coachlab.cli import build_parser
 from coachlab.cli import main as cli_main
 from coachlab.server.runner import ServerThread
 from coachlab.server.settings import Settings
+from coachlab.teaching.experiments.blocks import total_rollouts
+from coachlab.teaching.experiments.presets import PRESETS, resolve
 from coachlab.teaching.experiments.spec import ExperimentSpec, Placement
 
 TOKEN = "t0ken"
@@ -205,6 +207,13 @@ def test_cli_flags_and_rest_body_are_generated_from_the_spec(server):
     assert body["runs"]["default"] == actions["runs"].default == 50
     assert body["rollouts"]["default"] == actions["rollouts"].default == 500
     assert body["eta"]["items"] == {"type": "number", "minimum": 0, "maximum": 1}
+
+
+def test_the_default_cap_admits_the_cli_defaults_and_every_preset():
+    cap = Settings.model_fields["max_experiment_rollouts"].default
+    assert total_rollouts(ExperimentSpec(task="cartpole")) <= cap
+    for name in PRESETS:
+        assert total_rollouts(resolve(name, {})) <= cap, name
 
 
 def test_cancel_a_running_experiment(server):

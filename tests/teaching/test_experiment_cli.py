@@ -172,3 +172,10 @@ def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path):
     assert message in proc.stderr
     assert "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_the_options_table_in_the_docs_is_current():
+    from coachlab.commands.experiment import options_table
+
+    doc = (Path(__file__).parents[2] / "docs" / "api.md").read_text()
+    assert options_table() in doc, "docs/api.md: paste coachlab.commands.experiment.options_table()"
