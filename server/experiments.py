@@ -225,7 +225,7 @@ async def get_experiment(experiment_id: str, request: Request) -> ExperimentPubl
     summary="Cancel an experiment",
 )
 async def cancel_experiment(experiment_id: str, request: Request) -> ExperimentPublic:
-    """Cancel a queued or running experiment (its workers stop within about 0.2 s)."""
+    """Cancel a queued or running experiment (its workers stop within about half a second)."""
     service = _service(request)
     row = await _row(service, experiment_id)
     if row.status not in ACTIVE or not await asyncio.to_thread(service.cancel, experiment_id):

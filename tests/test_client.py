@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+
+import httpx
 import pytest
 
 from coachlab.client import ApiError, CoachlabClient, CurvesTable, split_url
@@ -65,3 +68,24 @@ def test_split_url():
     assert split_url("https://h/x", "s") == ("https://h", "wss://h/ws/teach/s")
     with pytest.raises(ValueError):
         split_url("ftp://h", "s")
+
+
+def test_create_experiment_sends_only_what_is_given():
+    sent = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        sent.append(json.loads(request.content))
+        return httpx.Response(422, json={"detail": "captured"})
+
+    with CoachlabClient("http://test", transport=httpx.MockTransport(handler)) as api:
+        for call in (
+            lambda: api.create_experiment(preset="fig12", runs=3),
+            lambda: api.create_experiment("cartpole", ("coach",), eta=(0, 0.2), rollouts=7),
+        ):
+            with pytest.raises(ApiError):
+                call()
+    # The server's defaults (the CLI's) apply to everything not sent; tuples go as arrays.
+    assert sent == [
+        {"preset": "fig12", "runs": 3},
+        {"task": "cartpole", "agents": ["coach"], "eta": [0, 0.2], "rollouts": 7},
+    ]

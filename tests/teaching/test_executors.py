@@ -79,7 +79,7 @@ def test_the_stop_token_cancels_a_run(where, pool):
             progress=Sink(stop),
             stop=stop,
         )
-    assert len(finished) < len(blocks(LONG))
+    assert finished == []  # stopped at its first progress report, inside the first blocks
     # The executor is free again: a small run on it still completes with exact progress.
     sink = Sink()
     run_experiment(SMALL, executor, progress=sink)
