@@ -60,8 +60,13 @@ def blocks(spec: ExperimentSpec) -> list[Block]:
 
 
 def total_rollouts(spec: ExperimentSpec) -> int:
-    """Rollouts of a whole experiment (runs x rollouts over every block; a server caps it)."""
-    return sum(b.n_rollouts(spec) for b in blocks(spec))
+    """Rollouts of a whole experiment (the budget a server caps).
+
+    Every (agent, eta) pair of :func:`blocks` runs ``runs`` x ``rollouts``; counted without
+    listing the blocks, so it is cheap for any input.
+    """
+    pairs = sum(1 if agent in PS_AGENTS else len(spec.eta) for agent in spec.learning_agents)
+    return pairs * spec.runs * spec.rollouts
 
 
 def run_block(

@@ -28,6 +28,10 @@ from coachlab.teaching.defaults import PS_SIGMA0
 #: Agent names an experiment takes: the learners and the teacher's own cost as a reference line.
 AGENT_CHOICES = (*AGENTS, "teacher")
 
+#: Largest count an experiment takes (runs, rollouts, block runs, episodes): far above any real
+#: experiment, it keeps the arithmetic on absurd input cheap; a server's budget cap is the limit.
+MAX_COUNT = 1_000_000
+
 #: Field names used before the CLI and the REST API shared one set (stored specs still have them).
 LEGACY_NAMES = {
     "etas": "eta",
@@ -195,21 +199,27 @@ class ExperimentSpec:
         le=1,
         max_len=10,
     )
-    runs: int = option(50, help="independent runs per agent and eta", ge=1)
-    rollouts: int = option(500, help="rollouts per run", ge=1)
-    seed: int = option(0, help="master seed (same seed, same curves)", ge=0)
+    runs: int = option(50, help="independent runs per agent and eta", ge=1, le=MAX_COUNT)
+    rollouts: int = option(500, help="rollouts per run", ge=1, le=MAX_COUNT)
+    seed: int = option(0, help="master seed (same seed, same curves)", ge=0, le=2**63 - 1)
     block_runs: int = option(
         25,
         help="runs batched per work unit; part of the experiment's identity: changing it "
         "changes the random streams",
         ge=1,
+        le=MAX_COUNT,
     )
     sigma0: float | None = option(
         None, help="PS exploration std [action units]; unset: the task's default", gt=0
     )
-    coach_episodes: int = option(50, help="Sequential: COACH rollouts before PS", ge=0)
+    coach_episodes: int = option(
+        50, help="Sequential: COACH rollouts before PS", ge=0, le=MAX_COUNT
+    )
     advice_rollouts: int | None = option(
-        None, help="the teacher advises only in the first this-many rollouts; unset: always", ge=0
+        None,
+        help="the teacher advises only in the first this-many rollouts; unset: always",
+        ge=0,
+        le=MAX_COUNT,
     )
     epsilon0: float = option(0.6, help="teacher's initial advice probability per step", ge=0, le=1)
     epsilon_decay: float = option(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coachlab.teaching.experiments.blocks import blocks
+from coachlab.teaching.experiments.blocks import blocks, total_rollouts
 from coachlab.teaching.experiments.executors import (
     ExperimentCancelled,
     InProcess,
@@ -38,6 +38,16 @@ class Sink:
         self.counts.append(n)
         if self.stop is not None:
             self.stop.set()
+
+
+@pytest.mark.parametrize("agents", [("coach", "pibb", "teacher"), ("cem",), ("sequential",)])
+@pytest.mark.parametrize("eta", [(0.0,), (0.0, 0.2, 0.4)])
+@pytest.mark.parametrize(("runs", "block_runs"), [(1, 1), (7, 3), (50, 25), (4, 25)])
+def test_the_budget_is_the_sum_over_the_blocks(agents, eta, runs, block_runs):
+    spec = ExperimentSpec(
+        task="cartpole", agents=agents, eta=eta, runs=runs, rollouts=7, block_runs=block_runs
+    )
+    assert total_rollouts(spec) == sum(b.n_runs for b in blocks(spec)) * 7
 
 
 @pytest.fixture(scope="module")
