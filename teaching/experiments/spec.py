@@ -65,13 +65,19 @@ class Option:
     max_len: int | None = None
 
     def bounds_text(self) -> str:
-        """The bounds in words, e.g. ``in [0, 1]`` or ``>= 1``."""
-        low = f"[{self.ge:g}" if self.ge is not None else f"({self.gt:g}"
-        if self.le is not None and (self.ge is not None or self.gt is not None):
-            return f"in {low}, {self.le:g}]"
+        """The bounds in words, e.g. ``in [0, 1]``, ``in (0, 1]`` or ``>= 1``."""
+        low = None
+        if self.ge is not None:
+            low = f"[{_num(self.ge)}"
+        elif self.gt is not None:
+            low = f"({_num(self.gt)}"
+        if low is not None and self.le is not None:
+            return f"in {low}, {_num(self.le)}]"
         if self.le is not None:
-            return f"<= {self.le:g}"
-        return f">= {self.ge:g}" if self.ge is not None else f"> {self.gt:g}"
+            return f"<= {_num(self.le)}"
+        if low is not None:
+            return (">= " if low[0] == "[" else "> ") + low[1:]
+        return "any number"
 
     def violates(self, value: float) -> bool:
         """Whether a number is out of bounds."""
@@ -80,6 +86,11 @@ class Option:
             or (self.gt is not None and value <= self.gt)
             or (self.le is not None and value > self.le)
         )
+
+
+def _num(value: float) -> str:
+    """A bound as written: integers in full (1000000, not 1e+06)."""
+    return str(int(value)) if float(value).is_integer() else f"{value:g}"
 
 
 def option(

@@ -150,7 +150,10 @@ def test_plot_redraws_and_overlays(tiny, tmp_path):
         (["experiment", "--preset", "fig99", "--out", "{tmp}"], "unknown preset"),
         (["experiment", "cartpole", "--eta", "1.5", "--out", "{tmp}"], "eta"),
         (["experiment", "cartpole", "--eta", "x", "--out", "{tmp}"], "comma-separated"),
-        (["experiment", "cartpole", "--runs", "0", "--out", "{tmp}"], "runs must be >= 1"),
+        (
+            ["experiment", "cartpole", "--runs", "0", "--out", "{tmp}"],
+            "runs must be in [1, 1000000]",
+        ),
         (["experiment", "cartpole", "--rollouts", "-3", "--out", "{tmp}"], "rollouts must be"),
         (["experiment", "cartpole", "--teacher", "magic", "--out", "{tmp}"], "unknown teacher"),
         (["experiment", "cartpole", "--preset", "fig5", "--out", "{tmp}"], "not both"),
