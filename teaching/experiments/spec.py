@@ -10,6 +10,7 @@ and the REST API all get the same errors.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import numbers
@@ -133,7 +134,8 @@ class FieldInfo:
         return self.default is MISSING
 
 
-def spec_fields(cls: type) -> list[FieldInfo]:
+@functools.cache
+def spec_fields(cls: type) -> tuple[FieldInfo, ...]:
     """The public fields of an options dataclass (:class:`ExperimentSpec`, :class:`Placement`)."""
     hints = typing.get_type_hints(cls)
     out = []
@@ -145,11 +147,11 @@ def spec_fields(cls: type) -> list[FieldInfo]:
         if typing.get_origin(kind) is tuple:
             kind, is_list = typing.get_args(kind)[0], True
         out.append(FieldInfo(f.name, kind, is_list, optional, f.default, f.metadata["option"]))
-    return out
+    return tuple(out)
 
 
 def _check(info: FieldInfo, value: Any) -> Any:
-    """``value`` normalised (lists to tuples without repeats, ints to floats), or ValueError."""
+    """``value`` normalised (lists to repeat-free tuples, plain numbers); ValueError if bad."""
     opt, name = info.option, info.name
     if value is None:
         if not info.optional:
@@ -161,8 +163,8 @@ def _check(info: FieldInfo, value: Any) -> Any:
     expected = {int: numbers.Integral, float: numbers.Real, str: str}[info.kind]
     if any(not isinstance(v, expected) or isinstance(v, bool) for v in values):
         raise ValueError(f"{name} takes {info.kind.__name__} values, got {value!r}")
-    if info.kind is float:
-        values = tuple(float(v) for v in values)
+    if info.kind is not str:  # plain Python numbers (numpy scalars would not hash as JSON)
+        values = tuple(info.kind(v) for v in values)
     if opt.choices is not None:
         unknown = [str(v) for v in values if v not in opt.choices]
         if unknown:
