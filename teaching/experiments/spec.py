@@ -22,7 +22,7 @@ from typing import Any
 
 from coachlab import __version__
 from coachlab.learners.search import SearchConfig
-from coachlab.sims.registry import task_names
+from coachlab.sims.registry import make, task_names
 from coachlab.teaching.agents import AGENTS, AgentConfig
 from coachlab.teaching.defaults import PS_SIGMA0
 
@@ -32,6 +32,10 @@ AGENT_CHOICES = (*AGENTS, "teacher")
 #: Largest count an experiment takes (runs, rollouts, block runs, episodes): far above any real
 #: experiment, it keeps the arithmetic on absurd input cheap; a server's budget cap is the limit.
 MAX_COUNT = 1_000_000
+
+#: A delayed simulated teacher is credited over its delay +- this many steps (ours: the width of
+#: the live default 0.2-0.6 s window, DESIGN.md "credit", is 20 steps at 50 Hz).
+CREDIT_HALF_WIDTH = 10
 
 #: Field names used before the CLI and the REST API shared one set (stored specs still have them).
 LEGACY_NAMES = {
@@ -271,12 +275,12 @@ class ExperimentSpec:
         from coachlab.learners.hybrid import SequentialConfig
         from coachlab.learners.teacher import TeacherConfig
 
+        dt = make(self.task).spec.dt  # control period [s]
+        low, high = self.delay - CREDIT_HALF_WIDTH, self.delay + CREDIT_HALF_WIDTH
         credit = (
             CreditAssigner.immediate()
             if self.delay == 0
-            else CreditAssigner.uniform(
-                max(0.0, (self.delay - 10) * 0.02), (self.delay + 10) * 0.02
-            )
+            else CreditAssigner.uniform(max(0.0, low * dt), high * dt)
         )
         return AgentConfig(
             coach=CoachConfig(credit=credit),
