@@ -187,8 +187,10 @@ def _check(info: FieldInfo, value: Any) -> Any:
     return values if info.is_list else values[0]
 
 
-def _validate(obj: Any) -> None:
-    for info in spec_fields(type(obj)):
+def _validate(obj: object) -> None:
+    """Check and normalise every field of a frozen options dataclass in place."""
+    cls: type = obj.__class__
+    for info in spec_fields(cls):
         object.__setattr__(obj, info.name, _check(info, getattr(obj, info.name)))
 
 
