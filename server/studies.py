@@ -15,9 +15,11 @@ wrong step), 410 an expired invite, 413 an oversized body, 422 invalid input nam
 from __future__ import annotations
 
 import asyncio
+import html
 import io
 import json
 import logging
+import re
 import tempfile
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
@@ -42,6 +44,7 @@ from coachlab.server.settings import Settings
 from coachlab.storage import export as exports
 from coachlab.storage import studies as st
 from coachlab.storage.models import ParticipantRow, StudyRow, StudyRunRow
+from coachlab.teaching.events import Control, ControlLogged, EpisodeEnded, FeedbackLogged
 from coachlab.teaching.latin import participant_seed
 
 log = logging.getLogger(__name__)
@@ -129,6 +132,8 @@ def _study_public(row: StudyRow, counts: dict[str, int] | None = None) -> dict[s
         "counterbalance": d.counterbalance,
         "participants": counts if counts is not None else None,
         "definition": row.definition,
+        "source": row.source,
+        "open_link": f"/s/{row.id}" if d.recruitment is not None else None,
     }
 
 
@@ -147,6 +152,11 @@ def _participant_public(p: ParticipantRow, d: st.StudyDefinition) -> dict[str, A
         "expires_at": p.expires_at,
         "consented_at": p.consented_at,
         "completed_at": p.completed_at,
+        "step_started_at": p.step_started_at,
+        "external_id": p.external_id,
+        "external_study_id": p.external_study_id,
+        "external_session_id": p.external_session_id,
+        "completion_code": p.completion_code,
     }
 
 
@@ -229,8 +239,153 @@ def _zip_response(
     return respond
 
 
-def _safe_name(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+def plural(n: int, word: str) -> str:
+    """``1 episode``, ``2 episodes``."""
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
+
+
+def block_label(d: st.StudyDefinition, step: st.Step, n_conditions: int) -> str:
+    """What a participant sees as a teaching block's name.
+
+    The researcher's label, or a neutral "Practice" / "Part 2 of 3": never the condition's or
+    the agent's name.
+    """
+    if step.kind == "practice":
+        return (d.practice.label if d.practice is not None else "") or "Practice"
+    if step.condition is None:
+        return ""
+    return d.condition(step.condition).label or f"Part {step.position + 1} of {n_conditions}"
+
+
+# --------------------------------------------------------------------------- pace and clock
+
+#: Controls a study session never takes from the participant (they would change the condition).
+FIXED_CONTROLS = frozenset({"speed", "mode", "end_episode"})
+#: Controls refused unless the block allows pausing (the clock must stay fair).
+PAUSE_CONTROLS = frozenset({"pause", "reset"})
+
+PaceState = Literal["ready", "running", "paused", "stopped"]
+
+
+class Pacer:
+    """Human pace and the fair clock of one study session, fed every event of the live session.
+
+    - **Ready**: the session waits, paused, before every episode (and after a reconnect) until
+      the participant presses Space; the page counts 3-2-1 down and then sends ``resume``, the
+      only time ``resume`` is accepted. Keys meanwhile reach the session and are logged as not
+      applied (reason ``paused``).
+    - **Fair clock**: the running time is the session's step count times its step length, so it
+      only grows while the session runs: connected (the session pauses when nobody is
+      connected) and not paused.
+    - **Budget**: at ``minutes`` of running time the session is paused for good, with a
+      ``pause`` control of value ``"budget"`` in its log, and the moment is stored on the run
+      (``budget_*``). A block of episodes with ``min_minutes`` stops once both are met
+      (value ``"complete"``).
+
+    Attributes:
+        state: ready, running, paused (by the participant, where allowed) or stopped.
+        n_presses: Key presses (downs, not repeats) so far.
+        budget_at: ``(server time, frame_id, i_episode, step)`` when the budget ran out.
+    """
+
+    def __init__(
+        self,
+        live: Any,
+        tdef: st.TeachingDef,
+        on_budget: Callable[[Pacer], None],
+    ) -> None:
+        self.live = live
+        self.tdef = tdef
+        self.on_budget = on_budget
+        self.dt = float(live.session.task.spec.dt)
+        self.state: PaceState = "ready"
+        self.n_presses = 0
+        self.budget_at: tuple[float, int, int, int] | None = None
+        self._is_busy = False
+        live.pause_when_disconnected = True  # the clock must not run for an empty room
+        live.observers.append(self.observe)
+        self._hold("ready")
+        live.is_auto_paused = False  # connecting does not start it: Space does
+
+    @property
+    def running_s(self) -> float:
+        """Connected, unpaused running time so far [s]."""
+        return float(self.live.session.frame_id) * self.dt
+
+    @property
+    def is_complete(self) -> bool:
+        """Whether the block's budget (episodes, minimum time, or minutes) is used."""
+        session = self.live.session
+        if self.budget_at is not None or session.is_finished:
+            return True
+        return self.tdef.is_complete(len(session.costs), self.running_s)
+
+    def _lock(self) -> None:
+        locked = set(FIXED_CONTROLS)
+        if not self.tdef.allow_pause:
+            locked |= PAUSE_CONTROLS
+        if self.state == "running" or (self.state == "paused" and not self.tdef.allow_pause):
+            locked.add("resume")
+        if self.state == "stopped":
+            locked |= {"pause", "resume", "reset"}
+        self.live.locked_controls = frozenset(locked)
+
+    def _hold(self, why: Literal["ready", "budget", "complete"]) -> None:
+        """Pause the session from the server side (logged with ``why`` as the value)."""
+        self.state = "ready" if why == "ready" else "stopped"
+        self._lock()
+        self._is_busy = True
+        try:
+            self.live.handle(Control("pause", why, time.time(), "server"))
+        finally:
+            self._is_busy = False
+
+    def observe(self, event: Any, effects: list[Any]) -> None:
+        """The live session's observer hook: count presses, pace episodes, watch the clock."""
+        if self._is_busy:
+            return
+        for effect in effects:
+            if isinstance(effect, FeedbackLogged) and effect.kind == "down":
+                if effect.reason != "repeat":
+                    self.n_presses += 1
+            elif isinstance(effect, ControlLogged):
+                self._on_control(effect)
+        if self.state == "stopped":
+            return
+        session = self.live.session
+        budget = self.tdef.budget_s()
+        if budget is not None and self.running_s >= budget - 1e-9:
+            self._stop("budget")
+            return
+        if any(isinstance(e, EpisodeEnded) for e in effects) and not session.is_finished:
+            if self.tdef.min_minutes is not None and self.is_complete:
+                self._stop("complete")
+            else:
+                self._hold("ready")
+        elif session.is_finished:
+            self.state = "stopped"
+            self._lock()
+
+    def _on_control(self, effect: ControlLogged) -> None:
+        if self.state == "stopped":
+            return
+        if effect.action == "resume":
+            if effect.source == "server":
+                # A reconnect after the auto-pause: wait for Space again.
+                self._hold("ready")
+            else:
+                self.state = "running"
+                self._lock()
+        elif effect.action == "pause" and effect.source == "client":
+            self.state = "paused"
+            self._lock()
+
+    def _stop(self, why: Literal["budget", "complete"]) -> None:
+        session = self.live.session
+        self._hold(why)
+        if why == "budget":
+            self.budget_at = (time.time(), session.frame_id, session.i_episode, session.step)
+        self.on_budget(self)
 
 
 # --------------------------------------------------------------------------- service
@@ -248,8 +403,11 @@ class StudyService:
         self.settings = settings
         self.auth = auth
         self.last_seen: dict[str, float] = {}
+        """Participant id -> when their page last asked for its state [s since the epoch]."""
         self._owners: dict[str, str] = {}
         self._locks: dict[str, asyncio.Lock] = {}
+        self._pacers: dict[str, Pacer] = {}
+        self._tasks: set[asyncio.Task[None]] = set()
 
     # ------------------------------------------------------------------ app resources
 
@@ -301,8 +459,28 @@ class StudyService:
         study = await _db(st.get_study, self.engine, p.study_id)
         if study.status != "open" and p.status != "completed":
             raise HTTPException(403, "this study is closed; thank you for your interest")
-        self.last_seen[p.id] = time.monotonic()
+        self.last_seen[p.id] = time.time()
         return p, study
+
+    def pacer(self, session_id: str | None) -> Pacer | None:
+        """The pace and clock of a live study session (None when it is not live)."""
+        if session_id is None or self._live(session_id) is None:
+            return None
+        return self._pacers.get(session_id)
+
+    def _budget_reached(self, pacer: Pacer) -> None:
+        """Store the moment a session's time budget ran out (called from its tick)."""
+        if pacer.budget_at is None:
+            return
+        at, frame_id, i_episode, step = pacer.budget_at
+        task = asyncio.get_running_loop().create_task(
+            asyncio.to_thread(
+                st.mark_budget, self.engine, pacer.live.id, at, frame_id, i_episode, step,
+                pacer.running_s,
+            )
+        )  # fmt: skip
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
 
     # ------------------------------------------------------------------ live sessions
 
@@ -323,6 +501,9 @@ class StudyService:
         for sid in session_ids:
             if self._live(sid) is not None:
                 await self.manager.close(sid)
+            self._pacers.pop(sid, None)
+        if self._tasks:
+            await asyncio.gather(*self._tasks, return_exceptions=True)
         writer = getattr(self.app.state, "writer", None)
         if writer is not None:
             await asyncio.to_thread(writer.flush)
@@ -345,28 +526,45 @@ class StudyService:
     def _step_runs(self, runs: list[StudyRunRow], i_step: int) -> list[StudyRunRow]:
         return [r for r in runs if r.i_step == i_step]
 
-    def _teaching_state(self, tdef: st.TeachingDef, step_runs: list[StudyRunRow]) -> dict[str, Any]:
+    def _teaching_state(
+        self, d: st.StudyDefinition, tdef: st.TeachingDef, step_runs: list[StudyRunRow]
+    ) -> dict[str, Any]:
         current = step_runs[-1] if step_runs else None
         live = self._live(current.session_id if current else None)
+        pacer = self.pacer(current.session_id if current else None)
         n_done = len(live.session.costs) if live is not None else 0
-        started = step_runs[0].started_at if step_runs else None
-        elapsed = time.time() - started if started else 0.0
-        if tdef.episodes is not None:
-            is_complete = live is not None and (live.session.is_finished or n_done >= tdef.episodes)
+        running_s = pacer.running_s if pacer is not None else 0.0
+        if pacer is not None:
+            is_complete, state = pacer.is_complete, pacer.state
         else:
-            is_complete = started is not None and elapsed >= (tdef.minutes or 0) * 60
+            # Not live: complete only if a run of this step stopped at its budget.
+            is_complete = any(r.budget_reached_at is not None for r in step_runs)
+            state = "stopped" if is_complete else "ready"
         return {
             "session_id": current.session_id if current and live is not None else None,
             "teach_url": f"/study/teach/{current.session_id}" if current and live else None,
             "episodes": tdef.episodes,
             "minutes": tdef.minutes,
+            "min_minutes": tdef.min_minutes,
             "episodes_done": n_done,
-            "elapsed": elapsed,
+            "running_s": running_s,
+            "budget_s": tdef.budget_s(),
+            "min_s": tdef.min_s(),
+            "left_s": max(0.0, tdef.min_s() - running_s),
+            "state": state,
             "is_complete": bool(is_complete),
+            "is_budget_reached": bool(pacer and pacer.budget_at) or any(
+                r.budget_reached_at is not None for r in step_runs),
             "instructions": tdef.instructions,
+            "task_instructions": d.task_instructions(tdef.task),
+            "key_labels": d.task_key_labels(tdef.task),
             "task": tdef.task,
             "mode": tdef.mode,
-        }
+            "view": tdef.view,
+            "show_cost_curve": tdef.show_cost_curve,
+            "allow_pause": tdef.allow_pause,
+            "countdown": tdef.countdown,
+        }  # fmt: skip
 
     async def state(self, p: ParticipantRow, study: StudyRow) -> dict[str, Any]:
         """What the participant page shows now."""
@@ -374,20 +572,23 @@ class StudyService:
         steps = st.flow(d, p.order)
         step = st.current_step(d, p)
         out: dict[str, Any] = {
-            "study": {"name": study.name, "description": d.description},
+            # Participants see the researcher's title, never the study's internal name.
+            "study": {"title": d.title or "Study", "description": d.description},
             "participant": {"label": p.label, "status": p.status},
             "step": step.to_dict(),
             "i_step": p.i_step,
             "n_steps": len(steps),
             "n_conditions": len(p.order),
+            "has_practice": d.practice is not None,
         }
         if step.kind == "consent":
             out["consent"] = d.consent
         elif step.kind in ("practice", "condition"):
             runs = await _db(st.runs_of, self.engine, p.id)
             out["teaching"] = self._teaching_state(
-                self._teaching_def(d, step), self._step_runs(runs, p.i_step)
+                d, self._teaching_def(d, step), self._step_runs(runs, p.i_step)
             )
+            out["teaching"]["label"] = block_label(d, step, len(p.order))
             if step.kind == "practice":
                 assert d.practice is not None
                 out["teaching"]["is_skippable"] = d.practice.is_skippable
@@ -398,11 +599,13 @@ class StudyService:
                 "name": q.name,
                 "kind": q.kind,
                 "title": q.display_title(),
+                "about": block_label(d, step, len(p.order)) if step.condition else None,
                 "items": [i.model_dump() for i in q.resolved_items()],
             }
         else:
             out["thanks"] = d.thanks
-            out["completion_code"] = d.completion_code
+            out["completion_code"] = d.completion_code_for(p)
+            out["completion_url"] = d.completion_url_for(p)
         return out
 
     async def start(self, p: ParticipantRow, study: StudyRow) -> dict[str, Any]:
@@ -431,8 +634,10 @@ class StudyService:
         except RuntimeError as exc:
             raise HTTPException(503, f"the server is busy, please retry shortly ({exc})") from exc
         condition = "practice" if step.kind == "practice" else step.condition
-        # The condition fixes these; the page hides them and the server refuses them.
-        live.locked_controls = frozenset({"speed", "mode", "end_episode"})
+        # The condition fixes speed, mode and episodes, and pausing unless it allows it; the
+        # page hides them and the server refuses them. The session waits for Space.
+        self._pacers[live.id] = Pacer(live, tdef, self._budget_reached)
+        live.is_blinded = True  # the page's own messages do not name the agent or its phase
         self._owners[live.id] = p.id
         writer = getattr(self.app.state, "writer", None)
         if writer is not None:
@@ -468,22 +673,23 @@ class StudyService:
             raise HTTPException(409, f"the current step is a {step.kind}, not teaching")
         tdef = self._teaching_def(d, step)
         runs = self._step_runs(await _db(st.runs_of, self.engine, p.id), p.i_step)
-        state = self._teaching_state(tdef, runs)
+        state = self._teaching_state(d, tdef, runs)
         may_skip = skip and step.kind == "practice" and d.practice is not None
         if may_skip and not d.practice.is_skippable:  # type: ignore[union-attr]
             raise HTTPException(409, "this study's practice cannot be skipped")
         if not may_skip and not state["is_complete"]:
-            if tdef.episodes is not None:
+            if tdef.episodes is not None and state["episodes_done"] < tdef.episodes:
                 raise HTTPException(
                     409,
-                    f"finish the {tdef.episodes} episodes first "
+                    f"finish the {plural(tdef.episodes, 'episode')} first "
                     f"({state['episodes_done']} done so far)",
                 )
-            left = (tdef.minutes or 0) * 60 - state["elapsed"]
-            raise HTTPException(409, f"keep teaching for {left:.0f} more seconds")
-        await self.close_sessions([r.session_id for r in runs if self._live(r.session_id)])
+            raise HTTPException(409, f"keep teaching for {state['left_s']:.0f} more seconds")
         for r in runs:
-            await _db(st.end_run, self.engine, r.session_id, "done")
+            pacer = self.pacer(r.session_id)
+            running_s = pacer.running_s if pacer is not None else None
+            await _db(st.end_run, self.engine, r.session_id, "done", running_s=running_s)
+        await self.close_sessions([r.session_id for r in runs if self._live(r.session_id)])
         await _db(st.advance, self.engine, p.id, p.i_step)
 
 
@@ -553,7 +759,7 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         service.auth.require(request)
         return await _db(st.get_study, eng(), study_id)
 
-    async def definition_from(request: Request) -> st.StudyDefinition:
+    async def definition_from(request: Request) -> tuple[st.StudyDefinition, str]:
         raw = await _body(request)
         ctype = request.headers.get("content-type", "")
         try:
@@ -561,7 +767,7 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         except UnicodeDecodeError:
             raise HTTPException(422, "the study must be UTF-8 text") from None
         fmt = "yaml" if "yaml" in ctype else "json"
-        return await _db(st.load_definition_text, text, source="", fmt=fmt)
+        return await _db(st.load_definition_text, text, source="", fmt=fmt), text
 
     @router.get("/studies")
     async def list_studies(request: Request) -> dict[str, Any]:
@@ -572,8 +778,8 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
     @router.post("/studies", status_code=201)
     async def create_study(request: Request) -> dict[str, Any]:
         service.auth.require(request)
-        definition = await definition_from(request)
-        row = await _db(st.create_study, eng(), definition)
+        definition, text = await definition_from(request)
+        row = await _db(st.create_study, eng(), definition, source=text)
         return _study_public(row, {})
 
     @router.get("/studies/{study_id}")
@@ -588,8 +794,8 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
     @router.put("/studies/{study_id}")
     async def replace_study(request: Request, study_id: str) -> dict[str, Any]:
         await study_of(request, study_id)
-        definition = await definition_from(request)
-        return _study_public(await _db(st.update_study, eng(), study_id, definition))
+        definition, text = await definition_from(request)
+        return _study_public(await _db(st.update_study, eng(), study_id, definition, source=text))
 
     @router.patch("/studies/{study_id}")
     async def patch_study(request: Request, study_id: str) -> dict[str, Any]:
@@ -669,10 +875,10 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
     @router.get("/studies/{study_id}/export")
     async def export_study(request: Request, study_id: str) -> StreamingResponse:
         row = await study_of(request, study_id)
-        stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+        folder = f"{exports.safe_name(row.name)}-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
         respond = _zip_response(
-            lambda f: exports.export_study(eng(), study_id, f),
-            f"{_safe_name(row.name)}-{stamp}.zip",
+            lambda f: exports.export_study(eng(), study_id, f, folder=folder),
+            f"{folder}.zip",
             prelude=service.flush,
         )
         return await respond()
@@ -740,7 +946,7 @@ async def _dashboard(service: StudyService, row: StudyRow) -> dict[str, Any]:
         service.engine,
         [r.session_id for r in runs if service._live(r.session_id) is None],
     )
-    now = time.monotonic()
+    now = time.time()
     by_participant: dict[str, list[StudyRunRow]] = {}
     for r in runs:
         by_participant.setdefault(r.participant_id, []).append(r)
@@ -754,11 +960,18 @@ async def _dashboard(service: StudyService, row: StudyRow) -> dict[str, Any]:
             curves.setdefault(r.condition, []).extend(costs)
             if live is not None and r.i_step == p.i_step:
                 s = live.session
+                pacer = service.pacer(r.session_id)
+                tdef = d.practice if r.is_practice else d.condition(r.condition)
                 live_info = {
                     "session_id": r.session_id,
                     "condition": r.condition,
                     "episode": s.i_episode,
                     "step": s.step,
+                    "n_presses": pacer.n_presses if pacer is not None else None,
+                    "running_s": pacer.running_s if pacer is not None else None,
+                    "budget_s": tdef.budget_s() if tdef is not None else None,
+                    "min_s": tdef.min_s() if tdef is not None else None,
+                    "pace": pacer.state if pacer is not None else None,
                     "n_feedback": live.n_feedback,
                     "n_connections": len(live.connections),
                     "is_paused": s.is_paused,
@@ -773,6 +986,8 @@ async def _dashboard(service: StudyService, row: StudyRow) -> dict[str, Any]:
         out.append(
             {
                 **_participant_public(p, d),
+                "last_seen": seen,
+                "time_in_step_s": now - p.step_started_at if p.step_started_at else None,
                 "is_online": is_online,
                 "live": live_info,
                 "curves": curves,
@@ -920,7 +1135,29 @@ def _participant_router(service: StudyService) -> APIRouter:  # noqa: C901 - clo
     return router
 
 
-def _pages_router(service: StudyService) -> APIRouter:
+#: Recruitment-platform ids accepted on the open link (Prolific's are 24 hex digits).
+EXTERNAL_ID_PATTERN = r"[A-Za-z0-9_.\-]{1,128}"
+
+
+def _set_participant_cookie(request: Request, response: Response, token: str) -> None:
+    response.set_cookie(
+        PARTICIPANT_COOKIE,
+        token,
+        httponly=True,
+        samesite="lax",
+        secure=request.url.scheme == "https",
+        max_age=90 * 86400,
+    )
+
+
+def _message_page(title: str, text: str, status: int) -> HTMLResponse:
+    """A participant-facing page with one message (invalid link, closed study, ...)."""
+    page = (WEB_DIR / "study_message.html").read_text()
+    page = page.replace("{title}", html.escape(title)).replace("{text}", html.escape(text))
+    return HTMLResponse(page, status_code=status)
+
+
+def _pages_router(service: StudyService) -> APIRouter:  # noqa: C901 - closures
     router = APIRouter(include_in_schema=False)
 
     def admin_page(request: Request, name: str) -> Response:
@@ -944,15 +1181,56 @@ def _pages_router(service: StudyService) -> APIRouter:
     @router.get("/p/{token}", response_class=HTMLResponse)
     async def invite(request: Request, token: str) -> Response:
         response = FileResponse(WEB_DIR / "study_participant.html")
-        if 0 < len(token) <= 128:
-            response.set_cookie(
-                PARTICIPANT_COOKIE,
-                token,
-                httponly=True,
-                samesite="lax",
-                secure=request.url.scheme == "https",
-                max_age=90 * 86400,
+        if 0 < len(token) <= 128 and token.isascii():
+            _set_participant_cookie(request, response, token)
+        response.headers["Referrer-Policy"] = "no-referrer"
+        return response
+
+    @router.get("/s/{study_id}", response_class=HTMLResponse)
+    async def open_link(request: Request, study_id: str) -> Response:
+        """The open study link of a recruitment platform: a participant is made on arrival."""
+        try:
+            study = await _db(st.get_study, service.engine, study_id)
+        except HTTPException:
+            return _message_page("This link is not valid", "Please check the link.", 404)
+        d = st.definition_of(study)
+        r = d.recruitment
+        if r is None or not r.is_open or study.status != "open":
+            return _message_page("This study is closed", "Thank you for your interest.", 403)
+        params = request.query_params
+        ids = {
+            "external_id": params.get(r.participant_param),
+            "external_study_id": params.get(r.study_param),
+            "external_session_id": params.get(r.session_param),
+        }
+        for name, value in ids.items():
+            if value is not None and not re.fullmatch(EXTERNAL_ID_PATTERN, value):
+                what = name.replace("_", " ")
+                return _message_page("This link is not valid", f"Bad {what}.", 422)
+        if not ids["external_id"]:
+            return _message_page(
+                "This link is missing your participant id",
+                f"Please open the study from the recruitment platform (the link needs "
+                f"{r.participant_param}).",
+                422,
             )
+        # The same browser coming back (a reload, a second click): resume.
+        token = participant_token(request)
+        if token:
+            try:
+                p = await _db(st.participant_by_token, service.engine, token)
+                if p.study_id == study.id and p.external_id == ids["external_id"]:
+                    return RedirectResponse("/study", status_code=303)
+            except HTTPException:
+                pass
+        try:
+            new = await _db(st.add_participants, service.engine, study.id, 1, external=ids)
+        except HTTPException as exc:
+            if exc.status_code == 409:
+                return _message_page("You have already taken part", str(exc.detail), 409)
+            raise
+        response = RedirectResponse("/study", status_code=303)
+        _set_participant_cookie(request, response, new[0].token)
         response.headers["Referrer-Policy"] = "no-referrer"
         return response
 
@@ -960,13 +1238,36 @@ def _pages_router(service: StudyService) -> APIRouter:
     async def flow_page() -> FileResponse:
         return FileResponse(WEB_DIR / "study_participant.html")
 
+    @router.get("/favicon.ico")
+    async def favicon() -> FileResponse:
+        return FileResponse(WEB_DIR / "static" / "favicon.svg", media_type="image/svg+xml")
+
     @router.get("/study/teach/{session_id}", response_class=HTMLResponse)
-    async def study_teach(session_id: str) -> HTMLResponse:
-        html = (WEB_DIR / "teach.html").read_text()
+    async def study_teach(request: Request, session_id: str) -> HTMLResponse:
+        page = (WEB_DIR / "teach.html").read_text()
+        # The block's settings go on <body> as data attributes (no inline script: the CSP);
+        # only for the participant who runs the session (or the researcher).
+        attrs: dict[str, str] = {"study": "1"}
+        run = await _db(st.run_for_session, service.engine, session_id)
+        if run is not None and await service.session_guard(request, session_id):
+            study = await _db(st.get_study, service.engine, run.study_id)
+            d = st.definition_of(study)
+            tdef = d.practice if run.is_practice else d.condition(run.condition)
+            if tdef is not None:
+                attrs |= {
+                    "view": tdef.view,
+                    "curve": "1" if tdef.show_cost_curve else "0",
+                    "pause": "1" if tdef.allow_pause else "0",
+                    "countdown": str(tdef.countdown),
+                    "keys": json.dumps(d.task_key_labels(tdef.task)),
+                }
+        data = " ".join(f'data-{k}="{html.escape(v)}"' for k, v in attrs.items())
+        page = page.replace('<body class="teach"', f'<body class="teach study-teach" {data}')
+        page = page.replace("<title>coachlab — teach</title>", "<title>Study</title>")
         inject = (
             '<link rel="stylesheet" href="/static/study.css">\n'
             '<script src="/static/study_teach.js"></script>\n'
         )
-        return HTMLResponse(html.replace("</body>", inject + "</body>"))
+        return HTMLResponse(page.replace("</body>", inject + "</body>"))
 
     return router
