@@ -6,85 +6,52 @@ longest rollout costs. With a :class:`~coachlab.learners.coach.Coach` and a simu
 rows learn from corrections inside the rollout (COACH and the hybrids).
 
 The teacher's random numbers (whether to advise, whether to err) are drawn up front, one per row
-and step, so the numpy reference here and the compiled cart-pole kernel in
-:mod:`coachlab.teaching.fastkernel` consume the same random stream.
+and step, so the numpy steps here and the compiled ones (:mod:`coachlab.teaching.compiled`,
+:mod:`coachlab.teaching.fastkernel`) consume the same random stream and give the same bits.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
-from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from coachlab.learners.coach import Coach
 from coachlab.learners.features import RBFGrid
 from coachlab.learners.policy import act
 from coachlab.learners.teacher import advice
 from coachlab.sims.base import FloatArray, Task
-
-#: Maps observations ``(n_rows, n_obs)`` and their features ``(n_rows, n_features)`` to the
-#: teacher's actions ``(n_rows, n_action)``.
-TeacherPolicy = Callable[[FloatArray, FloatArray], FloatArray]
+from coachlab.teaching.compiled import (
+    GIVEN_ACTION,
+    GIVEN_H,
+    KIND,
+    NEWEST,
+    USE_GIVEN,
+    advance_compiled,
+    driver_for,
+    is_warm,
+    kernel_args,
+    zeros,
+)
+from coachlab.teaching.policies import ExpertTeacher, RBFTeacher
+from coachlab.teaching.rollout import (
+    EpisodeBatch,
+    Inputs,
+    Rollout,
+    TeacherDraws,
+    TeacherPolicy,
+    TeacherRun,
+    finish,
+)
 
 #: "auto" uses the compiled kernel where it applies and numba is installed; "numpy" never does.
 BACKEND_ENV = "COACHLAB_KERNEL"
 
-
-@dataclass(frozen=True)
-class TeacherRun:
-    """A simulated teacher attached to a batch of rollouts.
-
-    Attributes:
-        policy: The teacher's own controller.
-        epsilon: Advice probability per row ``(n_rows,)`` for this rollout.
-        eta: Mistake probability per row ``(n_rows,)``.
-        delay_steps: Reaction delay [steps]: advice at step t judges the state of step t - delay.
-    """
-
-    policy: TeacherPolicy
-    epsilon: FloatArray
-    eta: FloatArray
-    delay_steps: int = 0
-
-
-@dataclass(frozen=True)
-class EpisodeBatch:
-    """What a batch of rollouts produced.
-
-    Attributes:
-        costs: Episode costs ``(n_rows,)`` (summed or averaged per the task's spec).
-        n_steps: Steps each rollout lasted ``(n_rows,)``.
-        failed: Whether each rollout ended by failure ``(n_rows,)``.
-        n_feedback: Number of steps with a non-zero correction per row ``(n_rows,)``.
-    """
-
-    costs: FloatArray
-    n_steps: NDArray[np.int64]
-    failed: NDArray[np.bool_]
-    n_feedback: NDArray[np.int64]
-
-
-@dataclass(frozen=True)
-class TeacherDraws:
-    """Pre-drawn uniforms of a simulated teacher for one batch.
-
-    Attributes:
-        give: ``(horizon, n_rows)``: advise at a step when ``give < epsilon``.
-        flip: ``(horizon, n_rows, n_action)``: the advice is wrong when ``flip < eta``.
-    """
-
-    give: FloatArray
-    flip: FloatArray
-
-    @classmethod
-    def draw(
-        cls, rng: np.random.Generator, horizon: int, n_rows: int, n_action: int
-    ) -> TeacherDraws:
-        """Draw all of a batch's teacher randomness."""
-        return cls(rng.random((horizon, n_rows)), rng.random((horizon, n_rows, n_action)))
+__all__ = [
+    "BACKEND_ENV", "EpisodeBatch", "Inputs", "Rollout", "RowStepper", "TeacherDraws",
+    "TeacherPolicy", "TeacherRun", "advance", "finish", "is_warm", "run_batch", "warm_kernel",
+]  # fmt: skip
 
 
 def run_batch(
@@ -95,6 +62,7 @@ def run_batch(
     rng: np.random.Generator,
     coach: Coach | None = None,
     teacher: TeacherRun | None = None,
+    inputs: Inputs | None = None,
     max_steps: int | None = None,
     backend: str | None = None,
 ) -> EpisodeBatch:
@@ -108,6 +76,7 @@ def run_batch(
         rng: Random source for start noise and the teacher.
         coach: COACH learners, one row per rollout, updated by the teacher's corrections.
         teacher: Simulated teacher (needs ``coach``).
+        inputs: Scripted corrections / actions instead of a simulated teacher.
         max_steps: Horizon override (defaults to the task's).
         backend: "auto" (compiled kernel where available), "numpy" or "numba"; None reads the
             ``COACHLAB_KERNEL`` environment variable (default "auto").
@@ -118,60 +87,123 @@ def run_batch(
     Raises:
         ValueError: For a teacher without a coach, or an unknown or unavailable backend.
     """
-    if teacher is not None and coach is None:
+    if (teacher is not None or (inputs is not None and inputs.h is not None)) and coach is None:
         raise ValueError("a teacher needs a Coach to correct")
     spec = task.spec
     horizon = spec.max_steps if max_steps is None else max_steps
     weights = coach.theta if coach is not None else theta
     n_rows = weights.shape[0]
-    states = task.reset(n_rows, rng=rng)
+    rollout = Rollout.start(task, n_rows, rng)
     draws = TeacherDraws.draw(rng, horizon, n_rows, spec.n_action) if teacher is not None else None
+    if coach is not None:
+        coach.reset_history()
+    advance(
+        task, grid, weights, rollout, horizon,
+        coach=coach, teacher=teacher, draws=draws, inputs=inputs, backend=backend,
+    )  # fmt: skip
+    return finish(
+        task,
+        rollout.totals,
+        rollout.states,
+        rollout.n_steps,
+        rollout.failed,
+        rollout.n_feedback,
+        horizon,
+    )
+
+
+def advance(
+    task: Task,
+    grid: RBFGrid,
+    weights: FloatArray,
+    rollout: Rollout,
+    n_steps: int,
+    *,
+    coach: Coach | None = None,
+    teacher: TeacherRun | None = None,
+    draws: TeacherDraws | None = None,
+    inputs: Inputs | None = None,
+    backend: str | None = None,
+) -> None:
+    """Take up to ``n_steps`` rollout steps on the rows that have not failed (in place).
+
+    One step: features -> policy (or the given action) -> the teacher's or the given
+    corrections -> credit -> COACH -> step cost -> dynamics -> failure test. The live session
+    calls this with one row and one step per tick; :func:`run_batch` with a whole batch.
+
+    Raises:
+        ValueError: For an unknown backend, or "numba" where the compiled kernel cannot run.
+    """
     choice = backend or os.environ.get(BACKEND_ENV, "auto")
     if choice not in ("auto", "numpy", "numba"):
         raise ValueError(f"backend must be auto, numpy or numba, got {choice!r}")
     if choice != "numpy":
-        try:
-            from coachlab.teaching import fastkernel
-        except ImportError as exc:
-            if choice == "numba":
-                raise ValueError(f"the numba backend needs numba ({exc})") from exc
-        else:
-            if fastkernel.applies(task, teacher):
-                return fastkernel.run(task, grid, weights, states, coach, teacher, draws, horizon)
-            if choice == "numba":
-                raise ValueError(f"the compiled kernel does not apply here: {fastkernel.why_not()}")
-    return _run_numpy(task, grid, weights, states, coach, teacher, draws, horizon)
+        kind = _teacher_kind(task, teacher)
+        compiled = driver_for(task) if kind >= 0 else None
+        if compiled is not None:
+            args = kernel_args(
+                task, grid, weights, rollout, n_steps, coach, teacher, draws, inputs, kind
+            )
+            advance_compiled(compiled, args, coach)
+            return
+        if choice == "numba":
+            why = "the teacher is an arbitrary Python callable" if kind < 0 else "numba is missing"
+            raise ValueError(f"the compiled kernel does not apply here: {why}")
+    _advance_numpy(task, grid, weights, rollout, n_steps, coach, teacher, draws, inputs)
 
 
-def _run_numpy(
+def warm_kernel(task: Task) -> bool:
+    """Compile the task's kernel now (a few seconds, once per process); False without numba."""
+    if driver_for(task) is None:
+        return False
+    grid = RBFGrid.for_task(task.spec)
+    weights = np.zeros((1, grid.n_features, task.spec.n_action))
+    run_batch(task, grid, weights, rng=np.random.default_rng(0), max_steps=1, backend="numba")
+    return True
+
+
+def _teacher_kind(task: Task, teacher: TeacherRun | None) -> int:
+    """0 none / given inputs, 1 RBF, 2 the task's expert, -1 not compilable."""
+    if teacher is None:
+        return 0
+    policy = teacher.policy
+    if isinstance(policy, RBFTeacher):
+        return 1
+    if isinstance(policy, ExpertTeacher) and policy.task.algebra.expert is task.algebra.expert:
+        return 2
+    return -1
+
+
+def _advance_numpy(
     task: Task,
     grid: RBFGrid,
     weights: FloatArray,
-    states: FloatArray,
+    ro: Rollout,
+    horizon: int,
     coach: Coach | None,
     teacher: TeacherRun | None,
     draws: TeacherDraws | None,
-    horizon: int,
-) -> EpisodeBatch:
+    inputs: Inputs | None,
+) -> None:
     spec = task.spec
     low, high = spec.action_bounds
     n_rows = weights.shape[0]
-    totals = np.zeros(n_rows)
-    n_steps = np.zeros(n_rows, dtype=np.int64)
-    failed = np.zeros(n_rows, dtype=bool)
-    n_feedback = np.zeros(n_rows, dtype=np.int64)
-    rows = np.arange(n_rows)
-    if coach is not None:
-        coach.reset_history()
+    rows = np.flatnonzero(~ro.failed)
     delay = teacher.delay_steps if teacher is not None else 0
     past_teacher = np.zeros((delay + 1, n_rows, spec.n_action))
     past_learner = np.zeros((delay + 1, n_rows, spec.n_action))
+    given_h = inputs.h if inputs is not None else None
+    given_action = inputs.actions if inputs is not None else None
 
     for t in range(horizon):
-        s = states[rows]
+        if rows.size == 0:
+            break
+        s = ro.states[rows]
         obs = task.observe(s)
         feats = grid(obs)
         actions = act(feats, weights[rows], low, high)
+        if given_action is not None:
+            actions = given_action[t, rows]
         if coach is not None:
             coach.observe(feats, rows)
         if teacher is not None and coach is not None and draws is not None:
@@ -189,34 +221,87 @@ def _run_numpy(
                     draws.flip[t, rows],
                 )
                 coach.correct(h, rows)
-                n_feedback[rows] += np.any(h != 0, axis=1)
-        totals[rows] += task.step_cost(s, actions)
-        n_steps[rows] += 1
+                ro.n_feedback[rows] += np.any(h != 0, axis=1)
+        elif given_h is not None and coach is not None:
+            for m in range(given_h.shape[2]):
+                h = given_h[t, rows, m]
+                coach.correct(h, rows)
+                ro.n_feedback[rows] += np.any(h != 0, axis=1)
+        ro.totals[rows] += task.step_cost(s, actions)
+        ro.n_steps[rows] += 1
         new = task.step(s, actions)
-        states[rows] = new
+        ro.states[rows] = new
+        ro.last_action[rows] = actions
         dead = task.is_failed(new)
         if np.any(dead):
-            failed[rows[dead]] = True
+            ro.failed[rows[dead]] = True
             rows = rows[~dead]
-            if rows.size == 0:
-                break
-    return finish(task, totals, states, n_steps, failed, n_feedback, horizon)
 
 
-def finish(
-    task: Task,
-    totals: FloatArray,
-    states: FloatArray,
-    n_steps: NDArray[np.int64],
-    failed: NDArray[np.bool_],
-    n_feedback: NDArray[np.int64],
-    horizon: int,
-) -> EpisodeBatch:
-    """Turn per-row step-cost totals into episode costs (sum or mean per the task's spec)."""
-    extra = task.fail_cost(states, n_steps) * failed
-    if task.spec.aggregate == "mean":
-        # A failed rollout is averaged over the full horizon: fail_cost fills the missing steps.
-        costs = (totals + extra) / np.where(failed, horizon, np.maximum(n_steps, 1))
-    else:
-        costs = totals + extra
-    return EpisodeBatch(costs, n_steps, failed, n_feedback)
+class RowStepper:
+    """One rollout row advanced one step per call (the live session's ticks).
+
+    The same step as :func:`advance` with one row and one step, with the compiled loop's
+    arguments prepared once per rollout (only the step's inputs change), so a tick costs a few
+    microseconds. Runs compiled once the task's kernel is compiled in this process (see
+    :func:`warm_kernel`), numpy before that or with ``backend="numpy"``; both give the same bits.
+    """
+
+    def __init__(self, task: Task, grid: RBFGrid, coach: Coach, backend: str | None) -> None:
+        self.task, self.grid, self.coach, self.backend = task, grid, coach, backend
+        self._args: list[Any] | None = None
+        self._rollout: Rollout | None = None
+        self._compiled: Any = None
+        self._entry: Any = None
+
+    def _fast(self) -> Any:
+        """The compiled loop to call, or None for numpy (once compiled, it stays compiled)."""
+        if self._compiled is not None or self.backend == "numpy":
+            return self._compiled
+        if self.backend is None and not is_warm(self.task):
+            return None
+        self._compiled = driver_for(self.task)
+        if self._compiled is None and self.backend == "numba":
+            raise ValueError("the compiled kernel does not apply here: numba is missing")
+        return self._compiled
+
+    def step(self, rollout: Rollout, h: FloatArray | None, action: FloatArray | None) -> None:
+        """Advance ``rollout`` (one row) by one step.
+
+        Args:
+            rollout: The row's rollout (a new one starts a new episode).
+            h: Corrections ``(n_corr, n_action)`` applied in this step, or None.
+            action: Tele-op action ``(n_action,)`` replacing the policy's, or None.
+        """
+        n_a = self.task.spec.n_action
+        hs = None if h is None else np.ascontiguousarray(h, dtype=np.float64).reshape(1, 1, -1, n_a)
+        acts = None
+        if action is not None:
+            acts = np.ascontiguousarray(action, dtype=np.float64).reshape(1, 1, n_a)
+        compiled = self._fast()
+        if compiled is None:
+            _advance_numpy(
+                self.task, self.grid, self.coach.theta, rollout, 1, self.coach, None, None,
+                Inputs(hs, acts),
+            )  # fmt: skip
+            return
+        if self._args is None or self._rollout is not rollout:
+            self._args = kernel_args(
+                self.task, self.grid, self.coach.theta, rollout, 1, self.coach, None, None, None, 0
+            )
+            self._rollout = rollout
+            # Call the compiled entry point of these argument types directly: the dispatcher's
+            # type check per call costs more than the step (the types never change here).
+            sig = tuple(compiled.typeof_pyval(a) for a in self._args)
+            found = compiled.overloads.get(sig)
+            self._entry = found.entry_point if found is not None else compiled
+        args = self._args
+        args[NEWEST][0] = self.coach.newest
+        args[KIND] = 0 if hs is None else 3
+        args[GIVEN_H] = zeros(1, 1, 1, n_a) if hs is None else hs
+        args[USE_GIVEN] = acts is not None
+        args[GIVEN_ACTION] = zeros(1, 1, n_a) if acts is None else acts
+        before = int(rollout.n_feedback[0])
+        self._entry(*args)
+        self.coach.newest = int(args[NEWEST][0])
+        self.coach.n_corrections[0] += int(rollout.n_feedback[0]) - before
