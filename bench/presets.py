@@ -24,22 +24,22 @@ BEFORE = Path(__file__).parent / "data" / "presets_before_refactor.npz"
 
 
 def _presets() -> dict[str, dict[str, Any]]:
-    from coachlab.commands import experiment
+    from coachlab.teaching.experiments.presets import PRESETS
 
-    presets: dict[str, dict[str, Any]] = experiment.PRESETS
-    return presets
+    return PRESETS
 
 
 def fingerprint() -> dict[str, np.ndarray]:
     """Every preset's reduced curves (and teacher cost), keyed ``preset/block/column``."""
-    from coachlab.teaching.experiment import ExperimentSpec, blocks, run_block
+    from coachlab.teaching.experiments.blocks import blocks, run_block
+    from coachlab.teaching.experiments.spec import ExperimentSpec
     from coachlab.teaching.teachers import teacher_cost
 
     out: dict[str, np.ndarray] = {}
     for name, base in _presets().items():
         start = time.perf_counter()
-        kw = dict(base, n_runs=2, runs_per_block=2, n_rollouts=ROLLOUTS[base["task"]])
-        kw.setdefault("n_coach_episodes", 10)
+        kw = dict(base, runs=2, block_runs=2, rollouts=ROLLOUTS[base["task"]])
+        kw.setdefault("coach_episodes", 10)
         spec = ExperimentSpec(**kw)
         for block in blocks(spec):
             curves = run_block(spec, block)
