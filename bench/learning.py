@@ -3,17 +3,17 @@
 Every learner searches the same parameters, the weights θ ``(n_features, n_action)`` of the
 task's RBF policy (``RBFGrid.for_task``), starting from θ = 0, and every rollout's cost is the
 episode cost :func:`coachlab.teaching.episodes.run_batch` returns (the experiment runner's cost:
-it is what :func:`coachlab.teaching.experiment.run_block` records). The repo's agents run
-through :func:`~coachlab.teaching.experiment.run_block` with the experiment runner's
+it is what :func:`coachlab.teaching.experiments.blocks.run_block` records). The repo's agents run
+through :func:`~coachlab.teaching.experiments.blocks.run_block` with the experiment runner's
 configuration (``ExperimentSpec.agent_config``, the hybrids with the simulated teacher at
 η = 0); CMA-ES is pycma's ``CMAEvolutionStrategy`` with default settings (population
 4 + ⌊3 ln n⌋, its own step-size and covariance adaptation), started at θ = 0 with the task's
 calibrated exploration std ``PS_SIGMA0`` as its σ0, and given the same number of rollouts.
 
 Figure: per run, the rollouts until the run's trailing mean cost over the last ``FINAL_WINDOW``
-rollouts (:func:`coachlab.teaching.report.rollouts_to_reach`, the runner's own measure) falls
-to the task's threshold (:data:`THRESHOLDS`); runs that never reach it count as budget + 1. The
-table gives the median over runs with a 95 % bootstrap confidence interval, the share of runs
+rollouts (:func:`coachlab.teaching.experiments.report.rollouts_to_reach`, the runner's own
+measure) falls to the task's threshold (:data:`THRESHOLDS`); runs that never reach it count as
+budget + 1. The table gives the median over runs with a 95 % bootstrap confidence interval, the share of runs
 that reached the threshold, the mean final cost (last ``FINAL_WINDOW`` rollouts, 95 % CI), and
 the wall time per run, each as a ratio to CMA-ES measured in the same run.
 """
@@ -30,8 +30,9 @@ from coachlab.learners.features import RBFGrid
 from coachlab.sims.registry import make
 from coachlab.teaching.defaults import PS_SIGMA0
 from coachlab.teaching.episodes import run_batch
-from coachlab.teaching.experiment import Block, ExperimentSpec, run_block
-from coachlab.teaching.report import FINAL_WINDOW, rollouts_to_reach
+from coachlab.teaching.experiments.blocks import Block, run_block
+from coachlab.teaching.experiments.report import FINAL_WINDOW, rollouts_to_reach
+from coachlab.teaching.experiments.spec import ExperimentSpec
 
 #: Cost thresholds per task [episode cost]. Costs are negative rewards, perfect = -max_steps.
 #: Cart-pole: balanced for 1000 of the 5000 steps (20 s, 20 % of perfect); the pendulum: 60 %
@@ -83,7 +84,7 @@ def cma_es_costs(task_name: str, n_runs: int, n_rollouts: int, seed: int) -> np.
 def agent_costs(task_name: str, agent: str, n_runs: int, n_rollouts: int, seed: int) -> np.ndarray:
     """Executed rollout costs ``(n_runs, n_rollouts)`` of a repo agent via the experiment runner."""
     spec = ExperimentSpec(
-        task=task_name, agents=(agent,), n_runs=n_runs, n_rollouts=n_rollouts, seed=seed
+        task=task_name, agents=(agent,), runs=n_runs, rollouts=n_rollouts, seed=seed
     )
     return run_block(spec, Block(agent, 0.0, 0, n_runs)).cost
 
