@@ -11,11 +11,11 @@ configuration (``ExperimentSpec.agent_config``, the hybrids with the simulated t
 calibrated exploration std ``PS_SIGMA0`` as its σ0, and given the same number of rollouts.
 
 Figure: per run, the rollouts until the run's trailing mean cost over the last ``FINAL_WINDOW``
-rollouts (:func:`coachlab.teaching.experiments.report.rollouts_to_reach`, the runner's own
-measure) falls to the task's threshold (:data:`THRESHOLDS`); runs that never reach it count as
-budget + 1. The table gives the median over runs with a 95 % bootstrap confidence interval, the
-share of runs that reached the threshold, the mean final cost (last ``FINAL_WINDOW`` rollouts, 95 % CI), and
-the wall time per run, each as a ratio to CMA-ES measured in the same run.
+rollouts (:func:`coachlab.teaching.experiments.report.rollouts_to_reach`, the runner's own measure)
+falls to the task's threshold (:data:`THRESHOLDS`); runs that never reach it count as budget + 1.
+The table gives the median over runs with a 95 % bootstrap confidence interval, the share of runs
+that reached the threshold, the mean final cost (last ``FINAL_WINDOW`` rollouts, 95 % CI), and the
+wall time per run, each as a ratio to CMA-ES measured in the same run.
 """
 
 from __future__ import annotations
