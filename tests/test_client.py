@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+
+import httpx
 import pytest
 
 from coachlab.client import ApiError, CoachlabClient, CurvesTable, split_url
@@ -23,7 +26,7 @@ def test_experiment_round_trip(server):
     seen = []
     with CoachlabClient(server.url, token="abc") as api:
         exp = api.create_experiment(
-            "cartpole", ["coach", "teacher"], etas=[0.2], n_runs=2, n_rollouts=10, seed=4
+            "cartpole", ["coach", "teacher"], eta=[0.2], runs=2, rollouts=10, seed=4
         )
         assert exp.is_active and exp.progress.total == 20
         done = api.wait(exp.id, timeout=60, poll_s=0.1, on_progress=seen.append)
@@ -49,8 +52,8 @@ def test_experiment_round_trip(server):
 def test_errors_are_api_errors(server):
     with CoachlabClient(server.url, token="abc") as api:
         with pytest.raises(ApiError) as info:
-            api.create_experiment("cartpole", ["coach"], n_runs=0)
-        assert info.value.status == 422 and "n_runs" in str(info.value)
+            api.create_experiment("cartpole", ["coach"], runs=0)
+        assert info.value.status == 422 and "runs" in str(info.value)
         with pytest.raises(ApiError) as info:
             api.experiment("nope")
         assert info.value.status == 404
@@ -65,3 +68,24 @@ def test_split_url():
     assert split_url("https://h/x", "s") == ("https://h", "wss://h/ws/teach/s")
     with pytest.raises(ValueError):
         split_url("ftp://h", "s")
+
+
+def test_create_experiment_sends_only_what_is_given():
+    sent = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        sent.append(json.loads(request.content))
+        return httpx.Response(422, json={"detail": "captured"})
+
+    with CoachlabClient("http://test", transport=httpx.MockTransport(handler)) as api:
+        for call in (
+            lambda: api.create_experiment(preset="fig12", runs=3),
+            lambda: api.create_experiment("cartpole", ("coach",), eta=(0, 0.2), rollouts=7),
+        ):
+            with pytest.raises(ApiError):
+                call()
+    # The server's defaults (the CLI's) apply to everything not sent; tuples go as arrays.
+    assert sent == [
+        {"preset": "fig12", "runs": 3},
+        {"task": "cartpole", "agents": ["coach"], "eta": [0, 0.2], "rollouts": 7},
+    ]

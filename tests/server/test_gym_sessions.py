@@ -169,7 +169,7 @@ def test_bad_tasks_are_422_naming_what_is_needed(server, task, needed):
     assert r.status_code == 422 and needed in r.text, r.text
     r = httpx.post(
         server.url + "/api/experiments",
-        json={"task": task, "agents": ["pibb-cma"], "n_runs": 1, "n_rollouts": 2},
+        json={"task": task, "agents": ["pibb-cma"], "runs": 1, "rollouts": 2},
         headers=AUTH,
     )
     assert r.status_code == 422 and needed in r.text, r.text
@@ -180,9 +180,9 @@ def test_rest_experiment_and_cli_run_a_gym_task(server, tmp_path, capsys):
     body = {
         "task": "gym:Pendulum-v1?max_steps=20",
         "agents": ["pibb-cma"],
-        "n_runs": 2,
-        "n_rollouts": 3,
-        "runs_per_block": 1,
+        "runs": 2,
+        "rollouts": 3,
+        "block_runs": 1,
         "seed": 2,
     }
     r = httpx.post(server.url + "/api/experiments", json=body, headers=AUTH, timeout=30)
@@ -202,7 +202,7 @@ def test_rest_experiment_and_cli_run_a_gym_task(server, tmp_path, capsys):
             "pibb-cma", "--runs", "2", "--rollouts", "3", "--block-runs", "1", "--seed", "2",
             "--jobs", "1", "--no-progress", "--out", str(out)]  # fmt: skip
     assert cli_main(args) == 0
-    assert (out / "curves.csv").read_text() == api_csv.text  # same spec, same bits
+    assert (out / "curves.csv").read_bytes() == api_csv.content  # same spec, same bits
     assert cli_main(["experiment", "gym:CartPole-v1", "--no-progress", "--out", str(out)]) == 2
     assert "action space must be" in capsys.readouterr().err
     assert cli_main(["experiment", "gym:Pendulum-v1", "--agents", "coach", "--out", str(out)]) == 2

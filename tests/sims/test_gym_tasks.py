@@ -18,7 +18,7 @@ from coachlab.sims import registry
 from coachlab.sims.gymnasium_task import GymTask, GymTaskError
 from coachlab.teaching.compiled import driver_for
 from coachlab.teaching.episodes import run_batch
-from coachlab.teaching.experiment import ExperimentSpec
+from coachlab.teaching.experiments.spec import ExperimentSpec
 from coachlab.teaching.keymaps import keymap_for
 from coachlab.teaching.rollout import TeacherRun
 

@@ -150,8 +150,14 @@ def test_plot_redraws_and_overlays(tiny, tmp_path):
         (["experiment", "--preset", "fig99", "--out", "{tmp}"], "unknown preset"),
         (["experiment", "cartpole", "--eta", "1.5", "--out", "{tmp}"], "eta"),
         (["experiment", "cartpole", "--eta", "x", "--out", "{tmp}"], "comma-separated"),
-        (["experiment", "cartpole", "--runs", "0", "--out", "{tmp}"], "n_runs"),
-        (["experiment", "cartpole", "--rollouts", "-3", "--out", "{tmp}"], "n_rollouts"),
+        (
+            ["experiment", "cartpole", "--runs", "0", "--out", "{tmp}"],
+            "runs must be in [1, 1000000]",
+        ),
+        (["experiment", "cartpole", "--rollouts", "-3", "--out", "{tmp}"], "rollouts must be"),
+        (["experiment", "cartpole", "--teacher", "magic", "--out", "{tmp}"], "unknown teacher"),
+        (["experiment", "cartpole", "--preset", "fig5", "--out", "{tmp}"], "not both"),
+        (["experiment", "cartpole", "--address", "auto", "--out", "{tmp}"], "executor ray"),
         (["experiment", "cartpole", "--out", "/proc/forbidden/out"], "cannot write"),
         (["plot", "{tmp}"], "no curves.csv"),
     ],
@@ -169,3 +175,10 @@ def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path):
     assert message in proc.stderr
     assert "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_the_options_table_in_the_docs_is_current():
+    from coachlab.commands.experiment import options_table
+
+    doc = (Path(__file__).parents[2] / "docs" / "api.md").read_text()
+    assert options_table() in doc, "docs/api.md: paste coachlab.commands.experiment.options_table()"
