@@ -1,11 +1,23 @@
-"""Headless and live-tick speed, as ratios measured in one run.
+"""Headless and live-tick speed, as ratios measured in one run, single-threaded on both sides.
 
-- Cart-pole steps/s of the batched kernel (numpy reference and compiled, single-threaded: the
-  compiled row loop runs on one core) vs. Gymnasium CartPole-v1 stepped one env at a time; ours
-  include the 256 RBF features and the policy, Gymnasium steps the physics alone.
-- Every task's compiled and numpy steps/s (the compiled path covers all four tasks).
-- A live cart-pole ``TeachingSession`` tick (``handle(Tick())``: one kernel step, the frame and
-  the publish effect) in microseconds of session work, with numpy and with compiled steps.
+Cart-pole against Gymnasium CartPole-v1 stepped one env at a time (what a Gymnasium user writes),
+two comparisons, each like for like:
+
+- (a) full rollout: RBF(256) features + the linear policy + dynamics on both sides. Gymnasium's
+  loop evaluates the same policy (the shipped teacher's weights) per env and step with this
+  repository's numpy feature and policy code (``RBFGrid``, ``act``; its sign picks the discrete
+  push); ours is ``run_batch`` (numpy batch and compiled rows).
+- (b) physics only: Gymnasium ``env.step`` (with resets) vs our compiled dynamics and failure
+  test alone (:func:`coachlab.teaching.fastkernel.physics`, no features, no policy).
+
+Single-threaded means one core: ``NUMBA_NUM_THREADS=1`` and the BLAS/OpenMP pools limited to one
+thread (threadpoolctl when installed, the environment variables otherwise); the compiled row loop
+runs its rows one after another on one core anyway. Every figure prints its CPU time over wall
+time, which is ~1.0 for one busy core.
+
+Also: every task's compiled and numpy steps/s (the compiled path covers all four tasks), and a
+live cart-pole ``TeachingSession`` tick (``handle(Tick())``: one kernel step, the frame and the
+publish effect) in microseconds of session work, with numpy and with compiled steps.
 
 Absolute times on a shared 2-core box are noisy; each figure is the best of a few repeats.
 ``python -m coachlab.bench.headless``.
@@ -13,15 +25,50 @@ Absolute times on a shared 2-core box are noisy; each figure is the best of a fe
 
 from __future__ import annotations
 
-import json
-import time
+import os
 
-import numpy as np
+for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # before numpy/numba start their pools (if not yet started)
 
-from coachlab.learners.features import RBFGrid
-from coachlab.sims.registry import make, task_names
-from coachlab.teaching.episodes import run_batch
-from coachlab.teaching.teachers import teacher_file
+import contextlib  # noqa: E402
+import json  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable, Iterator  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from coachlab.learners.features import RBFGrid  # noqa: E402
+from coachlab.learners.policy import act  # noqa: E402
+from coachlab.sims.registry import make, task_names  # noqa: E402
+from coachlab.teaching.episodes import run_batch  # noqa: E402
+from coachlab.teaching.teachers import teacher_file  # noqa: E402
+
+Rate = tuple[float, float]
+"""A measured speed: (steps per second, CPU time / wall time of the best repeat)."""
+
+
+@contextlib.contextmanager
+def single_threaded() -> Iterator[None]:
+    """Limit numpy's BLAS/OpenMP pools to one thread for the block (threadpoolctl if present)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # the environment variables above already asked for one thread
+        yield
+        return
+    with threadpool_limits(limits=1):
+        yield
+
+
+def _best(run: Callable[[], float], repeats: int) -> Rate:
+    """Best steps/s of ``repeats`` calls of ``run`` (which returns the steps it took)."""
+    best: Rate = (0.0, 0.0)
+    for _ in range(repeats):
+        wall, cpu = time.perf_counter(), time.process_time()
+        n = run()
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        if n / wall > best[0]:
+            best = (n / wall, cpu / wall)
+    return best
 
 
 def _balancing_theta(n_runs: int) -> np.ndarray:
@@ -30,18 +77,35 @@ def _balancing_theta(n_runs: int) -> np.ndarray:
     return np.repeat(theta[None], n_runs, axis=0)
 
 
-def batched_steps_per_second(backend: str, n_runs: int = 50, repeats: int = 3) -> float:
-    """Simulated steps/s of ``run_batch`` for ``n_runs`` full-length (5000-step) rollouts."""
+def batched_steps_per_second(backend: str, n_runs: int = 50, repeats: int = 3) -> Rate:
+    """Steps/s of ``run_batch`` (features + policy + dynamics), ``n_runs`` 5000-step rollouts."""
     task = make("cartpole")
     grid = RBFGrid.for_task(task.spec)
     theta = _balancing_theta(n_runs)
     run_batch(task, grid, theta[:2], rng=np.random.default_rng(0), max_steps=5, backend=backend)
-    best = 0.0
-    for _ in range(repeats):
-        start = time.perf_counter()
+
+    def run() -> float:
         batch = run_batch(task, grid, theta, rng=np.random.default_rng(0), backend=backend)
-        best = max(best, float(batch.n_steps.sum()) / (time.perf_counter() - start))
-    return best
+        return float(batch.n_steps.sum())
+
+    return _best(run, repeats)
+
+
+def physics_steps_per_second(n_runs: int = 50, horizon: int = 20_000, repeats: int = 3) -> Rate:
+    """Steps/s of the compiled cart-pole dynamics + failure test alone (no features, no policy).
+
+    The push alternates between the force bounds step by step, as the Gymnasium loop's
+    ``t % 2`` does; a failed row restarts from its start state.
+    """
+    from coachlab.teaching import fastkernel
+
+    task = make("cartpole")
+    low, high = task.spec.bounds_arrays
+    actions = np.stack([low, high])
+    physics = fastkernel.physics(task.algebra)
+    states = task.reset(n_runs, rng=np.random.default_rng(0))
+    physics(task.algebra.coeffs, states.copy(), actions, 2)
+    return _best(lambda: physics(task.algebra.coeffs, states.copy(), actions, horizon), repeats)
 
 
 def task_steps_per_second(name: str, backend: str, n_runs: int = 20) -> float:
@@ -76,23 +140,53 @@ def live_tick_microseconds(backend: str, n_ticks: int = 3000, repeats: int = 3) 
     return float(best)
 
 
-def gymnasium_steps_per_second(n_envs: int = 50, n_steps: int = 400, repeats: int = 3) -> float:
-    """Simulated steps/s of Gymnasium CartPole-v1 stepped env by env (no policy cost at all)."""
+def gymnasium_steps_per_second(n_envs: int = 50, n_steps: int = 400, repeats: int = 3) -> Rate:
+    """Steps/s of Gymnasium CartPole-v1 stepped env by env, physics only (no policy cost)."""
     import gymnasium as gym
 
     envs = [gym.make("CartPole-v1") for _ in range(n_envs)]
     for i, env in enumerate(envs):
         env.reset(seed=i)
-    best = 0.0
-    for _ in range(repeats):
-        start = time.perf_counter()
+
+    def run() -> float:
         for t in range(n_steps):
             for env in envs:
                 _, _, terminated, truncated, _ = env.step(t % 2)
                 if terminated or truncated:
                     env.reset()
-        best = max(best, n_envs * n_steps / (time.perf_counter() - start))
-    return best
+        return float(n_envs * n_steps)
+
+    return _best(run, repeats)
+
+
+def gymnasium_policy_steps_per_second(
+    n_envs: int = 50, n_steps: int = 100, repeats: int = 3
+) -> Rate:
+    """Steps/s of Gymnasium CartPole-v1 env by env with the RBF(256) linear policy per step.
+
+    The policy is coachlab's cart-pole policy (the shipped teacher's weights) through the
+    repository's own numpy code, one env at a time: ``RBFGrid`` features of the observation,
+    ``act``, and the sign of the force picks Gymnasium's discrete push.
+    """
+    import gymnasium as gym
+
+    task = make("cartpole")
+    grid = RBFGrid.for_task(task.spec)
+    theta = _balancing_theta(1)[0]
+    low, high = task.spec.bounds_arrays
+    envs = [gym.make("CartPole-v1") for _ in range(n_envs)]
+    obs = [env.reset(seed=i)[0] for i, env in enumerate(envs)]
+
+    def run() -> float:
+        for _ in range(n_steps):
+            for i, env in enumerate(envs):
+                force = act(grid(obs[i][None].astype(np.float64)), theta, low, high)[0, 0]
+                obs[i], _, terminated, truncated, _ = env.step(int(force > 0.0))
+                if terminated or truncated:
+                    obs[i] = env.reset()[0]
+        return float(n_envs * n_steps)
+
+    return _best(run, repeats)
 
 
 def pibb_cma_run_seconds(n_rollouts: int = 1000) -> tuple[float, float]:
@@ -110,21 +204,36 @@ def pibb_cma_run_seconds(n_rollouts: int = 1000) -> tuple[float, float]:
     return elapsed, float(final)
 
 
+def _line(label: str, rate: Rate, ref: Rate | None = None, note: str = "") -> str:
+    ratio = f"   ratio {rate[0] / ref[0]:6.1f}x" if ref is not None else " " * 17
+    return f"  {label:27s}: {rate[0]:12,.0f} steps/s  cpu/wall {rate[1]:4.2f}{ratio}{note}"
+
+
 def main() -> None:
     """Print the headless benchmark."""
-    ref = gymnasium_steps_per_second()
-    numpy_rate = batched_steps_per_second("numpy")
-    print("headless cart-pole, 50 runs x 5000 steps, RBF(256) features + policy + dynamics")
-    print(f"  gymnasium loop     : {ref:12,.0f} steps/s (CartPole-v1, env by env, physics only)")
-    print(f"  coachlab numpy     : {numpy_rate:12,.0f} steps/s   ratio {numpy_rate / ref:5.1f}x")
+    with single_threaded():
+        _main()
+
+
+def _main() -> None:
+    print("headless cart-pole, single-threaded on both sides (one core; cpu/wall ~1.0)")
+    print("(a) like for like, full rollout: RBF(256) features + linear policy + dynamics")
+    gym_policy = gymnasium_policy_steps_per_second()
+    print(_line("gymnasium + numpy policy", gym_policy, note="  (CartPole-v1 env by env)"))
+    print(_line("coachlab numpy, 50 x 5000", batched_steps_per_second("numpy"), gym_policy))
     try:
         fast = batched_steps_per_second("numba")
     except ValueError as exc:
-        print(f"  coachlab compiled  : unavailable ({exc})")
+        print(f"  coachlab compiled: unavailable ({exc})")
         return
-    ratio = fast / ref
+    print(_line("coachlab compiled, 50 x 5000", fast, gym_policy, "  per core (target 40x)"))
+    print("(b) physics only: dynamics + failure test, no features, no policy")
+    gym_physics = gymnasium_steps_per_second()
+    print(_line("gymnasium env.step", gym_physics, note="  (CartPole-v1 env by env)"))
+    print(_line("coachlab compiled dynamics", physics_steps_per_second(), gym_physics))
     print(
-        f"  coachlab compiled  : {fast:12,.0f} steps/s   ratio {ratio:5.1f}x per core (target 40x)"
+        f"(mixed, not like for like: compiled full rollout / gymnasium physics only = "
+        f"{fast[0] / gym_physics[0]:.1f}x, the figure issue 9 first quoted)"
     )
     print("every task, 20 runs, full-length rollouts (steps/s):")
     for name in task_names():

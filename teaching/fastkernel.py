@@ -221,11 +221,48 @@ def _advice(
         h[j] = -hj if flip[j] < eta else hj
 
 
+def _inner_source(template: Callable[..., Any], name: str) -> str:
+    """The source of the function ``name`` defined in ``template``, dedented to module level."""
+    lines = inspect.getsource(template).splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(f"    def {name}("))
+    body = lines[start:]
+    return textwrap.dedent("\n".join(body[: body.index(f"    return {name}")]))
+
+
 def _rows_source() -> str:
     """The row loop's source, at module level (the template :func:`driver` compiles per task)."""
-    lines = inspect.getsource(_template).splitlines()
-    body = lines[lines.index("    def rows(  # noqa: C901 - one flat compiled loop is the point") :]
-    return textwrap.dedent("\n".join(body[: body.index("    return rows")]))
+    return _inner_source(_template, "rows")
+
+
+def _physics_template(step: Any, failed: Any) -> Any:
+    """The dynamics-only loop (no features, no policy: for the physics-only benchmark)."""
+
+    def physics(c: Any, states: FloatArray, actions: FloatArray, horizon: int) -> int:
+        """Step every row ``horizon`` times with ``actions[t % len(actions)]``; return the steps.
+
+        A failed row restarts from its start state (as a Gymnasium loop resets).
+        """
+        n_rows, n_state = states.shape
+        n_a = actions.shape[1]
+        a = np.empty(n_a)
+        s = np.empty(n_state)
+        for r in range(n_rows):
+            for i in range(n_state):
+                s[i] = states[r, i]
+            for t in range(horizon):
+                for j in range(n_a):
+                    a[j] = actions[t % actions.shape[0], j]
+                new = step(c, s, a)
+                for i in range(n_state):
+                    s[i] = new[i]
+                if failed(c, s):
+                    for i in range(n_state):
+                        s[i] = states[r, i]
+            for i in range(n_state):
+                states[r, i] = s[i]
+        return n_rows * horizon
+
+    return physics
 
 
 def _template(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -> Any:  # noqa: C901
@@ -361,6 +398,11 @@ from coachlab.teaching.fastkernel import (
 {rows}
 
 rows = numba.njit(cache=True)(rows)
+
+
+{physics}
+
+physics = numba.njit(cache=True)(physics)
 """
 
 
@@ -377,7 +419,7 @@ def _generated_dir() -> Path:
 
 
 def _compile(algebra: TaskAlgebra) -> Any:
-    """Write (if changed) and import the generated row loop of ``algebra``; return it."""
+    """Write (if changed) and import the generated module of ``algebra``; return it."""
     names = ("step", "cost", "failed", "observe", "expert")
     fns = (algebra.step, algebra.cost, algebra.failed, algebra.observe, algebra.expert)
     module = fns[0].__module__
@@ -389,7 +431,12 @@ def _compile(algebra: TaskAlgebra) -> Any:
     sources = [inspect.getsource(sys.modules[module]), inspect.getsource(ops)]
     sources.append(inspect.getsource(sys.modules[__name__]))
     digest = hashlib.sha256("\0".join(sources).encode()).hexdigest()[:16]
-    text = _GENERATED.format(digest=digest, imports=imports, rows=_rows_source())
+    text = _GENERATED.format(
+        digest=digest,
+        imports=imports,
+        rows=_rows_source(),
+        physics=_inner_source(_physics_template, "physics"),
+    )
     name = "rows_" + module.replace(".", "_")
     path = _generated_dir() / f"{name}.py"
     if not path.exists() or path.read_text() != text:
@@ -397,7 +444,7 @@ def _compile(algebra: TaskAlgebra) -> Any:
         tmp.write_text(text)
         os.replace(tmp, path)  # atomic: concurrent workers never see half a file
     importlib.invalidate_caches()
-    return importlib.import_module(f"coachlab_kernels.{name}").rows
+    return importlib.import_module(f"coachlab_kernels.{name}")
 
 
 def driver(algebra: TaskAlgebra) -> Any:
@@ -413,11 +460,22 @@ def driver(algebra: TaskAlgebra) -> Any:
                 register_jitable(helper)
                 _REGISTERED.add(helper)
         _DRIVERS[key] = _compile(algebra)
-    return _DRIVERS[key]
+    return _DRIVERS[key].rows
+
+
+def physics(algebra: TaskAlgebra) -> Any:
+    """The task's compiled dynamics-only loop ``physics(coeffs, states, actions, horizon)``.
+
+    Only the task's ``step`` and ``failed`` (the same compiled functions the row loop calls):
+    what a physics-only simulator benchmark measures.
+    """
+    driver(algebra)
+    key = (algebra.step, algebra.cost, algebra.failed, algebra.observe, algebra.expert)
+    return _DRIVERS[key].physics
 
 
 def is_compiled(algebra: TaskAlgebra) -> bool:
     """Whether the row loop of ``algebra`` has been compiled (called once) in this process."""
     key = (algebra.step, algebra.cost, algebra.failed, algebra.observe, algebra.expert)
-    fn = _DRIVERS.get(key)
-    return fn is not None and len(fn.signatures) > 0
+    module = _DRIVERS.get(key)
+    return module is not None and len(module.rows.signatures) > 0
