@@ -66,6 +66,13 @@ def advance_compiled(compiled: Any, args: list[Any], coach: Coach | None) -> Non
 
 # Positions of the per-step arguments of the compiled row loop (see fastkernel.rows).
 NEWEST, KIND, GIVEN_H, GIVEN_ACTION, USE_GIVEN, HORIZON, N_FEEDBACK = 11, 15, 22, 23, 24, 25, 30
+# Positions of the COACH arrays and of the first of the rollout's arrays (rollout_args).
+THETA, PSI, HIST, ROLLOUT = 7, 9, 10, 26
+
+
+def rollout_args(ro: Rollout) -> list[Any]:
+    """The rollout's arrays, the last arguments of the compiled row loop (from ``ROLLOUT``)."""
+    return [ro.states, ro.totals, ro.n_steps, ro.failed, ro.n_feedback, ro.last_action]
 
 
 def kernel_args(
@@ -122,5 +129,5 @@ def kernel_args(
         alg.coeffs, tc, low, high, grid.padded_centres, grid.n_centres_array, grid.width_array,
         theta, coach is not None, psi, hist, newest, credit, e, beta,
         kind, t_theta, eps, eta, delay, give, flip, given_h, given_action, use_given,
-        horizon, ro.states, ro.totals, ro.n_steps, ro.failed, ro.n_feedback, ro.last_action,
+        horizon, *rollout_args(ro),
     ]  # fmt: skip

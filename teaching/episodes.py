@@ -25,13 +25,18 @@ from coachlab.sims.base import FloatArray, Task
 from coachlab.teaching.compiled import (
     GIVEN_ACTION,
     GIVEN_H,
+    HIST,
     KIND,
     NEWEST,
+    PSI,
+    ROLLOUT,
+    THETA,
     USE_GIVEN,
     advance_compiled,
     driver_for,
     is_warm,
     kernel_args,
+    rollout_args,
     zeros,
 )
 from coachlab.teaching.policies import ExpertTeacher, RBFTeacher
@@ -253,6 +258,8 @@ class RowStepper:
         self._rollout: Rollout | None = None
         self._compiled: Any = None
         self._entry: Any = None
+        n_a = task.spec.n_action
+        self._no_h, self._no_action = zeros(1, 1, 1, n_a), zeros(1, 1, n_a)
 
     def _fast(self) -> Any:
         """The compiled loop to call, or None for numpy (once compiled, it stays compiled)."""
@@ -264,6 +271,31 @@ class RowStepper:
         if self._compiled is None and self.backend == "numba":
             raise ValueError("the compiled kernel does not apply here: numba is missing")
         return self._compiled
+
+    def _prepare(self, compiled: Any, rollout: Rollout) -> list[Any]:
+        """The loop's arguments for ``rollout``: built once, then only the rollout's swapped in."""
+        args, coach = self._args, self.coach
+        if args is not None and self._rollout is rollout:
+            return args
+        if (
+            args is None
+            or args[THETA] is not coach.theta
+            or args[PSI] is not coach.psi
+            or args[HIST] is not coach.history
+        ):
+            args = kernel_args(
+                self.task, self.grid, coach.theta, rollout, 1, coach, None, None, None, 0
+            )
+            # Call the compiled entry point of these argument types directly: the dispatcher's
+            # type check per call costs more than the step. The types never change here (a new
+            # rollout brings arrays of the same dtypes and shapes), so they are looked up once.
+            sig = tuple(compiled.typeof_pyval(a) for a in args)
+            found = compiled.overloads.get(sig)
+            self._entry = found.entry_point if found is not None else compiled
+        else:
+            args[ROLLOUT:] = rollout_args(rollout)
+        self._args, self._rollout = args, rollout
+        return args
 
     def step(self, rollout: Rollout, h: FloatArray | None, action: FloatArray | None) -> None:
         """Advance ``rollout`` (one row) by one step.
@@ -285,23 +317,19 @@ class RowStepper:
                 Inputs(hs, acts),
             )  # fmt: skip
             return
-        if self._args is None or self._rollout is not rollout:
-            self._args = kernel_args(
-                self.task, self.grid, self.coach.theta, rollout, 1, self.coach, None, None, None, 0
-            )
-            self._rollout = rollout
-            # Call the compiled entry point of these argument types directly: the dispatcher's
-            # type check per call costs more than the step (the types never change here).
-            sig = tuple(compiled.typeof_pyval(a) for a in self._args)
-            found = compiled.overloads.get(sig)
-            self._entry = found.entry_point if found is not None else compiled
-        args = self._args
-        args[NEWEST][0] = self.coach.newest
-        args[KIND] = 0 if hs is None else 3
-        args[GIVEN_H] = zeros(1, 1, 1, n_a) if hs is None else hs
-        args[USE_GIVEN] = acts is not None
-        args[GIVEN_ACTION] = zeros(1, 1, n_a) if acts is None else acts
-        before = int(rollout.n_feedback[0])
+        args = self._prepare(compiled, rollout)
+        coach = self.coach
+        args[NEWEST][0] = coach.newest
+        if hs is None:
+            args[KIND], args[GIVEN_H] = 0, self._no_h
+        else:
+            args[KIND], args[GIVEN_H] = 3, hs
+            before = int(rollout.n_feedback[0])
+        if acts is None:
+            args[USE_GIVEN], args[GIVEN_ACTION] = False, self._no_action
+        else:
+            args[USE_GIVEN], args[GIVEN_ACTION] = True, acts
         self._entry(*args)
-        self.coach.newest = int(args[NEWEST][0])
-        self.coach.n_corrections[0] += int(rollout.n_feedback[0]) - before
+        coach.newest = int(args[NEWEST][0])
+        if hs is not None:
+            coach.n_corrections[0] += int(rollout.n_feedback[0]) - before

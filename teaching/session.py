@@ -339,14 +339,17 @@ class TeachingSession:
                 tuple(self._held), ep.state, self._selection, self._low, self._high
             )
         self._stepper.step(ep.rollout, h, action)
-        h_step = h.sum(axis=0) if h is not None else np.zeros(n_action)
-        ep.n_feedback += len(pending)
-        self._n_applied_recent += len(pending)
-        pending.clear()
-        self._h_recent += h_step
+        h_step = None
+        if h is not None:
+            h_step = h.sum(axis=0)
+            ep.n_feedback += len(pending)
+            self._n_applied_recent += len(pending)
+            pending.clear()
+            self._h_recent += h_step
         self.frame_id += 1
         effects: list[Effect] = []
-        step = ep.step
+        rollout = ep.rollout
+        step = int(rollout.n_steps[0])
         if step % self.config.sample_every == 0:
             effects.append(
                 StepSampled(
@@ -355,11 +358,11 @@ class TeachingSession:
                     step=step,
                     state=tuple(ep.state.tolist()),
                     action=tuple(ep.action.tolist()),
-                    h=tuple(float(v) for v in h_step),
+                    h=(0.0,) * n_action if h_step is None else tuple(h_step.tolist()),
                     cost_so_far=self._cost_so_far(),
                 )
             )
-        if bool(ep.rollout.failed[0]):
+        if rollout.failed[0]:
             effects.extend(self._finish_episode("failed"))
         elif step >= self._horizon:
             effects.extend(self._finish_episode("max_steps"))
@@ -382,7 +385,7 @@ class TeachingSession:
 
     def _publish(self) -> PublishState:
         frame = self.frame()
-        self._h_recent = np.zeros_like(self._h_recent)
+        self._h_recent.fill(0.0)  # the frame holds a copy (a tuple)
         self._n_applied_recent = 0
         return PublishState(frame)
 

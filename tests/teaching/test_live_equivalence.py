@@ -104,3 +104,32 @@ def test_headless_one_call_equals_step_by_step(name):
     batch = finish(task, rollout.totals, rollout.states, rollout.n_steps, rollout.failed,
                    rollout.n_feedback, HORIZON)  # fmt: skip
     assert batch.costs[0] == ended.cost
+
+
+def _many_episodes(name, backend, n_ticks=400):
+    """Every published frame and every episode's end of a session over several short episodes."""
+    config = SessionConfig(task=name, seed=5, max_steps=40, max_episodes=6, agent="simultaneous")
+    s = TeachingSession(config, backend=backend)
+    rng = np.random.default_rng(11)
+    frames, ends = [], []
+    for _ in range(n_ticks):
+        if rng.random() < 0.3:
+            key = s.keymap.keys[rng.integers(len(s.keymap.keys))]
+            s.handle(KeyDown(key))
+            s.handle(KeyUp(key))
+        for e in s.handle(Tick()):
+            if isinstance(e, EpisodeEnded):
+                ends.append((e.i_episode, e.cost, e.n_steps, e.n_feedback, e.theta.tobytes()))
+            elif hasattr(e, "frame"):
+                frames.append(e.frame)
+    return frames, ends
+
+
+@pytest.mark.parametrize("name", ["cartpole", "arm"])
+def test_compiled_live_equals_numpy_live_across_episodes(name):
+    """Each new episode (a new rollout, the agent's next weights) keeps compiled == numpy."""
+    frames_numpy, ends_numpy = _many_episodes(name, "numpy")
+    frames_numba, ends_numba = _many_episodes(name, "numba")
+    assert len(ends_numpy) == 6  # all six episodes ran, so the rollout was swapped five times
+    assert ends_numba == ends_numpy
+    assert frames_numba == frames_numpy
