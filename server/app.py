@@ -10,6 +10,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import os
 import secrets
 import time
 from collections import deque
@@ -52,10 +53,11 @@ from coachlab.server.protocol import (
 from coachlab.server.settings import Settings
 from coachlab.server.studies import install_studies
 from coachlab.server.view import ViewHub
-from coachlab.sims.registry import task_names
+from coachlab.sims.registry import make, task_names
 from coachlab.storage.db import open_engine
 from coachlab.storage.recorder import load_session
 from coachlab.storage.writer import BatchWriter
+from coachlab.teaching.episodes import BACKEND_ENV, warm_kernel
 from coachlab.teaching.events import Control, KeyDown, KeyUp
 from coachlab.teaching.session import AGENTS, SessionConfig
 
@@ -200,6 +202,26 @@ def _check_token(request: Request, settings: Settings) -> None:
         raise HTTPException(401, "an admin token is required to create sessions")
 
 
+async def _warm_kernels() -> None:
+    """Compile every task's kernel (or load it from numba's disk cache) off the event loop.
+
+    Runs in the background after start-up (the server answers meanwhile); a live session steps
+    with numpy until its task's kernel is warm, then compiled (the same bits either way).
+    Skipped when ``COACHLAB_KERNEL=numpy`` asks for the numpy path.
+    """
+    if os.environ.get(BACKEND_ENV, "auto") == "numpy":
+        return
+    for name in task_names():
+        start = time.perf_counter()
+        try:
+            compiled = await asyncio.to_thread(warm_kernel, make(name))
+        except Exception:  # a kernel that cannot compile leaves its sessions on numpy
+            log.exception("warming the compiled kernel of %s failed", name)
+            continue
+        if compiled:
+            log.info("compiled kernel of %s warm in %.2f s", name, time.perf_counter() - start)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """Build the application (settings default to the environment's)."""
     settings = settings or Settings()
@@ -222,9 +244,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.engine, app.state.writer = engine, writer
         app.state.view, app.state.manager = view, manager
         app.state.experiments = experiments
+        warming = asyncio.create_task(_warm_kernels())
         try:
             yield
         finally:
+            warming.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await warming
             await asyncio.to_thread(experiments.close)
             await manager.close_all()
             await asyncio.to_thread(writer.close)
