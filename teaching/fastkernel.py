@@ -104,20 +104,26 @@ def _features(
             tot += fac[d, i]
         for i in range(n_centres[d]):
             fac[d, i] /= tot
-    # Level 0: the factors laid end to end in work[0]; each level multiplies neighbours in pairs
-    # (an odd last one is carried), as RBFGrid.__call__ does, until one vector is left (the last
-    # level is written straight into f).
-    pos = 0
-    for d in range(n_dims):
-        sizes[d] = n_centres[d]
-        for i in range(n_centres[d]):
-            work[0, pos + i] = fac[d, i]
-        pos += n_centres[d]
     if n_dims == 1:
         for q in range(f.shape[0]):
-            f[q] = work[0, q]
+            f[q] = fac[0, q]
         return
-    n_parts, src = n_dims, 0
+    # Each level multiplies neighbours in pairs (an odd last one is carried), as
+    # RBFGrid.__call__ does, until one vector is left (the last level is written straight into
+    # f). The first level reads the factors from fac; the next ones ping-pong in work.
+    out = f if n_dims == 2 else work[0]
+    off, k = 0, 0
+    while k + 1 < n_dims:
+        na, nb = n_centres[k], n_centres[k + 1]
+        _outer(fac[k], na, fac[k + 1], nb, out[off:])
+        sizes[k // 2] = na * nb
+        off += na * nb
+        k += 2
+    if k < n_dims:  # odd one out
+        for i in range(n_centres[k]):
+            out[off + i] = fac[k, i]
+        sizes[k // 2] = n_centres[k]
+    n_parts, src = (n_dims + 1) // 2, 0
     while n_parts > 1:
         dst = 1 - src
         out = f if n_parts == 2 else work[dst]
@@ -125,10 +131,7 @@ def _features(
         while k + 1 < n_parts:
             na, nb = sizes[k], sizes[k + 1]
             b_off = a_off + na
-            for i in range(na):
-                ai = work[src, a_off + i]
-                for j in range(nb):
-                    out[out_off + i * nb + j] = ai * work[src, b_off + j]
+            _outer(work[src, a_off:], na, work[src, b_off:], nb, out[out_off:])
             sizes[k // 2] = na * nb
             out_off += na * nb
             a_off = b_off + nb
@@ -139,6 +142,15 @@ def _features(
             sizes[k // 2] = sizes[k]
         n_parts = (n_parts + 1) // 2
         src = dst
+
+
+@numba.njit(cache=True)  # type: ignore[misc]
+def _outer(a: FloatArray, na: int, b: FloatArray, nb: int, out: FloatArray) -> None:
+    """out[i nb + j] = a[i] b[j] for i < na, j < nb (separate arrays: the loop vectorises)."""
+    for i in range(na):
+        ai = a[i]
+        for j in range(nb):
+            out[i * nb + j] = ai * b[j]
 
 
 @numba.njit(cache=True)  # type: ignore[misc]
