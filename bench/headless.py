@@ -12,8 +12,10 @@ two comparisons, each like for like:
 
 Single-threaded means one core: ``NUMBA_NUM_THREADS=1`` and the BLAS/OpenMP pools limited to one
 thread (threadpoolctl when installed, the environment variables otherwise); the compiled row loop
-runs its rows one after another on one core anyway. Every figure prints its CPU time over wall
-time, which is ~1.0 for one busy core.
+runs its rows one after another on one core anyway. Every figure is given per wall second and per
+CPU second of the process; the ratios are taken per CPU second (per core: on a shared box the
+wall clock also counts the time other processes had the core), and CPU <= wall confirms one
+thread.
 
 Also: every task's compiled and numpy steps/s (the compiled path covers all four tasks), and a
 live cart-pole ``TeachingSession`` tick (``handle(Tick())``: one kernel step, the frame and the
@@ -44,7 +46,7 @@ from coachlab.teaching.episodes import run_batch  # noqa: E402
 from coachlab.teaching.teachers import teacher_file  # noqa: E402
 
 Rate = tuple[float, float]
-"""A measured speed: (steps per second, CPU time / wall time of the best repeat)."""
+"""A measured speed: (steps per wall second, steps per CPU second) of the best repeat."""
 
 
 @contextlib.contextmanager
@@ -66,8 +68,8 @@ def _best(run: Callable[[], float], repeats: int) -> Rate:
         wall, cpu = time.perf_counter(), time.process_time()
         n = run()
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-        if n / wall > best[0]:
-            best = (n / wall, cpu / wall)
+        if n / cpu > best[1]:
+            best = (n / wall, n / cpu)
     return best
 
 
@@ -108,19 +110,22 @@ def physics_steps_per_second(n_runs: int = 50, horizon: int = 20_000, repeats: i
     return _best(lambda: physics(task.algebra.coeffs, states.copy(), actions, horizon), repeats)
 
 
-def task_steps_per_second(name: str, backend: str, n_runs: int = 20) -> float:
+def task_steps_per_second(name: str, backend: str, n_runs: int = 20, repeats: int = 2) -> Rate:
     """Steps/s of full-length rollouts of any task (small random weights; failures end early)."""
     task = make(name)
     grid = RBFGrid.for_task(task.spec)
     theta = np.random.default_rng(0).normal(0, 0.01, (n_runs, grid.n_features, task.spec.n_action))
     run_batch(task, grid, theta[:1], rng=np.random.default_rng(0), max_steps=2, backend=backend)
-    start = time.perf_counter()
-    batch = run_batch(task, grid, theta, rng=np.random.default_rng(0), backend=backend)
-    return float(batch.n_steps.sum()) / (time.perf_counter() - start)
+
+    def run() -> float:
+        batch = run_batch(task, grid, theta, rng=np.random.default_rng(0), backend=backend)
+        return float(batch.n_steps.sum())
+
+    return _best(run, repeats)
 
 
-def live_tick_microseconds(backend: str, n_ticks: int = 3000, repeats: int = 3) -> float:
-    """Session work of one cart-pole ``TeachingSession`` tick [us] (best of ``repeats``)."""
+def live_tick_microseconds(backend: str, n_ticks: int = 3000, repeats: int = 3) -> Rate:
+    """Session work of one cart-pole ``TeachingSession`` tick [us]: (wall, CPU), best repeat."""
     from coachlab.teaching.episodes import warm_kernel
     from coachlab.teaching.events import Tick
     from coachlab.teaching.session import SessionConfig, TeachingSession
@@ -131,13 +136,14 @@ def live_tick_microseconds(backend: str, n_ticks: int = 3000, repeats: int = 3) 
     tick = Tick()
     for _ in range(100):
         session.handle(tick)
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
+
+    def run() -> float:
         for _ in range(n_ticks):
             session.handle(tick)
-        best = min(best, (time.perf_counter() - start) / n_ticks * 1e6)
-    return float(best)
+        return float(n_ticks)
+
+    per_wall, per_cpu = _best(run, repeats)
+    return 1e6 / per_wall, 1e6 / per_cpu
 
 
 def gymnasium_steps_per_second(n_envs: int = 50, n_steps: int = 400, repeats: int = 3) -> Rate:
@@ -205,8 +211,10 @@ def pibb_cma_run_seconds(n_rollouts: int = 1000) -> tuple[float, float]:
 
 
 def _line(label: str, rate: Rate, ref: Rate | None = None, note: str = "") -> str:
-    ratio = f"   ratio {rate[0] / ref[0]:6.1f}x" if ref is not None else " " * 17
-    return f"  {label:27s}: {rate[0]:12,.0f} steps/s  cpu/wall {rate[1]:4.2f}{ratio}{note}"
+    ratio = f"   ratio {rate[1] / ref[1]:6.1f}x" if ref is not None else " " * 17
+    return (
+        f"  {label:28s}: {rate[1]:12,.0f} steps/CPU-s ({rate[0]:12,.0f} steps/wall-s){ratio}{note}"
+    )
 
 
 def main() -> None:
@@ -216,7 +224,7 @@ def main() -> None:
 
 
 def _main() -> None:
-    print("headless cart-pole, single-threaded on both sides (one core; cpu/wall ~1.0)")
+    print("headless cart-pole, single-threaded on both sides; ratios per CPU second (per core)")
     print("(a) like for like, full rollout: RBF(256) features + linear policy + dynamics")
     gym_policy = gymnasium_policy_steps_per_second()
     print(_line("gymnasium + numpy policy", gym_policy, note="  (CartPole-v1 env by env)"))
@@ -233,17 +241,16 @@ def _main() -> None:
     print(_line("coachlab compiled dynamics", physics_steps_per_second(), gym_physics))
     print(
         f"(mixed, not like for like: compiled full rollout / gymnasium physics only = "
-        f"{fast[0] / gym_physics[0]:.1f}x, the figure issue 9 first quoted)"
+        f"{fast[1] / gym_physics[1]:.1f}x, the figure issue 9 first quoted)"
     )
-    print("every task, 20 runs, full-length rollouts (steps/s):")
+    print("every task, 20 runs, full-length rollouts (steps per CPU second):")
     for name in task_names():
-        compiled, numpy_ = (task_steps_per_second(name, b) for b in ("numba", "numpy"))
+        compiled, numpy_ = (task_steps_per_second(name, b)[1] for b in ("numba", "numpy"))
         print(f"  {name:9s} compiled {compiled:12,.0f}   numpy {numpy_:10,.0f}")
-    print("live cart-pole TeachingSession tick (session work per tick):")
+    print("live cart-pole TeachingSession tick (session work per tick, target <= 20 us):")
     for backend in ("numpy", "numba"):
-        print(
-            f"  {backend:6s} steps   : {live_tick_microseconds(backend):7.1f} us (target <= 20 us)"
-        )
+        wall, cpu = live_tick_microseconds(backend)
+        print(f"  {backend:6s} steps   : {cpu:7.1f} us CPU ({wall:7.1f} us wall)")
     seconds, final = pibb_cma_run_seconds()
     print(f"PI^BB-CMA, 1 run x 1000 rollouts: {seconds:.1f} s, final mean-policy cost {final:.0f}")
 
