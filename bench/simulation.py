@@ -5,7 +5,9 @@ copied), each figure beside its reference measured just before in the same proce
 
 - cart-pole rollouts of the shipped balancing teacher's weights (5000 steps each, the 256 RBF
   features, the policy and the dynamics), numpy and compiled kernels, 1 and 50 runs per
-  batch, against Gymnasium CartPole-v1 stepped env by env (physics only);
+  batch, against Gymnasium CartPole-v1 stepped env by env with the same RBF(256) policy
+  evaluated per step by the repository's numpy code (like for like);
+- the compiled cart-pole dynamics alone against Gymnasium's ``env.step`` alone (physics only);
 - every task's compiled steps/s against its numpy steps/s (20 full-length rollouts);
 - one live cart-pole ``TeachingSession`` tick, compiled step against the numpy step [µs].
 """
@@ -22,21 +24,33 @@ from coachlab.sims.registry import task_names
 def _cartpole_rows(quick: bool) -> tuple[list[dict[str, Any]], list[str], float]:
     n_envs, n_steps = (5, 100) if quick else (50, 400)
     repeats = 1 if quick else 3
-    ref = headless.gymnasium_steps_per_second(n_envs, n_steps, repeats)
+    # Per CPU second ([1]): single-threaded on both sides, so per core (see bench/headless.py).
+    ref = headless.gymnasium_policy_steps_per_second(n_envs, n_steps // 4, repeats)[1]
     cases = [("numpy", 1)] if quick else [("numpy", 1), ("numpy", 50), ("numba", 1), ("numba", 50)]
     rows, notes = [], []
     for backend, n_runs in cases:
         try:
-            rate = headless.batched_steps_per_second(backend, n_runs, repeats)
+            rate = headless.batched_steps_per_second(backend, n_runs, repeats)[1]
         except ValueError as exc:
             notes.append(f"{backend} unavailable: {exc}")
             continue
         kernel = "compiled" if backend == "numba" else "numpy"
         rows.append(
             {"figure": f"cart-pole, {kernel}, {n_runs} run(s) per batch", "value": rate,
-             "unit": "steps/s", "reference": ref,
-             "ref_is": f"Gymnasium CartPole-v1, {n_envs} envs one at a time (steps/s)",
+             "unit": "steps/CPU-s", "reference": ref,
+             "ref_is": f"Gymnasium CartPole-v1 + the same RBF(256) numpy policy, {n_envs} envs "
+                       "one at a time (steps/CPU-s)",
              "ratio": ratio(rate, ref)}
+        )  # fmt: skip
+    physics_ref = headless.gymnasium_steps_per_second(n_envs, n_steps, repeats)[1]
+    if not quick:
+        physics = headless.physics_steps_per_second(repeats=repeats)[1]
+        rows.append(
+            {"figure": "cart-pole, compiled dynamics only (no features, no policy)",
+             "value": physics, "unit": "steps/CPU-s", "reference": physics_ref,
+             "ref_is": f"Gymnasium CartPole-v1 env.step, {n_envs} envs one at a time "
+                       "(steps/CPU-s)",
+             "ratio": ratio(physics, physics_ref)}
         )  # fmt: skip
     return rows, notes, ref
 
@@ -45,34 +59,37 @@ def run(quick: bool) -> dict[str, Any]:
     """Steps/s per backend and batch size, per task, and the live tick (see the docstring)."""
     rows, notes, _ = _cartpole_rows(quick)
     for name in ("cartpole",) if quick else task_names():
-        numpy_rate = headless.task_steps_per_second(name, "numpy", 2 if quick else 20)
+        numpy_rate = headless.task_steps_per_second(name, "numpy", 2 if quick else 20)[1]
         try:
-            fast = headless.task_steps_per_second(name, "numba", 2 if quick else 20)
+            fast = headless.task_steps_per_second(name, "numba", 2 if quick else 20)[1]
         except ValueError as exc:
             notes.append(f"{name}: compiled kernel unavailable: {exc}")
             continue
         rows.append(
             {"figure": f"{name}, compiled, {2 if quick else 20} runs", "value": fast,
-             "unit": "steps/s", "reference": numpy_rate, "ref_is": "same task, numpy (steps/s)",
+             "unit": "steps/CPU-s", "reference": numpy_rate,
+             "ref_is": "same task, numpy (steps/CPU-s)",
              "ratio": ratio(fast, numpy_rate)}
         )  # fmt: skip
     n_ticks = 200 if quick else 3000
-    numpy_tick = headless.live_tick_microseconds("numpy", n_ticks, 1 if quick else 3)
+    numpy_tick = headless.live_tick_microseconds("numpy", n_ticks, 1 if quick else 3)[1]
     try:
-        fast_tick = headless.live_tick_microseconds("numba", n_ticks, 1 if quick else 3)
+        fast_tick = headless.live_tick_microseconds("numba", n_ticks, 1 if quick else 3)[1]
     except ValueError as exc:
         notes.append(f"live tick, compiled: unavailable: {exc}")
     else:
         rows.append(
             {"figure": "live cart-pole session tick (handle(Tick())), compiled step",
-             "value": fast_tick, "unit": "µs of session work", "reference": numpy_tick,
-             "ref_is": "same tick, numpy step (µs)", "ratio": ratio(fast_tick, numpy_tick)}
+             "value": fast_tick, "unit": "µs of session work (CPU)", "reference": numpy_tick,
+             "ref_is": "same tick, numpy step (µs CPU)", "ratio": ratio(fast_tick, numpy_tick)}
         )  # fmt: skip
     notes.append(
-        "Cart-pole rows include the 256 RBF features and the policy in every step; the "
-        "Gymnasium reference steps the physics alone (actions alternate 0/1). Each figure is "
-        "the best of the repeats (`bench/headless.py`); issue 16's target for the live tick is "
-        "20 µs of session work."
+        "Cart-pole rollout rows include the 256 RBF features and the policy in every step, and "
+        "so does their Gymnasium reference (the same policy per env and step, its sign picks "
+        "the push); the dynamics-only row is compared with Gymnasium's env.step alone (actions "
+        "alternate 0/1). Single-threaded on both sides; rates per CPU second of the process "
+        "(per core). Each figure is the best of the repeats (`bench/headless.py`); issue 16's "
+        "target for the live tick is 20 µs of session work."
     )
     command = "python -m coachlab.bench --only simulation" + (" --quick" if quick else "")
     return section(
