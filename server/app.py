@@ -12,6 +12,7 @@ import json
 import logging
 import os
 import secrets
+import sys
 import time
 from collections import deque
 from collections.abc import AsyncIterator
@@ -202,24 +203,44 @@ def _check_token(request: Request, settings: Settings) -> None:
         raise HTTPException(401, "an admin token is required to create sessions")
 
 
-async def _warm_kernels() -> None:
-    """Compile every task's kernel (or load it from numba's disk cache) off the event loop.
+_WARM_ALL = (
+    "from coachlab.sims.registry import make, task_names\n"
+    "from coachlab.teaching.episodes import warm_kernel\n"
+    "for name in task_names():\n"
+    "    warm_kernel(make(name))\n"
+)
 
-    Runs in the background after start-up (the server answers meanwhile); a live session steps
-    with numpy until its task's kernel is warm, then compiled (the same bits either way).
-    Skipped when ``COACHLAB_KERNEL=numpy`` asks for the numpy path.
+
+async def _warm_kernels() -> None:
+    """Compile every task's kernel off the event loop, then load it here.
+
+    Runs in the background after start-up (the server answers meanwhile). A child process
+    compiles the kernels into numba's disk cache first (compiling holds a process's GIL for
+    seconds, which would starve this event loop's ticks); this process then loads them from the
+    cache in a thread. A live session steps with numpy until its task's kernel is loaded, then
+    compiled (the same bits either way). Skipped when ``COACHLAB_KERNEL=numpy`` asks for numpy.
     """
     if os.environ.get(BACKEND_ENV, "auto") == "numpy":
         return
+    start = time.perf_counter()
+    child = await asyncio.create_subprocess_exec(
+        sys.executable, "-c", _WARM_ALL,
+        stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        await child.wait()
+    except asyncio.CancelledError:
+        child.kill()
+        raise
     for name in task_names():
-        start = time.perf_counter()
         try:
             compiled = await asyncio.to_thread(warm_kernel, make(name))
         except Exception:  # a kernel that cannot compile leaves its sessions on numpy
             log.exception("warming the compiled kernel of %s failed", name)
             continue
-        if compiled:
-            log.info("compiled kernel of %s warm in %.2f s", name, time.perf_counter() - start)
+        if not compiled:
+            return  # no numba
+    log.info("compiled kernels warm in %.2f s", time.perf_counter() - start)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
