@@ -37,6 +37,37 @@ reported stored and is not in the database afterwards.
 """
 
 
+SECURITY = """\
+## Security
+
+What guards the edge (the attack tests above check each; their figures are in the table):
+
+- **Who may start sessions.** Free sessions (outside a study) are open to this machine only by
+  default (`COACHLAB_FREE_SESSIONS=local`: loopback clients not behind a proxy); anyone else
+  needs a researcher credential (`token`), or nobody (`off`, forced by production mode). They
+  may take at most `max_sessions - reserved_study_sessions` live slots, one address at most
+  `max_free_sessions_per_client`, and close after `free_idle_timeout` without a viewer (they
+  resume from the log). Study participants always find their reserved slots.
+- **One access check** (`server/auth.py`): researchers by the bootstrap admin token, an
+  account's API token (Bearer / `X-Admin-Token`, never a URL) or login cookie (a row of
+  `login_sessions`, so it survives a restart); admins see every study, researchers their own.
+  Participants by their invite token. Study sessions, their exports and simulated-teacher
+  records answer everyone else exactly like unknown ids (404 / close 4404).
+- **Throttle** (`limits`, moving window): `auth_failures_per_minute` wrong logins, Bearer
+  tokens or invite tokens per address (and wrong passwords per user name), then 429.
+- **Browser edge:** websockets refuse a foreign `Origin`; the `Host` header must be one the
+  server serves (links come from `COACHLAB_PUBLIC_URL` when set); every response carries a
+  CSP (own origin, inline scripts by hash, framed only by own pages), `X-Frame-Options:
+  SAMEORIGIN`, `X-Content-Type-Options: nosniff`, HSTS in production; cookies are HTTP-only,
+  SameSite and, in production, Secure.
+- **Logs:** the access log replaces invite tokens, session and other ids and secret query
+  values by short fingerprints; a generated admin token goes to `<data_dir>/admin-token`
+  (owner-only), not the log.
+- **Production mode** (`COACHLAB_ENV=production`) refuses to start with an empty, default or
+  short admin token or without `COACHLAB_PUBLIC_URL`, and says so without echoing the value.
+"""
+
+
 def _value(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:g}"
@@ -57,6 +88,7 @@ def render(figures: dict[str, dict[str, Any]]) -> str:
         name = nodeid.split("::", 1)[-1]
         path = nodeid.split("::", 1)[0]
         lines.append(f"| `{name}` ({path}) | {doc} | {figs or '–'} | {entry['outcome']} |")
+    lines += ["", SECURITY.rstrip()]
     return "\n".join(lines) + "\n"
 
 

@@ -14,12 +14,14 @@ __all__ = ["UsageError", "build_parser", "main"]
 
 #: Sub-command name -> module defining ``add_parser(subparsers)`` and ``run(args) -> int``.
 COMMANDS: dict[str, str] = {
+    "db": "coachlab.commands.db",
     "experiment": "coachlab.commands.experiment",
     "plot": "coachlab.commands.plot",
     "serve": "coachlab.commands.serve",
     "replay": "coachlab.commands.replay",
     "study": "coachlab.commands.study",
     "teacher": "coachlab.commands.teacher",
+    "user": "coachlab.commands.user",
 }
 
 

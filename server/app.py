@@ -17,7 +17,7 @@ import time
 from collections import deque
 from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import (
     Depends,
@@ -30,17 +30,34 @@ from fastapi import (
 )
 from fastapi.responses import FileResponse, HTMLResponse
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError
 from sqlalchemy import Engine
-from starlette.requests import HTTPConnection
 
 import coachlab.web
 from coachlab import __version__
+from coachlab.server.auth import (
+    AUTH_ERRORS,
+    AdminAuth,
+    ErrorOut,
+    build_auth_router,
+    may_reach_session,
+    session_access,
+)
 from coachlab.server.experiments import ExperimentService
 from coachlab.server.experiments import build_router as build_experiments_router
-from coachlab.server.manager import MAX_OUTBOX, Connection, LiveSession, SessionManager
+from coachlab.server.free_sessions import FreeSessions
+from coachlab.server.manager import (
+    MAX_OUTBOX,
+    CapacityError,
+    Connection,
+    LiveSession,
+    SessionManager,
+)
+from coachlab.server.openapi import JsonFloat, JsonInt, install_openapi
 from coachlab.server.protocol import (
+    CLOSE_INTERNAL,
     CLOSE_POLICY,
+    CLOSE_SESSION_ENDED,
     CLOSE_TOO_BIG,
     CLOSE_UNKNOWN_SESSION,
     MAX_CLIENT_INT,
@@ -51,12 +68,15 @@ from coachlab.server.protocol import (
     PongMsg,
     client_adapter,
 )
+from coachlab.server.rootpath import RootPathPages, normalize_root
+from coachlab.server.security import install_security, origin_allowed, public_base
 from coachlab.server.settings import Settings
 from coachlab.server.studies import install_studies
-from coachlab.server.view import ViewHub
-from coachlab.sims.registry import make, task_names
+from coachlab.server.view import ViewHub, install_view_routes
+from coachlab.sims.registry import check_name, is_gym, make, task_names
 from coachlab.storage.db import open_engine
 from coachlab.storage.recorder import load_session
+from coachlab.storage.studies import run_for_session
 from coachlab.storage.writer import BatchWriter
 from coachlab.teaching.episodes import BACKEND_ENV, warm_kernel
 from coachlab.teaching.events import Control, KeyDown, KeyUp
@@ -71,13 +91,13 @@ def available_tasks() -> list[str]:
     """Registered tasks whose module is importable (others land later)."""
     import importlib  # noqa: PLC0415
 
-    from coachlab.sims.registry import _TASKS  # noqa: PLC0415
+    from coachlab.sims.registry import module_of  # noqa: PLC0415
 
     out = []
     for name in task_names():
-        module_name = _TASKS[name].split(":")[0]
+        module_name = module_of(name)
         try:
-            importlib.import_module(module_name)
+            importlib.import_module(module_name or "")
         except ImportError:
             continue
         out.append(name)
@@ -141,22 +161,22 @@ class SessionCreate(BaseModel):
     task: str = "cartpole"
     agent: Literal["coach", "sequential", "simultaneous"] = "coach"
     mode: Literal["teach", "teleop"] = "teach"
-    seed: StrictInt | None = Field(
+    seed: Annotated[JsonInt, Field(ge=0, le=MAX_CLIENT_INT)] | None = Field(
         default=None,
-        ge=0,
-        le=MAX_CLIENT_INT,
         description="Random seed (0 ... 2**31 - 1, the log's integer range); None picks one.",
     )
-    max_episodes: int | None = Field(default=None, ge=1)
-    max_steps: int | None = Field(default=None, ge=1, description="Episode horizon override.")
-    n_coach_episodes: int | None = Field(default=None, ge=0)
-    credit_low: float | None = Field(
-        default=None, ge=0, le=2, description="Shortest assumed reaction delay [s] (0.2)."
+    max_episodes: Annotated[JsonInt, Field(ge=1)] | None = None
+    max_steps: Annotated[JsonInt, Field(ge=1)] | None = Field(
+        default=None, description="Episode horizon override."
     )
-    credit_high: float | None = Field(
-        default=None, ge=0, le=2, description="Longest assumed reaction delay [s] (0.6)."
+    n_coach_episodes: Annotated[JsonInt, Field(ge=0)] | None = None
+    credit_low: Annotated[JsonFloat, Field(ge=0, le=2)] | None = Field(
+        default=None, description="Shortest assumed reaction delay [s] (0.2)."
     )
-    immediate_credit: bool = Field(
+    credit_high: Annotated[JsonFloat, Field(ge=0, le=2)] | None = Field(
+        default=None, description="Longest assumed reaction delay [s] (0.6)."
+    )
+    immediate_credit: StrictBool = Field(
         default=False,
         description="Credit corrections to the current step (a simulated teacher with no delay).",
     )
@@ -186,21 +206,6 @@ class SessionPublic(BaseModel):
     n_connections: int
     costs: list[float]
     config: dict[str, Any]
-
-
-def _check_token(request: Request, settings: Settings) -> None:
-    """Enforce ``free_sessions`` for session creation."""
-    if settings.free_sessions == "on":
-        return
-    if settings.free_sessions == "off":
-        raise HTTPException(403, "free sessions are disabled on this server")
-    given = request.headers.get("x-admin-token") or request.query_params.get("token") or ""
-    auth = request.headers.get("authorization", "")
-    if auth.lower().startswith("bearer "):
-        given = auth[7:]
-    expected = settings.admin_token or ""
-    if not expected or not secrets.compare_digest(given.encode(), expected.encode()):
-        raise HTTPException(401, "an admin token is required to create sessions")
 
 
 _WARM_ALL = (
@@ -243,7 +248,7 @@ async def _warm_kernels() -> None:
     log.info("compiled kernels warm in %.2f s", time.perf_counter() - start)
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None) -> FastAPI:  # noqa: C901 - closures
     """Build the application (settings default to the environment's)."""
     settings = settings or Settings()
 
@@ -253,9 +258,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         writer = BatchWriter(engine)
         view = ViewHub(
             enabled=settings.viser,
-            host=settings.viser_host,
-            first_port=settings.viser_port,
-            max_servers=settings.viser_max_servers,
+            max_views=settings.max_sessions,
+            rate_hz=settings.view_rate_hz,
+            show_panel=settings.view_panel,
         )
         view.start()
         manager = SessionManager(settings, writer, view)
@@ -278,9 +283,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             await asyncio.to_thread(view.stop)
             engine.dispose()
 
+    root = normalize_root(settings.root_path)
     app = FastAPI(title="coachlab", version=__version__, lifespan=lifespan)
     app.state.settings = settings
+    app.state.auth = AdminAuth(app, settings)
+    app.state.free_sessions = FreeSessions(settings)
+    install_security(app, settings, WEB_DIR)
+    install_openapi(app)
+    app.add_middleware(RootPathPages, root=root)  # routing and pages' links under the prefix
     app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
+    install_view_routes(app)  # the 3-D views, forwarded: /view/{session}/ and its websocket
+    app.include_router(build_auth_router())
     # Studies; sets app.state.session_guard, which the session endpoints below consult.
     install_studies(app, settings)
     app.include_router(build_experiments_router())
@@ -293,7 +306,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def teach_page(session_id: str) -> FileResponse:
         return FileResponse(WEB_DIR / "teach.html")
 
-    app.add_api_route("/api/health", health, methods=["GET"])
+    app.add_api_route(
+        "/api/health",
+        health,
+        methods=["GET"],
+        responses={503: {"description": "Session logging has stopped (same body)."}},
+    )
 
     @app.get("/api/tasks")
     async def tasks() -> dict[str, Any]:
@@ -304,24 +322,50 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "free_sessions": settings.free_sessions,
         }
 
-    @app.post("/api/sessions", status_code=201)
+    @app.post(
+        "/api/sessions",
+        status_code=201,
+        responses={
+            **AUTH_ERRORS,
+            403: {"model": ErrorOut, "description": "Free sessions are off on this server."},
+            429: {
+                "model": ErrorOut,
+                "description": "This client holds its most free sessions, or too many failed "
+                "credentials.",
+            },
+            503: {"model": ErrorOut, "description": "No free session slot left."},
+        },
+    )
     async def create_session(body: SessionCreate, request: Request) -> SessionCreated:
-        _check_token(request, settings)
-        if body.task not in available_tasks():
-            raise HTTPException(422, f"unknown task {body.task!r}; known: {available_tasks()}")
+        """Start a free session (who may: ``COACHLAB_FREE_SESSIONS``; see free_sessions.py)."""
+        if not is_gym(body.task) and body.task not in available_tasks():
+            raise HTTPException(
+                422,
+                f"unknown task {body.task!r}; known: {available_tasks()}, or "
+                "gym:ENV_ID (a Gymnasium env with a Box action space)",
+            )
+        try:
+            await asyncio.to_thread(check_name, body.task)
+        except ValueError as exc:
+            raise HTTPException(422, str(exc)) from exc
         config = _session_config(body, settings)
         manager: SessionManager = app.state.manager
-        try:
-            live = await manager.create(config)
-        except RuntimeError as exc:
-            raise HTTPException(503, str(exc)) from exc
+        free: FreeSessions = app.state.free_sessions
+        async with free.slot(request, manager) as made:
+            live = await _create_live(manager, config)
+            live.idle_timeout = settings.free_idle_timeout
+            made.append(live.id)
         return SessionCreated(
             session_id=live.id,
             ws_path=f"/ws/teach/{live.id}",
-            teach_url=str(request.url_for("teach_page", session_id=live.id)),
+            teach_url=f"{public_base(request)}/teach/{live.id}",
         )
 
-    @app.get("/api/sessions/{session_id}", dependencies=[Depends(_session_access)])
+    @app.get(
+        "/api/sessions/{session_id}",
+        dependencies=[Depends(session_access)],
+        responses={404: {"model": ErrorOut, "description": "No session with this id."}},
+    )
     async def get_session(session_id: str) -> SessionPublic:
         manager: SessionManager = app.state.manager
         live = manager.get(session_id)
@@ -363,9 +407,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.websocket("/ws/teach/{session_id}")
     async def teach_socket(ws: WebSocket, session_id: str) -> None:
+        if not origin_allowed(ws):
+            # Refused before the handshake completes (the browser sees HTTP 403).
+            await ws.close(CLOSE_POLICY, "origin not allowed")
+            return
         manager: SessionManager = app.state.manager
         live = None
-        if await _may_reach(app, ws, session_id):
+        if await may_reach_session(ws, session_id):
             live = manager.get(session_id) or await _resumed(app, session_id)
         await ws.accept()
         if live is None:
@@ -401,28 +449,38 @@ def _session_config(body: SessionCreate, settings: Settings) -> SessionConfig:
         raise HTTPException(422, str(exc)) from exc
 
 
+async def _create_live(manager: SessionManager, config: SessionConfig) -> LiveSession:
+    """Start a session, or 503 (with ``Retry-After`` when the server is at capacity)."""
+    try:
+        return await manager.create(config)
+    except CapacityError as exc:
+        headers = {"Retry-After": str(exc.retry_after)}
+        raise HTTPException(503, str(exc), headers=headers) from exc
+    except RuntimeError as exc:
+        raise HTTPException(503, str(exc)) from exc
+
+
 async def _resumed(app: FastAPI, session_id: str) -> LiveSession | None:
     """A logged session that is not live, rebuilt from its log (None: unknown or finished)."""
     logged = await asyncio.to_thread(load_session, app.state.engine, session_id)
     if logged is None:
         return None
+    manager: SessionManager = app.state.manager
+    is_free = await asyncio.to_thread(run_for_session, app.state.engine, session_id) is None
+    if is_free:
+        try:
+            app.state.free_sessions.check_capacity(manager)
+        except HTTPException:
+            log.warning("cannot resume free session %s: no free slot left", session_id)
+            return None
     try:
-        return await app.state.manager.resume(logged)
+        live = await manager.resume(logged)
     except RuntimeError:
         log.warning("cannot resume session %s: the server is full", session_id)
         return None
-
-
-async def _may_reach(app: FastAPI, conn: HTTPConnection, session_id: str) -> bool:
-    """Ask the access hook (``app.state.session_guard``, set by the studies) about a session."""
-    guard = getattr(app.state, "session_guard", None)
-    return True if guard is None else bool(await guard(conn, session_id))
-
-
-async def _session_access(request: Request, session_id: str) -> None:
-    """Dependency: 404 for a session the caller may not reach (the same answer as unknown)."""
-    if not await _may_reach(request.app, request, session_id):
-        raise HTTPException(404, f"no session {session_id!r}")
+    if live is not None and is_free:
+        live.idle_timeout = app.state.settings.free_idle_timeout
+    return live
 
 
 async def _sender(conn: Connection) -> None:
@@ -432,6 +490,9 @@ async def _sender(conn: Connection) -> None:
         conn.wake.clear()
         while conn.outbox and not conn.is_closed:
             await conn.ws.send_text(conn.outbox.popleft())
+        if conn.latest_frame is not None and not conn.is_closed:
+            picture, conn.latest_frame = conn.latest_frame, None
+            await conn.ws.send_text(picture)
         if conn.latest is not None and not conn.is_closed:
             text, conn.latest = conn.latest, None
             await conn.ws.send_text(text)
@@ -472,8 +533,9 @@ def _dispatch(live: LiveSession, conn: Connection, text: str) -> None:
     """Parse one text frame and feed it to the session (errors go back to the client)."""
     try:
         data = json.loads(text)
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        _error(conn, "bad_json", "frames must be JSON text")
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
+        # RecursionError: nesting deeper than the parser's stack ("[" * 4000 fits in a frame).
+        _error(conn, "bad_json", "frames must be JSON text (objects nested at most a few deep)")
         return
     if not isinstance(data, dict) or data.get("type") not in ("key", "control", "ping"):
         kind = data.get("type") if isinstance(data, dict) else None
@@ -537,6 +599,8 @@ async def serve_connection(ws: WebSocket, live: LiveSession, settings: Settings)
             if sender in done:
                 if not sender.cancelled() and sender.exception() is not None:
                     log.info("session %s: send failed: %s", live.id, sender.exception())
+                else:  # the server closed the session (withdrawn, deleted, idle, shutdown)
+                    close_code, reason = CLOSE_SESSION_ENDED, "the session was closed"
                 await _drain(ws, receive, live, conn, settings)
                 break
             message = receive.result()
@@ -568,8 +632,11 @@ async def serve_connection(ws: WebSocket, live: LiveSession, settings: Settings)
                 break
     except WebSocketDisconnect:
         pass
-    except RuntimeError as exc:  # starlette raises this once the socket is gone
-        log.info("session %s: connection ended: %s", live.id, exc)
+    except Exception as exc:  # noqa: BLE001 - close cleanly (if still open), keep the session
+        # Starlette raises RuntimeError once the socket is gone (then the close is a no-op);
+        # anything else is a bug handling one frame.
+        log.info("session %s: connection ended: %r", live.id, exc)
+        close_code, reason = CLOSE_INTERNAL, "internal error"
     finally:
         live.detach(conn)
         sender.cancel()

@@ -29,20 +29,20 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, HTTPException, Query, Request, Security
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import PlainTextResponse, Response
-from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 from sqlalchemy import Engine
 
 from coachlab import __version__
+from coachlab.server.auth import AUTH_ERRORS, ErrorOut, researcher, session_access
 from coachlab.server.settings import Settings
-from coachlab.sims.registry import task_names
+from coachlab.sims.registry import check_name
 from coachlab.storage.experiments import (
     ACTIVE,
     UNFINISHED,
@@ -76,6 +76,10 @@ Status = Literal["queued", "running", "done", "failed", "cancelled", "interrupte
 # ---------------------------------------------------------------------- API models
 
 
+#: Largest count field of an experiment spec (runs, rollouts, episodes).
+MAX_FIELD = 1_000_000
+
+
 class ExperimentCreate(BaseModel):
     """Body of ``POST /api/experiments`` (fields as ``coachlab experiment``'s options)."""
 
@@ -94,16 +98,30 @@ class ExperimentCreate(BaseModel):
         max_length=10,
         description="Mistake probabilities of the simulated teacher (PS agents run once).",
     )
-    n_runs: int = Field(default=10, ge=1, description="Independent runs per agent and eta.")
-    n_rollouts: int = Field(default=100, ge=1, description="Rollouts per run.")
-    seed: int = Field(default=0, ge=0, description="Master seed (same seed = same curves).")
+    # Upper bounds keep the budget check (which walks the blocks) cheap on absurd input; the
+    # budget cap (COACHLAB_MAX_EXPERIMENT_ROLLOUTS) is the real limit.
+    n_runs: int = Field(
+        default=10, ge=1, le=MAX_FIELD, description="Independent runs per agent and eta."
+    )
+    n_rollouts: int = Field(default=100, ge=1, le=MAX_FIELD, description="Rollouts per run.")
+    seed: int = Field(
+        default=0, ge=0, le=2**63 - 1, description="Master seed (same seed = same curves)."
+    )
     runs_per_block: int = Field(
-        default=25, ge=1, description="Runs per work unit; part of the experiment's identity."
+        default=25,
+        ge=1,
+        le=MAX_FIELD,
+        description="Runs per work unit; part of the experiment's identity.",
     )
     sigma0: float | None = Field(default=None, gt=0, description="PS exploration std.")
-    n_coach_episodes: int = Field(default=50, ge=0, description="Sequential: COACH rollouts.")
+    n_coach_episodes: int = Field(
+        default=50, ge=0, le=MAX_FIELD, description="Sequential: COACH rollouts."
+    )
     advice_rollouts: int | None = Field(
-        default=None, ge=0, description="Teacher advises only in the first this-many rollouts."
+        default=None,
+        ge=0,
+        le=MAX_FIELD,
+        description="Teacher advises only in the first this-many rollouts.",
     )
     epsilon0: float = Field(default=0.6, ge=0, le=1, description="Initial advice probability.")
     delay_steps: int = Field(default=0, ge=0, le=100, description="Reaction delay [steps].")
@@ -121,9 +139,7 @@ class ExperimentCreate(BaseModel):
     @field_validator("task")
     @classmethod
     def _known_task(cls, value: str) -> str:
-        if value not in task_names():
-            raise ValueError(f"unknown task {value!r}; known: {', '.join(task_names())}")
-        return value
+        return check_name(value)
 
     def to_spec(self) -> ExperimentSpec:
         """The experiment spec (raises ValueError for combinations pydantic cannot see)."""
@@ -222,12 +238,6 @@ class PlotList(BaseModel):
     plots: list[str]
 
 
-class ErrorOut(BaseModel):
-    """An error (HTTP status code says which)."""
-
-    detail: str
-
-
 class SimulatedTeacherIn(BaseModel):
     """Body of ``POST /api/sessions/{id}/simulated-teacher``: the teacher's parameters."""
 
@@ -254,10 +264,7 @@ class SimulatedTeacherPublic(BaseModel):
     config: dict[str, Any]
 
 
-ERRORS: dict[int | str, dict[str, Any]] = {
-    401: {"model": ErrorOut, "description": "Missing or wrong admin token."},
-    403: {"model": ErrorOut, "description": "The experiments API is disabled (no admin token)."},
-}
+ERRORS: dict[int | str, dict[str, Any]] = AUTH_ERRORS
 NOT_FOUND: dict[int | str, dict[str, Any]] = {
     404: {"model": ErrorOut, "description": "No experiment with this id."}
 }
@@ -780,37 +787,16 @@ class ExperimentService:
 
 
 def total_rollouts(spec: ExperimentSpec) -> int:
-    """Rollouts of a whole experiment (the budget the cap applies to)."""
-    return sum(b.n_runs for b in blocks(spec)) * spec.n_rollouts
+    """Rollouts of a whole experiment (the budget the cap applies to).
+
+    Every (agent, eta) pair of :func:`blocks` runs ``n_runs`` runs, so the pairs are counted on a
+    one-run spec: the check costs the same for 10 runs as for 10**6.
+    """
+    pairs = len(blocks(replace(spec, n_runs=1, runs_per_block=1)))
+    return pairs * spec.n_runs * spec.n_rollouts
 
 
 # ---------------------------------------------------------------------- the router
-
-_api_key = APIKeyHeader(
-    name="X-Admin-Token", auto_error=False, description="The server's COACHLAB_ADMIN_TOKEN."
-)
-_bearer = HTTPBearer(auto_error=False, description="The admin token as a bearer token.")
-
-
-def require_admin(
-    request: Request,
-    key: Annotated[str | None, Security(_api_key)] = None,
-    bearer: Annotated[HTTPAuthorizationCredentials | None, Security(_bearer)] = None,
-) -> None:
-    """Dependency: the request carries the admin token (X-Admin-Token or Bearer).
-
-    Raises:
-        HTTPException: 403 when the server has no admin token, 401 when it is missing or wrong.
-    """
-    settings: Settings = request.app.state.settings
-    expected = settings.admin_token
-    if not expected:
-        raise HTTPException(403, "the experiments API is disabled: set COACHLAB_ADMIN_TOKEN")
-    given = key or (bearer.credentials if bearer is not None else "")
-    if not given or not secrets.compare_digest(given.encode(), expected.encode()):
-        raise HTTPException(
-            401, "an admin token is required", headers={"WWW-Authenticate": "Bearer"}
-        )
 
 
 def _service(request: Request) -> ExperimentService:
@@ -834,7 +820,7 @@ def _not_done(row: ExperimentRow) -> HTTPException:
 
 router = APIRouter()
 """The ``/api/experiments`` and simulated-teacher routes (state comes from ``app.state``)."""
-admin = [Depends(require_admin)]
+admin = [Depends(researcher)]
 
 
 @router.post(
@@ -1036,8 +1022,9 @@ async def get_plot(experiment_id: str, name: str, request: Request) -> Response:
     "/api/sessions/{session_id}/simulated-teacher",
     status_code=201,
     tags=["sessions"],
+    dependencies=[Depends(session_access)],
     responses={
-        404: {"model": ErrorOut, "description": "No live session with this id."},
+        404: {"model": ErrorOut, "description": "No live session with this id (or not yours)."},
         409: {"model": ErrorOut, "description": "The session has finished."},
     },
     summary="Mark a live session as taught by a simulated teacher",
@@ -1045,7 +1032,10 @@ async def get_plot(experiment_id: str, name: str, request: Request) -> Response:
 async def mark_simulated(
     session_id: str, body: SimulatedTeacherIn, request: Request
 ) -> SimulatedTeacherPublic:
-    """Record a simulated teacher (the session id is the capability, as for the websocket).
+    """Record a simulated teacher (with the websocket's access check).
+
+    A study's session needs its participant's token or a researcher's credentials; without
+    them it looks exactly like an unknown one.
 
     ``coachlab teacher`` calls this before it connects, so logs and exports can tell
     simulated from human teaching (table ``simulated_teachers``).
@@ -1053,7 +1043,7 @@ async def mark_simulated(
     service = _service(request)
     live = request.app.state.manager.get(session_id)
     if live is None:
-        raise HTTPException(404, f"no live session {session_id!r}")
+        raise HTTPException(404, f"no session {session_id!r}")  # as session_access says
     if live.session.is_finished:
         raise HTTPException(409, f"session {session_id} has finished")
     writer: BatchWriter = request.app.state.writer
@@ -1068,7 +1058,13 @@ async def mark_simulated(
 @router.get(
     "/api/sessions/{session_id}/simulated-teacher",
     tags=["sessions"],
-    responses={404: {"model": ErrorOut, "description": "Not taught by a simulated teacher."}},
+    dependencies=[Depends(session_access)],
+    responses={
+        404: {
+            "model": ErrorOut,
+            "description": "No such session, not yours, or not taught by a simulated teacher.",
+        }
+    },
     summary="The simulated teachers of a session",
 )
 async def get_simulated(session_id: str, request: Request) -> list[SimulatedTeacherPublic]:
@@ -1076,7 +1072,8 @@ async def get_simulated(session_id: str, request: Request) -> list[SimulatedTeac
     service = _service(request)
     rows = await asyncio.to_thread(service.store.simulated_teachers, session_id)
     if not rows:
-        raise HTTPException(404, f"session {session_id!r} has no simulated teacher")
+        # The same answer as an unknown or unreachable session (session_access).
+        raise HTTPException(404, f"no session {session_id!r}")
     return [
         SimulatedTeacherPublic(
             session_id=r.session_id, created_at=r.created_at, client=r.client, config=r.config

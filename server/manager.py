@@ -28,6 +28,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from fastapi import WebSocket
@@ -67,8 +68,32 @@ log = logging.getLogger(__name__)
 
 #: Re-anchor the tick schedule after falling this far behind [s] (e.g. the process was stopped).
 MAX_LAG = 0.25
+#: Most rendered frames a second a session streams to its page (tasks without a 3-D scene that
+#: render themselves, e.g. gym: tasks); fewer if its ticks are slower [Hz].
+FRAME_HZ = 15.0
+#: Rendering runs on the event loop, so after a frame that took d seconds the next waits at
+#: least FRAME_LOAD * d: rendering takes at most 1 / FRAME_LOAD of the loop's time (but a
+#: picture comes at least every FRAME_GAP_MAX seconds; the first render, which loads the
+#: renderer, is slow) [-].
+FRAME_LOAD = 5.0
+#: Longest wait between two pictures [s].
+FRAME_GAP_MAX = 1.0
 #: Reliable messages a connection may have unsent before it is closed as not reading.
 MAX_OUTBOX = 1000
+#: Seconds a refused client is told to wait (``Retry-After``): sessions end in minutes.
+CAPACITY_RETRY_AFTER = 60
+
+
+class CapacityError(RuntimeError):
+    """The server runs as many live sessions as it can hold at 50 Hz.
+
+    Attributes:
+        retry_after: Seconds to wait before trying again.
+    """
+
+    def __init__(self, message: str, *, retry_after: int) -> None:
+        super().__init__(message)
+        self.retry_after = retry_after
 
 
 @dataclass(eq=False)
@@ -78,12 +103,14 @@ class Connection:
     Attributes:
         ws: The socket.
         latest: The newest state frame not yet sent (coalesced: later frames overwrite it).
+        latest_frame: The newest rendered ``frame`` message not yet sent (coalesced too).
         outbox: Reliable messages not yet sent.
         wake: Set when there is something to send.
     """
 
     ws: WebSocket
     latest: str | None = None
+    latest_frame: str | None = None
     outbox: deque[str] = field(default_factory=deque)
     wake: asyncio.Event = field(default_factory=asyncio.Event)
     is_closed: bool = False
@@ -100,6 +127,11 @@ class Connection:
         if self.latest is not None:
             self.n_coalesced += 1
         self.latest = text
+        self.wake.set()
+
+    def send_frame(self, text: str) -> None:
+        """Offer the newest rendered picture (replacing an unsent older one)."""
+        self.latest_frame = text
         self.wake.set()
 
 
@@ -141,11 +173,13 @@ class LiveSession:
         self.session = session if session is not None else TeachingSession(config)
         self.recorder = recorder
         self.view = view
-        self.viser_port: int | None = None
+        self.has_view = False
         self.pause_when_disconnected = pause_when_disconnected
         self.connections: set[Connection] = set()
         # Control actions clients may not send (a study fixes speed, mode and episode count).
         self.locked_controls: frozenset[str] = frozenset()
+        # Close after this long without a viewer [s] (None: the server's idle_timeout).
+        self.idle_timeout: float | None = None
         # Called as observer(event, effects) after each handled event (a study's pacing/clock).
         self.observers: list[Callable[[Event, list[Effect]], None]] = []
         # A blinded study session: hello and state messages leave out the agent and its phase.
@@ -160,6 +194,15 @@ class LiveSession:
         self._running = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
         self._scene: Scene = self.session.task.scene()
+        # Tasks without a 3-D scene that render themselves (gym: tasks) stream their frames.
+        render = getattr(self.session.task, "render_frame", None)
+        self._render: Callable[[Any], str | None] | None = (
+            render
+            if not self._scene.bodies and getattr(self.session.task, "can_render", False)
+            else None
+        )
+        self._last_render = -float("inf")
+        self._render_gap = 1.0 / FRAME_HZ
         self.n_feedback = 0
         # Logged inputs not yet confirmed on disk: (writer sequence number, input seq).
         self.unstored: deque[tuple[int, int]] = deque()
@@ -307,41 +350,70 @@ class LiveSession:
             now = time.perf_counter()
             self.key_latency.extend(now - t for t in self._awaiting)
             self._awaiting.clear()
-        if self.view is not None and self.viser_port is not None:
+        if self.view is not None and self.has_view:
             self.view.push(self.id, self.session.state)
         if not self.connections:
             return
         text = self.state_json(frame)
+        picture = self.frame_json(frame.frame_id, force=False)
         for conn in self.connections:
             conn.send_state(text)
+            if picture is not None:
+                conn.send_frame(picture)
+
+    def _frame_image(self, force: bool) -> str | None:
+        """A rendered frame (data URL) at most :data:`FRAME_HZ` times a second, or None.
+
+        Slow renderers get fewer frames (see :data:`FRAME_LOAD`).
+        """
+        if self._render is None:
+            return None
+        now = time.monotonic()
+        if not force and now - self._last_render < self._render_gap:
+            return None
+        self._last_render = now
+        try:
+            image = self._render(self.session.state)
+        except Exception:  # noqa: BLE001 - a broken renderer must not stop the session
+            log.exception("session %s: render failed; frames off", self.id)
+            self._render = None
+            return None
+        took = time.monotonic() - now
+        self._render_gap = min(FRAME_GAP_MAX, max(1.0 / FRAME_HZ, FRAME_LOAD * took))
+        return image
+
+    def frame_json(self, frame_id: int, *, force: bool) -> str | None:
+        """A ``frame`` message (the rendered picture) when one is due (always if ``force``)."""
+        image = self._frame_image(force)
+        if image is None:
+            return None
+        return json.dumps({"type": "frame", "frame_id": frame_id, "image": image})
 
     def state_json(self, frame: Frame) -> str:
         """The ``state`` message of a frame (hot path: plain json, shape checked by a test)."""
         poses = self._scene.poses(self.session.state)
-        return json.dumps(
-            {
-                "type": "state",
-                "frame_id": frame.frame_id,
-                "episode": frame.i_episode,
-                "step": frame.step,
-                "state": _r(frame.state),
-                "poses": {
-                    name: {"position": _r(pos), "wxyz": _r(q)} for name, (pos, q) in poses.items()
-                },
-                "action": _r(frame.action),
-                "h": _r(frame.h),
-                "cost_so_far": round(frame.cost_so_far, 6),
-                "held": list(frame.held),
-                "mode": frame.mode,
-                "phase": "" if self.is_blinded else frame.phase,
-                "paused": frame.is_paused,
-                "finished": frame.is_finished,
-                "speed": frame.speed,
-                "selection": frame.selection,
-                "n_corrections": frame.n_corrections,
+        msg = {
+            "type": "state",
+            "frame_id": frame.frame_id,
+            "episode": frame.i_episode,
+            "step": frame.step,
+            "state": _r(frame.state),
+            "poses": {
+                name: {"position": _r(pos), "wxyz": _r(q)} for name, (pos, q) in poses.items()
             },
-            separators=(",", ":"),
-        )
+            "action": _r(frame.action),
+            "h": _r(frame.h),
+            "cost_so_far": round(frame.cost_so_far, 6),
+            "held": list(frame.held),
+            "mode": frame.mode,
+            "phase": "" if self.is_blinded else frame.phase,
+            "paused": frame.is_paused,
+            "finished": frame.is_finished,
+            "speed": frame.speed,
+            "selection": frame.selection,
+            "n_corrections": frame.n_corrections,
+        }
+        return json.dumps(msg, separators=(",", ":"))
 
     def hello(self) -> HelloMsg:
         """The ``hello`` message for a (re)connecting viewer."""
@@ -363,7 +435,8 @@ class LiveSession:
             ],
             camera_position=list(scene.camera_position),
             camera_look_at=list(scene.camera_look_at),
-            viser_port=self.viser_port,
+            view_path=f"view/{self.id}/" if self.has_view else None,
+            frames=self._render is not None,
             costs=list(self.session.costs),
             max_episodes=self.config.max_episodes,
             stored_seq=self.stored_seq,
@@ -376,7 +449,11 @@ class LiveSession:
         self.connections.add(conn)
         self.last_connected = time.monotonic()
         conn.send_reliable(self.hello().model_dump_json())
-        conn.send_state(self.state_json(self.session.frame()))
+        frame = self.session.frame()
+        conn.send_state(self.state_json(frame))
+        picture = self.frame_json(frame.frame_id, force=True)
+        if picture is not None:
+            conn.send_frame(picture)
         if self.is_auto_paused:
             self.is_auto_paused = False
             self.handle(Control("resume", server_time=time.time(), source="server"))
@@ -427,14 +504,31 @@ class SessionManager:
                 if live.unstored:
                     live.confirm_stored(writer)
 
-    async def create(self, config: SessionConfig) -> LiveSession:
-        """Create, log and start a session (its 3-D view starts in a worker thread).
+    def _check_capacity(self) -> None:
+        """Refuse a session beyond the measured capacity (``max_sessions``).
 
         Raises:
-            RuntimeError: When ``max_sessions`` sessions are live.
+            CapacityError: When ``max_sessions`` sessions are live.
         """
         if len(self.sessions) >= self.settings.max_sessions:
-            raise RuntimeError(f"too many live sessions ({self.settings.max_sessions})")
+            raise CapacityError(
+                f"the server is full: {len(self.sessions)} live sessions, the most it runs at "
+                f"50 Hz is {self.settings.max_sessions}; retry in a minute",
+                retry_after=CAPACITY_RETRY_AFTER,
+            )
+
+    async def create(self, config: SessionConfig, *, show_panel: bool | None = None) -> LiveSession:
+        """Create, log and start a session (its 3-D view starts in a worker thread).
+
+        Args:
+            config: The session.
+            show_panel: Show viser's developer panel in its 3-D view (None: the setting
+                ``view_panel``; study sessions should pass False).
+
+        Raises:
+            CapacityError: When ``max_sessions`` sessions are live.
+        """
+        self._check_capacity()
         session_id = secrets.token_hex(16)
         recorder = SessionRecorder(self.writer, session_id) if self.writer is not None else None
         live = LiveSession(
@@ -444,8 +538,10 @@ class SessionManager:
             view=self.view,
             pause_when_disconnected=self.settings.pause_when_disconnected,
         )
-        if self.view is not None and self.view.enabled:
-            live.viser_port = await asyncio.to_thread(self.view.open, session_id, live._scene)
+        if self.view is not None and self.view.enabled and live._scene.bodies:
+            live.has_view = await asyncio.to_thread(
+                self.view.open, session_id, config, show_panel=show_panel
+            )
         self.sessions[session_id] = live
         gc.freeze()  # the session's task, learner and buffers live as long as it: never walk them
         live.start()
@@ -463,7 +559,7 @@ class SessionManager:
         condition anew) are not resumed.
 
         Raises:
-            RuntimeError: When ``max_sessions`` sessions are live.
+            CapacityError: When ``max_sessions`` sessions are live.
         """
         if logged.status == "finished" or logged.meta.get("study_id") is not None:
             return None
@@ -471,8 +567,7 @@ class SessionManager:
             live = self.sessions.get(logged.session_id)
             if live is not None:
                 return live
-            if len(self.sessions) >= self.settings.max_sessions:
-                raise RuntimeError(f"too many live sessions ({self.settings.max_sessions})")
+            self._check_capacity()
             session, rerun = await asyncio.to_thread(
                 rebuild, logged.config, logged.inputs, len(logged.episodes)
             )
@@ -493,9 +588,9 @@ class SessionManager:
                 session=session,
                 stored_seq=max((i.seq for i in logged.inputs), default=0),
             )
-            if self.view is not None and self.view.enabled:
-                live.viser_port = await asyncio.to_thread(
-                    self.view.open, logged.session_id, live._scene
+            if self.view is not None and self.view.enabled and live._scene.bodies:
+                live.has_view = await asyncio.to_thread(
+                    self.view.open, logged.session_id, logged.config
                 )
             self.sessions[logged.session_id] = live
             gc.freeze()
@@ -528,10 +623,12 @@ class SessionManager:
 
     async def _sweep(self) -> None:
         while True:
-            await asyncio.sleep(min(30.0, self.settings.idle_timeout))
+            s = self.settings
+            await asyncio.sleep(min(30.0, s.idle_timeout, s.free_idle_timeout))
             now = time.monotonic()
             for session_id, live in list(self.sessions.items()):
                 idle = now - live.last_connected
-                if not live.connections and idle > self.settings.idle_timeout:
+                limit = live.idle_timeout if live.idle_timeout is not None else s.idle_timeout
+                if not live.connections and idle > limit:
                     log.info("closing idle session %s", session_id)
                     await self.close(session_id, "idle")

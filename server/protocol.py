@@ -120,7 +120,15 @@ class HelloMsg(_Message):
     bodies: list[BodyInfo]
     camera_position: list[float]
     camera_look_at: list[float]
-    viser_port: int | None = Field(description="Port of the 3-D view, None if unavailable.")
+    view_path: str | None = Field(
+        description="Path of the 3-D view's page relative to the app's root (``view/<id>/``), "
+        "None if unavailable."
+    )
+    frames: bool = Field(
+        default=False,
+        description="The task has no 3-D scene but renders itself: `frame` messages carry its "
+        "picture (the 2-D view draws them).",
+    )
     costs: list[float] = Field(description="Costs of the episodes so far.")
     max_episodes: int | None
     stored_seq: int = Field(
@@ -213,6 +221,20 @@ class PongMsg(_Message):
     server_time: float = Field(description="Server wall clock [s since the epoch].")
 
 
+class FrameMsg(_Message):
+    """A task that renders itself (hello.frames, e.g. gym: tasks), drawn now.
+
+    Sent at most FRAME_HZ = 15 times a second (fewer for slow renderers) and at once on connect;
+    like `state`, a slow client only gets the newest.
+    """
+
+    type: Literal["frame"] = "frame"
+    frame_id: int = Field(description="The step it shows (as in `state`).")
+    image: str = Field(
+        description="JPEG data URL, at most 320 px on its longest side.", max_length=2_000_000
+    )
+
+
 class ErrorMsg(_Message):
     """A frame was refused; the session and the connection carry on."""
 
@@ -226,17 +248,25 @@ class ErrorMsg(_Message):
 
 
 ServerMessage = Annotated[
-    HelloMsg | StateMsg | EpisodeEndMsg | FeedbackAckMsg | StoredMsg | PongMsg | ErrorMsg,
+    HelloMsg
+    | StateMsg
+    | FrameMsg
+    | EpisodeEndMsg
+    | FeedbackAckMsg
+    | StoredMsg
+    | PongMsg
+    | ErrorMsg,
     Field(discriminator="type"),
 ]
 server_adapter: TypeAdapter[
-    HelloMsg | StateMsg | EpisodeEndMsg | FeedbackAckMsg | StoredMsg | PongMsg | ErrorMsg
+    HelloMsg | StateMsg | FrameMsg | EpisodeEndMsg | FeedbackAckMsg | StoredMsg | PongMsg | ErrorMsg
 ] = TypeAdapter(ServerMessage)
 
 CLIENT_MESSAGES: tuple[type[_Message], ...] = (KeyMsg, ControlMsg, PingMsg)
 SERVER_MESSAGES: tuple[type[_Message], ...] = (
     HelloMsg,
     StateMsg,
+    FrameMsg,
     EpisodeEndMsg,
     FeedbackAckMsg,
     StoredMsg,
@@ -249,6 +279,10 @@ CLOSE_UNKNOWN_SESSION = 4404
 CLOSE_POLICY = 1008
 CLOSE_TOO_BIG = 1009
 CLOSE_GOING_AWAY = 1001
+#: The server ended the session while a viewer was connected (withdrawn, deleted, idle, done).
+CLOSE_SESSION_ENDED = 4410
+#: An unexpected server error on one connection (the session goes on).
+CLOSE_INTERNAL = 1011
 
 
 def _type_name(schema: dict[str, object], defs: dict[str, object]) -> str:
@@ -312,9 +346,15 @@ def render_markdown() -> str:
         "`pong` for each `ping` and `error` for a refused frame. A refused frame never ends the "
         "session.",
         "",
-        "Close codes: 4404 unknown session; 1009 frame larger than the limit; 1008 flood "
-        "(far more messages per second than the limit) or a backlog the client does not read; "
-        "1001 server shutting down.",
+        "Close codes: 4404 unknown session (or a study session this client may not reach); "
+        "1009 frame larger than the limit; 1008 flood (far more messages per second than the "
+        "limit) or a backlog the client does not read; 4410 the server ended the session while "
+        "connected (the participant withdrew or was deleted, the step finished, the session "
+        "was closed idle or the server stopped; reconnecting resumes a free session from its "
+        "log); 1011 an unexpected server error on this connection (the session goes on); 1001 "
+        "or 1012 the server is shutting down. A page of another origin is refused before the "
+        "handshake (HTTP 403). A frame nested too deeply to parse gets an `error` "
+        "`bad_json`, like any frame that is not JSON.",
         "",
         "## Client to server",
         "",

@@ -3,6 +3,8 @@
 // Pause/Restart unless the block allows them, the cost curve only if the block shows it, and a
 // Continue button once the block's budget is used. Settings come from <body data-*>.
 'use strict';
+// The app's path prefix behind a reverse proxy (the server defines it in every page).
+const APP_ROOT = window.COACHLAB_ROOT || '';
 (() => {
   const $ = (id) => document.getElementById(id);
   const body = document.body.dataset;
@@ -23,7 +25,7 @@
   const bar = document.createElement('div');
   bar.id = 'studybar';
   bar.innerHTML = '<span id="studypart"></span> <span id="studyprog"></span> <span class="spacer"></span>' +
-    '<a href="/study" id="studyback">study page</a> <button id="studynext" hidden>Continue</button>';
+    '<a href="' + APP_ROOT + '/study" id="studyback">study page</a> <button id="studynext" hidden>Continue</button>';
   document.body.prepend(bar);
   let st = null;
   window.coachlabStudyTeach = {state: () => st};
@@ -31,11 +33,11 @@
   const clock = (s) => `${Math.floor(s / 60)}:${String(Math.floor(s % 60)).padStart(2, '0')}`;
   async function poll() {
     try {
-      const r = await fetch('/api/participant');
+      const r = await fetch(APP_ROOT + '/api/participant');
       if (!r.ok) { $('studyprog').textContent = (await r.json()).detail || ''; return; }
       st = await r.json();
       const t = st.teaching;
-      if (!t) { location.href = '/study'; return; }
+      if (!t) { location.href = APP_ROOT + '/study'; return; }
       $('studypart').textContent = t.label;
       $('title').textContent = t.label;
       document.title = t.label;
@@ -49,8 +51,8 @@
   }
   $('studynext').addEventListener('click', async () => {
     $('studynext').disabled = true;
-    const r = await fetch('/api/participant/advance', {method: 'POST', headers: {'content-type': 'application/json'}, body: '{}'});
-    if (r.ok) { location.href = '/study'; return; }
+    const r = await fetch(APP_ROOT + '/api/participant/advance', {method: 'POST', headers: {'content-type': 'application/json'}, body: '{}'});
+    if (r.ok) { location.href = APP_ROOT + '/study'; return; }
     $('studyprog').textContent = (await r.json()).detail || 'could not continue';
     $('studynext').disabled = false;
   });

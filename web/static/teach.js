@@ -3,6 +3,8 @@
 'use strict';
 
 const PROTOCOL = 2;
+// The app's path prefix behind a reverse proxy (defined by the server in every page).
+const ROOT = window.COACHLAB_ROOT || '';
 const sessionId = decodeURIComponent(location.pathname.split('/').filter(Boolean).pop());
 const $ = (id) => document.getElementById(id);
 const iframe = $('viser');
@@ -79,7 +81,7 @@ function send(msg) {
 function connect() {
   if (isHidden) return;  // a study tab in the background stays disconnected (its clock stops)
   const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
-  ws = new WebSocket(`${proto}//${location.host}/ws/teach/${encodeURIComponent(sessionId)}`);
+  ws = new WebSocket(`${proto}//${location.host}${ROOT}/ws/teach/${encodeURIComponent(sessionId)}`);
   setConn('connecting', 'connecting');
   ws.onopen = () => {
     retryMs = 500;
@@ -146,6 +148,9 @@ const handlers = {
       overlay.textContent = msg.finished ? 'finished — thank you!' : 'paused';
     }
     if (!use3d) drawScene(msg);
+  },
+  frame(msg) {
+    frameImage.src = msg.image;  // drawn once decoded (the load listener)
   },
   episode_end(msg) {
     costs.push(msg.cost);
@@ -337,14 +342,15 @@ $('reset').addEventListener('click', () => send({type: 'control', action: 'reset
 $('end').addEventListener('click', () => send({type: 'control', action: 'end_episode'}));
 $('speed').addEventListener('change', (e) => { send({type: 'control', action: 'speed', value: Number(e.target.value)}); e.target.blur(); });
 $('modesel').addEventListener('change', (e) => { send({type: 'control', action: 'mode', value: e.target.value}); e.target.blur(); });
-$('toggleview').addEventListener('click', () => showView(!use3d && !!hello?.viser_port));
+$('toggleview').addEventListener('click', () => showView(!use3d && !!hello?.view_path));
 for (const b of document.querySelectorAll('.controls button')) b.addEventListener('click', () => b.blur());
 
 // ---------------------------------------------------------------- views
 
 function setupView(msg) {
-  if (!msg.viser_port || (study && study.view === '2d')) { showView(false); return; }
-  const url = `${location.protocol}//${location.hostname}:${msg.viser_port}/`;
+  if (!msg.view_path || (study && study.view === '2d')) { showView(false); return; }
+  // Same origin as the page: the app forwards the view (and its websocket) to viser.
+  const url = `${ROOT}/${msg.view_path}`;
   if (iframe.dataset.src !== url) {
     iframe.dataset.src = url;
     iframe.dataset.loaded = '';
@@ -360,7 +366,7 @@ function showView(want3d) {
   iframe.hidden = !want3d;
   canvas.hidden = want3d;
   $('toggleview').textContent = want3d ? '2-D view' : '3-D view';
-  $('toggleview').disabled = !hello?.viser_port || (study && study.view === '2d');
+  $('toggleview').disabled = !hello?.view_path || (study && study.view === '2d');
   if (!want3d && lastState) drawScene(lastState);
 }
 
@@ -394,10 +400,30 @@ function bodyOutline(body, pose) {
   return {poly: hull(pts)};
 }
 
+// Tasks without a 3-D scene that render themselves (hello.frames, e.g. gym: tasks) send JPEG
+// pictures in `frame` messages (at most 15 a second); the newest one is drawn.
+const frameImage = new Image();
+frameImage.addEventListener('load', () => { if (!use3d && lastState) drawScene(lastState); });
+
+function drawFrame(w, h) {
+  ctx.fillStyle = '#fafafa';
+  ctx.fillRect(0, 0, w, h);
+  if (frameImage.complete && frameImage.naturalWidth) {
+    const s = Math.min(w / frameImage.naturalWidth, h / frameImage.naturalHeight);
+    const iw = frameImage.naturalWidth * s, ih = frameImage.naturalHeight * s;
+    ctx.drawImage(frameImage, (w - iw) / 2, (h - ih) / 2, iw, ih);
+  }
+}
+
 function drawScene(msg) {
   if (!hello) return;
   const w = canvas.width = canvas.clientWidth || 900;
   const h = canvas.height = canvas.clientHeight || 480;
+  if (hello.frames) {
+    drawFrame(w, h);
+    drawLabel(msg);
+    return;
+  }
   if (!viewBounds) {
     let x0 = Infinity, x1 = -Infinity, z0 = Infinity, z1 = -Infinity;
     for (const body of hello.bodies) {
@@ -429,6 +455,10 @@ function drawScene(msg) {
     ctx.closePath();
     ctx.fill();
   }
+  drawLabel(msg);
+}
+
+function drawLabel(msg) {
   ctx.fillStyle = '#333';
   ctx.font = '14px system-ui';
   const act = msg.action.map((v, i) => `${hello.action_names[i]} ${v.toFixed(2)}`).join('  ');
