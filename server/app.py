@@ -244,7 +244,7 @@ async def _warm_kernels() -> None:
             log.exception("warming the compiled kernel of %s failed", name)
             continue
         if not compiled:
-            return  # no numba
+            continue  # no numba, or a task without an algebra: its sessions stay on numpy
     log.info("compiled kernels warm in %.2f s", time.perf_counter() - start)
 
 
