@@ -10,7 +10,9 @@ import asyncio
 import contextlib
 import json
 import logging
+import os
 import secrets
+import sys
 import time
 from collections import deque
 from collections.abc import AsyncIterator
@@ -71,11 +73,12 @@ from coachlab.server.security import install_security, origin_allowed, public_ba
 from coachlab.server.settings import Settings
 from coachlab.server.studies import install_studies
 from coachlab.server.view import ViewHub, install_view_routes
-from coachlab.sims.registry import check_name, is_gym, task_names
+from coachlab.sims.registry import check_name, is_gym, make, task_names
 from coachlab.storage.db import open_engine
 from coachlab.storage.recorder import load_session
 from coachlab.storage.studies import run_for_session
 from coachlab.storage.writer import BatchWriter
+from coachlab.teaching.episodes import BACKEND_ENV, warm_kernel
 from coachlab.teaching.events import Control, KeyDown, KeyUp
 from coachlab.teaching.session import AGENTS, SessionConfig
 
@@ -205,6 +208,46 @@ class SessionPublic(BaseModel):
     config: dict[str, Any]
 
 
+_WARM_ALL = (
+    "from coachlab.sims.registry import make, task_names\n"
+    "from coachlab.teaching.episodes import warm_kernel\n"
+    "for name in task_names():\n"
+    "    warm_kernel(make(name))\n"
+)
+
+
+async def _warm_kernels() -> None:
+    """Compile every task's kernel off the event loop, then load it here.
+
+    Runs in the background after start-up (the server answers meanwhile). A child process
+    compiles the kernels into numba's disk cache first (compiling holds a process's GIL for
+    seconds, which would starve this event loop's ticks); this process then loads them from the
+    cache in a thread. A live session steps with numpy until its task's kernel is loaded, then
+    compiled (the same bits either way). Skipped when ``COACHLAB_KERNEL=numpy`` asks for numpy.
+    """
+    if os.environ.get(BACKEND_ENV, "auto") == "numpy":
+        return
+    start = time.perf_counter()
+    child = await asyncio.create_subprocess_exec(
+        sys.executable, "-c", _WARM_ALL,
+        stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        await child.wait()
+    except asyncio.CancelledError:
+        child.kill()
+        raise
+    for name in task_names():
+        try:
+            compiled = await asyncio.to_thread(warm_kernel, make(name))
+        except Exception:  # a kernel that cannot compile leaves its sessions on numpy
+            log.exception("warming the compiled kernel of %s failed", name)
+            continue
+        if not compiled:
+            continue  # no numba, or a task without an algebra: its sessions stay on numpy
+    log.info("compiled kernels warm in %.2f s", time.perf_counter() - start)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:  # noqa: C901 - closures
     """Build the application (settings default to the environment's)."""
     settings = settings or Settings()
@@ -227,9 +270,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:  # noqa: C901 - clo
         app.state.engine, app.state.writer = engine, writer
         app.state.view, app.state.manager = view, manager
         app.state.experiments = experiments
+        warming = asyncio.create_task(_warm_kernels())
         try:
             yield
         finally:
+            warming.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await warming
             await asyncio.to_thread(experiments.close)
             await manager.close_all()
             await asyncio.to_thread(writer.close)

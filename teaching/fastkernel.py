@@ -104,20 +104,26 @@ def _features(
             tot += fac[d, i]
         for i in range(n_centres[d]):
             fac[d, i] /= tot
-    # Level 0: the factors laid end to end in work[0]; each level multiplies neighbours in pairs
-    # (an odd last one is carried), as RBFGrid.__call__ does, until one vector is left (the last
-    # level is written straight into f).
-    pos = 0
-    for d in range(n_dims):
-        sizes[d] = n_centres[d]
-        for i in range(n_centres[d]):
-            work[0, pos + i] = fac[d, i]
-        pos += n_centres[d]
     if n_dims == 1:
         for q in range(f.shape[0]):
-            f[q] = work[0, q]
+            f[q] = fac[0, q]
         return
-    n_parts, src = n_dims, 0
+    # Each level multiplies neighbours in pairs (an odd last one is carried), as
+    # RBFGrid.__call__ does, until one vector is left (the last level is written straight into
+    # f). The first level reads the factors from fac; the next ones ping-pong in work.
+    out = f if n_dims == 2 else work[0]
+    off, k = 0, 0
+    while k + 1 < n_dims:
+        na, nb = n_centres[k], n_centres[k + 1]
+        _outer(fac[k], na, fac[k + 1], nb, out[off:])
+        sizes[k // 2] = na * nb
+        off += na * nb
+        k += 2
+    if k < n_dims:  # odd one out
+        for i in range(n_centres[k]):
+            out[off + i] = fac[k, i]
+        sizes[k // 2] = n_centres[k]
+    n_parts, src = (n_dims + 1) // 2, 0
     while n_parts > 1:
         dst = 1 - src
         out = f if n_parts == 2 else work[dst]
@@ -125,10 +131,7 @@ def _features(
         while k + 1 < n_parts:
             na, nb = sizes[k], sizes[k + 1]
             b_off = a_off + na
-            for i in range(na):
-                ai = work[src, a_off + i]
-                for j in range(nb):
-                    out[out_off + i * nb + j] = ai * work[src, b_off + j]
+            _outer(work[src, a_off:], na, work[src, b_off:], nb, out[out_off:])
             sizes[k // 2] = na * nb
             out_off += na * nb
             a_off = b_off + nb
@@ -139,6 +142,15 @@ def _features(
             sizes[k // 2] = sizes[k]
         n_parts = (n_parts + 1) // 2
         src = dst
+
+
+@numba.njit(cache=True)  # type: ignore[misc]
+def _outer(a: FloatArray, na: int, b: FloatArray, nb: int, out: FloatArray) -> None:
+    """out[i nb + j] = a[i] b[j] for i < na, j < nb (separate arrays: the loop vectorises)."""
+    for i in range(na):
+        ai = a[i]
+        for j in range(nb):
+            out[i * nb + j] = ai * b[j]
 
 
 @numba.njit(cache=True)  # type: ignore[misc]
@@ -221,11 +233,48 @@ def _advice(
         h[j] = -hj if flip[j] < eta else hj
 
 
+def _inner_source(template: Callable[..., Any], name: str) -> str:
+    """The source of the function ``name`` defined in ``template``, dedented to module level."""
+    lines = inspect.getsource(template).splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(f"    def {name}("))
+    body = lines[start:]
+    return textwrap.dedent("\n".join(body[: body.index(f"    return {name}")]))
+
+
 def _rows_source() -> str:
     """The row loop's source, at module level (the template :func:`driver` compiles per task)."""
-    lines = inspect.getsource(_template).splitlines()
-    body = lines[lines.index("    def rows(  # noqa: C901 - one flat compiled loop is the point") :]
-    return textwrap.dedent("\n".join(body[: body.index("    return rows")]))
+    return _inner_source(_template, "rows")
+
+
+def _physics_template(step: Any, failed: Any) -> Any:
+    """The dynamics-only loop (no features, no policy: for the physics-only benchmark)."""
+
+    def physics(c: Any, states: FloatArray, actions: FloatArray, horizon: int) -> int:
+        """Step every row ``horizon`` times with ``actions[t % len(actions)]``; return the steps.
+
+        A failed row restarts from its start state (as a Gymnasium loop resets).
+        """
+        n_rows, n_state = states.shape
+        n_a = actions.shape[1]
+        a = np.empty(n_a)
+        s = np.empty(n_state)
+        for r in range(n_rows):
+            for i in range(n_state):
+                s[i] = states[r, i]
+            for t in range(horizon):
+                for j in range(n_a):
+                    a[j] = actions[t % actions.shape[0], j]
+                new = step(c, s, a)
+                for i in range(n_state):
+                    s[i] = new[i]
+                if failed(c, s):
+                    for i in range(n_state):
+                        s[i] = states[r, i]
+            for i in range(n_state):
+                states[r, i] = s[i]
+        return n_rows * horizon
+
+    return physics
 
 
 def _template(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -> Any:  # noqa: C901
@@ -361,6 +410,11 @@ from coachlab.teaching.fastkernel import (
 {rows}
 
 rows = numba.njit(cache=True)(rows)
+
+
+{physics}
+
+physics = numba.njit(cache=True)(physics)
 """
 
 
@@ -377,7 +431,7 @@ def _generated_dir() -> Path:
 
 
 def _compile(algebra: TaskAlgebra) -> Any:
-    """Write (if changed) and import the generated row loop of ``algebra``; return it."""
+    """Write (if changed) and import the generated module of ``algebra``; return it."""
     names = ("step", "cost", "failed", "observe", "expert")
     fns = (algebra.step, algebra.cost, algebra.failed, algebra.observe, algebra.expert)
     module = fns[0].__module__
@@ -389,7 +443,12 @@ def _compile(algebra: TaskAlgebra) -> Any:
     sources = [inspect.getsource(sys.modules[module]), inspect.getsource(ops)]
     sources.append(inspect.getsource(sys.modules[__name__]))
     digest = hashlib.sha256("\0".join(sources).encode()).hexdigest()[:16]
-    text = _GENERATED.format(digest=digest, imports=imports, rows=_rows_source())
+    text = _GENERATED.format(
+        digest=digest,
+        imports=imports,
+        rows=_rows_source(),
+        physics=_inner_source(_physics_template, "physics"),
+    )
     name = "rows_" + module.replace(".", "_")
     path = _generated_dir() / f"{name}.py"
     if not path.exists() or path.read_text() != text:
@@ -397,7 +456,7 @@ def _compile(algebra: TaskAlgebra) -> Any:
         tmp.write_text(text)
         os.replace(tmp, path)  # atomic: concurrent workers never see half a file
     importlib.invalidate_caches()
-    return importlib.import_module(f"coachlab_kernels.{name}").rows
+    return importlib.import_module(f"coachlab_kernels.{name}")
 
 
 def driver(algebra: TaskAlgebra) -> Any:
@@ -413,11 +472,22 @@ def driver(algebra: TaskAlgebra) -> Any:
                 register_jitable(helper)
                 _REGISTERED.add(helper)
         _DRIVERS[key] = _compile(algebra)
-    return _DRIVERS[key]
+    return _DRIVERS[key].rows
+
+
+def physics(algebra: TaskAlgebra) -> Any:
+    """The task's compiled dynamics-only loop ``physics(coeffs, states, actions, horizon)``.
+
+    Only the task's ``step`` and ``failed`` (the same compiled functions the row loop calls):
+    what a physics-only simulator benchmark measures.
+    """
+    driver(algebra)
+    key = (algebra.step, algebra.cost, algebra.failed, algebra.observe, algebra.expert)
+    return _DRIVERS[key].physics
 
 
 def is_compiled(algebra: TaskAlgebra) -> bool:
     """Whether the row loop of ``algebra`` has been compiled (called once) in this process."""
     key = (algebra.step, algebra.cost, algebra.failed, algebra.observe, algebra.expert)
-    fn = _DRIVERS.get(key)
-    return fn is not None and len(fn.signatures) > 0
+    module = _DRIVERS.get(key)
+    return module is not None and len(module.rows.signatures) > 0
