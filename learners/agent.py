@@ -19,17 +19,18 @@ from typing import Literal
 
 import numpy as np
 
+from coachlab.learners.robust import RobustConfig, gate, next_scale, reference_cost
 from coachlab.learners.search import Gaussian, SearchConfig, ask, tell
 from coachlab.sims.base import FloatArray
 
 #: Pure policy-search agents (no teacher).
 PS_AGENTS = ("cem", "pibb", "pibb-cma")
 #: Agents that learn from corrections.
-ADVISED_AGENTS = ("coach", "sequential", "simultaneous")
+ADVISED_AGENTS = ("coach", "sequential", "simultaneous", "robust")
 #: Every agent.
 AGENTS = PS_AGENTS + ADVISED_AGENTS
 
-Phase = Literal["coach", "ps", "simultaneous"]
+Phase = Literal["coach", "ps", "simultaneous", "robust"]
 
 
 @dataclass(frozen=True)
@@ -41,17 +42,21 @@ class Plan:
         search: The search config of its PS updates (PS agents; Sequential's PS phase;
             Simultaneous); unused by COACH.
         n_coach: Sequential: COACH rollouts before policy search takes over.
+        robust: The robust hybrid's gate and exploration rule (:mod:`coachlab.learners.robust`).
     """
 
     agent: str
     search: SearchConfig
     n_coach: int = 0
+    robust: RobustConfig = RobustConfig()
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS:
             raise ValueError(f"unknown agent {self.agent!r}; known agents: {', '.join(AGENTS)}")
         if self.n_coach < 0:
             raise ValueError(f"n_coach must be >= 0, got {self.n_coach}")
+        if self.agent == "robust" and self.search.full_covariance:
+            raise ValueError("the robust hybrid adapts a diagonal covariance only")
 
 
 @dataclass(frozen=True)
@@ -67,6 +72,9 @@ class AgentState:
         costs: ``(n_runs, m)`` their costs.
         n_rollouts: Rollouts so far.
         n_updates: Policy-search updates so far.
+        scale: Robust hybrid: ``(n_runs,)`` exploration floor [fraction of sigma0], else None.
+        reference: Robust hybrid: ``(n_runs,)`` the gate's reference cost, else None.
+        best: Robust hybrid: ``(n_runs,)`` the previous iteration's lowest cost, else None.
     """
 
     phase: Phase
@@ -77,6 +85,9 @@ class AgentState:
     costs: FloatArray
     n_rollouts: int = 0
     n_updates: int = 0
+    scale: FloatArray | None = None
+    reference: FloatArray | None = None
+    best: FloatArray | None = None
 
 
 def _empty(n_runs: int, n_params: int) -> tuple[FloatArray, FloatArray]:
@@ -101,6 +112,22 @@ def start(plan: Plan, theta0: FloatArray, rng: np.random.Generator) -> AgentStat
         search = plan.search
         dist = Gaussian.isotropic(theta0, search.sigma0, full=search.full_covariance)
         return AgentState("simultaneous", dist.mean.copy(), dist, None, done, costs)
+    if plan.agent == "robust":
+        n_runs = theta0.shape[0]
+        scale = np.full(n_runs, plan.robust.start)
+        dist = _floored(Gaussian.isotropic(theta0, plan.search.sigma0), plan.search, scale)
+        inf = np.full(n_runs, np.inf)
+        return AgentState(
+            "robust",
+            dist.mean.copy(),
+            dist,
+            None,
+            done,
+            costs,
+            scale=scale,
+            reference=inf,
+            best=inf,
+        )
     return _search_from(plan, theta0, rng)
 
 
@@ -140,6 +167,8 @@ def after(
         costs: ``(n_runs, k)`` their episode costs.
         rng: Source of new policy-search samples.
     """
+    if state.phase == "robust":
+        return _after_robust(plan, state, theta_start, theta_end, costs, rng=rng)
     k = costs.shape[1]
     n_rollouts = state.n_rollouts + k
     if state.phase == "coach":
@@ -182,6 +211,56 @@ def after(
     corrected = np.any(end != theta_start[:, -1, :], axis=1)
     fresh = ask(dist, 1, rng=rng)[:, 0, :]
     theta = np.where(corrected[:, None], end, fresh)
+    return replace(state, theta=theta, done=done, costs=all_costs, n_rollouts=n_rollouts)
+
+
+def _floored(dist: Gaussian, search: SearchConfig, scale: FloatArray) -> Gaussian:
+    """``dist`` with its variances floored at ``(scale * sigma0)^2`` per run (diagonal)."""
+    floor_var = (scale * search.sigma0) ** 2
+    return Gaussian(dist.mean, np.maximum(dist.cov, floor_var[:, None]))
+
+
+def _after_robust(
+    plan: Plan,
+    state: AgentState,
+    theta_start: FloatArray,
+    theta_end: FloatArray,
+    costs: FloatArray,
+    *,
+    rng: np.random.Generator,
+) -> AgentState:
+    """The robust hybrid's step (:mod:`coachlab.learners.robust`): Alg. 4 with a gate and a
+    cost-driven exploration floor."""
+    assert state.dist is not None and state.scale is not None
+    assert state.reference is not None and state.best is not None
+    n_rollouts = state.n_rollouts + costs.shape[1]
+    done = np.concatenate([state.done, theta_end], axis=1)
+    all_costs = np.concatenate([state.costs, costs], axis=1)
+    search = plan.search
+    if all_costs.shape[1] == search.n_samples:
+        new = tell(replace(search, floor=0.0), state.dist, done, all_costs)
+        best = all_costs.min(axis=1)
+        scale = next_scale(plan.robust, state.scale, best, state.best)
+        dist = _floored(new, search, scale)
+        empty_done, empty_costs = _empty(*new.mean.shape)
+        return AgentState(
+            "robust",
+            dist.mean.copy(),
+            dist,
+            None,
+            empty_done,
+            empty_costs,
+            n_rollouts,
+            state.n_updates + 1,
+            scale=scale,
+            reference=reference_cost(all_costs, search.eliteness),
+            best=best,
+        )
+    end = theta_end[:, -1, :]
+    corrected = np.any(end != theta_start[:, -1, :], axis=1)
+    handed_on = gate(corrected, costs[:, -1], state.reference)
+    fresh = ask(state.dist, 1, rng=rng)[:, 0, :]
+    theta = np.where(handed_on[:, None], end, fresh)
     return replace(state, theta=theta, done=done, costs=all_costs, n_rollouts=n_rollouts)
 
 

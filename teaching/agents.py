@@ -27,6 +27,7 @@ from coachlab.learners.coach import Coach, CoachConfig
 from coachlab.learners.credit import CreditAssigner
 from coachlab.learners.features import RBFGrid
 from coachlab.learners.hybrid import SequentialConfig, SimultaneousConfig
+from coachlab.learners.robust import RobustConfig
 from coachlab.learners.search import SearchConfig
 from coachlab.learners.teacher import TeacherConfig
 from coachlab.sims.base import FloatArray, Task
@@ -51,6 +52,8 @@ class AgentConfig:
     """When the Sequential hybrid hands over from COACH to PS."""
     simultaneous: SimultaneousConfig = field(default_factory=SimultaneousConfig)
     """Simultaneous hybrid (its low variance floor)."""
+    robust: RobustConfig = field(default_factory=RobustConfig)
+    """Robust hybrid: gate and cost-driven exploration floor (learners/robust.py)."""
     advice_rollouts: int | None = None
     """Teacher advises only in the first this-many rollouts (Fig. 12: 5); None = always."""
 
@@ -105,6 +108,8 @@ def plan_for(agent: str, config: AgentConfig) -> Plan:
         )
     if agent == "simultaneous":
         return Plan(agent, config.simultaneous.search(config.search))
+    if agent == "robust":
+        return Plan(agent, config.search, robust=config.robust)
     return Plan(agent, config.search)
 
 
@@ -178,7 +183,7 @@ def run_agent(
         if state.n_updates > n_updates:
             mean = mean_policy(state).reshape(n_runs, *shape)
             out.policy_cost[:, last] = _evaluate(task, grid, mean, rng)
-        elif taught and plan.agent != "simultaneous" and (last + 1) % m == 0:
+        elif taught and plan.agent not in ("simultaneous", "robust") and (last + 1) % m == 0:
             out.policy_cost[:, last] = _evaluate(task, grid, coach.theta, rng)
         i += take
         progress(take * n_runs)

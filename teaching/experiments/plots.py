@@ -22,6 +22,7 @@ COLORS = {
     "coach": "tab:orange",
     "sequential": "tab:green",
     "simultaneous": "tab:red",
+    "robust": "tab:purple",
 }
 LABELS = {
     "cem": "CEM",
@@ -30,6 +31,7 @@ LABELS = {
     "coach": "COACH",
     "sequential": "Sequential COACH+PS",
     "simultaneous": "Simultaneous COACH+PS",
+    "robust": "Robust COACH+PS (gated)",
 }
 
 
