@@ -229,8 +229,7 @@ def _after_robust(
     *,
     rng: np.random.Generator,
 ) -> AgentState:
-    """The robust hybrid's step (:mod:`coachlab.learners.robust`): Alg. 4 with a gate and a
-    cost-driven exploration floor."""
+    """The robust hybrid's step: Alg. 4 with a gate and a cost-driven floor (learners/robust.py)."""
     assert state.dist is not None and state.scale is not None
     assert state.reference is not None and state.best is not None
     n_rollouts = state.n_rollouts + costs.shape[1]

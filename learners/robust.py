@@ -1,4 +1,4 @@
-"""The robust hybrid: Simultaneous COACH+PS whose policy search gates the teacher (beyond the paper).
+"""The robust hybrid: Simultaneous COACH+PS with a policy-search gate on the teacher (beyond paper).
 
 Simultaneous COACH+PS (paper Alg. 4) hands every corrected theta' on to the next rollout and
 explores with a tiny covariance floor, so wrong advice (eta = 0.4) drags it below pure policy
@@ -10,7 +10,8 @@ algorithm and adds two rules driven by the policy-search cost signal:
   otherwise the next rollout is a fresh sample of N(theta_k, Sigma_k) (Alg. 4 line 8). Before the
   first update the reference is +inf (every corrected theta' is handed on, as in Alg. 4).
 - **Exploration scale** (:func:`next_scale`): the std floor is ``scale * sigma0`` per run. After an
-  iteration whose best cost is no worse than the previous iteration's best, the scale shrinks by
+  iteration whose best cost is no worse than the previous iteration's best (within ``tolerance``
+  of its magnitude), the scale shrinks by
   ``shrink`` (down to ``low``: the policy is improving, keep it); otherwise it grows by ``grow``
   (up to 1, the pure-PS floor): stagnation reopens exploration, so policy search takes over when
   the advice stops or misleads.
@@ -41,6 +42,9 @@ class RobustConfig:
     """Factor on the floor after an iteration that did not get worse."""
     grow: float = 4.0
     """Factor on the floor after an iteration whose best cost got worse."""
+    tolerance: float = 0.1
+    """An iteration's best cost "held" if it is within this fraction of |previous best| above it
+    (rollout-to-rollout noise of a good policy must not reopen exploration)."""
 
     def __post_init__(self) -> None:
         if not 0 < self.low <= 1:
@@ -51,6 +55,8 @@ class RobustConfig:
             raise ValueError(f"shrink must be in (0, 1], got {self.shrink}")
         if self.grow < 1:
             raise ValueError(f"grow must be >= 1, got {self.grow}")
+        if self.tolerance < 0:
+            raise ValueError(f"tolerance must be >= 0, got {self.tolerance}")
 
 
 def gate(corrected: BoolArray, cost: FloatArray, reference: FloatArray) -> BoolArray:
@@ -87,7 +93,9 @@ def next_scale(
         best: ``(n_runs,)`` the iteration's lowest cost.
         previous_best: ``(n_runs,)`` the previous iteration's lowest cost (+inf before one).
     """
-    kept = np.asarray(best) <= np.asarray(previous_best)
+    previous = np.asarray(previous_best, dtype=np.float64)
+    slack = np.where(np.isfinite(previous), config.tolerance * np.abs(previous), 0.0)
+    kept = np.asarray(best) <= previous + slack
     out: FloatArray = np.where(
         kept,
         np.maximum(config.low, scale * config.shrink),

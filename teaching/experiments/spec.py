@@ -205,8 +205,8 @@ class ExperimentSpec:
     task: str = option(help="cartpole, pendulum, wedge or arm", choices=task_names())
     agents: tuple[str, ...] = option(
         ("pibb-cma", "coach"),
-        help="cem, pibb, pibb-cma, coach, sequential, simultaneous, robust, teacher (the teacher's own "
-        "cost as a reference line)",
+        help="cem, pibb, pibb-cma, coach, sequential, simultaneous, robust, teacher (the "
+        "teacher's own cost as a reference line)",
         choices=AGENT_CHOICES,
         max_len=len(AGENT_CHOICES),
     )

@@ -29,7 +29,7 @@ def test_reference_is_the_pibb_weighted_cost():
 
 
 def test_scale_shrinks_when_the_best_cost_holds_and_grows_when_it_worsens():
-    config = RobustConfig(low=0.01, start=0.01, shrink=0.5, grow=4.0)
+    config = RobustConfig(low=0.01, start=0.01, shrink=0.5, grow=4.0, tolerance=0.0)
     scale = np.array([0.04, 0.015, 0.5, 0.01])
     best = np.array([-10.0, -10.0, -10.0, -10.0])
     previous = np.array([-5.0, -10.0, -20.0, -11.0])
@@ -38,6 +38,15 @@ def test_scale_shrinks_when_the_best_cost_holds_and_grows_when_it_worsens():
     assert next_scale(config, scale, best, previous).tolist() == pytest.approx(
         [0.02, 0.01, 1.0, 0.04]
     )
+
+
+def test_scale_tolerates_noise_within_a_fraction_of_the_previous_best():
+    config = RobustConfig(low=0.01, start=0.01, shrink=0.5, grow=4.0, tolerance=0.1)
+    scale = np.array([0.2, 0.2, 0.2])
+    best = np.array([-95.0, -85.0, -1.0])
+    previous = np.array([-100.0, -100.0, np.inf])
+    # -95 <= -100 + 10: held -> 0.1; -85 > -90: worse -> 0.8; no previous iteration: held -> 0.1.
+    assert next_scale(config, scale, best, previous).tolist() == pytest.approx([0.1, 0.8, 0.1])
 
 
 def test_agent_step_applies_the_gate_and_the_floor():
