@@ -17,7 +17,8 @@ websocket round trip), which at S = 4 counts four times as much in simulated tim
 a speed-4 run is slightly pessimistic for the teacher.
 
 ``python -m coachlab.bench.teaching [--speed 4] [--minutes 5] [--seeds 5] [--quick]
-[--out docs/results/teaching.json]``.
+[--out docs/results/teaching.json]``; the results go under ``"live"`` -> the task list in the
+JSON, and ``python -m coachlab.bench.teaching_doc --render`` puts them into docs/reproduction.md.
 """
 
 from __future__ import annotations
@@ -203,8 +204,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "sessions": results,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(out, indent=1))
-    plot(results, args.out.with_suffix(".png"))
+    stored = json.loads(args.out.read_text()) if args.out.exists() else {}
+    # One entry per task set (beside the headless results of bench/teaching_doc.py).
+    stored.setdefault("live", {})[",".join(tasks)] = out
+    args.out.write_text(json.dumps(stored, indent=1))
+    plot(results, args.out.with_name(f"{args.out.stem}_{'_'.join(tasks)}.png"))
     for row in out["summary"]:
         print(json.dumps(row))
     return out

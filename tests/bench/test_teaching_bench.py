@@ -42,9 +42,9 @@ def test_summary_takes_the_median_and_counts_unreached_as_infinite():
 def test_quick_run_teaches_a_live_session(tmp_path):
     out = main(["--quick", "--out", str(tmp_path / "t.json")])
     stored = json.loads((tmp_path / "t.json").read_text())
-    assert stored["summary"] == out["summary"]
-    (session,) = stored["sessions"]
+    assert stored["live"]["cartpole"]["summary"] == out["summary"]
+    (session,) = stored["live"]["cartpole"]["sessions"]
     assert session["n_presses"] > 0 and len(session["episodes"]) >= 2
     minutes = [e["minute"] for e in session["episodes"]]
     assert minutes == sorted(minutes) and minutes[0] > 0
-    assert (tmp_path / "t.png").stat().st_size > 0
+    assert (tmp_path / "t_cartpole.png").stat().st_size > 0

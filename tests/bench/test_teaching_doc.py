@@ -1,0 +1,51 @@
+"""The "Beyond the paper" generator: bands and comparisons by hand, and the docs match the JSON."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from coachlab.bench.teaching_doc import BEGIN, END, band, compare, render, rewrite
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_band_is_the_95_percent_normal_band_of_the_mean():
+    cost = np.array([[1.0, 10.0], [3.0, 10.0]])
+    mean, half = band(cost)
+    # Column 0: mean 2, sample std sqrt(2), half width 1.96 sqrt(2) / sqrt(2) = 1.96.
+    assert mean.tolist() == [2.0, 10.0]
+    assert half.tolist() == pytest.approx([1.96, 0.0])
+
+
+def test_compare_counts_worse_and_significantly_worse_rollouts():
+    ps = np.array([[-10.0, -10.0, -10.0], [-10.0, -10.0, -10.0]])
+    robust = np.array([[-20.0, -9.0, 0.0], [-20.0, -11.0, 0.0]])
+    out = compare(robust, ps)
+    # Rollout 0 better; rollout 1 mean -10 = PS (not worse); rollout 2 mean 0 > -10 with zero
+    # spread on both: worse beyond the bands, first at index 2.
+    assert out == {
+        "n_rollouts": 3,
+        "worse_mean": 1,
+        "worse_significant": 1,
+        "first_worse_significant": 2,
+    }
+    half = 1.96 * math.sqrt(2.0) / math.sqrt(2.0)
+    assert band(robust)[1][1] == pytest.approx(half)
+
+
+def test_rewrite_replaces_only_the_generated_section():
+    doc = f"# R\n\ntext\n\n{BEGIN}\nold\n{END}\n\n## after\n"
+    new = rewrite(doc, f"{BEGIN}\nnew\n{END}\n")
+    assert new == f"# R\n\ntext\n\n{BEGIN}\nnew\n{END}\n## after\n"
+    assert rewrite("# R\n", "S\n") == "# R\n\nS\n"
+
+
+def test_reproduction_md_section_is_rendered_from_the_stored_results():
+    data = json.loads((ROOT / "docs/results/teaching.json").read_text())
+    doc = (ROOT / "docs/reproduction.md").read_text()
+    assert render(data) in doc
