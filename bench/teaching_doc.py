@@ -102,18 +102,32 @@ def render(data: dict[str, Any]) -> str:
                 f"| {s['task']} | {s['agent']} | {s['eta']:g} | {s['n_seeds']} | "
                 f"{s['reached']} | {med} |"
             )
-        longest: dict[tuple[str, str, float], int] = {}
+        lines += ["", "Per session (profile: presses sent, advice dropped by the rate limit):", ""]
         for r in live["sessions"]:
-            key = (r["task"], r["agent"], r["eta"])
-            best = max((e["steps"] for e in r["episodes"]), default=0)
-            longest[key] = max(longest.get(key, 0), best)
-        lines += ["", "Longest episode in any seed [steps]:", ""]
-        lines += [f"- {t} {a} eta={e:g}: {n}" for (t, a, e), n in sorted(longest.items())]
+            steps = [e["steps"] for e in r["episodes"]]
+            per_min = r["n_presses"] / live["minutes"]
+            wanted = r["n_presses"] + r["n_dropped"]
+            lines.append(
+                f"- {r['task']} {r['agent']} eta={r['eta']:g} seed {r['seed']}: "
+                f"{len(steps)} episodes, longest {max(steps, default=0)} steps, "
+                f"{per_min:.0f} presses per minute, "
+                f"{100 * r['n_dropped'] / max(wanted, 1):.0f} % of the advice dropped"
+            )
         lines.append("")
     head = data.get("headless")
     if head is not None:
         lines += [
             "### Robust hybrid vs. pure policy search (headless)",
+            "",
+            "Agent `robust` (learners/robust.py, through the agent protocol): Simultaneous "
+            "COACH+PS whose policy-search cost signal (i) gates the corrected theta' (handed on "
+            "only if its rollout cost is no worse than the PI^BB-weighted cost of the previous "
+            "iteration, else a fresh sample of the search distribution), (ii) sets the "
+            "exploration floor (shrinks while the iteration's best cost holds, grows when it "
+            "worsens beyond a tolerance, up to the pure-PS floor: exploration stays alive once "
+            "the advice stops). Tried and dropped (20 runs x 300 rollouts, worse at eta 0.4): "
+            "retrying a rejected rollout from its start weights, and scaling the advice "
+            "probability by the share of accepted corrections.",
             "",
             f"`{head['command']}`: executed rollout cost, mean over runs +- the 95 % band "
             "(1.96 std / sqrt(runs)); cost is lower = better.",
