@@ -18,7 +18,7 @@ a speed-4 run is slightly pessimistic for the teacher.
 
 ``python -m coachlab.bench.teaching [--speed 4] [--minutes 5] [--seeds 5] [--quick]
 [--out docs/results/teaching.json]``; the results go under ``"live"`` -> the task list in the
-JSON, and ``python -m coachlab.bench.teaching_doc --render`` puts them into docs/reproduction.md.
+JSON, and ``python -m coachlab.bench.teaching_doc`` puts them into docs/reproduction.md.
 """
 
 from __future__ import annotations

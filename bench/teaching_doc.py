@@ -4,7 +4,7 @@
 comparison (an experiment folder with curves.csv: pibb-cma, simultaneous and robust at eta 0 and
 0.4) under ``"headless"`` in docs/results/teaching.json next to the live benchmark's ``"live"``
 (written by ``python -m coachlab.bench.teaching``), then rewrites the section between the
-markers of docs/reproduction.md from the JSON. ``--render`` only rewrites the section.
+markers of docs/reproduction.md from the JSON (without ``--headless``: only that).
 """
 
 from __future__ import annotations
@@ -69,7 +69,12 @@ def headless_summary(curves: dict[tuple[str, float], FloatArray]) -> dict[str, A
     versus = {
         f"{eta:g}": compare(cost, ps) for (agent, eta), cost in curves.items() if agent == "robust"
     }
-    return {"rows": rows, "robust_vs_ps": versus}
+    hybrid = {
+        f"{eta:g}": compare(cost, curves[("simultaneous", eta)])
+        for (agent, eta), cost in curves.items()
+        if agent == "robust" and ("simultaneous", eta) in curves
+    }
+    return {"rows": rows, "robust_vs_ps": versus, "robust_vs_simultaneous": hybrid}
 
 
 def _checkpoints(mean: FloatArray) -> list[int]:
@@ -145,6 +150,14 @@ def render(data: dict[str, Any]) -> str:
                 + ("" if first is None else f" (first at rollout {first + 1})")
                 + "."
             )
+        for eta, c in head["summary"].get("robust_vs_simultaneous", {}).items():
+            first = c["first_worse_significant"]
+            lines.append(
+                f"- eta={eta}: the robust mean is worse than Simultaneous' at {c['worse_mean']} "
+                f"of {c['n_rollouts']} rollouts, beyond both bands at {c['worse_significant']}"
+                + ("" if first is None else f" (first at rollout {first + 1})")
+                + "."
+            )
         lines.append("")
     lines.append(END)
     return "\n".join(lines) + "\n"
@@ -168,7 +181,6 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--command", default="", help="the command that made --headless")
     p.add_argument("--results", type=Path, default=Path("docs/results/teaching.json"))
     p.add_argument("--doc", type=Path, default=Path("docs/reproduction.md"))
-    p.add_argument("--render", action="store_true", help="only rewrite the docs section")
     args = p.parse_args(argv)
     data = json.loads(args.results.read_text()) if args.results.exists() else {}
     if args.headless is not None:
