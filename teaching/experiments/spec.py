@@ -211,8 +211,8 @@ class ExperimentSpec:
     )
     agents: tuple[str, ...] = option(
         ("pibb-cma", "coach"),
-        help="cem, pibb, pibb-cma, coach, sequential, simultaneous, teacher (the teacher's own "
-        "cost as a reference line)",
+        help="cem, pibb, pibb-cma, coach, sequential, simultaneous, robust, teacher (the "
+        "teacher's own cost as a reference line)",
         choices=AGENT_CHOICES,
         max_len=len(AGENT_CHOICES),
     )
