@@ -66,40 +66,72 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+class PgCluster:
+    """A throwaway PostgreSQL cluster on a loopback port (``stop()``/``start()`` for outages)."""
+
+    def __init__(self) -> None:
+        if importlib.util.find_spec("psycopg") is None:
+            pytest.skip("the psycopg driver is not installed (coachlab[postgres])")
+        if not BINARIES:
+            pytest.skip("PostgreSQL is not installed (apt postgresql)")
+        self.bindir = BINARIES[-1]
+        # Not under pytest's tmp dir: that is private to root, and the server runs as `postgres`.
+        self.root = Path(tempfile.mkdtemp(prefix="coachlab-pg-"))
+        self.data = self.root / "data"
+        # PostgreSQL refuses to run as root: run the cluster as the `postgres` system user.
+        self.as_user = ["runuser", "-u", "postgres", "--"] if os.geteuid() == 0 else []
+        if self.as_user:
+            shutil.chown(self.root, "postgres")
+        self.port = _free_port()
+        subprocess.run(
+            [*self.as_user, f"{self.bindir}/initdb", "-D", str(self.data), "-U", "coachlab",
+             "--auth=trust"],
+            check=True, capture_output=True,
+        )  # fmt: skip
+        self.url = f"postgresql+psycopg://coachlab@127.0.0.1:{self.port}/postgres"
+
+    def start(self) -> None:
+        """Start the server and wait until it accepts connections."""
+        opts = f"-p {self.port} -k {self.root} -c listen_addresses=127.0.0.1 -c fsync=off"
+        subprocess.run(
+            [*self.as_user, f"{self.bindir}/pg_ctl", "-D", str(self.data), "-o", opts, "-w",
+             "-l", str(self.root / "log"), "start"],
+            check=True, capture_output=True,
+        )  # fmt: skip
+
+    def stop(self) -> None:
+        """Stop the server (fast: open connections are cut)."""
+        subprocess.run(
+            [*self.as_user, f"{self.bindir}/pg_ctl", "-D", str(self.data), "-m", "fast", "stop"],
+            capture_output=True,
+        )  # fmt: skip
+
+    def remove(self) -> None:
+        """Stop the server and delete the cluster."""
+        self.stop()
+        shutil.rmtree(self.root, ignore_errors=True)
+
+
 @pytest.fixture(scope="module")
 def pg_url() -> Iterator[str]:
     """URL of the ``postgres`` database of a fresh cluster on a loopback port."""
-    if importlib.util.find_spec("psycopg") is None:
-        pytest.skip("the psycopg driver is not installed (coachlab[postgres])")
-    if not BINARIES:
-        pytest.skip("PostgreSQL is not installed (apt postgresql)")
-    bindir = BINARIES[-1]
-    # Not under pytest's tmp dir: that is private to root, and the server runs as `postgres`.
-    root = Path(tempfile.mkdtemp(prefix="coachlab-pg-"))
-    data = root / "data"
-    # PostgreSQL refuses to run as root: run the cluster as the `postgres` system user.
-    as_user = ["runuser", "-u", "postgres", "--"] if os.geteuid() == 0 else []
-    if as_user:
-        shutil.chown(root, "postgres")
-    port = _free_port()
-    subprocess.run(
-        [*as_user, f"{bindir}/initdb", "-D", str(data), "-U", "coachlab", "--auth=trust"],
-        check=True, capture_output=True,
-    )  # fmt: skip
-    opts = f"-p {port} -k {root} -c listen_addresses=127.0.0.1 -c fsync=off"
-    subprocess.run(
-        [*as_user, f"{bindir}/pg_ctl", "-D", str(data), "-o", opts, "-w", "-l",
-         str(root / "log"), "start"],
-        check=True, capture_output=True,
-    )  # fmt: skip
+    cluster = PgCluster()
+    cluster.start()
     try:
-        yield f"postgresql+psycopg://coachlab@127.0.0.1:{port}/postgres"
+        yield cluster.url
     finally:
-        subprocess.run(
-            [*as_user, f"{bindir}/pg_ctl", "-D", str(data), "-m", "fast", "stop"],
-            capture_output=True,
-        )  # fmt: skip
-        shutil.rmtree(root, ignore_errors=True)
+        cluster.remove()
+
+
+@pytest.fixture
+def pg_cluster() -> Iterator[PgCluster]:
+    """A fresh running cluster of this test's own, which the test may stop and start."""
+    cluster = PgCluster()
+    cluster.start()
+    try:
+        yield cluster
+    finally:
+        cluster.remove()
 
 
 @pytest.fixture

@@ -284,3 +284,45 @@ def test_a_resent_batch_is_written_once_and_counts_as_stored(engine):
     n_ok, failed = write_ops(engine, ops)
     assert n_ok == 0 and failed == list(range(11))
     assert count(engine, FeedbackEventRow) == 10
+
+
+@pytest.mark.reliability
+@pytest.mark.timeout(120)
+def test_postgres_stopped_and_started_under_load_loses_nothing(pg_cluster, figures):
+    """Database outage: rows keep arriving while PostgreSQL is stopped for 3 s and started
+    again; the writer retries (health says so) and every row is written once, none lost."""
+    engine = open_engine(pg_cluster.url)
+    writer = BatchWriter(engine, max_delay=0.05)
+    writer.insert(TeachingSessionRow, session_row("s1"))
+    assert writer.flush(30)
+    seqs = []
+    was_retrying = False
+    t_end = time.monotonic() + 1.0
+    i = 0
+    while time.monotonic() < t_end:  # 1 s of load before the outage
+        seqs.append(writer.insert(FeedbackEventRow, feedback_row("s1", i + 1, i)))
+        i += 1
+        time.sleep(0.002)
+    pg_cluster.stop()
+    t_end = time.monotonic() + 3.0
+    while time.monotonic() < t_end:  # 3 s of load while the database is down
+        seqs.append(writer.insert(FeedbackEventRow, feedback_row("s1", i + 1, i)))
+        i += 1
+        was_retrying = was_retrying or writer.retrying is not None
+        time.sleep(0.002)
+    assert was_retrying, "the writer noticed the outage"
+    assert writer.is_stored(seqs[-1]) is None  # nothing claimed stored while it is down
+    pg_cluster.start()
+    assert writer.flush(60)
+    n_logged = count(engine, FeedbackEventRow)
+    figures(
+        rows_sent=len(seqs),
+        outage_seconds=3.0,
+        rows_in_database=n_logged,
+        rows_lost=len(seqs) - n_logged,
+        rows_refused=writer.n_errors,
+    )
+    assert n_logged == len(seqs) and writer.n_errors == 0
+    assert all(writer.is_stored(s) for s in seqs)
+    writer.close()
+    engine.dispose()
