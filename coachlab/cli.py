@@ -20,6 +20,8 @@ COMMANDS: dict[str, str] = {
     "replay": "coachlab.commands.replay",
     "study": "coachlab.commands.study",
     "teacher": "coachlab.commands.teacher",
+    "teachers": "coachlab.commands.teachers",
+    "report": "coachlab.commands.report",
 }
 
 

@@ -38,11 +38,11 @@ class SearchConfig:
     """PI^BB: covariance factor per update (the paper's 'diminished' schedule)."""
     adapt_rate: float = 0.5
     """Low-pass rate r: Sigma <- (1 - r) Sigma + r Sigma_new (1 = plain eq. 6)."""
-    floor: float = 1.0
-    """Std floor as a fraction of sigma0 (std >= floor * sigma0). Eq. 6 about the new mean
-    shrinks Sigma ~x0.5 per update; on cart-pole every floor below 1 did worse (30 runs x 800
-    rollouts: floor 0.4 / 0.6 / 0.8 / 1.0 -> -2769 / -3175 / -3327 / -3718, PI^BB -3602), so by
-    default the adaptation may only widen the exploration (docs/reproduction.md)."""
+    floor: float = 0.01
+    """Std floor as a fraction of sigma0 (std >= floor * sigma0), far below sigma0 so eq. 6 can
+    shrink Sigma (issue 10: with the floor at sigma0, 74-95 % of the variances sat on it and
+    PI^BB-CMA was PI^BB with a constant sigma). It only guards against a variance of exactly 0;
+    the same value as Simultaneous's floor (:class:`coachlab.learners.hybrid.SimultaneousConfig`)."""
     full_covariance: bool = False
     """Adapt a full covariance instead of the diagonal (needs n_samples >> n_params to fill)."""
 

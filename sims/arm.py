@@ -52,6 +52,8 @@ class ArmParams:
         target_q_high: Upper corner of that box [rad] (inside the limits, so every target is
             reachable with an elbow-up pose and stays above the table).
         n_targets: Targets per episode.
+        start_q_noise: Half-width of the start distribution of each joint about ``q_home``
+            [rad] (ours: 0.05 rad, so no two runs start in exactly the same pose).
         steps_per_target: Control steps each target is held (25 = 0.5 s at 50 Hz), so a
             teacher - a person or the simulated one - can correct the arm at every target.
         dt: Step period [s].
@@ -66,6 +68,7 @@ class ArmParams:
     target_q_low: tuple[float, float, float] = (-1.0, 0.2, -2.0)
     target_q_high: tuple[float, float, float] = (1.0, 1.2, -0.6)
     n_targets: int = 20
+    start_q_noise: float = 0.05
     steps_per_target: int = 25
     dt: float = DT
 
@@ -255,8 +258,14 @@ class Arm3DoF(AlgebraTask):
         return out
 
     def reset(self, n_runs: int, *, rng: np.random.Generator | None = None) -> FloatArray:
-        """First target, joints at home (no start noise; ``rng`` is accepted for the protocol)."""
+        """First target, joints ~ q_home + U(+-start_q_noise) ``(n_runs, 7)``.
+
+        Without ``rng`` the joints are exactly at home (for drawing only).
+        """
         q = np.broadcast_to(np.asarray(self.params.q_home), (n_runs, 3))
+        if rng is not None and self.params.start_q_noise > 0:
+            noise = self.params.start_q_noise
+            q = q + rng.uniform(-noise, noise, size=(n_runs, 3))
         return self._states_at(np.zeros(n_runs, dtype=np.int64), q)
 
     def fail_cost(self, states: FloatArray, n_steps: NDArray[np.int64]) -> FloatArray:

@@ -46,7 +46,13 @@ class CartPoleParams:
         x_limit: |x| beyond this fails [m] (paper's MATLAB source).
         theta_limit: |theta| beyond this fails [rad] (45 deg, paper's MATLAB source).
         max_steps: Episode horizon [steps] (paper Sect. 4.1).
-        start_noise: Half-width of the optional uniform start noise on every state variable.
+        start_tilt: Half-width of the start distribution of the pole angle [rad]: theta0 ~
+            U(-start_tilt, start_tilt), the cart at rest at the centre, the pole at rest. The
+            paper's MATLAB source (footnote 1) starts the pole slightly off upright ([0, 0, 0,
+            0.01]); a random tilt of up to 0.05 rad (2.9 deg, inside the RBF grid's +-0.126 rad
+            and recoverable by the LQR within +-10 N) makes every run start off balance, so the
+            all-zero policy falls within a few seconds (cost about -100, perfect -5000).
+        start_noise: Half-width of an optional extra uniform noise on every state variable.
     """
 
     gravity: float = 9.8
@@ -58,6 +64,7 @@ class CartPoleParams:
     x_limit: float = 4.0
     theta_limit: float = np.deg2rad(45.0)
     max_steps: int = 5000
+    start_tilt: float = 0.05
     start_noise: float = 0.0
 
 
@@ -184,9 +191,18 @@ class CartPole(AlgebraTask):
         self.algebra = TaskAlgebra(coeffs(p), dynamics, step_cost, failed, observe, expert_rule)
 
     def reset(self, n_runs: int, *, rng: np.random.Generator | None = None) -> FloatArray:
-        """Start upright at rest at the centre, plus optional uniform noise ``start_noise``."""
+        """Draw ``(n_runs, 4)`` starts: theta0 ~ U(+-start_tilt), the rest 0 (+ ``start_noise``).
+
+        Without ``rng`` the centre of the distribution (upright at rest) is returned, for
+        drawing only: every rollout (headless and live) passes its run's generator.
+        """
         states = np.zeros((n_runs, 4))
-        if rng is not None and self.params.start_noise > 0:
+        if rng is None:
+            return states
+        if self.params.start_tilt > 0:
+            tilt = self.params.start_tilt
+            states[:, 2] = rng.uniform(-tilt, tilt, size=n_runs)
+        if self.params.start_noise > 0:
             noise = self.params.start_noise
             states += rng.uniform(-noise, noise, size=states.shape)
         return states

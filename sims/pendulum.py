@@ -52,6 +52,9 @@ class PendulumParams:
         dt: Control period [s].
         n_substeps: RK4 sub-steps per control period.
         max_steps: Episode horizon [steps] (10 s).
+        start_angle: Half-width of the start distribution [rad]: theta0 ~ U(+-start_angle)
+            about hanging down, at rest (ours: 0.1 rad, a pendulum that is never hung exactly
+            still; the paper does not give its start).
     """
 
     inertia: float = 1.91e-4
@@ -66,6 +69,7 @@ class PendulumParams:
     dt: float = DT
     n_substeps: int = 2
     max_steps: int = 500
+    start_angle: float = 0.1
 
     @property
     def gravity_torque(self) -> float:
@@ -248,8 +252,14 @@ class Pendulum(AlgebraTask):
         )
 
     def reset(self, n_runs: int, *, rng: np.random.Generator | None = None) -> FloatArray:
-        """Hanging down at rest (no start noise; ``rng`` is accepted for the protocol)."""
-        return np.zeros((n_runs, 2))
+        """Draw ``(n_runs, 2)`` starts: theta0 ~ U(+-start_angle) about hanging down, at rest.
+
+        Without ``rng`` the centre (hanging still), for drawing only.
+        """
+        states = np.zeros((n_runs, 2))
+        if rng is not None and self.params.start_angle > 0:
+            states[:, 0] = rng.uniform(-self.params.start_angle, self.params.start_angle, n_runs)
+        return states
 
     def fail_cost(self, states: FloatArray, n_steps: NDArray[np.int64]) -> FloatArray:
         """Never charged (no failure)."""

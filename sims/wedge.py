@@ -69,7 +69,8 @@ class WedgeParams:
         volts_max: Largest voltage magnitude [V].
         theta_limit: |theta| beyond this fails [rad] (30 deg).
         start_theta: Initial tilt [rad] (something to balance from the first step).
-        start_noise: Half-width of the optional uniform noise on the start tilt [rad].
+        start_noise: Half-width of the uniform noise on the start tilt [rad] (ours: 0.02, so
+            runs start from different tilts about ``start_theta``).
         dt: Control period [s].
         n_substeps: RK4 sub-steps per control period.
         max_steps: Episode horizon [steps] (20 s).
@@ -88,7 +89,7 @@ class WedgeParams:
     volts_max: float = 12.0
     theta_limit: float = np.deg2rad(30.0)
     start_theta: float = 0.05
-    start_noise: float = 0.0
+    start_noise: float = 0.02
     dt: float = DT
     n_substeps: int = 2
     max_steps: int = 1000

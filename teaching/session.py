@@ -63,7 +63,6 @@ from coachlab.teaching.keymaps import KeyMap, keymap_for
 from coachlab.teaching.replay import LoggedInput, ReplayResult, rebuild, replay
 from coachlab.teaching.session_config import (
     AGENTS,
-    LIVE_TASK_PARAMS,
     MODES,
     Agent,
     SessionConfig,
@@ -71,7 +70,7 @@ from coachlab.teaching.session_config import (
 )
 
 __all__ = [
-    "AGENTS", "LIVE_TASK_PARAMS", "MODES", "Agent", "LoggedInput", "ReplayResult",
+    "AGENTS", "MODES", "Agent", "LoggedInput", "ReplayResult",
     "SessionConfig", "TeachingSession", "build_task", "rebuild", "replay",
 ]  # fmt: skip
 

@@ -15,11 +15,6 @@ Agent = Literal["coach", "sequential", "simultaneous"]
 AGENTS: tuple[Agent, ...] = ("coach", "sequential", "simultaneous")
 MODES: tuple[Mode, ...] = ("teach", "teleop")
 
-#: Task parameter overrides for live sessions: the cart-pole starts exactly balanced, where a
-#: zero policy never falls and there is nothing to teach, so live sessions add start noise.
-LIVE_TASK_PARAMS: dict[str, dict[str, float]] = {"cartpole": {"start_noise": 0.02}}
-
-
 @dataclass(frozen=True)
 class SessionConfig:
     """Everything that defines a teaching session (stored with it, so it can be replayed)."""
@@ -57,8 +52,8 @@ class SessionConfig:
     sample_every: int = 10
     """Log one step sample every this many steps (10 = 5 Hz)."""
     task_params: Mapping[str, float] | None = None
-    """Overrides of the task's parameter dataclass (e.g. ``{"start_noise": 0.05}``); None uses
-    :data:`LIVE_TASK_PARAMS` for the task."""
+    """Overrides of the task's parameter dataclass (e.g. ``{"start_noise": 0.05}``); None keeps the
+    task's defaults (the same start distribution as the headless runner)."""
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS:
@@ -108,9 +103,7 @@ def build_task(config: SessionConfig) -> Task:
         ValueError: For overrides the task's parameters do not have.
     """
     task = make(config.task)
-    overrides = (
-        LIVE_TASK_PARAMS.get(config.task, {}) if config.task_params is None else config.task_params
-    )
+    overrides = config.task_params or {}
     if not overrides:
         return task
     params = getattr(task, "params", None)

@@ -9,7 +9,7 @@ records how: seed, rollouts, config, resulting cost). Tasks whose module offers 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,9 +27,15 @@ from coachlab.teaching.policies import ExpertTeacher, RBFTeacher
 DATA_DIR = Path(__file__).parent / "data"
 
 
-def teacher_file(task_name: str) -> Path:
-    """Where a task's pre-trained RBF teacher lives."""
-    return DATA_DIR / f"{task_name}_teacher.json"
+def teacher_file(task_name: str, seed: int | None = None) -> Path:
+    """Where a task's pre-trained RBF teacher lives (``seed``: one of the spread teachers)."""
+    tail = "" if seed is None else f"_seed{seed}"
+    return DATA_DIR / f"{task_name}_teacher{tail}.json"
+
+
+def teacher_files(task_name: str) -> list[Path]:
+    """The shipped teacher and the spread teachers of a task (sorted)."""
+    return sorted(DATA_DIR.glob(f"{task_name}_teacher*.json"))
 
 
 def rbf_teacher(theta: FloatArray, task: Task) -> RBFTeacher:
@@ -63,114 +69,145 @@ def load_teacher(task_name: str, kind: str = "auto") -> tuple[TeacherPolicy, dic
     return ExpertTeacher(task), {"kind": "expert", "source": f"{module}.expert_rule"}
 
 
+#: Random starts a teacher's own cost is averaged over (the same seeded start distribution as
+#: every rollout; the evaluation generator is seeded with :data:`EVAL_SEED`).
+N_EVAL_STARTS = 50
+EVAL_SEED = 2019
+
+
 def teacher_cost(task_name: str, kind: str = "auto") -> float:
-    """Episode cost of the teacher acting alone from the task's start state."""
+    """Mean episode cost of the teacher acting alone from N_EVAL_STARTS random starts."""
     task = make(task_name)
     policy, _ = load_teacher(task_name, kind)
     grid = RBFGrid.for_task(task.spec)
-    return float(_run_policy(task, grid, policy)[0])
+    rng = np.random.default_rng(EVAL_SEED)
+    return float(np.mean(run_policy(task, grid, policy, N_EVAL_STARTS, rng)))
 
 
-def _run_policy(task: Task, grid: RBFGrid, policy: TeacherPolicy) -> FloatArray:
-    """Episode cost ``(1,)`` of ``policy`` acting alone from the task's start state."""
+def run_policy(
+    task: Task, grid: RBFGrid, policy: TeacherPolicy, n_starts: int, rng: np.random.Generator
+) -> FloatArray:
+    """Episode costs ``(n_starts,)`` of ``policy`` acting alone from random starts."""
     spec = task.spec
-    states = task.reset(1)
-    total = np.zeros(1)
-    n_steps = np.zeros(1, dtype=np.int64)
-    failed = np.zeros(1, dtype=bool)
+    states = task.reset(n_starts, rng=rng)
+    total = np.zeros(n_starts)
+    n_steps = np.zeros(n_starts, dtype=np.int64)
+    failed = np.zeros(n_starts, dtype=bool)
+    active = np.ones(n_starts, dtype=bool)
     for _ in range(spec.max_steps):
         obs = task.observe(states)
         actions = policy(obs, grid(obs))
-        total += task.step_cost(states, actions)
-        n_steps += 1
-        states = task.step(states, actions)
-        if task.is_failed(states)[0]:
-            failed[0] = True
+        total += np.where(active, task.step_cost(states, actions), 0.0)
+        n_steps += active
+        states = np.where(active[:, None], task.step(states, actions), states)
+        newly = task.is_failed(states) & active
+        failed |= newly
+        active &= ~newly
+        if not active.any():
             break
-    return finish(task, total, states, n_steps, failed, np.zeros(1, np.int64), spec.max_steps).costs
+    costs = finish(task, total, states, n_steps, failed, np.zeros(n_starts, np.int64), spec.max_steps)
+    return costs.costs
 
 
-def train_rbf_teacher(
-    task_name: str,
-    *,
-    n_rollouts: int = 1500,
-    n_candidates: int = 10,
-    pick: str = "best",
-    start_noise: float = 0.0,
-    seed: int = 0,
-    progress: bool = True,
-) -> dict[str, Any]:
-    """Train an RBF teacher with PI^BB-CMA and return the teacher file's content.
+@dataclass(frozen=True)
+class Recipe:
+    """How a shipped RBF teacher is made (recorded in its file; ``coachlab teachers build``).
 
-    ``n_candidates`` independent runs of ``n_rollouts`` rollouts each are searched in lock-step;
-    the teacher is the final search mean of the best run: an imperfect, PS-trained policy, like
-    the paper's pre-trained teacher.
+    ``n_candidates`` independent PI^BB-CMA runs of ``n_rollouts`` rollouts each are searched in
+    lock-step from the zero policy, every rollout from the task's random start distribution. The
+    teacher is picked by a criterion fixed before any learning result is seen: each candidate's
+    final search mean is run alone from ``n_eval_starts`` random starts, and the candidate with
+    the lowest mean cost ("best"; or the median) is kept.
+
+    Attributes:
+        task: Registered task name.
+        n_rollouts: Rollouts per candidate run.
+        n_candidates: Independent candidate runs.
+        pick: "best" or "median" candidate by its own mean cost.
+        seed: Seed of the training generator (the selection uses ``(seed, 1)``).
+        n_eval_starts: Random starts each candidate is judged on.
+        floor: PI^BB-CMA std floor (fraction of sigma0) of the teacher's training.
     """
-    task = make(task_name)
-    eval_task = task
-    if start_noise > 0:
-        params = getattr(task, "params", None)
-        if params is None or not hasattr(params, "start_noise"):
-            raise ValueError(f"task {task_name!r} has no start_noise parameter")
-        task = type(task)(replace(params, start_noise=start_noise))  # type: ignore[call-arg]
+
+    task: str = "cartpole"
+    n_rollouts: int = 1500
+    n_candidates: int = 10
+    pick: str = "best"
+    seed: int = 0
+    n_eval_starts: int = 20
+    floor: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.pick not in ("best", "median"):
+            raise ValueError(f"pick must be 'best' or 'median', got {self.pick!r}")
+        if self.n_rollouts < 10 or self.n_candidates < 1 or self.n_eval_starts < 1:
+            raise ValueError("n_rollouts >= 10, n_candidates >= 1 and n_eval_starts >= 1")
+
+
+def build_teacher(recipe: Recipe, *, progress: bool = True) -> dict[str, Any]:
+    """Train an RBF teacher from ``recipe`` and return the teacher file's content.
+
+    Deterministic: the same recipe gives the same bits (``theta`` written with ``repr`` floats).
+    """
+    task = make(recipe.task)
     grid = RBFGrid.for_task(task.spec)
-    config = SearchConfig.for_method("pibb-cma")
-    rng = np.random.default_rng(seed)
+    config = replace(SearchConfig.for_method("pibb-cma"), floor=recipe.floor)
+    rng = np.random.default_rng(recipe.seed)
     n_features, n_action = grid.n_features, task.spec.n_action
-    dist = Gaussian.isotropic(np.zeros((n_candidates, n_features * n_action)), config.sigma0)
-    n_updates = n_rollouts // config.n_samples
-    shape = (n_candidates * config.n_samples, n_features, n_action)
-    for _ in tqdm(range(n_updates), desc=f"training {task_name} teacher", disable=not progress):
+    n_cand = recipe.n_candidates
+    dist = Gaussian.isotropic(np.zeros((n_cand, n_features * n_action)), config.sigma0)
+    n_updates = recipe.n_rollouts // config.n_samples
+    shape = (n_cand * config.n_samples, n_features, n_action)
+    for _ in tqdm(range(n_updates), desc=f"training {recipe.task} teacher", disable=not progress):
         thetas = ask(dist, config.n_samples, rng=rng)
         batch = run_batch(task, grid, thetas.reshape(shape), rng=rng)
-        dist = tell(config, dist, thetas, batch.costs.reshape(n_candidates, config.n_samples))
-    means = dist.mean.reshape(n_candidates, n_features, n_action)
-    final = run_batch(task, grid, means, rng=rng).costs
-    order = np.argsort(final, kind="stable")
-    chosen = int({"best": order[0], "median": order[len(order) // 2], "worst": order[-1]}[pick])
+        dist = tell(config, dist, thetas, batch.costs.reshape(n_cand, config.n_samples))
+    means = dist.mean.reshape(n_cand, n_features, n_action)
+    n_eval = recipe.n_eval_starts
+    repeated = np.repeat(means, n_eval, axis=0)
+    select_rng = np.random.default_rng((recipe.seed, 1))
+    own = run_batch(task, grid, repeated, rng=select_rng).costs.reshape(n_cand, n_eval).mean(1)
+    order = np.argsort(own, kind="stable")
+    chosen = int(order[0] if recipe.pick == "best" else order[len(order) // 2])
     theta = means[chosen]
-    cost = float(_run_policy(eval_task, grid, rbf_teacher(theta, eval_task))[0])
+    cost = float(
+        np.mean(
+            run_policy(
+                task, grid, rbf_teacher(theta, task), N_EVAL_STARTS, np.random.default_rng(EVAL_SEED)
+            )
+        )
+    )
     return {
-        "task": task_name,
-        "made_by": f"coachlab.teaching.teachers.train_rbf_teacher (PI^BB-CMA, {pick} of "
-        f"{n_candidates} runs)",
-        "command": f"python -m coachlab.teaching.teachers {task_name} --rollouts {n_rollouts} "
-        f"--candidates {n_candidates} --pick {pick} --start-noise {start_noise} --seed {seed}",
+        "task": recipe.task,
+        "made_by": "coachlab teachers build (coachlab.teaching.teachers.build_teacher: "
+        f"PI^BB-CMA, {recipe.pick} of {n_cand} runs by own cost from random starts)",
+        "command": f"coachlab teachers build {recipe.task}",
         "coachlab_version": __version__,
-        "seed": seed,
-        "n_rollouts": n_updates * config.n_samples,
-        "candidate_costs": final.tolist(),
-        "start_noise": start_noise,
+        "recipe": asdict(recipe),
         "search_config": asdict(config),
+        "candidate_costs": own.tolist(),
+        "chosen": chosen,
         "cost": cost,
+        "cost_definition": f"mean over {N_EVAL_STARTS} random starts (seed {EVAL_SEED})",
         "theta": theta.tolist(),
     }
 
 
-def main() -> None:
-    """Re-make the shipped cart-pole teacher: ``python -m coachlab.teaching.teachers``."""
-    import argparse
-
-    parser = argparse.ArgumentParser(description=main.__doc__)
-    parser.add_argument("task", nargs="?", default="cartpole")
-    parser.add_argument("--rollouts", type=int, default=1500)
-    parser.add_argument("--candidates", type=int, default=10)
-    parser.add_argument("--pick", choices=("best", "median", "worst"), default="best")
-    parser.add_argument("--start-noise", type=float, default=0.0)
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
-    data = train_rbf_teacher(
-        args.task,
-        n_rollouts=args.rollouts,
-        n_candidates=args.candidates,
-        pick=args.pick,
-        start_noise=args.start_noise,
-        seed=args.seed,
-    )
-    DATA_DIR.mkdir(exist_ok=True)
-    teacher_file(args.task).write_text(json.dumps(data, indent=1))
-    print(f"{args.task} teacher: cost {data['cost']:.1f} -> {teacher_file(args.task)}")
+def recipe_of(path: Path) -> Recipe:
+    """The recipe recorded in a teacher file."""
+    return Recipe(**json.loads(path.read_text())["recipe"])
 
 
-if __name__ == "__main__":
-    main()
+def same_bits(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Whether two teacher files hold bit-identical weights."""
+    ta = np.asarray(a["theta"], dtype=np.float64)
+    tb = np.asarray(b["theta"], dtype=np.float64)
+    return ta.shape == tb.shape and ta.tobytes() == tb.tobytes()
+
+
+def write_teacher(data: dict[str, Any], path: Path) -> None:
+    """Write a teacher file (atomically)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    tmp.replace(path)
