@@ -21,6 +21,7 @@ COMMANDS: dict[str, str] = {
     "study": "coachlab.commands.study",
     "teacher": "coachlab.commands.teacher",
     "teachers": "coachlab.commands.teachers",
+    "report": "coachlab.commands.report",
 }
 
 

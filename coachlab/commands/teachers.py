@@ -24,6 +24,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("action", choices=("build",), help="build")
+    p.set_defaults(func=run)
     p.add_argument("task", nargs="?", default=None, help="task (default: every task with files)")
     p.add_argument("--check", action="store_true", help="compare with the files, write nothing")
     p.add_argument("--seeds", default=None, help="make spread teachers with these seeds: 1-4")

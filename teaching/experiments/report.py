@@ -113,6 +113,19 @@ def final_stats(cost: FloatArray) -> tuple[float, float]:
     return float(np.mean(per_run)), float(np.std(per_run))
 
 
+#: Fixed cost thresholds for "rollouts to threshold" per task (issue 10: a yardstick that does
+#: not move with the budget, unlike the PS agent's own final cost). Cart-pole and pendulum: half
+#: the perfect cost (-5000 / -500: e.g. balanced at the centre for half the horizon); the arm:
+#: a mean error of 10 cm (a third of the zero-effort error, about 30 cm); the wedge: a mean tilt
+#: of 0.1 rad (a fifth of the 0.52 rad failure angle).
+THRESHOLDS: dict[str, float] = {"cartpole": -2500.0, "pendulum": -250.0, "arm": 10.0, "wedge": 0.1}
+
+#: Bootstrap resamples and seed for every confidence interval (95 %, percentile bootstrap over
+#: runs).
+N_BOOT = 2000
+BOOT_SEED = 0
+
+
 def reference_agent(agents: tuple[str, ...]) -> str | None:
     """The pure-PS agent speed-ups are measured against (PI^BB-CMA preferred)."""
     for name in ("pibb-cma", "pibb", "cem"):
@@ -121,44 +134,85 @@ def reference_agent(agents: tuple[str, ...]) -> str | None:
     return None
 
 
+def per_run_final(cost: FloatArray) -> FloatArray:
+    """Each run's mean cost over its last FINAL_WINDOW rollouts ``(n_runs,)``."""
+    out: FloatArray = np.nanmean(cost[:, -FINAL_WINDOW:], axis=1)
+    return out
+
+
+def bootstrap_ci(values: FloatArray, n_boot: int = N_BOOT, seed: int = BOOT_SEED) -> list[float]:
+    """95 % percentile-bootstrap interval of the mean of ``values`` ``(n,)``."""
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, values.size, size=(n_boot, values.size))
+    means = values[idx].mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return [float(lo), float(hi)]
+
+
+def diff_ci(
+    a: FloatArray, b: FloatArray, n_boot: int = N_BOOT, seed: int = BOOT_SEED
+) -> list[float]:
+    """95 % bootstrap interval of mean(a) - mean(b) (runs resampled independently)."""
+    rng = np.random.default_rng(seed)
+    ia = rng.integers(0, a.size, size=(n_boot, a.size))
+    ib = rng.integers(0, b.size, size=(n_boot, b.size))
+    diffs = a[ia].mean(axis=1) - b[ib].mean(axis=1)
+    lo, hi = np.percentile(diffs, [2.5, 97.5])
+    return [float(lo), float(hi)]
+
+
+def reach_ci(
+    cost: FloatArray, ref: FloatArray | None, threshold: float, n_boot: int = 500
+) -> dict[str, Any]:
+    """Rollouts to ``threshold`` of the mean curve, and its speed-up over ``ref``, with 95 % CIs.
+
+    Runs are resampled with replacement (each agent's independently); a resample whose curve
+    never reaches the threshold counts as the budget (so the interval is then a lower bound on
+    the rollouts, flagged by ``censored``).
+
+    Args:
+        cost: ``(n_runs, n_rollouts)`` executed costs of the agent.
+        ref: The same for the pure-PS reference agent, or None.
+        threshold: The task's fixed threshold.
+        n_boot: Resamples.
+    """
+    budget = cost.shape[1]
+    reach = rollouts_to_reach(cost, threshold)
+    rng = np.random.default_rng(BOOT_SEED)
+    boots, ratios = [], []
+    censored = 0
+    for _ in range(n_boot):
+        r = rollouts_to_reach(cost[rng.integers(0, cost.shape[0], cost.shape[0])], threshold)
+        censored += r is None
+        boots.append(budget if r is None else r)
+        if ref is not None:
+            rr = rollouts_to_reach(ref[rng.integers(0, ref.shape[0], ref.shape[0])], threshold)
+            ratios.append((ref.shape[1] if rr is None else rr) / boots[-1])
+    out: dict[str, Any] = {
+        "rollouts": reach,
+        "rollouts_ci": [float(v) for v in np.percentile(boots, [2.5, 97.5])],
+        "censored_fraction": censored / n_boot,
+    }
+    if ref is not None:
+        ref_reach = rollouts_to_reach(ref, threshold)
+        out["reference_rollouts"] = ref_reach
+        if reach is not None:
+            out["speedup"] = (ref.shape[1] if ref_reach is None else ref_reach) / reach
+            out["speedup_is_lower_bound"] = ref_reach is None
+            out["speedup_ci"] = [float(v) for v in np.percentile(ratios, [2.5, 97.5])]
+    return out
+
+
+def _sig(values: FloatArray) -> list[float]:
+    return [float(f"{v:.6g}") for v in values]
+
+
 def summarise(
     results: Results, curves: dict[tuple[str, float], Curves] | None = None
 ) -> dict[str, Any]:
     """The content of summary.json."""
     spec = results.spec
     curves = curves if curves is not None else results.curves
-    ref = reference_agent(spec.learning_agents)
-    per_eta: dict[str, Any] = {}
-    for eta in spec.eta:
-        entry: dict[str, Any] = {"agents": {}}
-        threshold = None
-        ref_reach = None
-        if ref is not None:
-            ref_curves = curves[(ref, spec.eta[0])]
-            threshold, _ = final_stats(ref_curves.cost)
-            ref_reach = rollouts_to_reach(ref_curves.cost, threshold)
-            entry["threshold"] = {
-                "value": threshold,
-                "definition": f"{ref}'s final mean cost (last {FINAL_WINDOW} rollouts, "
-                "mean over runs)",
-                "reference_agent": ref,
-                "reference_rollouts": ref_reach,
-            }
-        for agent in spec.learning_agents:
-            c = curves[(agent, spec.eta[0] if agent in PS_AGENTS else eta)]
-            mean, std = final_stats(c.cost)
-            info: dict[str, Any] = {"final_cost_mean": mean, "final_cost_std": std}
-            finite = c.policy_cost[:, ~np.all(np.isnan(c.policy_cost), axis=0)]
-            if finite.size:
-                info["final_policy_cost_mean"] = float(np.mean(finite[:, -1]))
-            if threshold is not None:
-                reach = rollouts_to_reach(c.cost, threshold)
-                info["rollouts_to_threshold"] = reach
-                if reach and ref_reach and ref is not None:
-                    info["speedup_vs_" + ref] = ref_reach / reach
-            info["feedback_steps_total_mean"] = float(np.mean(c.n_feedback.sum(axis=1)))
-            entry["agents"][agent] = info
-        per_eta[f"{eta:g}"] = entry
     return {
         "coachlab_version": __version__,
         "python": platform.python_version(),
@@ -166,8 +220,69 @@ def summarise(
         "spec": asdict(spec),
         "teacher_cost": results.teacher_cost,
         "wall_time_s": results.wall_time,
-        "results": per_eta,
+        "results": summarise_curves(spec.task, spec.eta, spec.learning_agents, curves),
     }
+
+
+def summarise_curves(
+    task: str,
+    etas: tuple[float, ...],
+    agents: tuple[str, ...],
+    curves: dict[tuple[str, float], Curves],
+) -> dict[str, Any]:
+    """The ``results`` part of summary.json: per eta and agent, costs, reach and speed-ups."""
+    ref = reference_agent(agents)
+    fixed = THRESHOLDS.get(task)
+    per_eta: dict[str, Any] = {}
+    for eta in etas:
+        entry: dict[str, Any] = {"agents": {}}
+        threshold = None
+        ref_reach = None
+        ref_cost = curves[(ref, etas[0])].cost if ref is not None else None
+        if ref_cost is not None:
+            threshold, _ = final_stats(ref_cost)
+            ref_reach = rollouts_to_reach(ref_cost, threshold)
+            entry["threshold"] = {
+                "value": threshold,
+                "definition": f"{ref}'s final mean cost (last {FINAL_WINDOW} rollouts, "
+                "mean over runs)",
+                "reference_agent": ref,
+                "reference_rollouts": ref_reach,
+            }
+        if fixed is not None:
+            entry["fixed_threshold"] = {
+                "value": fixed,
+                "definition": "THRESHOLDS[task] in coachlab.teaching.experiments.report",
+                "reference_agent": ref,
+            }
+        for agent in agents:
+            c = curves[(agent, etas[0] if agent in PS_AGENTS else eta)]
+            mean, std = final_stats(c.cost)
+            runs = per_run_final(c.cost)
+            info: dict[str, Any] = {
+                "final_cost_mean": mean,
+                "final_cost_std": std,
+                "final_cost_ci": bootstrap_ci(runs),
+                "final_cost_runs": _sig(runs),
+                "n_runs": int(c.cost.shape[0]),
+                "curve_mean": _sig(np.nanmean(c.cost, axis=0)),
+            }
+            finite = c.policy_cost[:, ~np.all(np.isnan(c.policy_cost), axis=0)]
+            if finite.size:
+                info["final_policy_cost_mean"] = float(np.mean(finite[:, -1]))
+                info["final_policy_cost_ci"] = bootstrap_ci(finite[:, -1])
+            if threshold is not None:
+                reach = rollouts_to_reach(c.cost, threshold)
+                info["rollouts_to_threshold"] = reach
+                if reach and ref_reach and ref is not None:
+                    info["speedup_vs_" + ref] = ref_reach / reach
+            if fixed is not None:
+                other = None if agent == ref else ref_cost
+                info["fixed_threshold"] = reach_ci(c.cost, other, fixed)
+            info["feedback_steps_total_mean"] = float(np.mean(c.n_feedback.sum(axis=1)))
+            entry["agents"][agent] = info
+        per_eta[f"{eta:g}"] = entry
+    return per_eta
 
 
 def speedup_table(summary: dict[str, Any]) -> str:

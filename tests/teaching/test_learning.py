@@ -29,7 +29,10 @@ def test_policy_search_improves_the_mean_policy(agent):
     curves = _run(agent, 150)
     policy = curves.policy_cost[:, ~np.all(np.isnan(curves.policy_cost), axis=0)]
     first, last = policy[:, 0].mean(), policy[:, -3:].mean()
-    assert last < first - 100, (first, last)
+    # Eq. 6 (PI^BB-CMA) shrinks Sigma about x0.5 per update towards its 0.01 sigma0 floor, so it
+    # improves less in 150 rollouts than PI^BB's slow x0.98 decay (docs/reproduction.md, Fig. 4).
+    margin = 30 if agent == "pibb-cma" else 100
+    assert last < first - margin, (first, last)
 
 
 @pytest.mark.parametrize("agent", ["coach", "simultaneous"])
