@@ -337,21 +337,24 @@ def table_fig4(summary: dict[str, Any]) -> str:
 
 def table_timing(data: dict[str, Any]) -> str:
     """Wall time per preset and of the whole run, CPU time, load average, commit."""
+    t = data.get("timing")
+    own = (t or {}).get("preset_wall_s", {})
     lines = ["| preset | runs x rollouts | wall time |", "|---|---|---|"]
     for preset in PRESET_ORDER:
         if preset in data:
             s = data[preset]
             spec = s["spec"]
-            lines.append(
-                f"| {preset} | {spec['runs']} x {spec['rollouts']} | {s['wall_time_s']:.0f} s |"
-            )
-    t = data.get("timing")
+            wall = own.get(preset, s["wall_time_s"])
+            mark = " (own run)" if preset in own else ""
+            lines.append(f"| {preset} | {spec['runs']} x {spec['rollouts']} | {wall:.0f} s{mark} |")
     if t:
         lines.append(
             f"| **all** | | **{t['wall_s']:.0f} s** wall, {t['cpu_s']:.0f} s CPU "
-            f"({t['jobs']} jobs; load average {t['load_start']} at the start, "
+            f"(jobs: {t['jobs']}; load average {t['load_start']} at the start, "
             f"{t['load_end']} at the end; commit {t['commit']}) |"
         )
+        for name, wall in t.get("teacher_build_s", {}).items():
+            lines.append(f"| teacher {name} | full recipe | {wall:.0f} s |")
     return "\n".join(lines)
 
 

@@ -1,0 +1,60 @@
+"""docs/reproduction.md and the README agree with the generator over docs/results/ (issue 10).
+
+Every table of results in those docs sits in a generated block; outside the blocks only the
+configuration constants listed below may appear as numbers (a hand-typed result would fail).
+"""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from coachlab.teaching.experiments import reproduction as rep
+
+#: Numbers allowed outside generated blocks: configuration, not results (year of the paper, the
+#: start distributions, eq. 6's rate and floor, the epsilon schedule, h, M, the bootstrap, figure
+#: and equation numbers, the feature count, the thresholds' fractions, the 10-rollout window).
+ALLOWED = {
+    "2019", "0.05", "0.1", "0.02", "0.5", "0.01", "0.6", "0.95", "0.98", "10", "256", "2000",
+    "95", "0", "1", "2", "3", "4", "5", "6", "7", "8", "9", "11", "12", "14", "1x",
+}  # fmt: skip
+_NUMBER = re.compile(r"(?<![\w.])-?\d+(?:\.\d+)?x?(?![\w.])")
+
+
+@pytest.mark.parametrize("path", rep.DOCS, ids=lambda p: p.name)
+def test_doc_matches_the_generator(path) -> None:
+    text = path.read_text()
+    assert rep.blocks_in(text), f"{path.name} has no generated block"
+    assert rep.render_text(text, rep.load()) == text, "run `coachlab report render`"
+
+
+def test_every_preset_has_a_committed_summary() -> None:
+    data = rep.load()
+    for preset in rep.PRESET_ORDER:
+        assert preset in data, f"docs/results/{preset}/summary.json missing"
+    assert "timing" in data and "sigma" in data
+
+
+@pytest.mark.parametrize("path", rep.DOCS, ids=lambda p: p.name)
+def test_no_hand_typed_number_outside_generated_blocks(path) -> None:
+    text = re.sub(
+        r"<!-- report:([\w-]+) -->.*?<!-- /report:\1 -->", "", path.read_text(), flags=re.S
+    )
+    if path.name == "README.md":  # only the reproduction section is generated
+        start = text.index("## Reproduce the paper headless")
+        text = text[start : text.index("\n## ", start + 5)]
+        text = re.sub(r"(?m)^    .*$", "", text)  # command examples
+    text = re.sub(r"`[^`]*`", "", text)  # code spans: names and commands
+    text = re.sub(r"\]\([^)]*\)", "]", text)  # link targets
+    found = {m.group(0).lstrip("-").replace("+-", "") for m in _NUMBER.finditer(text)}
+    assert found <= ALLOWED, sorted(found - ALLOWED)
+
+
+def test_a_changed_summary_makes_the_doc_stale(tmp_path) -> None:
+    data = rep.load()
+    text = rep.DOCS[0].read_text()
+    fig5 = data["fig5"]
+    agent = next(iter(fig5["results"]["0"]["agents"].values()))
+    agent["final_cost_mean"] += 1.0
+    assert rep.render_text(text, data) != text
