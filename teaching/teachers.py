@@ -105,7 +105,9 @@ def run_policy(
         active &= ~newly
         if not active.any():
             break
-    costs = finish(task, total, states, n_steps, failed, np.zeros(n_starts, np.int64), spec.max_steps)
+    costs = finish(
+        task, total, states, n_steps, failed, np.zeros(n_starts, np.int64), spec.max_steps
+    )
     return costs.costs
 
 
@@ -173,7 +175,11 @@ def build_teacher(recipe: Recipe, *, progress: bool = True) -> dict[str, Any]:
     cost = float(
         np.mean(
             run_policy(
-                task, grid, rbf_teacher(theta, task), N_EVAL_STARTS, np.random.default_rng(EVAL_SEED)
+                task,
+                grid,
+                rbf_teacher(theta, task),
+                N_EVAL_STARTS,
+                np.random.default_rng(EVAL_SEED),
             )
         )
     )
