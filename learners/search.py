@@ -42,7 +42,8 @@ class SearchConfig:
     """Std floor as a fraction of sigma0 (std >= floor * sigma0), far below sigma0 so eq. 6 can
     shrink Sigma (issue 10: with the floor at sigma0, 74-95 % of the variances sat on it and
     PI^BB-CMA was PI^BB with a constant sigma). It only guards against a variance of exactly 0;
-    the same value as Simultaneous's floor (:class:`coachlab.learners.hybrid.SimultaneousConfig`)."""
+    the same value as Simultaneous's floor
+    (:class:`coachlab.learners.hybrid.SimultaneousConfig`)."""
     full_covariance: bool = False
     """Adapt a full covariance instead of the diagonal (needs n_samples >> n_params to fill)."""
 

@@ -15,6 +15,7 @@ Agent = Literal["coach", "sequential", "simultaneous"]
 AGENTS: tuple[Agent, ...] = ("coach", "sequential", "simultaneous")
 MODES: tuple[Mode, ...] = ("teach", "teleop")
 
+
 @dataclass(frozen=True)
 class SessionConfig:
     """Everything that defines a teaching session (stored with it, so it can be replayed)."""
