@@ -35,11 +35,13 @@ def test_policy_search_improves_the_mean_policy(agent):
     assert last < first - margin, (first, last)
 
 
-@pytest.mark.parametrize("agent", ["coach", "simultaneous"])
-def test_advised_agents_learn_to_balance_within_twenty_rollouts(agent):
-    curves = _run(agent, 20)
+# From the random starts COACH needs about 22 rollouts, Simultaneous about 45, to reach the fixed
+# cart-pole threshold of -2500 (docs/reproduction.md, Fig. 5): budgets with some margin.
+@pytest.mark.parametrize(("agent", "budget"), [("coach", 30), ("simultaneous", 60)])
+def test_advised_agents_learn_to_balance(agent, budget):
+    curves = _run(agent, budget)
     assert curves.cost[:, :3].mean() > -500
-    assert curves.cost[:, -5:].mean() < -3000
+    assert curves.cost[:, -5:].mean() < -2500
     assert curves.n_feedback[:, 0].mean() > 10
 
 
