@@ -349,7 +349,8 @@ def table_timing(data: dict[str, Any]) -> str:
             lines.append(f"| {preset} | {spec['runs']} x {spec['rollouts']} | {wall:.0f} s{mark} |")
     if t:
         lines.append(
-            f"| **all** | | **{t['wall_s']:.0f} s** wall, {t['cpu_s']:.0f} s CPU "
+            f"| **all** | {t.get('runs', '-')} runs "
+            f"| **{t['wall_s']:.0f} s** wall, {t['cpu_s']:.0f} s CPU "
             f"(jobs: {t['jobs']}; load average {t['load_start']} at the start, "
             f"{t['load_end']} at the end; commit {t['commit']}) |"
         )
