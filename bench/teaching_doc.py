@@ -89,6 +89,10 @@ def render(data: dict[str, Any]) -> str:
         "",
         "## Beyond the paper: learning from people in minutes, and robust advice",
         "",
+        "These figures were measured before the benchmark's random starts landed: the cart-pole "
+        "then started upright at rest (the degenerate start the Fig. 4-7 section above no "
+        "longer uses). They are to be re-measured on the random-start benchmark.",
+        "",
     ]
     for live in data.get("live", {}).values():
         lines += [

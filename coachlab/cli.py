@@ -22,6 +22,8 @@ COMMANDS: dict[str, str] = {
     "study": "coachlab.commands.study",
     "teacher": "coachlab.commands.teacher",
     "user": "coachlab.commands.user",
+    "teachers": "coachlab.commands.teachers",
+    "report": "coachlab.commands.report",
 }
 
 
