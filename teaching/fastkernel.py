@@ -449,7 +449,9 @@ def _compile(algebra: TaskAlgebra) -> Any:
         rows=_rows_source(),
         physics=_inner_source(_physics_template, "physics"),
     )
-    name = "rows_" + module.replace(".", "_")
+    # The digest is part of the name: checkouts (or versions) with other sources never share
+    # a file, so one cannot overwrite the loop another's processes are about to import.
+    name = "rows_" + module.replace(".", "_") + "_" + digest
     path = _generated_dir() / f"{name}.py"
     if not path.exists() or path.read_text() != text:
         tmp = path.with_suffix(f".{os.getpid()}.tmp")

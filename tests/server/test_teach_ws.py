@@ -311,7 +311,8 @@ def test_episode_logging_to_sqlite_and_replay_cli(tmp_path):
         n_controls = s.scalar(select(func.count()).select_from(ControlEventRow))
         assert n_controls >= 2  # the auto pause/resume and the speed change
         n_samples = s.scalar(select(func.count()).select_from(StepSampleRow))
-        assert n_samples >= 3 * 60 // 5 - 5
+        # One sample every 5 steps (sample_every) of every logged episode's steps.
+        assert n_samples >= sum(ep.n_steps for ep in episodes) // 5 - len(episodes)
     engine.dispose()
     out = subprocess.run(
         [sys.executable, "-m", "coachlab.cli", "replay", sid, "--db", str(db)],

@@ -19,8 +19,9 @@ from coachlab.teaching.experiments.spec import ExperimentSpec
 SMALL = ExperimentSpec(
     task="cartpole", agents=("coach", "pibb"), eta=(0.0, 0.2), runs=4, rollouts=6, block_runs=2
 )
-#: Long enough to be stopped mid-run (5000-step cart-pole episodes once PS learns).
-LONG = ExperimentSpec(task="cartpole", agents=("pibb-cma",), runs=4, rollouts=3000, block_runs=1)
+#: Long enough to be stopped mid-run: its blocks take far longer than a progress report
+#: (short cart-pole episodes from the random starts run at about a million steps per second).
+LONG = ExperimentSpec(task="cartpole", agents=("pibb-cma",), runs=4, rollouts=200_000, block_runs=1)
 
 
 class Sink:
