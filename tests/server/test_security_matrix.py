@@ -101,7 +101,7 @@ def world(tmp_path_factory):
         db.commit()
     # A researcher login that has expired (its row is still in login_sessions).
     tokens["expired-login"] = users.new_login(engine, ADMIN_TOKEN_ACCOUNT, lifetime=-60.0)
-    body = {"task": "cartpole", "agents": ["coach"], "n_runs": 1, "n_rollouts": 1}
+    body = {"task": "cartpole", "agents": ["coach"], "runs": 1, "rollouts": 1}
     ids["experiment_id"] = httpx.post(srv.url + "/api/experiments", json=body, headers=AUTH).json()[
         "id"
     ]

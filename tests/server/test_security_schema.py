@@ -97,7 +97,7 @@ def resolve(node, spec):
 
 def test_experiment_curves_answer_matches_its_documented_schema(server):
     auth = {"Authorization": f"Bearer {ADMIN}"}
-    body = {"task": "cartpole", "agents": ["coach"], "n_runs": 1, "n_rollouts": 2}
+    body = {"task": "cartpole", "agents": ["coach"], "runs": 1, "rollouts": 2}
     r = httpx.post(server.url + "/api/experiments", json=body, headers=auth, timeout=30)
     assert r.status_code == 201, r.text
     eid = r.json()["id"]
