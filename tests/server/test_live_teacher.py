@@ -54,6 +54,7 @@ def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
     "tests/server/test_teach_ws.py and test_durability.py)",
     strict=False,
 )
+@pytest.mark.timeout(120)  # one late re-run hung waiting for episodes (not yet understood)
 def test_simulated_teacher_improves_a_live_policy_and_is_logged(server):
     with CoachlabClient(server.url) as api:
         sid = api.create_session("cartpole", "coach", seed=1, max_steps=300).session_id
