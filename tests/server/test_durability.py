@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import sqlite3
 import subprocess
 import sys
@@ -23,6 +22,7 @@ import pytest
 from websockets.sync.client import connect
 
 from coachlab.server.manager import Connection, LiveSession
+from coachlab.server.runner import free_port
 from coachlab.storage.db import open_engine
 from coachlab.storage.recorder import SessionRecorder
 from coachlab.storage.writer import BatchWriter
@@ -61,10 +61,12 @@ def test_stored_is_sent_only_after_the_writer_settles(tmp_path):
 # ---------------------------------------------------------------------- a real server, killed
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def _new_sessions(base: str, n: int) -> list[str]:
+    """Start ``n`` cart-pole sessions on the server at ``base``; their ids."""
+    return [
+        httpx.post(f"{base}/api/sessions", json={"task": "cartpole"}).json()["session_id"]
+        for _ in range(n)
+    ]
 
 
 def _serve(data: Path, port: int) -> subprocess.Popen[bytes]:
@@ -149,14 +151,11 @@ def _logged_seqs(db: Path, sid: str) -> set[int]:
 def test_load_30_sessions_every_key_sent_is_acked_and_stored(tmp_path, figures):
     """Load: 30 live sessions through a real server process, each pressing about 20 keys/s
     for 5 s; at the end every key sent must be acknowledged, reported stored and in the log."""
-    port = _free_port()
+    port = free_port()
     proc = _serve(tmp_path, port)
     base = f"http://127.0.0.1:{port}"
     try:
-        sids = [
-            httpx.post(f"{base}/api/sessions", json={"task": "cartpole"}).json()["session_id"]
-            for _ in range(30)
-        ]
+        sids = _new_sessions(base, 30)
         stop = threading.Event()
         clients = [
             _Client(f"ws://127.0.0.1:{port}/ws/teach/{sid}", stop, drain=True) for sid in sids
@@ -198,14 +197,11 @@ def test_kill_9_loses_no_key_that_was_reported_stored(tmp_path, also_the_writer,
     """Crash: 10 sessions pressing keys, then SIGKILL of the server (and, in the second run,
     of its writer process too) mid-load. Every key reported stored must be in the database,
     the SQLite file must pass integrity_check, and the sessions must resume after a restart."""
-    port = _free_port()
+    port = free_port()
     proc = _serve(tmp_path, port)
     base = f"http://127.0.0.1:{port}"
     try:
-        sids = [
-            httpx.post(f"{base}/api/sessions", json={"task": "cartpole"}).json()["session_id"]
-            for _ in range(10)
-        ]
+        sids = _new_sessions(base, 10)
         stop = threading.Event()
         clients = [_Client(f"ws://127.0.0.1:{port}/ws/teach/{sid}", stop) for sid in sids]
         for c in clients:
@@ -300,14 +296,11 @@ def test_reconnect_storm_loses_and_duplicates_nothing(tmp_path, figures):
     """Reconnect storm: 10 sessions, each reconnecting 15 times and dropping the TCP
     connection without a close handshake right after 6 key messages; every key must be acked
     once, stored and logged exactly once."""
-    port = _free_port()
+    port = free_port()
     proc = _serve(tmp_path, port)
     base = f"http://127.0.0.1:{port}"
     try:
-        sids = [
-            httpx.post(f"{base}/api/sessions", json={"task": "cartpole"}).json()["session_id"]
-            for _ in range(10)
-        ]
+        sids = _new_sessions(base, 10)
         results: list[dict[str, object]] = [{} for _ in sids]
         threads = [
             threading.Thread(target=_storm, args=(f"ws://127.0.0.1:{port}/ws/teach/{sid}", 15, out))
