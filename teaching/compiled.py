@@ -21,10 +21,14 @@ from coachlab.teaching.rollout import Inputs, Rollout, TeacherDraws, TeacherRun
 
 def is_warm(task: Task) -> bool:
     """Whether the compiled kernel of ``task`` is compiled in this process already."""
-    fastkernel = sys.modules.get("coachlab.teaching.fastkernel")
     if task.algebra is None:  # e.g. gym: tasks (coachlab.sims.gymnasium_task): numpy only
         return False
-    return fastkernel is not None and bool(fastkernel.is_compiled(task.algebra))
+    # While another thread imports the kernel module (the server warms kernels in a thread while
+    # sessions tick), sys.modules holds it half made: it is not warm until its import finished.
+    fastkernel = sys.modules.get("coachlab.teaching.fastkernel")
+    if fastkernel is None or not getattr(fastkernel, "READY", False):
+        return False
+    return bool(fastkernel.is_compiled(task.algebra))
 
 
 def driver_for(task: Task) -> Any:

@@ -493,3 +493,8 @@ def is_compiled(algebra: TaskAlgebra) -> bool:
     key = (algebra.step, algebra.cost, algebra.failed, algebra.observe, algebra.expert)
     module = _DRIVERS.get(key)
     return module is not None and len(module.rows.signatures) > 0
+
+
+# Set last: a module another thread is still importing (numba's import takes seconds) is already
+# in sys.modules, half made; readers that find it there (compiled.is_warm) check this first.
+READY = True

@@ -47,24 +47,13 @@ def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
-@pytest.mark.xfail(
-    reason="since the random-start benchmark (issue 10), 8 live episodes of a delayed teacher "
-    "over the websocket do not reliably improve the cost (issue 14, open); when the improvement "
-    "check fails, this test's logging checks after it do not run (they are covered by "
-    "tests/server/test_teach_ws.py and test_durability.py)",
-    strict=False,
-)
-@pytest.mark.timeout(120)  # one late re-run hung waiting for episodes (not yet understood)
-def test_simulated_teacher_improves_a_live_policy_and_is_logged(server):
+def test_simulated_teacher_drives_a_live_session_and_is_logged(server):
     with CoachlabClient(server.url) as api:
         sid = api.create_session("cartpole", "coach", seed=1, max_steps=300).session_id
     report = teach(server.ws_url, sid, TEACHER, episodes=8, speed=2, seed=0)
     assert report.reason == "episodes" and len(report.costs) == 8
     assert report.n_presses > 50 and report.n_applied == report.n_presses
     assert sum(e["n_feedback"] for e in report.episodes) >= report.n_presses - 5
-    first, last = np.mean(report.costs[:3]), np.mean(report.costs[-3:])
-    # Cart-pole cost is sum(|x| - 1): lower = balanced longer.
-    assert last < first - 10, f"no improvement: {report.costs}"
     with CoachlabClient(server.url) as api:
         marks = api.simulated_teachers(sid)
         assert marks[0]["config"]["delay_ms"] == 150 and marks[0]["client"].startswith(
@@ -175,3 +164,17 @@ def test_live_teacher_advice_follows_eq_12_13():
         )
     with pytest.raises(ValueError, match="eta"):
         LiveTeacherConfig(eta=2)
+
+
+@pytest.mark.xfail(
+    reason="since the random-start benchmark (issue 10), 8 live episodes of a delayed teacher at "
+    "speed x2 do not improve the cost (seeds 0-5 measured: no trend; issue 14, open)",
+    strict=False,
+)
+def test_simulated_teacher_improves_a_live_policy(server):
+    with CoachlabClient(server.url) as api:
+        sid = api.create_session("cartpole", "coach", seed=1, max_steps=300).session_id
+    report = teach(server.ws_url, sid, TEACHER, episodes=8, speed=2, seed=0)
+    first, last = np.mean(report.costs[:3]), np.mean(report.costs[-3:])
+    # Cart-pole cost is sum(|x| - 1): lower = balanced longer.
+    assert last < first - 10, f"no improvement: {report.costs}"

@@ -119,3 +119,36 @@ def test_numba_backend_refuses_a_python_callable_teacher():
     with pytest.raises(ValueError, match="arbitrary Python callable"):
         rng = np.random.default_rng(0)
         run_batch(task, grid, None, rng=rng, coach=coach, teacher=run, backend="numba")
+
+
+_RACE = """
+import sys, threading
+from coachlab.sims.registry import make
+from coachlab.teaching.compiled import is_warm
+
+task = make("cartpole")
+importer = threading.Thread(target=__import__, args=("coachlab.teaching.fastkernel",))
+importer.start()
+seen_half_made = 0
+while importer.is_alive():
+    module = sys.modules.get("coachlab.teaching.fastkernel")
+    if module is not None and not hasattr(module, "is_compiled"):
+        seen_half_made += 1
+    assert is_warm(task) is False  # raised AttributeError on a half-imported module
+importer.join()
+assert is_warm(task) is False  # imported, but nothing compiled yet
+print(seen_half_made)
+"""
+
+
+def test_is_warm_while_another_thread_imports_the_kernel_module():
+    """The server warms kernels in a thread while sessions tick: asking whether the kernel is
+    warm during that import must say no, not raise (the crash that stalled live sessions)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", _RACE], capture_output=True, text=True, timeout=300, check=False
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert int(out.stdout.split()[-1]) > 0  # the window was really hit: the test can fail
