@@ -75,6 +75,32 @@ class CreditAssigner:
         return cls(tuple(weights / total))
 
     @classmethod
+    def from_cdf(
+        cls, cdf: Callable[[float], float], max_delay: float, dt: float = DT
+    ) -> CreditAssigner:
+        """Exact mass of a delay distribution on each step's bin ``[k dt - dt/2, k dt + dt/2]``.
+
+        Like :meth:`from_pdf`, but differences a cumulative distribution function, so the
+        weights carry no quadrature error (bin 0 starts at 0 s; mass past the last bin and
+        below 0 s is dropped and the rest normalised).
+
+        Args:
+            cdf: P(delay <= t) for a delay ``t`` [s].
+            max_delay: Longest delay considered [s].
+            dt: Step length [s].
+
+        Raises:
+            ValueError: If the distribution has no mass on ``[0, max_delay]``.
+        """
+        n_taps = int(round(max_delay / dt)) + 1
+        edges = [cdf(0.0)] + [cdf((k + 0.5) * dt) for k in range(n_taps)]
+        weights = np.diff(np.asarray(edges, float))
+        total = weights.sum()
+        if not total > 0:
+            raise ValueError("the delay distribution has no mass on [0, max_delay]")
+        return cls(tuple(weights / total))
+
+    @classmethod
     def uniform(cls, lo: float = 0.2, hi: float = 0.6, dt: float = DT) -> CreditAssigner:
         """Uniform delay on ``[lo, hi]`` seconds (default 0.2-0.6 s: steps t-10 ... t-30 at 50 Hz).
 

@@ -56,7 +56,8 @@ ID_PATTERN = r"^[A-Za-z0-9_\-]{1,64}$"
 CONDITION_PARAMS = frozenset(
     f.name
     for f in fields(SessionConfig)
-    if f.name not in {"task", "agent", "mode", "seed", "max_episodes", "sample_every"}
+    if f.name
+    not in {"task", "agent", "mode", "seed", "max_episodes", "sample_every", "calibration_id"}
 )
 #: Most participants one request may add.
 MAX_NEW_PARTICIPANTS = 500

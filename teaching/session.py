@@ -31,7 +31,6 @@ import numpy as np
 
 from coachlab.learners.agent import AgentState, Plan, after, next_thetas, start
 from coachlab.learners.coach import Coach, CoachConfig
-from coachlab.learners.credit import CreditAssigner
 from coachlab.learners.features import RBFGrid
 from coachlab.learners.hybrid import SequentialConfig, SimultaneousConfig
 from coachlab.learners.policy import act
@@ -133,12 +132,7 @@ class TeachingSession:
         self._horizon = config.max_steps or spec.max_steps
         n_features, n_action = self._grid.n_features, spec.n_action
         self._shape = (n_features, n_action)
-        credit = (
-            CreditAssigner.immediate()
-            if config.immediate_credit
-            else CreditAssigner.uniform(config.credit_low, config.credit_high, spec.dt)
-        )
-        coach_config = CoachConfig(config.beta, config.error_magnitude, credit)
+        coach_config = CoachConfig(config.beta, config.error_magnitude, config.credit(spec.dt))
         self._coach = Coach(
             coach_config, np.zeros((1, n_features, n_action)), self._low, self._high
         )

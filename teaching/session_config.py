@@ -6,6 +6,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields, is_dataclass, replace
 from typing import Any, Literal
 
+from coachlab.learners.credit import CreditAssigner
+from coachlab.learners.delay import credit_for_delay
 from coachlab.learners.search import Method
 from coachlab.sims.base import Task
 from coachlab.sims.registry import make
@@ -38,6 +40,14 @@ class SessionConfig:
     """Longest assumed human reaction delay [s]."""
     immediate_credit: bool = False
     """Credit corrections to the current step (for simulated teachers without delay)."""
+    delay_median: float | None = None
+    """A calibrated reaction delay's median [s]; with ``delay_spread`` the credit is a normal
+    over past steps (:func:`coachlab.learners.delay.credit_for_delay`) instead of the uniform
+    ``credit_low``-``credit_high`` window. None: not calibrated."""
+    delay_spread: float | None = None
+    """The calibrated delay's robust standard deviation (scaled MAD) [s]."""
+    calibration_id: str | None = None
+    """The delay calibration ``delay_median`` and ``delay_spread`` come from (provenance)."""
     n_coach_episodes: int = 30
     """Sequential: COACH episodes before policy search (paper: 30 for real users)."""
     search_method: Method = "pibb-cma"
@@ -63,12 +73,26 @@ class SessionConfig:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if not 0 <= self.credit_low <= self.credit_high:
             raise ValueError("need 0 <= credit_low <= credit_high")
+        if (self.delay_median is None) != (self.delay_spread is None):
+            raise ValueError("give delay_median and delay_spread together")
+        if self.delay_median is not None and self.immediate_credit:
+            raise ValueError("immediate_credit and a calibrated delay exclude each other")
+        if self.delay_median is not None:
+            credit_for_delay(self.delay_median, self.delay_spread or 0.0)  # raises if invalid
         if self.n_coach_episodes < 0 or self.sample_every < 1:
             raise ValueError("n_coach_episodes must be >= 0 and sample_every >= 1")
         if self.max_episodes is not None and self.max_episodes < 1:
             raise ValueError(f"max_episodes must be >= 1, got {self.max_episodes}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+
+    def credit(self, dt: float) -> CreditAssigner:
+        """The credit assigner these settings give at control step ``dt`` [s]."""
+        if self.immediate_credit:
+            return CreditAssigner.immediate()
+        if self.delay_median is not None and self.delay_spread is not None:
+            return credit_for_delay(self.delay_median, self.delay_spread, dt)
+        return CreditAssigner.uniform(self.credit_low, self.credit_high, dt)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples become lists)."""
