@@ -281,6 +281,46 @@ class StudyEventRow(Base):
     detail: Mapped[dict[str, Any]] = mapped_column(JSON)
 
 
+class DelayCalibrationRow(Base):
+    """A reaction-delay calibration: its trial schedule, the raw client stamps and the estimate.
+
+    Made by ``POST /api/sessions/{id}/calibration`` (status ``pending``) and completed by the
+    trials' upload (``done``; ``failed`` when fewer than 5 trials were usable). The session
+    (a study's practice, or a free session) and the participant are plain ids, like
+    ``teaching_sessions.participant_id``.
+    """
+
+    __tablename__ = "delay_calibrations"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    session_id: Mapped[str] = mapped_column(String(32), index=True)
+    """The session whose page ran it."""
+    study_id: Mapped[str | None] = mapped_column(String(32), nullable=True, index=True)
+    participant_id: Mapped[str | None] = mapped_column(String(32), nullable=True, index=True)
+    created_at: Mapped[float] = mapped_column(Float)
+    completed_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    status: Mapped[str] = mapped_column(String(16), default="pending")
+    """pending, done (usable estimate) or failed (too few usable trials)."""
+    seed: Mapped[int] = mapped_column(Integer)
+    """Seed of the foreperiods."""
+    foreperiods_ms: Mapped[list[Any]] = mapped_column(JSON)
+    """Per trial, the wait from the trial's start to the stimulus [ms]."""
+    trials: Mapped[list[Any]] = mapped_column(JSON)
+    """Per trial as uploaded: client stamps [ms], frame counters, delay [s] and verdict."""
+    frame_ms: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """Median interval between the page's animation frames during the calibration [ms]."""
+    median_s: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """Estimated median reaction delay [s]."""
+    spread_s: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """Its scaled MAD (robust standard deviation) [s]."""
+    n_used: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    n_anticipations: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    n_misses: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    n_outliers: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    method: Mapped[str] = mapped_column(String(64))
+    """Estimator name and version (``median-mad-v1``)."""
+
+
 class UserRow(Base):
     """A researcher account: login name, argon2 password hash and role."""
 
