@@ -43,6 +43,8 @@ from coachlab.server.auth import (
     may_reach_session,
     session_access,
 )
+from coachlab.server.calibration import build_router as build_calibration_router
+from coachlab.server.calibration import calibrated
 from coachlab.server.experiments import ExperimentService
 from coachlab.server.experiments import build_router as build_experiments_router
 from coachlab.server.free_sessions import FreeSessions
@@ -74,6 +76,7 @@ from coachlab.server.settings import Settings
 from coachlab.server.studies import install_studies
 from coachlab.server.view import ViewHub, install_view_routes
 from coachlab.sims.registry import check_name, is_gym, make, task_names
+from coachlab.storage.calibrations import get_calibration
 from coachlab.storage.db import open_engine
 from coachlab.storage.recorder import load_session
 from coachlab.storage.studies import run_for_session
@@ -179,6 +182,12 @@ class SessionCreate(BaseModel):
     immediate_credit: StrictBool = Field(
         default=False,
         description="Credit corrections to the current step (a simulated teacher with no delay).",
+    )
+    calibration_id: str | None = Field(
+        default=None,
+        max_length=32,
+        description="A completed delay calibration (POST /api/sessions/{id}/calibration) whose "
+        "estimate sets the credit instead of the 0.2-0.6 s window.",
     )
 
 
@@ -297,6 +306,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:  # noqa: C901 - clo
     # Studies; sets app.state.session_guard, which the session endpoints below consult.
     install_studies(app, settings)
     app.include_router(build_experiments_router())
+    app.include_router(build_calibration_router())
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     async def landing() -> FileResponse:
@@ -348,7 +358,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:  # noqa: C901 - clo
             await asyncio.to_thread(check_name, body.task)
         except ValueError as exc:
             raise HTTPException(422, str(exc)) from exc
-        config = _session_config(body, settings)
+        extra: dict[str, Any] = {}
+        if body.calibration_id is not None:
+            row = await asyncio.to_thread(get_calibration, app.state.engine, body.calibration_id)
+            extra = calibrated(row)
+            if not extra:
+                raise HTTPException(
+                    422, f"calibration_id: no usable calibration {body.calibration_id!r}"
+                )
+        config = _session_config(body, settings, extra)
         manager: SessionManager = app.state.manager
         free: FreeSessions = app.state.free_sessions
         async with free.slot(request, manager) as made:
@@ -424,9 +442,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:  # noqa: C901 - clo
     return app
 
 
-def _session_config(body: SessionCreate, settings: Settings) -> SessionConfig:
+def _session_config(
+    body: SessionCreate, settings: Settings, calibration: dict[str, Any] | None = None
+) -> SessionConfig:
     """The session configuration a ``POST /api/sessions`` body asks for (422 if invalid)."""
-    extra: dict[str, Any] = {}
+    extra: dict[str, Any] = dict(calibration or {})
     if body.n_coach_episodes is not None:
         extra["n_coach_episodes"] = body.n_coach_episodes
     for name in ("credit_low", "credit_high"):

@@ -23,6 +23,7 @@ import re
 import tempfile
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
@@ -47,8 +48,10 @@ from coachlab.server.auth import (
     is_token_shaped,
     participant_token,
 )
+from coachlab.server.calibration import calibrated
 from coachlab.server.security import public_base
 from coachlab.server.settings import Settings
+from coachlab.storage import calibrations as cal
 from coachlab.storage import export as exports
 from coachlab.storage import studies as st
 from coachlab.storage import users
@@ -616,6 +619,7 @@ class StudyService:
             if step.kind == "practice":
                 assert d.practice is not None
                 out["teaching"]["is_skippable"] = d.practice.is_skippable
+                out["teaching"]["calibration"] = await self._calibration_state(d, p)
         elif step.kind == "questionnaire":
             assert step.questionnaire is not None
             q = d.questionnaire(step.questionnaire)
@@ -631,6 +635,30 @@ class StudyService:
             out["completion_code"] = d.completion_code_for(p)
             out["completion_url"] = d.completion_url_for(p)
         return out
+
+    async def _calibration_state(
+        self, d: st.StudyDefinition, p: ParticipantRow
+    ) -> dict[str, Any] | None:
+        """The practice's calibration for the page: trials, and whether it ran (None: none)."""
+        cdef = d.practice.calibration if d.practice is not None else None
+        if cdef is None:
+            return None
+        rows = await _db(cal.calibrations_of_participant, self.engine, p.id)
+        finished = [r for r in rows if r.status != "pending"]
+        return {
+            "n_trials": cdef.trials,
+            "is_required": cdef.is_required,
+            "status": finished[-1].status if finished else "needed",
+        }
+
+    async def _credit(
+        self, d: st.StudyDefinition, tdef: st.TeachingDef, p: ParticipantRow
+    ) -> dict[str, Any]:
+        """SessionConfig overrides from the participant's calibration, if the study applies it."""
+        cdef = d.practice.calibration if d.practice is not None else None
+        if cdef is None or not cdef.apply or st.CREDIT_PARAMS & set(tdef.params):
+            return {}
+        return calibrated(await _db(cal.latest_usable, self.engine, p.id))
 
     async def start(self, p: ParticipantRow, study: StudyRow) -> dict[str, Any]:
         """Start (or resume) the session of the participant's current teaching step.
@@ -653,6 +681,8 @@ class StudyService:
         salt = PRACTICE_SALT if step.kind == "practice" else step.position + 1
         seed = participant_seed(study.seed, p.i_participant, salt)
         config = tdef.session_config(seed, sample_every=self.settings.sample_every)
+        if step.kind == "condition":  # the practice itself runs the calibration
+            config = replace(config, **await self._credit(d, tdef, p))
         try:
             live = await self.manager.create(config, show_panel=False)  # never for participants
         except RuntimeError as exc:
@@ -701,6 +731,10 @@ class StudyService:
         may_skip = skip and step.kind == "practice" and d.practice is not None
         if may_skip and not d.practice.is_skippable:  # type: ignore[union-attr]
             raise HTTPException(409, "this study's practice cannot be skipped")
+        if not may_skip and step.kind == "practice":
+            calibration = await self._calibration_state(d, p)
+            if calibration and calibration["is_required"] and calibration["status"] == "needed":
+                raise HTTPException(409, "do the reaction test first")
         if not may_skip and not state["is_complete"]:
             if tdef.episodes is not None and state["episodes_done"] < tdef.episodes:
                 raise HTTPException(

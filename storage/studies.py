@@ -36,6 +36,7 @@ from coachlab import __version__
 from coachlab.sims.registry import check_name, is_gym, make, task_names
 from coachlab.storage.models import (
     ControlEventRow,
+    DelayCalibrationRow,
     EpisodeRow,
     FeedbackEventRow,
     ParticipantRow,
@@ -283,6 +284,25 @@ class ConditionDef(TeachingDef):
     """Unique name within the study (used in exports)."""
 
 
+class CalibrationDef(_Strict):
+    """A reaction-delay calibration in the practice (``coachlab.learners.delay``)."""
+
+    trials: int = Field(default=12, ge=5, le=30)
+    """Number of trials (press Space when the marker jumps across the line)."""
+    apply: bool = True
+    """Credit the participant's conditions with the estimated delay (false: only measure it).
+    A condition whose ``params`` set ``credit_low``, ``credit_high``, ``immediate_credit`` or
+    ``delay_median`` keeps what it sets."""
+    is_required: bool = True
+    """The practice cannot be finished (only skipped, if skippable) before the calibration ran."""
+
+
+#: Condition params that fix the credit themselves (a calibration does not override them).
+CREDIT_PARAMS = frozenset(
+    {"credit_low", "credit_high", "immediate_credit", "delay_median", "delay_spread"}
+)
+
+
 class PracticeDef(TeachingDef):
     """An optional practice block before the conditions (not counterbalanced).
 
@@ -292,6 +312,8 @@ class PracticeDef(TeachingDef):
 
     is_skippable: bool = True
     """Whether the participant may skip it."""
+    calibration: CalibrationDef | None = None
+    """A delay calibration before the practice's episodes (None: none; the default credit)."""
 
     @model_validator(mode="before")
     @classmethod
@@ -1103,6 +1125,7 @@ def _delete_participant_rows(db: Session, participant_ids: list[str]) -> dict[st
         QuestionnaireAnswerRow,
         QuestionnaireResponseRow,
         StudyRunRow,
+        DelayCalibrationRow,
     )
     for table in tables:
         counts[table.__tablename__] = db.execute(
