@@ -1,0 +1,215 @@
+"""Delay calibration over a real server: run it in a study's practice (real websocket, REST),
+find it stored, and find its estimate in the credit of the participant's next session; the same
+for a free session through ``calibration_id``; the default window where nothing was calibrated.
+
+Expected credit weights are computed here from the normal CDF (math.erf), not by the code.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import httpx
+import pytest
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+from websockets.sync.client import connect
+
+from coachlab.server.runner import ServerThread
+from coachlab.server.settings import Settings
+from coachlab.storage.db import open_engine
+from coachlab.storage.models import DelayCalibrationRow
+
+ADMIN = "calibration-admin"
+AUTH = {"Authorization": f"Bearer {ADMIN}"}
+STUDY = {
+    "name": "calibrated",
+    "consent": "ok",
+    "practice": {"episodes": 1, "params": {"max_steps": 10}, "countdown": 0,
+                 "calibration": {"trials": 7}},
+    "conditions": [
+        {"name": "coach", "agent": "coach", "episodes": 1, "params": {"max_steps": 10}},
+        {"name": "fixed", "agent": "coach", "episodes": 1,
+         "params": {"max_steps": 10, "credit_low": 0.1, "credit_high": 0.3}},
+    ],
+    "counterbalance": "fixed",
+}  # fmt: skip
+#: Reaction delays of the 7 trials [ms]: 5 usable, one anticipation (50 ms), one miss (None).
+DELAYS_MS = [310.0, 290.0, 330.0, 300.0, 270.0, 50.0, None]
+# Used: 270 290 300 310 330 ms -> median 0.300 s; |dev| 30 10 0 10 30 -> MAD 10 ms -> spread
+# 1.4826 x 0.010 = 0.014826 s; the outlier limit 3 x max(0.0148, 0.02) = 60 ms rejects none.
+MEDIAN, SPREAD = 0.300, 0.014826
+
+
+def _phi(z: float) -> float:
+    return 0.5 * (1.0 + math.erf(z / math.sqrt(2.0)))
+
+
+def hand_weights(median: float, sd: float, dt: float = 0.02) -> list[float]:
+    """Normal N(median, sd) mass per step bin [k dt - dt/2, k dt + dt/2], k = 0 ... (m + 3 sd)."""
+    n = round((median + 3 * sd) / dt) + 1
+    edges = [0.0] + [(k + 0.5) * dt for k in range(n)]
+    mass = [
+        _phi((b - median) / sd) - _phi((a - median) / sd)
+        for a, b in zip(edges[:-1], edges[1:], strict=True)
+    ]
+    return [m / sum(mass) for m in mass]
+
+
+def trials_for(schedule: list[float], first_frame: int) -> list[dict]:
+    """The page's stamps: a stimulus drawn 4 ms after its foreperiod, the press after it."""
+    out, t, frame = [], 1000.0, first_frame
+    for i, (fp, d) in enumerate(zip(schedule, DELAYS_MS, strict=True)):
+        shown = t + fp + 4.0
+        press = None if d is None else shown + d
+        out.append(
+            {
+                "i_trial": i,
+                "start_time": t,
+                "shown_time": shown,
+                "press_time": press,
+                "shown_frame": frame,
+                "press_frame": None if d is None else frame + 18,
+            }
+        )
+        t += fp + 2000.0
+        frame += 200
+    return out  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    settings = Settings(
+        port=0,
+        data_dir=tmp_path_factory.mktemp("data"),
+        viser=False,
+        admin_token=ADMIN,
+        free_sessions="on",
+    )
+    with ServerThread(settings) as srv:
+        yield srv
+
+
+def credit_of(server, session_id: str) -> tuple[float, ...]:
+    live = server.app.state.manager.get(session_id)
+    return live.session._coach.config.credit.weights
+
+
+def finish_practice(server, sid: str, token: str) -> int:
+    """Over the websocket: read states, press Space (resume) once, wait for the episode's end."""
+    headers = {"X-Participant-Token": token}
+    with connect(f"{server.ws_url}/ws/teach/{sid}", additional_headers=headers) as ws:
+        hello = json.loads(ws.recv(timeout=5))
+        assert hello["type"] == "hello"
+        first_frame = None
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            msg = json.loads(ws.recv(timeout=5))
+            if msg["type"] == "state" and first_frame is None:
+                first_frame = msg["frame_id"]
+                ws.send(json.dumps({"type": "control", "action": "resume"}))
+            if msg["type"] == "episode_end":
+                return first_frame or 0
+    raise AssertionError("the practice episode did not end")
+
+
+def test_study_calibration_is_stored_and_credits_the_next_session(server):
+    r = httpx.post(server.url + "/api/studies", json=STUDY, headers=AUTH)
+    assert r.status_code == 201, r.text
+    study_id = r.json()["id"]
+    r = httpx.post(f"{server.url}/api/studies/{study_id}/participants", json={"n": 1}, headers=AUTH)
+    p = r.json()["participants"][0]
+    c = httpx.Client(base_url=server.url, headers={"X-Participant-Token": p["token"]}, timeout=10)
+    c.post("/api/participant/consent", json={"agree": True}).raise_for_status()
+    state = c.get("/api/participant").json()
+    assert state["teaching"]["calibration"] == {"n_trials": 7, "is_required": True,
+                                                "status": "needed"}  # fmt: skip
+    sid = c.post("/api/participant/start").json()["session_id"]
+    first_frame = finish_practice(server, sid, p["token"])
+    # The practice's episodes are done, but the reaction test is required first.
+    r = c.post("/api/participant/advance", json={})
+    assert r.status_code == 409 and "reaction test" in r.text
+
+    plan = c.post(f"/api/sessions/{sid}/calibration", json={})
+    assert plan.status_code == 201, plan.text
+    plan = plan.json()
+    assert plan["status"] == "pending" and plan["n_trials"] == 7
+    assert all(1000 <= fp <= 3000 for fp in plan["foreperiods_ms"])
+    trials = trials_for(plan["foreperiods_ms"], first_frame)
+    body = {"calibration_id": plan["calibration_id"], "trials": trials, "frame_ms": 16.7}
+    result = c.put(f"/api/sessions/{sid}/calibration", json=body)
+    assert result.status_code == 200, result.text
+    result = result.json()
+    assert result["status"] == "done"
+    assert result["median_s"] == pytest.approx(MEDIAN, abs=1e-9)
+    assert result["spread_s"] == pytest.approx(SPREAD, abs=1e-9)
+    assert (result["n_used"], result["n_anticipations"], result["n_misses"]) == (5, 1, 1)
+    # The spread is below the 20 ms floor, so the credit is N(0.300, 0.020): taps 0 ... 18.
+    expected = hand_weights(MEDIAN, 0.02)
+    assert len(result["credit_weights"]) == 19
+    assert result["credit_weights"] == pytest.approx(expected, abs=1e-9)
+    # Completed once: a second upload is refused.
+    assert c.put(f"/api/sessions/{sid}/calibration", json=body).status_code == 409
+
+    engine = open_engine(server.settings.resolved_database_url())
+    with Session(engine) as db:
+        row = db.scalars(select(DelayCalibrationRow)).one()
+    engine.dispose()
+    assert (row.participant_id, row.study_id, row.session_id) == (p["id"], study_id, sid)
+    assert [t["verdict"] for t in row.trials] == ["used"] * 5 + ["anticipation", "miss"]
+    assert [t["delay_s"] for t in row.trials][:5] == pytest.approx([0.31, 0.29, 0.33, 0.30, 0.27])
+    assert row.frame_ms == 16.7 and row.median_s == pytest.approx(MEDIAN)
+
+    assert c.get("/api/participant").json()["teaching"]["calibration"]["status"] == "done"
+    c.post("/api/participant/advance", json={}).raise_for_status()
+    nxt = c.post("/api/participant/start").json()["session_id"]
+    config = c.get(f"/api/sessions/{nxt}").json()["config"]
+    assert config["delay_median"] == pytest.approx(MEDIAN)
+    assert config["delay_spread"] == pytest.approx(SPREAD)
+    assert config["calibration_id"] == plan["calibration_id"]
+    assert credit_of(server, nxt) == pytest.approx(expected, abs=1e-9)
+    # The second condition sets its own window: the calibration leaves it alone.
+    finish_practice(server, nxt, p["token"])
+    c.post("/api/participant/advance", json={}).raise_for_status()
+    fixed = c.post("/api/participant/start").json()["session_id"]
+    assert c.get(f"/api/sessions/{fixed}").json()["config"]["delay_median"] is None
+    assert credit_of(server, fixed) == pytest.approx([0.0] * 5 + [1 / 11] * 11)
+
+
+def test_free_session_calibration_and_the_default(server):
+    plain = httpx.post(server.url + "/api/sessions", json={}).json()["session_id"]
+    # Uncalibrated: the paper's uniform 0.2-0.6 s window, steps 10 ... 30 at 50 Hz.
+    assert credit_of(server, plain) == pytest.approx([0.0] * 10 + [1 / 21] * 21)
+    r = httpx.post(f"{server.url}/api/sessions/{plain}/calibration", json={"n_trials": 7})
+    assert r.status_code == 201, r.text
+    plan = r.json()
+    body = {"calibration_id": plan["calibration_id"], "trials": trials_for(
+        plan["foreperiods_ms"], 0)}  # fmt: skip
+    assert (
+        httpx.put(f"{server.url}/api/sessions/{plain}/calibration", json=body).json()["status"]
+        == "done"
+    )
+    made = httpx.post(server.url + "/api/sessions", json={"calibration_id": plan["calibration_id"]})
+    assert made.status_code == 201, made.text
+    assert credit_of(server, made.json()["session_id"]) == pytest.approx(
+        hand_weights(MEDIAN, 0.02), abs=1e-9
+    )
+    bad = httpx.post(server.url + "/api/sessions", json={"calibration_id": "nope"})
+    assert bad.status_code == 422
+
+
+def test_bad_uploads_are_refused(server):
+    sid = httpx.post(server.url + "/api/sessions", json={}).json()["session_id"]
+    plan = httpx.post(f"{server.url}/api/sessions/{sid}/calibration", json={"n_trials": 7}).json()
+    trials = trials_for(plan["foreperiods_ms"], 0)
+    early = [dict(t) for t in trials]
+    early[0]["shown_time"] = early[0]["start_time"] + 10.0  # before its foreperiod
+    url = f"{server.url}/api/sessions/{sid}/calibration"
+    assert httpx.put(url, json={"calibration_id": plan["calibration_id"],
+                                "trials": early}).status_code == 422  # fmt: skip
+    assert httpx.put(url, json={"calibration_id": plan["calibration_id"],
+                                "trials": trials[:3]}).status_code == 422  # fmt: skip
+    assert httpx.put(url, json={"calibration_id": "x" * 32, "trials": trials}).status_code == 404
+    assert httpx.post(url, json={"n_trials": 2}).status_code == 422
