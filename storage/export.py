@@ -29,6 +29,7 @@ from coachlab.storage.models import (
     SCHEMA_VERSION,
     Base,
     ControlEventRow,
+    DelayCalibrationRow,
     EpisodeRow,
     FeedbackEventRow,
     ParticipantRow,
@@ -248,6 +249,12 @@ FILE_DESCRIPTIONS: dict[str, str] = {
     "runs": "Which session ran which condition at which position, with its running time and, "
     "for time budgets, the moment the budget ran out (budget_*).",
     "events": "The study's audit log: participants added, withdrawn, deleted, links reissued.",
+    "calibrations": "One row per reaction-delay calibration (practice): status (done, failed, "
+    "pending), estimated median delay and robust spread [s], trials used / anticipations / "
+    "misses / outliers, the page's frame interval, the estimator.",
+    "calibration_trials": "One row per calibration trial: foreperiod, the page's stamps "
+    "(start, stimulus first drawn, key press; ms on its clock) and frame counts, delay [s] "
+    "and verdict (used, anticipation, miss, outlier).",
 }
 
 
@@ -316,7 +323,8 @@ def export_study(
     ``episodes``, ``simulated_teachers``, ``feedback_events``, ``control_events``,
     ``step_samples``, ``questionnaire_responses``, ``questionnaire_answers``, ``assignments``
     (participants and their condition orders), ``runs`` (which session ran which condition at
-    which position), ``events`` (the study's audit log), each as CSV and JSONL
+    which position), ``events`` (the study's audit log), ``calibrations`` and
+    ``calibration_trials`` (reaction-delay calibrations), each as CSV and JSONL
     (:data:`FILE_DESCRIPTIONS`). Every table has the ``participant_label`` column. The manifest
     lists ``simulated_session_ids``.
 
@@ -376,7 +384,7 @@ def export_study(
         out.table(
             "summary",
             [*SUMMARY_COLUMNS, *(f"score_{q}" for q in scored_questionnaires(study.definition))],
-            iter(_summary_rows(db, study, participants, runs, responses)),
+            iter(_summary_rows(db, study, participants, runs, responses, sessions)),
         )
         cols = [*_columns(TeachingSessionRow), "participant_label"]
         out.table("sessions", cols, ({**{c: getattr(s, c) for c in cols[:-1]},
@@ -434,6 +442,7 @@ def export_study(
         )
         ev_cols = _columns(StudyEventRow)
         out.table("events", ev_cols, ({c: getattr(e, c) for c in ev_cols} for e in events))
+        _calibration_tables(out, db, study_id, labels)
         manifest: dict[str, Any] = {
             "kind": "study",
             "simulated_session_ids": simulated,
@@ -469,6 +478,47 @@ def export_study(
     return manifest
 
 
+#: Columns of ``calibration_trials.csv`` (the JSON ``trials`` of ``delay_calibrations``).
+TRIAL_COLUMNS = (
+    "calibration_id", "participant_label", "i_trial", "foreperiod_ms", "start_time",
+    "shown_time", "press_time", "shown_frame", "press_frame", "delay_s", "verdict",
+)  # fmt: skip
+
+
+def _calibration_tables(
+    out: _ZipTables, db: Session, study_id: str, labels: Mapping[str, str]
+) -> None:
+    """``calibrations`` (one row each, without the trials) and ``calibration_trials``."""
+    rows = list(
+        db.scalars(
+            select(DelayCalibrationRow)
+            .where(DelayCalibrationRow.study_id == study_id)
+            .order_by(DelayCalibrationRow.created_at, DelayCalibrationRow.id)
+        )
+    )
+    cols = [c for c in _columns(DelayCalibrationRow) if c not in ("trials", "foreperiods_ms")]
+    cols = [*cols, "n_trials", "participant_label"]
+    out.table(
+        "calibrations",
+        cols,
+        (
+            {**{c: getattr(r, c) for c in cols[:-2]}, "n_trials": len(r.foreperiods_ms),
+             "participant_label": labels.get(r.participant_id or "")}
+            for r in rows
+        ),
+    )  # fmt: skip
+    out.table(
+        "calibration_trials",
+        list(TRIAL_COLUMNS),
+        (
+            {**{c: t.get(c) for c in TRIAL_COLUMNS}, "calibration_id": r.id,
+             "participant_label": labels.get(r.participant_id or "")}
+            for r in rows
+            for t in r.trials
+        ),
+    )  # fmt: skip
+
+
 NOTES = (
     "Withdrawn and deleted participants have every row removed; only the audit entry (label, "
     "time, rows removed) remains in events.*. CSV cells with lists or objects are JSON text; "
@@ -482,7 +532,8 @@ NOTES = (
 SUMMARY_COLUMNS = (
     "participant_label", "external_id", "condition", "condition_label", "position", "agent",
     "task", "status", "n_episodes", "n_presses", "n_corrections", "final_cost", "best_cost",
-    "mean_cost", "running_s", "is_budget_reached", "tlx", "sus",
+    "mean_cost", "running_s", "is_budget_reached", "delay_median_s", "delay_spread_s",
+    "calibration_id", "tlx", "sus",
 )  # fmt: skip
 
 
@@ -492,6 +543,7 @@ def _summary_rows(
     participants: list[ParticipantRow],
     runs: list[StudyRunRow],
     responses: list[QuestionnaireResponseRow],
+    sessions: Mapping[str, TeachingSessionRow],
 ) -> list[dict[str, Any]]:
     """One row per participant x condition of their order (practice left out)."""
     definition = study.definition
@@ -555,6 +607,8 @@ def _summary_rows(
                 "mean_cost": sum(cs) / len(cs) if cs else None,
                 "running_s": sum(running) if running else None,
                 "is_budget_reached": any(r.budget_reached_at is not None for r in its_runs),
+                # The credit the condition's (last) session used: a calibrated delay or none.
+                **_calibrated_credit(sessions.get(sids[-1]) if sids else None),
                 "tlx": None,
                 "sus": None,
             }
@@ -567,6 +621,15 @@ def _summary_rows(
                     row[short] = value
             rows.append(row)
     return rows
+
+
+def _calibrated_credit(session: TeachingSessionRow | None) -> dict[str, Any]:
+    config = session.config if session is not None else {}
+    return {
+        "delay_median_s": config.get("delay_median"),
+        "delay_spread_s": config.get("delay_spread"),
+        "calibration_id": config.get("calibration_id"),
+    }
 
 
 def scored_questionnaires(definition: dict[str, Any]) -> dict[str, str]:

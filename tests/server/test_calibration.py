@@ -7,9 +7,12 @@ Expected credit weights are computed here from the normal CDF (math.erf), not by
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import math
 import time
+from pathlib import Path
 
 import httpx
 import pytest
@@ -20,9 +23,11 @@ from websockets.sync.client import connect
 from coachlab.server.runner import ServerThread
 from coachlab.server.settings import Settings
 from coachlab.storage.db import open_engine
+from coachlab.storage.export import manifest_of, read_table, verify
 from coachlab.storage.models import DelayCalibrationRow
 
 ADMIN = "calibration-admin"
+DOCS = (Path(__file__).parents[2] / "docs" / "studies.md").read_text()
 AUTH = {"Authorization": f"Bearer {ADMIN}"}
 STUDY = {
     "name": "calibrated",
@@ -176,6 +181,45 @@ def test_study_calibration_is_stored_and_credits_the_next_session(server):
     fixed = c.post("/api/participant/start").json()["session_id"]
     assert c.get(f"/api/sessions/{fixed}").json()["config"]["delay_median"] is None
     assert credit_of(server, fixed) == pytest.approx([0.0] * 5 + [1 / 11] * 11)
+    check_export(server, study_id, plan, trials)
+
+
+def check_export(server, study_id: str, plan: dict, trials: list[dict]) -> None:
+    """calibrations, calibration_trials and the summary's delay columns, against the upload."""
+    r = httpx.get(f"{server.url}/api/studies/{study_id}/export", headers=AUTH)
+    assert r.status_code == 200
+    zf = io.BytesIO(r.content)
+    assert verify(zf) == []
+    manifest = manifest_of(zf)
+    assert {"calibrations.csv", "calibration_trials.csv"} <= set(manifest["files"])
+    assert set(manifest["file_descriptions"]) == set(manifest["files"])
+    for name in ("calibrations", "calibration_trials", "delay_median_s", "delay_spread_s"):
+        assert f"`{name}`" in DOCS, name
+    (row,) = _csv(zf, "calibrations.csv")
+    assert row["participant_label"] == "P01" and row["status"] == "done"
+    assert float(row["median_s"]) == pytest.approx(MEDIAN)
+    assert float(row["spread_s"]) == pytest.approx(SPREAD)
+    assert (row["n_trials"], row["n_used"], row["n_anticipations"], row["n_misses"],
+            row["n_outliers"]) == ("7", "5", "1", "1", "0")  # fmt: skip
+    assert row["method"] == "median-mad-v1" and float(row["frame_ms"]) == 16.7
+    rows = _csv(zf, "calibration_trials.csv")
+    assert [int(t["i_trial"]) for t in rows] == list(range(7))
+    for got, sent, fp, d in zip(rows, trials, plan["foreperiods_ms"], DELAYS_MS, strict=True):
+        assert got["calibration_id"] == plan["calibration_id"]
+        assert float(got["foreperiod_ms"]) == fp
+        assert float(got["shown_time"]) == sent["shown_time"]
+        if d is None:
+            assert got["press_time"] == "" and got["delay_s"] == "" and got["verdict"] == "miss"
+        else:
+            assert float(got["delay_s"]) == pytest.approx(d / 1000)
+    summary = {x["condition"]: x for x in _csv(zf, "summary.csv")}
+    assert float(summary["coach"]["delay_median_s"]) == pytest.approx(MEDIAN)
+    assert summary["coach"]["calibration_id"] == plan["calibration_id"]
+    assert summary["fixed"]["delay_median_s"] == "" and summary["fixed"]["calibration_id"] == ""
+
+
+def _csv(zf: io.BytesIO, name: str) -> list[dict[str, str]]:
+    return list(csv.DictReader(io.StringIO(read_table(zf, name).decode())))
 
 
 def test_free_session_calibration_and_the_default(server):
