@@ -28,7 +28,8 @@ const APP_ROOT = window.COACHLAB_ROOT || '';
     '<a href="' + APP_ROOT + '/study" id="studyback">study page</a> <button id="studynext" hidden>Continue</button>';
   document.body.prepend(bar);
   let st = null;
-  window.coachlabStudyTeach = {state: () => st};
+  let shownCalib = false;
+  window.coachlabStudyTeach = {state: () => st, refresh: () => poll()};
   const plural = (n, w) => `${n} ${w}${n === 1 ? '' : 's'}`;
   const clock = (s) => `${Math.floor(s / 60)}:${String(Math.floor(s % 60)).padStart(2, '0')}`;
   async function poll() {
@@ -45,7 +46,13 @@ const APP_ROOT = window.COACHLAB_ROOT || '';
       if (t.episodes) parts.push(`${t.episodes_done} of ${plural(t.episodes, 'episode')}`);
       if (t.min_s > 0) parts.push(`${clock(t.left_s)} left`);
       $('studyprog').textContent = t.is_complete ? '· done' : `· ${parts.join(' · ')}`;
-      $('studynext').hidden = !t.is_complete;
+      const calib = t.calibration;
+      const needsCalib = calib && calib.is_required && calib.status === 'needed';
+      $('studynext').hidden = !t.is_complete || needsCalib;
+      if (calib && calib.status === 'needed' && !shownCalib && window.coachlabCalibration) {
+        shownCalib = true;  // once per page: the reaction test comes before the practice
+        window.coachlabCalibration.show();
+      }
       window.coachlab?.refreshOverlay?.();
     } catch (e) { /* offline: keep the last state */ }
   }

@@ -61,6 +61,8 @@ let countdownTimer = null;
 let userPaused = false;
 let isHidden = false;
 window.coachlab.study = study;
+window.coachlab.send = (msg) => send(msg);  // for calibrate.js (pause during the reaction test)
+window.coachlab.hello = () => hello;
 window.coachlab.countdown = () => countdownLeft;
 
 function setConn(kind, text) {
@@ -217,6 +219,7 @@ function stopCountdown() {
 function startEpisode() {
   // Space while waiting: count down, then ask the server to go (the only resume it accepts).
   if (!lastState || !lastState.paused || lastState.finished || countdownTimer || studyPace() === 'stopped') return;
+  if (window.coachlabCalibration?.isOpen()) return;  // Space belongs to the reaction test
   const go = () => { stopCountdown(); send({type: 'control', action: 'resume'}); };
   if (study.countdown <= 0) { go(); return; }
   countdownLeft = study.countdown;
