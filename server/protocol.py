@@ -308,7 +308,7 @@ def _type_name(schema: dict[str, object], defs: dict[str, object]) -> str:
     return {"number": "float", "integer": "int", "string": "str", "boolean": "bool"}.get(kind, kind)
 
 
-def _table(model: type[_Message]) -> list[str]:
+def _table(model: type[BaseModel]) -> list[str]:
     schema = model.model_json_schema()
     defs = schema.get("$defs", {})
     required = set(schema.get("required", []))
@@ -367,7 +367,46 @@ def render_markdown() -> str:
     lines += ["## Nested objects", ""]
     for model in (KeyBindingInfo, BodyInfo, Pose):
         lines.extend(_table(model))
+    lines += _calibration_section()
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _calibration_section() -> list[str]:
+    """The reaction-delay calibration's REST messages (server/calibration.py)."""
+    from coachlab.server import calibration as cal  # noqa: PLC0415 - it imports this module
+
+    lines = [
+        "## Reaction-delay calibration (REST, beside the websocket)",
+        "",
+        "The teach page's reaction test (`web/static/calibrate.js`) talks JSON over REST on the "
+        "session's own path, under the session's access rule (a study session: only its "
+        "participant and researchers; others get 404 as for an unknown session). "
+        "`POST /api/sessions/{session_id}/calibration` (`CalibrationStart`) answers 201 with a "
+        "`CalibrationPublic` whose `foreperiods_ms` are the random waits (uniform 1-3 s) of the "
+        "trials; in a study only the practice of a study with `practice.calibration` may start "
+        "one (else 409), and the study fixes the number of trials. The page runs the trials on "
+        "its own clock and `PUT /api/sessions/{session_id}/calibration` (`CalibrationUpload`) "
+        "sends every trial's stamps; the answer is the `CalibrationPublic` with the estimate "
+        "(422 if the trials do not match the schedule or a stimulus is claimed before its "
+        "foreperiod ended; 409 if it was already uploaded). `POST /api/sessions` with "
+        "`calibration_id` starts a free session whose credit uses the estimate.",
+        "",
+        "Clocks: `start_time`, `shown_time` and `press_time` are milliseconds of the page's "
+        "`performance.now()` clock, the clock of `key.client_time`; `shown_time` is the "
+        "timestamp of the animation frame (`requestAnimationFrame`) that first drew the "
+        "stimulus and `press_time` the key event's `timeStamp`. A delay, `press_time - "
+        "shown_time`, therefore includes the person's reaction, the display pipeline after that "
+        "frame (compositor, monitor: one to three refreshes) and the keyboard's and OS's input "
+        "latency, and no network time. `shown_frame` / `press_frame` count the page's animation "
+        "frames (the calibration's frame ids: the stimulus is drawn by the page, not by a "
+        "`state` message). In teaching a key is credited back from the server step at which it "
+        "arrived, so there the state's way to the screen and the key's way to the server "
+        "(about the `ping` round trip) come on top.",
+        "",
+    ]
+    for model in (cal.CalibrationStart, cal.CalibrationUpload, cal.TrialIn, cal.CalibrationPublic):
+        lines.extend(_table(model))
+    return lines
 
 
 if __name__ == "__main__":
