@@ -214,7 +214,7 @@ def build_router() -> APIRouter:
     @router.put(
         "/api/sessions/{session_id}/calibration",
         dependencies=[Depends(session_access)],
-        responses={**errors, 422: {"model": ErrorOut, "description": "Trials do not match."}},
+        responses=errors,
     )
     async def upload_calibration(
         session_id: str, body: CalibrationUpload, request: Request
