@@ -182,6 +182,13 @@ def test_study_calibration_is_stored_and_credits_the_next_session(server):
     assert c.get(f"/api/sessions/{fixed}").json()["config"]["delay_median"] is None
     assert credit_of(server, fixed) == pytest.approx([0.0] * 5 + [1 / 11] * 11)
     check_export(server, study_id, plan, trials)
+    # Withdrawing deletes the participant's calibrations with the rest of their rows.
+    c.post("/api/participant/withdraw", json={"confirm": True}).raise_for_status()
+    engine = open_engine(server.settings.resolved_database_url())
+    with Session(engine) as db:
+        query = select(DelayCalibrationRow).where(DelayCalibrationRow.participant_id == p["id"])
+        assert db.scalars(query).all() == []
+    engine.dispose()
 
 
 def check_export(server, study_id: str, plan: dict, trials: list[dict]) -> None:
