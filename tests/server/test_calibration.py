@@ -22,6 +22,7 @@ from websockets.sync.client import connect
 
 from coachlab.server.runner import ServerThread
 from coachlab.server.settings import Settings
+from coachlab.storage import studies as st
 from coachlab.storage.db import open_engine
 from coachlab.storage.export import manifest_of, read_table, verify
 from coachlab.storage.models import DelayCalibrationRow
@@ -264,3 +265,29 @@ def test_bad_uploads_are_refused(server):
                                 "trials": trials[:3]}).status_code == 422  # fmt: skip
     assert httpx.put(url, json={"calibration_id": "x" * 32, "trials": trials}).status_code == 404
     assert httpx.post(url, json={"n_trials": 2}).status_code == 422
+
+
+def test_study_yaml_configures_the_calibration():
+    text = """
+name: yaml-calibration
+consent: ok
+practice:
+  episodes: 1
+  calibration: {trials: 15, apply: false}
+conditions:
+  - {name: a, episodes: 1}
+"""
+    d = st.load_definition_text(text, source="study.yaml")
+    assert d.practice is not None and d.practice.calibration is not None
+    assert (d.practice.calibration.trials, d.practice.calibration.apply) == (15, False)
+    assert d.practice.calibration.is_required
+    assert st.load_definition_text(text.replace("  calibration: {trials: 15, apply: false}\n",
+                                                "")).practice.calibration is None  # fmt: skip
+    with pytest.raises(st.DefinitionError, match=r"practice\.calibration\.trials \(line 6\)"):
+        st.load_definition_text(text.replace("trials: 15", "trials: 2"), source="study.yaml")
+    with pytest.raises(st.DefinitionError, match="calibration_id"):
+        st.load_definition_text(
+            text.replace(
+                "{name: a, episodes: 1}", "{name: a, episodes: 1, params: {calibration_id: x}}"
+            )
+        )
