@@ -132,7 +132,10 @@ def test_study_practice_reaction_test(browser, tmp_path):
             row = db.scalars(select(DelayCalibrationRow)).one()
         engine.dispose()
         check_row(row, 7)
-        print(f"study: median {row.median_s * 1000:.1f} ms")
+        print(
+            f"study: median {row.median_s * 1000:.1f} ms;"
+            f" delays {[round(t['delay_s'] * 1000, 1) for t in row.trials]}"
+        )
         page.wait_for_selector("#calib", state="hidden", timeout=10_000)
         assert errors == []
         page.close()
