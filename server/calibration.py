@@ -145,15 +145,6 @@ async def _db(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     return await asyncio.to_thread(fn, *args, **kwargs)
 
 
-def _n_started(engine: Any, session_id: str) -> int:
-    from sqlalchemy import func, select  # noqa: PLC0415
-    from sqlalchemy.orm import Session  # noqa: PLC0415
-
-    with Session(engine) as db:
-        query = select(func.count()).where(DelayCalibrationRow.session_id == session_id)
-        return int(db.scalar(query) or 0)
-
-
 def _study_trials(engine: Any, session_id: str) -> tuple[int, str, str] | None:
     """``(n_trials, study_id, participant_id)`` for a study session, None outside studies.
 
@@ -194,7 +185,7 @@ def build_router() -> APIRouter:
         if request.app.state.manager.get(session_id) is None:
             raise HTTPException(409, "the session is not live")
         study = await _db(_study_trials, engine, session_id)
-        if await _db(_n_started, engine, session_id) >= MAX_PER_SESSION:
+        if await _db(cal.count_for_session, engine, session_id) >= MAX_PER_SESSION:
             raise HTTPException(409, f"at most {MAX_PER_SESSION} calibrations per session")
         if study is None:
             n_trials = body.n_trials or cal.DEFAULT_TRIALS

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Engine, select
+from sqlalchemy import Engine, func, select
 from sqlalchemy.orm import Session
 
 from coachlab.learners.delay import estimate_delay
@@ -157,6 +157,13 @@ def complete_calibration(
         row.n_misses = est.count("miss")
         row.n_outliers = est.count("outlier")
     return row
+
+
+def count_for_session(engine: Engine, session_id: str) -> int:
+    """How many calibrations a session has started."""
+    with Session(engine) as db:
+        query = select(func.count()).where(DelayCalibrationRow.session_id == session_id)
+        return int(db.scalar(query) or 0)
 
 
 def latest_usable(engine: Engine, participant_id: str) -> DelayCalibrationRow | None:
