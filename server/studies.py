@@ -985,6 +985,13 @@ async def _dashboard(service: StudyService, row: StudyRow) -> dict[str, Any]:
         service.engine,
         [r.session_id for r in runs if service._live(r.session_id) is None],
     )
+    calibration: dict[str, dict[str, Any]] = {}
+    for c in await _db(cal.calibrations_of_study, service.engine, row.id):
+        if c.participant_id is not None and c.status != "pending":  # oldest first: latest wins
+            calibration[c.participant_id] = {
+                "status": c.status, "median_s": c.median_s, "spread_s": c.spread_s,
+                "n_used": c.n_used, "n_trials": len(c.foreperiods_ms),
+            }  # fmt: skip
     now = time.time()
     by_participant: dict[str, list[StudyRunRow]] = {}
     for r in runs:
@@ -1030,6 +1037,7 @@ async def _dashboard(service: StudyService, row: StudyRow) -> dict[str, Any]:
                 "is_online": is_online,
                 "live": live_info,
                 "curves": curves,
+                "calibration": calibration.get(p.id),
             }
         )
     return {

@@ -169,6 +169,10 @@ def test_study_calibration_is_stored_and_credits_the_next_session(server):
     assert row.frame_ms == 16.7 and row.median_s == pytest.approx(MEDIAN)
 
     assert c.get("/api/participant").json()["teaching"]["calibration"]["status"] == "done"
+    dash = httpx.get(f"{server.url}/api/studies/{study_id}/dashboard", headers=AUTH).json()
+    shown = dash["participants"][0]["calibration"]
+    assert shown["status"] == "done" and shown["median_s"] == pytest.approx(MEDIAN)
+    assert (shown["n_used"], shown["n_trials"]) == (5, 7)
     c.post("/api/participant/advance", json={}).raise_for_status()
     nxt = c.post("/api/participant/start").json()["session_id"]
     config = c.get(f"/api/sessions/{nxt}").json()["config"]

@@ -88,7 +88,9 @@ async function poll() {
       }
       tr.querySelector('.label').textContent = p.label + (p.external_id ? ` (${p.external_id})` : '');
       tr.querySelector('.online').innerHTML = p.is_online ? '<span class="dot on"></span> online' : '<span class="dot"></span>';
-      tr.querySelector('.pstatus').textContent = p.status;
+      const cal = p.calibration;  // the reaction test: median delay, or why there is none
+      const delay = !cal ? '' : cal.status === 'done' ? ` · delay ${(cal.median_s * 1000).toFixed(0)} ms` : ' · reaction test failed';
+      tr.querySelector('.pstatus').textContent = p.status + delay;
       tr.querySelector('.order').textContent = p.order.join(' → ');
       tr.querySelector('.now').innerHTML = nowText(p);
       const live = p.live;
