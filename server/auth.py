@@ -263,19 +263,31 @@ async def researcher(
     return await auth_of(request).require(request)
 
 
-async def may_reach_session(conn: HTTPConnection, session_id: str) -> bool:
-    """Ask the access hook (``app.state.session_guard``, set by the studies) about a session."""
+async def may_reach_session(
+    conn: HTTPConnection, session_id: str, participants: bool = True
+) -> bool:
+    """Ask the access hook (``app.state.session_guard``, set by the studies) about a session.
+
+    Args:
+        conn: The request or websocket.
+        session_id: The session asked for.
+        participants: Whether the participant who runs a study session may reach it (the teach
+            websocket) or only its researchers (the session REST: it names the condition).
+    """
     guard = getattr(conn.app.state, "session_guard", None)
-    return True if guard is None else bool(await guard(conn, session_id))
+    return True if guard is None else bool(await guard(conn, session_id, participants))
 
 
 async def session_access(request: Request, session_id: str) -> None:
     """Dependency: 404 for a session the caller may not reach (the same answer as unknown).
 
+    A study session's REST is its researchers' only: it shows the agent and its configuration,
+    which a blinded participant must not learn.
+
     Raises:
         HTTPException: 404.
     """
-    if not await may_reach_session(request, session_id):
+    if not await may_reach_session(request, session_id, participants=False):
         raise HTTPException(404, f"no session {session_id!r}")
 
 

@@ -302,7 +302,11 @@ class LiveSession:
                             seen_frame_id=effect.seen_frame_id,
                             h=list(effect.h),
                             applied=effect.is_applied,
-                            reason=effect.reason,
+                            # "ps_phase" would name the condition (only Sequential has one);
+                            # the log keeps the true reason.
+                            reason="inactive"
+                            if self.is_blinded and effect.reason == "ps_phase"
+                            else effect.reason,
                         ).model_dump_json()
                     )
             elif isinstance(effect, EpisodeEnded):

@@ -195,7 +195,8 @@ class FeedbackAckMsg(_Message):
     h: list[float]
     applied: bool
     reason: str | None = Field(
-        description="Why not applied (paused, ps_phase, repeat, finished) or what it did."
+        description="Why not applied (paused, ps_phase, repeat, finished; in a blinded study "
+        "session ps_phase is sent as inactive, which names no condition) or what it did."
     )
 
 

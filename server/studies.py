@@ -450,8 +450,13 @@ class StudyService:
 
     # ------------------------------------------------------------------ access
 
-    async def session_guard(self, conn: HTTPConnection, session_id: str) -> bool:
-        """Whether ``conn`` may reach session ``session_id`` (the app's hook; see module doc)."""
+    async def session_guard(
+        self, conn: HTTPConnection, session_id: str, participants: bool = True
+    ) -> bool:
+        """Whether ``conn`` may reach session ``session_id`` (the app's hook; see module doc).
+
+        ``participants=False``: only the study's researchers (see :func:`session_access`).
+        """
         owner = self._owners.get(session_id)
         if owner is None:
             run = await asyncio.to_thread(st.run_for_session, self.engine, session_id)
@@ -462,7 +467,7 @@ class StudyService:
         if account is not None and await self.auth.may_manage(account, owner[1]):
             return True
         token = participant_token(conn)
-        if not token:
+        if not token or not participants:
             return False
         try:
             p = await self.auth.participant_by_token(conn, token)
@@ -894,7 +899,8 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
 
     @router.get("/sessions/{session_id}/export", response_class=StreamingResponse, responses=ZIP)
     async def export_session(request: Request, session_id: str) -> Any:
-        if not await service.session_guard(request, session_id):
+        # Researchers only: the export names the condition a blinded participant ran.
+        if not await service.session_guard(request, session_id, participants=False):
             raise HTTPException(404, "no such session")
         return await _session_zip(service, session_id)
 

@@ -173,7 +173,10 @@ def test_simulated_teacher_endpoints_check_study_access(server):
             )
             assert a.replace(sid, unknown) == b
     url = f"{server.url}/api/sessions/{sid}/simulated-teacher"
+    # Marking a study session simulated is the researcher's (a pilot): not even its participant.
     r = httpx.post(url, json=body, headers={"X-Participant-Token": token})
+    assert r.status_code == 404, r.text
+    r = httpx.post(url, json=body, headers=AUTH)
     assert r.status_code == 201, r.text
     assert httpx.get(url, headers=AUTH).status_code == 200
 

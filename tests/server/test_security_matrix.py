@@ -88,7 +88,7 @@ def world(tmp_path_factory):
             r = httpx.post(
                 f"{srv.url}/api/sessions/{ids['session_id']}/simulated-teacher",
                 json={"eta": 0.0},
-                headers=h,
+                headers=AUTH,  # a researcher pilots it (participants are blinded)
             )
             assert r.status_code == 201, r.text
     engine = open_engine(settings.resolved_database_url())
@@ -148,8 +148,8 @@ def allowed(kind: str, who: str, status: int, path: str = "") -> bool:
         }.get(who)
         # p1 and p2 are who they say: any answer of their own flow but an auth error
         return status not in (401, 403, 404, 410) if expected is None else status in expected
-    if kind == "session":  # p1's study session: only p1 (and researchers) may see it
-        return status not in (401, 403, 404) if who == "participant" else status == 404
+    if kind == "session":  # a study session's REST names the condition: researchers only
+        return status == 404  # (p1 reaches the session by the teach websocket, tested below)
     raise AssertionError(kind)
 
 

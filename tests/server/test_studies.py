@@ -311,7 +311,8 @@ def test_full_flow_over_rest_with_export(server, engine):
             with pytest.raises(ConnectionClosed) as info:
                 ws.recv(timeout=5)
             assert info.value.rcvd.code == 4404
-    assert c.get(f"/api/sessions/{sid}").status_code == 200
+    # The session REST names the agent: the researcher's only (the participant is blinded).
+    assert c.get(f"/api/sessions/{sid}").status_code == 404
     assert httpx.get(f"{server.url}/api/sessions/{sid}", headers=AUTH).status_code == 200
     # The condition fixes speed, mode and episode count: the server refuses them.
     with connect(
@@ -412,7 +413,7 @@ def test_full_flow_over_rest_with_export(server, engine):
     # Per-session downloads.
     r = httpx.get(f"{server.url}/api/studies/{study['id']}/sessions/{sid}/export", headers=AUTH)
     assert manifest_of(io.BytesIO(r.content))["row_counts"]["episodes"] == 2
-    assert c.get(f"/api/sessions/{sid}/export").status_code == 200
+    assert c.get(f"/api/sessions/{sid}/export").status_code == 404, "it names the condition"
     assert httpx.get(f"{server.url}/api/sessions/{sid}/export").status_code == 404
     r = httpx.get(f"{server.url}/api/studies/{study['id']}/sessions/{'0' * 32}/export",
                   headers=AUTH)  # fmt: skip

@@ -341,3 +341,34 @@ def test_a_block_may_allow_pause_and_restart(server):
     t.next("error", lambda m: m["code"] == "forbidden")
     assert [e["code"] for e in t.errors] == ["forbidden"], "only speed was refused"
     t.close()
+
+
+def test_a_participant_cannot_learn_the_condition(server, engine):
+    """Sequential's PS phase ignores keys: the participant's ack says only that it is inactive
+    (the log keeps "ps_phase"), and the session REST, which names the agent, is researchers'."""
+    study_id = create(server, {
+        "name": "blind-seq", "consent": "ok",
+        "conditions": [{"name": "s", "agent": "sequential", "episodes": 4, "label": "Robot B",
+                        "params": {"max_steps": 10, "n_coach_episodes": 1}}],
+    })  # fmt: skip
+    c, p = participant(server, study_id)
+    sid = c.post("/api/participant/start").json()["session_id"]
+    assert c.get(f"/api/sessions/{sid}").status_code == 404
+    r = httpx.get(f"{server.url}/api/sessions/{sid}", headers=AUTH)
+    assert r.status_code == 200 and r.json()["agent"] == "sequential"
+    t = Teacher(server, sid, p["token"])
+    t.next("state")
+    t.send(type="control", action="resume")
+    t.next("episode_end")  # the one COACH episode; the next is policy search
+    t.next("state", lambda m: m["paused"])
+    t.send(type="control", action="resume")
+    t.next("state", lambda m: not m["paused"])
+    t.send(type="key", key="ArrowLeft", action="down")
+    ack = t.next("feedback_ack")
+    t.close()
+    assert ack["applied"] is False and ack["reason"] == "inactive"
+    time.sleep(0.6)  # the writer commits every 0.25 s
+    with Session(engine) as db:
+        logged = db.scalars(select(FeedbackEventRow.reason).where(
+            FeedbackEventRow.session_id == sid, FeedbackEventRow.kind == "down")).all()  # fmt: skip
+    assert list(logged) == ["ps_phase"]
