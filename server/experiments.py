@@ -296,7 +296,7 @@ async def mark_simulated(
 ) -> SimulatedTeacherPublic:
     """Record a simulated teacher (with the websocket's access check).
 
-    A study's session needs its participant's token or a researcher's credentials; without
+    A study's session needs a researcher's credentials (its participant is blinded); without
     them it looks exactly like an unknown one.
 
     ``coachlab teacher`` calls this before it connects, so logs and exports can tell

@@ -57,6 +57,9 @@ class Settings(BaseSettings):
     """Extra browser origins allowed to open websockets (the app's own origin always is)."""
     auth_failures_per_minute: int = Field(default=10, ge=1)
     """Failed logins or tokens one client address may send per minute before 429."""
+    open_link_per_minute: int = Field(default=20, ge=1)
+    """New participants one client address may start per study and minute through a study's
+    open recruitment link (``/s/<study>``) before 429 (a lab's shared address stays well below)."""
     viser: bool = True
     """Run the viser 3-D view (the page falls back to a 2-D canvas without it)."""
     view_panel: bool = False

@@ -35,6 +35,9 @@ from fastapi.responses import (
     Response,
     StreamingResponse,
 )
+from limits import RateLimitItemPerMinute
+from limits.storage import MemoryStorage
+from limits.strategies import MovingWindowRateLimiter
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.requests import HTTPConnection
 
@@ -47,7 +50,7 @@ from coachlab.server.auth import (
     is_token_shaped,
     participant_token,
 )
-from coachlab.server.security import public_base
+from coachlab.server.security import client_key, public_base
 from coachlab.server.settings import Settings
 from coachlab.storage import export as exports
 from coachlab.storage import studies as st
@@ -431,6 +434,9 @@ class StudyService:
         self._locks: dict[str, asyncio.Lock] = {}
         self._pacers: dict[str, Pacer] = {}
         self._tasks: set[asyncio.Task[None]] = set()
+        self.open_link_limiter = MovingWindowRateLimiter(MemoryStorage())
+        """New open-link participants per study and client address (``open_link_item``)."""
+        self.open_link_item = RateLimitItemPerMinute(settings.open_link_per_minute)
 
     # ------------------------------------------------------------------ app resources
 
@@ -1163,11 +1169,13 @@ def _set_participant_cookie(request: Request, response: Response, token: str) ->
     )
 
 
-def _message_page(title: str, text: str, status: int) -> HTMLResponse:
+def _message_page(
+    title: str, text: str, status: int, headers: dict[str, str] | None = None
+) -> HTMLResponse:
     """A participant-facing page with one message (invalid link, closed study, ...)."""
     page = (WEB_DIR / "study_message.html").read_text()
     page = page.replace("{title}", html.escape(title)).replace("{text}", html.escape(text))
-    return HTMLResponse(page, status_code=status)
+    return HTMLResponse(page, status_code=status, headers=headers)
 
 
 def _pages_router(service: StudyService) -> APIRouter:  # noqa: C901 - closures
@@ -1238,9 +1246,20 @@ def _pages_router(service: StudyService) -> APIRouter:  # noqa: C901 - closures
                     return RedirectResponse(f"{root}/study", status_code=303)
             except HTTPException:
                 pass
+        # New participants per client address and minute: anyone holding the public link could
+        # otherwise fill the study's places (max_participants) or its database from one machine.
+        if not service.open_link_limiter.hit(service.open_link_item, study.id, client_key(request)):
+            return _message_page(
+                "Please wait a minute",
+                "Many people joined from your network just now; open the link again in a minute.",
+                429,
+                headers={"Retry-After": "60"},
+            )
         try:
             new = await _db(st.add_participants, service.engine, study.id, 1, external=ids)
         except HTTPException as exc:
+            if exc.status_code == 409 and exc.detail == st.STUDY_FULL:
+                return _message_page("This study is full", str(exc.detail), 409)
             if exc.status_code == 409:
                 return _message_page("You have already taken part", str(exc.detail), 409)
             raise

@@ -89,6 +89,10 @@ class Conflict(StudyError):
     status = 409
 
 
+class Full(Conflict):
+    """The open link admitted its ``max_participants`` already."""
+
+
 class Gone(StudyError):
     """An expired invite link."""
 
@@ -398,6 +402,10 @@ class RecruitmentDef(_Strict):
     e.g. ``https://app.prolific.com/submissions/complete?cc={code}``."""
     per_participant_codes: bool = False
     """Give every participant their own random completion code (instead of ``completion_code``)."""
+    max_participants: int | None = Field(default=None, ge=1, le=100_000)
+    """Most participants the open link admits (e.g. the places of the Prolific study; None: no
+    limit). Later arrivals are told the study is full; invites made by the researcher do not
+    count."""
 
     @field_validator("completion_url")
     @classmethod
@@ -1189,6 +1197,8 @@ def add_participants(
 
 #: Tries to allocate participant indices against concurrent requests.
 MAX_INDEX_ATTEMPTS = 30
+#: What an arrival on a full open link is told.
+STUDY_FULL = "all places of this study are taken; thank you for your interest"
 #: What a second run of the same recruitment-platform id is told.
 ALREADY_TOOK_PART = (
     "you have already taken part in this study (or started it in another browser); "
@@ -1221,6 +1231,13 @@ def _insert_participants(
         names = [c.name for c in d.conditions]
         if external is not None and _external_taken(engine, study_id, external):
             raise Conflict(ALREADY_TOOK_PART)
+        cap = d.recruitment.max_participants if d.recruitment is not None else None
+        if external is not None and cap is not None:
+            n_open = db.scalar(select(func.count()).where(
+                ParticipantRow.study_id == study_id,
+                ParticipantRow.external_id.is_not(None))) or 0  # fmt: skip
+            if n_open >= cap:
+                raise Full(STUDY_FULL)
         existing = set(db.scalars(select(ParticipantRow.label).where(
             ParticipantRow.study_id == study_id)))  # fmt: skip
         # Indices keep counting after deletions, so the counterbalancing rows keep cycling.

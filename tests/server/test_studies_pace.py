@@ -10,7 +10,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 from websockets.sync.client import connect
 
@@ -372,3 +372,32 @@ def test_a_participant_cannot_learn_the_condition(server, engine):
         logged = db.scalars(select(FeedbackEventRow.reason).where(
             FeedbackEventRow.session_id == sid, FeedbackEventRow.kind == "down")).all()  # fmt: skip
     assert list(logged) == ["ps_phase"]
+
+
+def test_open_link_places_and_arrivals_per_address(tmp_path):
+    """The open link admits max_participants (invites do not count), and one address may start
+    only open_link_per_minute new participants per study and minute (a reload is not new)."""
+    settings = Settings(port=0, data_dir=tmp_path, viser=False, admin_token=ADMIN,
+                        open_link_per_minute=3)  # fmt: skip
+    srv = ServerThread(settings).start()
+    try:
+        conditions = [{"name": "a", "episodes": 1}]
+        full = create(srv, {"name": "places", "consent": "ok", "conditions": conditions,
+                            "recruitment": {"max_participants": 2}})  # fmt: skip
+        httpx.post(f"{srv.url}/api/studies/{full}/participants", json={"n": 1}, headers=AUTH)
+        r = [httpx.get(f"{srv.url}/s/{full}?PROLIFIC_PID=P{i}") for i in range(3)]
+        assert [x.status_code for x in r] == [303, 303, 409]
+        assert "This study is full" in r[2].text
+        busy = create(srv, {"name": "busy", "consent": "ok", "conditions": conditions,
+                            "recruitment": {}})  # fmt: skip
+        with httpx.Client() as browser:  # keeps its cookie: its reload resumes
+            assert browser.get(f"{srv.url}/s/{busy}?PROLIFIC_PID=Q0").status_code == 303
+            assert browser.get(f"{srv.url}/s/{busy}?PROLIFIC_PID=Q0").status_code == 303
+        r = [httpx.get(f"{srv.url}/s/{busy}?PROLIFIC_PID=Q{i}") for i in (1, 2, 3)]
+        assert [x.status_code for x in r] == [303, 303, 429]
+        assert r[2].headers["retry-after"] == "60"
+        with Session(open_engine(settings.resolved_database_url())) as db:
+            n = db.scalar(select(func.count()).where(ParticipantRow.study_id == busy))
+        assert n == 3
+    finally:
+        srv.stop()
