@@ -199,11 +199,14 @@ class AdminAuth:
             raise HTTPException(403, "this needs an admin account")
         return found
 
-    async def may_manage(self, account: Account, study_id: str) -> bool:
-        """Whether ``account`` may see and manage study ``study_id``."""
+    async def may_manage(self, account: Account, object_id: str, kind: str = "study") -> bool:
+        """Whether ``account`` may see and manage the study (or experiment) ``object_id``.
+
+        Admins see everything; a researcher what their own account made.
+        """
         if account.is_admin:
             return True
-        owner = await asyncio.to_thread(users.study_owner, self.engine, study_id)
+        owner = await asyncio.to_thread(users.owner, self.engine, kind, object_id)
         return owner is not None and owner == account.user_id
 
     # ------------------------------------------------------------------ participants

@@ -18,7 +18,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import PlainTextResponse, Response
 
-from coachlab.server.auth import researcher, session_access
+from coachlab.server.auth import auth_of, researcher, session_access
 from coachlab.server.experiment_models import (
     ERRORS,
     NOT_DONE,
@@ -34,6 +34,7 @@ from coachlab.server.experiment_models import (
     SummaryPublic,
 )
 from coachlab.server.experiment_queue import ExperimentService
+from coachlab.storage import users
 from coachlab.storage.experiments import ACTIVE, ExperimentRow
 from coachlab.storage.writer import BatchWriter
 from coachlab.teaching.experiments.blocks import total_rollouts
@@ -84,9 +85,12 @@ def _service(request: Request) -> ExperimentService:
     return service
 
 
-async def _row(service: ExperimentService, experiment_id: str) -> ExperimentRow:
-    row = await asyncio.to_thread(service.store.get, experiment_id)
-    if row is None:
+async def _row(request: Request, experiment_id: str) -> ExperimentRow:
+    """The experiment's row, if the caller may see it (researchers: their own; 404 otherwise)."""
+    auth = auth_of(request)
+    account = await auth.require(request)
+    row = await asyncio.to_thread(_service(request).store.get, experiment_id)
+    if row is None or not await auth.may_manage(account, experiment_id, "experiment"):
         raise HTTPException(404, f"no experiment {experiment_id!r}")
     return row
 
@@ -101,7 +105,7 @@ def _not_done(row: ExperimentRow) -> HTTPException:
 async def _done(request: Request, experiment_id: str) -> tuple[ExperimentService, ExperimentRow]:
     """The service and a finished experiment's row (404 unknown, 409 not done)."""
     service = _service(request)
-    row = await _row(service, experiment_id)
+    row = await _row(request, experiment_id)
     if row.status != "done":
         raise _not_done(row)
     return service, row
@@ -158,7 +162,10 @@ async def create_experiment(body: ExperimentCreate, request: Request) -> Experim
         )
     except OverflowError as exc:
         raise HTTPException(429, str(exc)) from exc
-    return public(service, await _row(service, experiment_id))
+    account = await auth_of(request).require(request)
+    await asyncio.to_thread(users.set_owner, service.store.engine, "experiment", experiment_id,
+                            account)  # fmt: skip
+    return public(service, await _row(request, experiment_id))
 
 
 @router.get(
@@ -168,9 +175,11 @@ async def create_experiment(body: ExperimentCreate, request: Request) -> Experim
 async def list_experiments(
     request: Request, limit: Annotated[int, Query(ge=1, le=1000)] = 100
 ) -> list[ExperimentPublic]:
-    """The newest experiments first."""
+    """The newest experiments first (a researcher's own; an admin's: everyone's)."""
     service = _service(request)
-    rows = await asyncio.to_thread(service.store.recent, limit)
+    account = await auth_of(request).require(request)
+    owner = None if account.is_admin else account.user_id
+    rows = await asyncio.to_thread(service.store.recent, limit, owner)
     return [public(service, r) for r in rows]
 
 
@@ -182,7 +191,7 @@ async def list_experiments(
 async def get_experiment(experiment_id: str, request: Request) -> ExperimentPublic:
     """Status, progress (rollouts done / total) with an ETA, errors, links to results."""
     service = _service(request)
-    row = await _row(service, experiment_id)
+    row = await _row(request, experiment_id)
     plots = await asyncio.to_thread(service.store.plot_names, experiment_id)
     return public(service, row, plots)
 
@@ -199,10 +208,10 @@ async def get_experiment(experiment_id: str, request: Request) -> ExperimentPubl
 async def cancel_experiment(experiment_id: str, request: Request) -> ExperimentPublic:
     """Cancel a queued or running experiment (its workers stop within about half a second)."""
     service = _service(request)
-    row = await _row(service, experiment_id)
+    row = await _row(request, experiment_id)
     if row.status not in ACTIVE or not await asyncio.to_thread(service.cancel, experiment_id):
         raise HTTPException(409, f"experiment {experiment_id} is {row.status}; not cancelled")
-    return public(service, await _row(service, experiment_id))
+    return public(service, await _row(request, experiment_id))
 
 
 @router.get(

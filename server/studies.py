@@ -778,7 +778,7 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         rows = await _db(st.list_studies, eng())
         if not account.is_admin:
             assert account.user_id is not None
-            mine = await asyncio.to_thread(users.owned_studies, eng(), account.user_id)
+            mine = await asyncio.to_thread(users.owned, eng(), "study", account.user_id)
             rows = [(r, c) for r, c in rows if r.id in mine]
         return {"studies": [_study_public(r, c) for r, c in rows]}
 
@@ -787,7 +787,7 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         account = await service.auth.require(request)
         definition, text = await definition_from(request)
         row = await _db(st.create_study, eng(), definition, source=text)
-        await asyncio.to_thread(users.set_study_owner, eng(), row.id, account)
+        await asyncio.to_thread(users.set_owner, eng(), "study", row.id, account)
         return _study_public(row, {})
 
     @router.get("/studies/{study_id}")

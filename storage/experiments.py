@@ -84,6 +84,17 @@ class ExperimentRow(Base):
     curves_json: Mapped[str | None] = mapped_column(Text, nullable=True, deferred=True)
 
 
+class ExperimentOwnerRow(Base):
+    """Which researcher account queued an experiment (queued with the admin token: none)."""
+
+    __tablename__ = "experiment_owners"
+
+    experiment_id: Mapped[str] = mapped_column(
+        ForeignKey("experiments.id", ondelete="CASCADE"), primary_key=True
+    )
+    user_id: Mapped[str] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), index=True)
+
+
 class ExperimentBlockRow(Base):
     """A finished block's curves (the resume checkpoint)."""
 
@@ -168,10 +179,15 @@ class ExperimentStore:
         with Session(self.engine, expire_on_commit=False) as db:
             return db.get(ExperimentRow, experiment_id)
 
-    def recent(self, limit: int = 100) -> list[ExperimentRow]:
-        """The newest experiments first."""
+    def recent(self, limit: int = 100, owner: str | None = None) -> list[ExperimentRow]:
+        """The newest experiments first; with ``owner`` (a user id), only that user's."""
         with Session(self.engine, expire_on_commit=False) as db:
-            query = select(ExperimentRow).order_by(ExperimentRow.created_at.desc()).limit(limit)
+            query = select(ExperimentRow)
+            if owner is not None:
+                query = query.join(
+                    ExperimentOwnerRow, ExperimentOwnerRow.experiment_id == ExperimentRow.id
+                ).where(ExperimentOwnerRow.user_id == owner)
+            query = query.order_by(ExperimentRow.created_at.desc()).limit(limit)
             return list(db.scalars(query))
 
     def ids_with_status(self, statuses: tuple[str, ...]) -> list[str]:

@@ -18,6 +18,7 @@ from argon2.exceptions import InvalidHashError, VerificationError, VerifyMismatc
 from sqlalchemy import Engine, delete, select
 from sqlalchemy.orm import Session
 
+from coachlab.storage.experiments import ExperimentOwnerRow
 from coachlab.storage.models import ApiTokenRow, LoginSessionRow, StudyOwnerRow, UserRow
 
 ROLES = ("admin", "researcher")
@@ -102,7 +103,8 @@ def list_users(engine: Engine) -> list[tuple[Account, float, int]]:
 
 
 def remove_user(engine: Engine, username: str) -> None:
-    """Delete an account with its logins, tokens and study ownerships (its studies stay).
+    """Delete an account with its logins, tokens and ownerships (its studies and experiments
+    stay, seen by admins only).
 
     Raises:
         UserError: No such user.
@@ -111,7 +113,7 @@ def remove_user(engine: Engine, username: str) -> None:
         row = db.scalar(select(UserRow).where(UserRow.username == username))
         if row is None:
             raise UserError(f"no user {username!r}")
-        for table in (LoginSessionRow, ApiTokenRow, StudyOwnerRow):
+        for table in (LoginSessionRow, ApiTokenRow, StudyOwnerRow, ExperimentOwnerRow):
             db.execute(delete(table).where(table.user_id == row.id))
         db.delete(row)
         db.commit()
@@ -204,24 +206,36 @@ def token_account(engine: Engine, token: str) -> Account | None:
         return _account(user) if user is not None else None
 
 
-def set_study_owner(engine: Engine, study_id: str, account: Account) -> None:
-    """Record that ``account`` made ``study_id`` (nothing for the bootstrap admin token)."""
+#: What a researcher can own: a study or an experiment, each with its table and id column.
+OwnedKind = type[StudyOwnerRow] | type[ExperimentOwnerRow]
+OWNED: dict[str, tuple[OwnedKind, str]] = {
+    "study": (StudyOwnerRow, "study_id"),
+    "experiment": (ExperimentOwnerRow, "experiment_id"),
+}
+
+
+def set_owner(engine: Engine, kind: str, object_id: str, account: Account) -> None:
+    """Record that ``account`` made the ``kind`` (study, experiment) ``object_id``.
+
+    Nothing for the bootstrap admin token (what it makes, admins see).
+    """
     if account.user_id is None:
         return
+    table, column = OWNED[kind]
     with Session(engine) as db:
-        db.merge(StudyOwnerRow(study_id=study_id, user_id=account.user_id))
+        db.merge(table(**{column: object_id, "user_id": account.user_id}))
         db.commit()
 
 
-def study_owner(engine: Engine, study_id: str) -> str | None:
-    """The user id that owns a study (None: made with the admin token)."""
+def owner(engine: Engine, kind: str, object_id: str) -> str | None:
+    """The user id that owns a study or experiment (None: made with the admin token)."""
+    table, column = OWNED[kind]
     with Session(engine) as db:
-        return db.scalar(select(StudyOwnerRow.user_id).where(StudyOwnerRow.study_id == study_id))
+        return db.scalar(select(table.user_id).where(getattr(table, column) == object_id))
 
 
-def owned_studies(engine: Engine, user_id: str) -> set[str]:
-    """Ids of the studies ``user_id`` owns."""
+def owned(engine: Engine, kind: str, user_id: str) -> set[str]:
+    """Ids of the studies or experiments ``user_id`` owns."""
+    table, column = OWNED[kind]
     with Session(engine) as db:
-        return set(
-            db.scalars(select(StudyOwnerRow.study_id).where(StudyOwnerRow.user_id == user_id))
-        )
+        return set(db.scalars(select(getattr(table, column)).where(table.user_id == user_id)))

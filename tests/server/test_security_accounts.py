@@ -171,3 +171,40 @@ def test_production_mode_sets_secure_cookies_and_hsts(tmp_path):
         assert r.status_code == 200 and "secure" in r.headers["set-cookie"].lower()
         assert "max-age=31536000" in r.headers["strict-transport-security"]
         assert httpx.post(srv.url + "/api/sessions", json={}).status_code == 403
+
+
+def test_researchers_see_only_their_own_experiments(tmp_path):
+    db = f"sqlite:///{tmp_path / 'e.db'}"
+    engine = open_engine(db)
+    users.add_user(engine, "alice", "alice's password")
+    users.add_user(engine, "bob", "bob's password!")
+    alice = {"Authorization": f"Bearer {users.new_api_token(engine, 'alice')}"}
+    bob = {"Authorization": f"Bearer {users.new_api_token(engine, 'bob')}"}
+    admin = {"Authorization": f"Bearer {ADMIN}"}
+    body = {"task": "cartpole", "agents": ["coach"], "runs": 1, "rollouts": 2}
+    settings = Settings(port=0, database_url=db, data_dir=tmp_path, viser=False, admin_token=ADMIN)
+    with ServerThread(settings) as srv:
+        ids = {}
+        for who, headers in (("alice", alice), ("bob", bob), ("admin", admin)):
+            r = httpx.post(srv.url + "/api/experiments", json=body, headers=headers)
+            assert r.status_code == 201, r.text
+            ids[who] = r.json()["id"]
+
+        def listed(headers: dict) -> set[str]:
+            r = httpx.get(srv.url + "/api/experiments", headers=headers)
+            return {e["id"] for e in r.json()}
+
+        assert listed(alice) == {ids["alice"]} and listed(bob) == {ids["bob"]}
+        assert listed(admin) == set(ids.values())
+        for path in ("", "/curves", "/summary", "/plots"):
+            r = httpx.get(f"{srv.url}/api/experiments/{ids['alice']}{path}", headers=bob)
+            assert r.status_code == 404, (path, r.text)
+        assert (
+            httpx.delete(f"{srv.url}/api/experiments/{ids['alice']}", headers=bob).status_code
+            == 404
+        )
+        r = httpx.get(f"{srv.url}/api/experiments/{ids['alice']}", headers=alice)
+        assert r.status_code == 200 and r.json()["id"] == ids["alice"]
+        assert (
+            httpx.get(f"{srv.url}/api/experiments/{ids['bob']}", headers=admin).status_code == 200
+        )
