@@ -103,8 +103,9 @@ def list_users(engine: Engine) -> list[tuple[Account, float, int]]:
 
 
 def remove_user(engine: Engine, username: str) -> None:
-    """Delete an account with its logins, tokens and ownerships (its studies and experiments
-    stay, seen by admins only).
+    """Delete an account with its logins, tokens and ownerships.
+
+    Its studies and experiments stay, seen by admins only.
 
     Raises:
         UserError: No such user.

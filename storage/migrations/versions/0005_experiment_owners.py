@@ -1,4 +1,4 @@
-"""experiment owners
+"""Experiment owners: which researcher account queued an experiment.
 
 Revision ID: 0005
 Revises: 0004
@@ -11,7 +11,6 @@ from collections.abc import Sequence
 
 import sqlalchemy as sa
 from alembic import op
-
 
 revision: str = "0005"
 down_revision: str | None = "0004"
