@@ -19,7 +19,7 @@ from typing import Literal
 
 import numpy as np
 
-from coachlab.learners.robust import RobustConfig, gate, next_scale, reference_cost
+from coachlab.learners.robust import BoolArray, RobustConfig, displacement, trusts
 from coachlab.learners.search import Gaussian, SearchConfig, ask, tell
 from coachlab.sims.base import FloatArray
 
@@ -42,7 +42,7 @@ class Plan:
         search: The search config of its PS updates (PS agents; Sequential's PS phase;
             Simultaneous); unused by COACH.
         n_coach: Sequential: COACH rollouts before policy search takes over.
-        robust: The robust hybrid's gate and exploration rule (:mod:`coachlab.learners.robust`).
+        robust: The robust hybrid's trial (:mod:`coachlab.learners.robust`).
     """
 
     agent: str
@@ -55,8 +55,11 @@ class Plan:
             raise ValueError(f"unknown agent {self.agent!r}; known agents: {', '.join(AGENTS)}")
         if self.n_coach < 0:
             raise ValueError(f"n_coach must be >= 0, got {self.n_coach}")
-        if self.agent == "robust" and self.search.full_covariance:
-            raise ValueError("the robust hybrid adapts a diagonal covariance only")
+        if self.agent == "robust" and self.robust.n_trial > self.search.n_samples:
+            raise ValueError(
+                f"the robust trial ({self.robust.n_trial} rollouts) must fit in one iteration "
+                f"(M = {self.search.n_samples})"
+            )
 
 
 @dataclass(frozen=True)
@@ -64,17 +67,19 @@ class AgentState:
     """Where a batch of runs of one agent stands (immutable).
 
     Attributes:
-        phase: "coach" (COACH rollouts), "ps" (policy search samples) or "simultaneous".
-        theta: ``(n_runs, n_params)`` weights of the next rollout (coach and simultaneous).
+        phase: "coach" (COACH rollouts), "ps" (policy search samples), "simultaneous" or
+            "robust".
+        theta: ``(n_runs, n_params)`` weights of the next rollout (coach, simultaneous, robust).
         dist: The search distribution (ps and simultaneous), else None.
         samples: ``(n_runs, M, n_params)`` the PS iteration's samples (ps), else None.
         done: ``(n_runs, m, n_params)`` weights the iteration's rollouts ended with so far.
         costs: ``(n_runs, m)`` their costs.
         n_rollouts: Rollouts so far.
         n_updates: Policy-search updates so far.
-        scale: Robust hybrid: ``(n_runs,)`` exploration floor [fraction of sigma0], else None.
-        reference: Robust hybrid: ``(n_runs,)`` the gate's reference cost, else None.
-        best: Robust hybrid: ``(n_runs,)`` the previous iteration's lowest cost, else None.
+        trusted: Robust hybrid after its trial: ``(n_runs,)`` whether each run trusts its
+            teacher (runs Alg. 4) or not (runs pure PS); None during the trial and elsewhere.
+        evidence: Robust hybrid: ``(n_runs, 2)`` the trial's summed displacement [full-size
+            corrections] and corrections so far, else None.
     """
 
     phase: Phase
@@ -85,9 +90,8 @@ class AgentState:
     costs: FloatArray
     n_rollouts: int = 0
     n_updates: int = 0
-    scale: FloatArray | None = None
-    reference: FloatArray | None = None
-    best: FloatArray | None = None
+    trusted: BoolArray | None = None
+    evidence: FloatArray | None = None
 
 
 def _empty(n_runs: int, n_params: int) -> tuple[FloatArray, FloatArray]:
@@ -113,27 +117,28 @@ def start(plan: Plan, theta0: FloatArray, rng: np.random.Generator) -> AgentStat
         dist = Gaussian.isotropic(theta0, search.sigma0, full=search.full_covariance)
         return AgentState("simultaneous", dist.mean.copy(), dist, None, done, costs)
     if plan.agent == "robust":
-        n_runs = theta0.shape[0]
-        scale = np.full(n_runs, plan.robust.start)
-        dist = _floored(Gaussian.isotropic(theta0, plan.search.sigma0), plan.search, scale)
-        inf = np.full(n_runs, np.inf)
-        return AgentState(
-            "robust",
-            dist.mean.copy(),
-            dist,
-            None,
-            done,
-            costs,
-            scale=scale,
-            reference=inf,
-            best=inf,
-        )
+        search = plan.search
+        dist = Gaussian.isotropic(theta0, search.sigma0, full=search.full_covariance)
+        evidence = np.zeros((theta0.shape[0], 2))
+        return AgentState("robust", theta0.copy(), dist, None, done, costs, evidence=evidence)
     return _search_from(plan, theta0, rng)
 
 
 def is_taught(state: AgentState) -> bool:
     """Whether the next rollouts take corrections (COACH runs inside them)."""
     return state.phase != "ps"
+
+
+def advised(state: AgentState) -> BoolArray:
+    """Which runs take corrections in the next rollouts ``(n_runs,)``.
+
+    All runs while :func:`is_taught`, except the robust hybrid's runs that did not trust their
+    teacher after the trial (they run pure policy search).
+    """
+    n_runs = state.theta.shape[0]
+    if state.trusted is not None:
+        return state.trusted.copy()
+    return np.full(n_runs, is_taught(state))
 
 
 def next_thetas(state: AgentState) -> FloatArray:
@@ -156,6 +161,7 @@ def after(
     costs: FloatArray,
     *,
     rng: np.random.Generator,
+    n_feedback: FloatArray | None = None,
 ) -> AgentState:
     """The state after rollouts ran (the first k of :func:`next_thetas`).
 
@@ -166,9 +172,16 @@ def after(
         theta_end: ``(n_runs, k, n_params)`` weights they ended with (COACH's theta').
         costs: ``(n_runs, k)`` their episode costs.
         rng: Source of new policy-search samples.
+        n_feedback: ``(n_runs, k)`` corrections (steps with advice) in each rollout; the robust
+            hybrid's trial needs them, the other agents ignore them.
+
+    Raises:
+        ValueError: The robust hybrid's trial without ``n_feedback``.
     """
     if state.phase == "robust":
-        return _after_robust(plan, state, theta_start, theta_end, costs, rng=rng)
+        if state.trusted is None and n_feedback is None:
+            raise ValueError("the robust hybrid's trial needs n_feedback (corrections per rollout)")
+        return _after_robust(plan, state, theta_start, theta_end, costs, n_feedback, rng=rng)
     k = costs.shape[1]
     n_rollouts = state.n_rollouts + k
     if state.phase == "coach":
@@ -214,53 +227,76 @@ def after(
     return replace(state, theta=theta, done=done, costs=all_costs, n_rollouts=n_rollouts)
 
 
-def _floored(dist: Gaussian, search: SearchConfig, scale: FloatArray) -> Gaussian:
-    """``dist`` with its variances floored at ``(scale * sigma0)^2`` per run (diagonal)."""
-    floor_var = (scale * search.sigma0) ** 2
-    return Gaussian(dist.mean, np.maximum(dist.cov, floor_var[:, None]))
-
-
 def _after_robust(
     plan: Plan,
     state: AgentState,
     theta_start: FloatArray,
     theta_end: FloatArray,
     costs: FloatArray,
+    n_feedback: FloatArray | None,
     *,
     rng: np.random.Generator,
 ) -> AgentState:
-    """The robust hybrid's step: Alg. 4 with a gate and a cost-driven floor (learners/robust.py)."""
-    assert state.dist is not None and state.scale is not None
-    assert state.reference is not None and state.best is not None
-    n_rollouts = state.n_rollouts + costs.shape[1]
-    done = np.concatenate([state.done, theta_end], axis=1)
-    all_costs = np.concatenate([state.costs, costs], axis=1)
+    """The robust hybrid's step (learners/robust.py): Alg. 4 per trusted run, PS per other run.
+
+    During the trial every run follows Alg. 4. When it ends, the runs that do not trust their
+    teacher sample the rest of the first iteration from its distribution, still
+    N(theta_0, sigma0^2 I) (the trial fits in one iteration, and Alg. 4 changes the distribution
+    only in the update); the trial's (theta', cost) pairs stay in that first update as samples
+    PI^BB weighs by their cost like any other (an incoherent teacher moved theta' little: by
+    less than min_coherence * e per correction). From then on such a run hands nothing on:
+    every rollout is a fresh sample of the iteration's distribution and the update uses the
+    sampled weights - pure policy search, on PS's own schedule of updates.
+    """
+    assert state.dist is not None and state.evidence is not None
     search = plan.search
+    n_runs = costs.shape[0]
+    n_rollouts = state.n_rollouts + costs.shape[1]
+    trusted, evidence, dist = state.trusted, state.evidence, state.dist
+    # A run that does not trust its teacher keeps the weights it sampled, never a theta'.
+    ps_rows = np.zeros(n_runs, bool) if trusted is None else ~trusted
+    kept_end = np.where(ps_rows[:, None, None], theta_start, theta_end)
+    done = np.concatenate([state.done, kept_end], axis=1)
+    all_costs = np.concatenate([state.costs, costs], axis=1)
+    if trusted is None:
+        assert n_feedback is not None
+        moved = displacement(theta_start, theta_end, plan.robust.error)
+        evidence = evidence + np.stack([moved, np.sum(n_feedback, axis=1)], axis=1)
+        if n_rollouts >= plan.robust.n_trial:
+            trusted = trusts(plan.robust, evidence[:, 0], evidence[:, 1])
+            ps_rows = ~trusted
     if all_costs.shape[1] == search.n_samples:
-        new = tell(replace(search, floor=0.0), state.dist, done, all_costs)
-        best = all_costs.min(axis=1)
-        scale = next_scale(plan.robust, state.scale, best, state.best)
-        dist = _floored(new, search, scale)
-        empty_done, empty_costs = _empty(*new.mean.shape)
+        dist = tell(search, dist, done, all_costs)
+        empty_done, empty_costs = _empty(*dist.mean.shape)
+        fresh = ask(dist, 1, rng=rng)[:, 0, :]
+        theta = np.where(ps_rows[:, None], fresh, dist.mean)
         return AgentState(
             "robust",
-            dist.mean.copy(),
+            theta,
             dist,
             None,
             empty_done,
             empty_costs,
             n_rollouts,
             state.n_updates + 1,
-            scale=scale,
-            reference=reference_cost(all_costs, search.eliteness),
-            best=best,
+            trusted=trusted,
+            evidence=evidence,
         )
+    # Alg. 4 lines 6 and 8 for a trusted run (or one on trial); a fresh sample for a PS run.
     end = theta_end[:, -1, :]
-    corrected = np.any(end != theta_start[:, -1, :], axis=1)
-    handed_on = gate(corrected, costs[:, -1], state.reference)
-    fresh = ask(state.dist, 1, rng=rng)[:, 0, :]
+    handed_on = np.any(end != theta_start[:, -1, :], axis=1) & ~ps_rows
+    fresh = ask(dist, 1, rng=rng)[:, 0, :]
     theta = np.where(handed_on[:, None], end, fresh)
-    return replace(state, theta=theta, done=done, costs=all_costs, n_rollouts=n_rollouts)
+    return replace(
+        state,
+        theta=theta,
+        dist=dist,
+        done=done,
+        costs=all_costs,
+        n_rollouts=n_rollouts,
+        trusted=trusted,
+        evidence=evidence,
+    )
 
 
 def mean_policy(state: AgentState) -> FloatArray:

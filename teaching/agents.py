@@ -8,7 +8,7 @@ so a block gives identical results wherever and in whatever order it is run.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -17,6 +17,7 @@ from coachlab.learners.agent import (
     AGENTS,
     PS_AGENTS,
     Plan,
+    advised,
     after,
     is_taught,
     mean_policy,
@@ -53,7 +54,8 @@ class AgentConfig:
     simultaneous: SimultaneousConfig = field(default_factory=SimultaneousConfig)
     """Simultaneous hybrid (its low variance floor)."""
     robust: RobustConfig = field(default_factory=RobustConfig)
-    """Robust hybrid: gate and cost-driven exploration floor (learners/robust.py)."""
+    """Robust hybrid: the trial that decides whether a run trusts its teacher (learners/robust.py;
+    its ``error`` is set from ``coach`` by :func:`run_agent`)."""
     advice_rollouts: int | None = None
     """Teacher advises only in the first this-many rollouts (Fig. 12: 5); None = always."""
 
@@ -114,13 +116,20 @@ def plan_for(agent: str, config: AgentConfig) -> Plan:
 
 
 def _teacher_run(
-    config: AgentConfig, teacher: TeacherPolicy, eta: float, i_rollout: int, n_runs: int
+    config: AgentConfig,
+    teacher: TeacherPolicy,
+    eta: float,
+    i_rollout: int,
+    n_runs: int,
+    rows: np.ndarray | None = None,
 ) -> TeacherRun:
+    """The simulated teacher of rollout ``i_rollout``; it advises only where ``rows`` is True."""
     advising = config.advice_rollouts is None or i_rollout < config.advice_rollouts
     eps = float(config.teacher.epsilon(i_rollout)) if advising else 0.0
+    eps_rows = np.full(n_runs, eps) if rows is None else np.where(rows, eps, 0.0)
     return TeacherRun(
         teacher,
-        np.full(n_runs, eps),
+        eps_rows,
         np.full(n_runs, eta),
         delay_steps=config.teacher.delay_steps,
     )
@@ -154,6 +163,9 @@ def run_agent(
     n_features, n_action = grid.n_features, task.spec.n_action
     shape = (n_features, n_action)
     low, high = task.spec.action_bounds
+    if agent == "robust":
+        error = float(np.sum(config.coach.errors(low, high)))
+        plan = replace(plan, robust=replace(plan.robust, error=error))
     out = Curves.empty(n_runs, n_rollouts)
     state = start(plan, np.zeros((n_runs, n_features * n_action)), rng)
     coach = Coach(config.coach, np.zeros((n_runs, *shape)), low, high)
@@ -165,7 +177,7 @@ def run_agent(
         taught = is_taught(state)
         if taught:
             coach.theta[:] = thetas[:, 0, :].reshape(n_runs, *shape)
-            run = _teacher_run(config, teacher, eta, i, n_runs)
+            run = _teacher_run(config, teacher, eta, i, n_runs, advised(state))
             batch = run_batch(task, grid, coach.theta, rng=rng, coach=coach, teacher=run)
             ends = coach.theta.reshape(n_runs, 1, -1).copy()
         else:
@@ -178,7 +190,8 @@ def run_agent(
         if taught:
             out.n_feedback[:, i] = batch.n_feedback
         n_updates = state.n_updates
-        state = after(plan, state, thetas, ends, costs, rng=rng)
+        feedback = batch.n_feedback.reshape(n_runs, n_runs_k) if taught else None
+        state = after(plan, state, thetas, ends, costs, rng=rng, n_feedback=feedback)
         last = i + take - 1
         if state.n_updates > n_updates:
             mean = mean_policy(state).reshape(n_runs, *shape)

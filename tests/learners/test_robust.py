@@ -1,85 +1,132 @@
-"""The robust hybrid's gate and exploration floor, checked against values worked out by hand."""
+"""The robust hybrid's trust test and its agent rule, checked against values worked out by hand."""
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 import pytest
 
-from coachlab.learners.agent import Plan, after, is_taught, next_thetas, start
-from coachlab.learners.robust import RobustConfig, gate, next_scale, reference_cost
-from coachlab.learners.search import SearchConfig
+from coachlab.learners.agent import Plan, advised, after, is_taught, next_thetas, start
+from coachlab.learners.robust import RobustConfig, displacement, trusts
+from coachlab.learners.search import Gaussian, SearchConfig, tell
 
 
-def test_gate_hands_on_only_corrected_rollouts_no_worse_than_the_reference():
-    corrected = np.array([True, True, False, True])
-    cost = np.array([-50.0, -10.0, -90.0, -20.0])
-    reference = np.array([-40.0, -40.0, -40.0, -20.0])
-    # -50 <= -40 yes; -10 <= -40 no; uncorrected never; -20 <= -20 yes (ties pass).
-    assert gate(corrected, cost, reference).tolist() == [True, False, False, True]
-
-
-def test_reference_is_the_pibb_weighted_cost():
-    costs = np.array([[0.0, 10.0]])
-    # eq. 4 with h = 10: weights exp(0), exp(-10), normalised.
-    w0, w1 = 1.0, math.exp(-10.0)
-    expected = (w0 * 0.0 + w1 * 10.0) / (w0 + w1)
-    assert reference_cost(costs, 10.0)[0] == pytest.approx(expected, rel=1e-12)
-
-
-def test_scale_shrinks_when_the_best_cost_holds_and_grows_when_it_worsens():
-    config = RobustConfig(low=0.01, start=0.01, shrink=0.5, grow=4.0, tolerance=0.0)
-    scale = np.array([0.04, 0.015, 0.5, 0.01])
-    best = np.array([-10.0, -10.0, -10.0, -10.0])
-    previous = np.array([-5.0, -10.0, -20.0, -11.0])
-    # held (-10 <= -5): 0.04 * 0.5 = 0.02; held (tie): max(0.01, 0.0075) = 0.01;
-    # worse: min(1, 0.5 * 4) = 1; worse: 0.01 * 4 = 0.04.
-    assert next_scale(config, scale, best, previous).tolist() == pytest.approx(
-        [0.02, 0.01, 1.0, 0.04]
+def test_displacement_is_the_l1_distance_in_full_size_corrections():
+    start_w = np.zeros((2, 2, 3))
+    end_w = np.array(
+        [
+            [[1.0, -2.0, 0.0], [0.5, 0.0, 0.0]],  # |1| + |-2| + |0.5| = 3.5
+            [[0.0, 0.0, 0.0], [-4.0, 4.0, 2.0]],  # 10
+        ]
     )
+    # Divided by e = 2: 1.75 and 5.
+    assert displacement(start_w, end_w, 2.0).tolist() == pytest.approx([1.75, 5.0])
 
 
-def test_scale_tolerates_noise_within_a_fraction_of_the_previous_best():
-    config = RobustConfig(low=0.01, start=0.01, shrink=0.5, grow=4.0, tolerance=0.1)
-    scale = np.array([0.2, 0.2, 0.2])
-    best = np.array([-95.0, -85.0, -1.0])
-    previous = np.array([-100.0, -100.0, np.inf])
-    # -95 <= -100 + 10: held -> 0.1; -85 > -90: worse -> 0.8; no previous iteration: held -> 0.1.
-    assert next_scale(config, scale, best, previous).tolist() == pytest.approx([0.1, 0.8, 0.1])
+def test_trust_needs_enough_corrections_and_enough_coherence():
+    config = RobustConfig(min_coherence=0.05, min_corrections=20, error=1.0)
+    moved = np.array([2.0, 0.9, 1.0, 3.0, 0.0])
+    n = np.array([40.0, 20.0, 20.0, 19.0, 0.0])
+    # kappa = 2/40 = 0.05 (tie earns trust); 0.9/20 = 0.045 < 0.05; 1/20 = 0.05 with exactly
+    # the minimum count; 3/19 is coherent but 19 < 20 corrections; no corrections: no trust.
+    assert trusts(config, moved, n).tolist() == [True, False, True, False, False]
 
 
-def test_agent_step_applies_the_gate_and_the_floor():
-    search = SearchConfig(n_samples=2, n_elite=1, sigma0=2.0)
-    plan = Plan("robust", search, robust=RobustConfig(low=0.1, start=0.5, shrink=0.5, grow=4.0))
+def test_config_and_plan_reject_impossible_trials():
+    with pytest.raises(ValueError, match="n_trial"):
+        RobustConfig(n_trial=0)
+    with pytest.raises(ValueError, match="error"):
+        RobustConfig(error=0.0)
+    with pytest.raises(ValueError, match="fit in one iteration"):
+        Plan("robust", SearchConfig(n_samples=2, n_elite=1), robust=RobustConfig(n_trial=3))
+
+
+def _plan() -> Plan:
+    search = SearchConfig(n_samples=3, n_elite=1, sigma0=2.0)
+    robust = RobustConfig(n_trial=2, min_coherence=0.25, min_corrections=4, error=1.0)
+    return Plan("robust", search, robust=robust)
+
+
+def test_trial_decides_per_run_and_a_distrusted_run_goes_on_as_pure_policy_search():
+    plan = _plan()
     rng = np.random.default_rng(0)
-    state = start(plan, np.zeros((2, 3)), rng)
-    assert is_taught(state)
-    # Starts at N(0, sigma0^2 I) = variance 4 (the floor (0.5 * 2)^2 = 1 is below it).
-    assert state.dist is not None and np.allclose(state.dist.cov, 4.0)
-    theta = next_thetas(state)
-    ends = theta + np.array([[[1.0, 0.0, 0.0]], [[0.0, 0.0, 0.0]]])  # run 0 corrected
-    state1 = after(plan, state, theta, ends, np.array([[-5.0], [-5.0]]), rng=rng)
-    # Before any update the reference is +inf: run 0's theta' is handed on; run 1 (uncorrected)
-    # gets a fresh sample, which differs from its start.
-    assert state1.theta[0].tolist() == [1.0, 0.0, 0.0]
-    assert not np.allclose(state1.theta[1], 0.0)
-    theta2 = next_thetas(state1)
-    state2 = after(plan, state1, theta2, theta2, np.array([[-7.0], [-3.0]]), rng=rng)
-    assert state2.n_updates == 1
-    # Best -7 (run 0) vs +inf: held -> 0.25; run 1 best -5 vs +inf: held -> 0.25.
-    assert state2.scale is not None and state2.scale.tolist() == pytest.approx([0.25, 0.25])
-    assert state2.dist is not None and np.all(state2.dist.cov >= (0.25 * 2.0) ** 2 - 1e-12)
-    w = np.exp(-10.0 * np.array([1.0, 0.0]))  # run 0 costs (-5, -7): -7 is the best
-    assert state2.reference is not None
-    assert state2.reference[0] == pytest.approx((w[0] * -5 + w[1] * -7) / w.sum())
-    # Next iteration: a corrected rollout worse than the reference is not handed on.
-    theta3 = next_thetas(state2)
-    ends3 = theta3 + 1.0
-    state3 = after(plan, state2, theta3, ends3, np.array([[0.0], [0.0]]), rng=rng)
-    assert not np.allclose(state3.theta, ends3[:, 0, :])
+    origin = np.zeros((2, 2))
+    state = start(plan, origin, rng)
+    assert is_taught(state) and advised(state).tolist() == [True, True]
+    # Trial rollout 1: run 0 moved 1.0 with 2 corrections, run 1 moved 0.2 with 2 corrections.
+    t1 = next_thetas(state)
+    np.testing.assert_array_equal(t1[:, 0], origin)  # Alg. 4 line 2: the mean first
+    e1 = t1 + np.array([[[1.0, 0.0]], [[0.1, -0.1]]])
+    s1 = after(
+        plan, state, t1, e1, np.array([[-5.0], [-5.0]]), rng=rng, n_feedback=np.full((2, 1), 2)
+    )
+    assert s1.trusted is None  # still on trial
+    np.testing.assert_array_equal(next_thetas(s1)[:, 0], e1[:, 0])  # both corrected: handed on
+    # Trial rollout 2: run 0 moved 0.5 in 3 corrections; run 1 moved 0.3 in 3.
+    t2 = next_thetas(s1)
+    e2 = t2 + np.array([[[0.0, 0.5]], [[0.3, 0.0]]])
+    s2 = after(plan, s1, t2, e2, np.array([[-7.0], [-1.0]]), rng=rng, n_feedback=np.full((2, 1), 3))
+    # Run 0: kappa = (1.0 + 0.5) / 5 = 0.3 >= 0.25: trusted. Run 1: (0.2 + 0.3) / 5 = 0.1: not.
+    assert s2.trusted is not None and s2.trusted.tolist() == [True, False]
+    assert advised(s2).tolist() == [True, False]
+    assert s2.evidence is not None
+    np.testing.assert_allclose(s2.evidence, [[1.5, 5.0], [0.5, 5.0]])
+    # Run 0 carries on with theta'; run 1 samples N(origin, sigma0^2 I), the first iteration's distribution.
+    assert s2.dist is not None
+    np.testing.assert_array_equal(next_thetas(s2)[0, 0], e2[0, 0])
+    np.testing.assert_array_equal(s2.dist.mean[1], origin[1])
+    np.testing.assert_array_equal(s2.dist.cov[1], [4.0, 4.0])
+    assert not np.allclose(next_thetas(s2)[1, 0], e2[1, 0])
+    # Rollout 3 ends the iteration. Run 1's teacher is silent now (no advice: end = start).
+    t3 = next_thetas(s2)
+    e3 = t3 + np.array([[[0.25, 0.0]], [[0.0, 0.0]]])
+    s3 = after(plan, s2, t3, e3, np.array([[-9.0], [-2.0]]), rng=rng, n_feedback=np.zeros((2, 1)))
+    assert s3.n_updates == 1
+    search = plan.search
+    # Run 0: Alg. 4's update on its three (theta', cost) pairs, next rollout at the new mean.
+    done0 = np.concatenate([e1[:1], e2[:1], e3[:1]], axis=1)
+    dist0 = Gaussian.isotropic(origin[:1], 2.0)
+    want0 = tell(search, dist0, done0, np.array([[-5.0, -7.0, -9.0]]))
+    assert s3.dist is not None
+    np.testing.assert_allclose(s3.dist.mean[0], want0.mean[0])
+    np.testing.assert_allclose(s3.dist.cov[0], want0.cov[0])
+    np.testing.assert_array_equal(next_thetas(s3)[0, 0], s3.dist.mean[0])
+    # Run 1: PI^BB on its trial pairs (theta', cost) and its one PS sample (theta, cost), by
+    # eq. 4 and eq. 6 with h = 10, rate 0.5: costs (-5, -1, -2) -> (c - min) / span = 0, 1, 0.75.
+    w = np.exp(-10.0 * np.array([0.0, 1.0, 0.75]))
+    w /= w.sum()
+    thetas1 = np.stack([e1[1, 0], e2[1, 0], t3[1, 0]])
+    mean1 = w @ thetas1
+    cov1 = 0.5 * 4.0 + 0.5 * (w @ (thetas1 - mean1) ** 2)
+    np.testing.assert_allclose(s3.dist.mean[1], mean1)
+    np.testing.assert_allclose(s3.dist.cov[1], cov1)
+    # ... and its next rollout is a sample of the new distribution, not the mean.
+    assert not np.allclose(next_thetas(s3)[1, 0], s3.dist.mean[1])
 
 
-def test_robust_rejects_a_full_covariance():
-    with pytest.raises(ValueError, match="diagonal"):
-        Plan("robust", SearchConfig(full_covariance=True))
+def test_a_distrusted_run_never_hands_on_theta_prime():
+    plan = _plan()
+    rng = np.random.default_rng(1)
+    state = start(plan, np.zeros((1, 2)), rng)
+    for _ in range(2):  # two incoherent trial rollouts: 0.1 moved per 2 corrections
+        t = next_thetas(state)
+        state = after(
+            plan, state, t, t + 0.05, np.array([[-1.0]]), rng=rng, n_feedback=np.full((1, 1), 2)
+        )
+    assert state.trusted is not None and state.trusted.tolist() == [False]
+    t = next_thetas(state)
+    # Even if a caller corrected it anyway, the PS run keeps its sample and the update uses it:
+    # its cost -3 is the iteration's best by 2 = the whole span, so its weight is
+    # 1 / (1 + 2 exp(-10)) and the trial entries' exp(-10) / (1 + 2 exp(-10)) each.
+    s = after(plan, state, t, t + 1.0, np.array([[-3.0]]), rng=rng, n_feedback=np.ones((1, 1)))
+    assert s.dist is not None
+    w_trial = np.exp(-10.0) / (1 + 2 * np.exp(-10.0))
+    trial_sum = w_trial * (state.done[0, 0] + state.done[0, 1])
+    np.testing.assert_allclose(s.dist.mean[0], (1 - 2 * w_trial) * t[0, 0] + trial_sum)
+
+
+def test_the_trial_needs_the_correction_counts():
+    plan = _plan()
+    state = start(plan, np.zeros((1, 2)), np.random.default_rng(0))
+    t = next_thetas(state)
+    with pytest.raises(ValueError, match="n_feedback"):
+        after(plan, state, t, t, np.array([[-1.0]]), rng=np.random.default_rng(0))
