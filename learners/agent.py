@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
+from numpy.typing import NDArray
 
 from coachlab.learners.robust import BoolArray, RobustConfig, displacement, trusts
 from coachlab.learners.search import Gaussian, SearchConfig, ask, tell
@@ -242,11 +243,12 @@ def _after_robust(
     During the trial every run follows Alg. 4. When it ends, the runs that do not trust their
     teacher sample the rest of the first iteration from its distribution, still
     N(theta_0, sigma0^2 I) (the trial fits in one iteration, and Alg. 4 changes the distribution
-    only in the update); the trial's (theta', cost) pairs stay in that first update as samples
-    PI^BB weighs by their cost like any other (an incoherent teacher moved theta' little: by
-    less than min_coherence * e per correction). From then on such a run hands nothing on:
-    every rollout is a fresh sample of the iteration's distribution and the update uses the
-    sampled weights - pure policy search, on PS's own schedule of updates.
+    only in the update). Their trial rollouts never enter an update (the first one is on the
+    iteration's other M - n_trial samples), and from then on they hand nothing on: every rollout
+    is a fresh sample of the iteration's distribution and the update uses the sampled weights -
+    pure policy search, on PS's own schedule of updates. Random numbers are drawn as Alg. 4
+    draws them (a fresh sample per rollout, none after an update) unless a run needs a sample
+    there, so with every run trusted the hybrid is Simultaneous bit for bit.
     """
     assert state.dist is not None and state.evidence is not None
     search = plan.search
@@ -258,6 +260,7 @@ def _after_robust(
     kept_end = np.where(ps_rows[:, None, None], theta_start, theta_end)
     done = np.concatenate([state.done, kept_end], axis=1)
     all_costs = np.concatenate([state.costs, costs], axis=1)
+    n_skip = np.zeros(n_runs, int)  # entries of this iteration a run's update leaves out
     if trusted is None:
         assert n_feedback is not None
         moved = displacement(theta_start, theta_end, plan.robust.error)
@@ -265,11 +268,14 @@ def _after_robust(
         if n_rollouts >= plan.robust.n_trial:
             trusted = trusts(plan.robust, evidence[:, 0], evidence[:, 1])
             ps_rows = ~trusted
+    if trusted is not None and state.n_updates == 0:
+        n_skip = np.where(~trusted, plan.robust.n_trial, 0)
     if all_costs.shape[1] == search.n_samples:
-        dist = tell(search, dist, done, all_costs)
+        dist = _robust_update(search, dist, done, all_costs, n_skip)
         empty_done, empty_costs = _empty(*dist.mean.shape)
-        fresh = ask(dist, 1, rng=rng)[:, 0, :]
-        theta = np.where(ps_rows[:, None], fresh, dist.mean)
+        theta = dist.mean.copy()
+        if np.any(ps_rows):
+            theta = np.where(ps_rows[:, None], ask(dist, 1, rng=rng)[:, 0, :], theta)
         return AgentState(
             "robust",
             theta,
@@ -297,6 +303,30 @@ def _after_robust(
         trusted=trusted,
         evidence=evidence,
     )
+
+
+def _robust_update(
+    search: SearchConfig,
+    dist: Gaussian,
+    done: FloatArray,
+    costs: FloatArray,
+    n_skip: NDArray[np.int_],
+) -> Gaussian:
+    """PS update per run on the iteration's entries from ``n_skip`` on (all of them: tell).
+
+    A run whose entries were all skipped keeps its distribution (a trial as long as M).
+    """
+    new = tell(search, dist, done, costs)
+    mean, cov = new.mean.copy(), new.cov.copy()
+    for skip in np.unique(n_skip[n_skip > 0]):
+        rows = n_skip == skip
+        if skip >= costs.shape[1]:
+            mean[rows], cov[rows] = dist.mean[rows], dist.cov[rows]
+            continue
+        sub = Gaussian(dist.mean[rows], dist.cov[rows])
+        part = tell(search, sub, done[rows, skip:], costs[rows, skip:])
+        mean[rows], cov[rows] = part.mean, part.cov
+    return Gaussian(mean, cov)
 
 
 def mean_policy(state: AgentState) -> FloatArray:

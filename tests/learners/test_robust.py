@@ -90,15 +90,11 @@ def test_trial_decides_per_run_and_a_distrusted_run_goes_on_as_pure_policy_searc
     np.testing.assert_allclose(s3.dist.mean[0], want0.mean[0])
     np.testing.assert_allclose(s3.dist.cov[0], want0.cov[0])
     np.testing.assert_array_equal(next_thetas(s3)[0, 0], s3.dist.mean[0])
-    # Run 1: PI^BB on its trial pairs (theta', cost) and its one PS sample (theta, cost), by
-    # eq. 4 and eq. 6 with h = 10, rate 0.5: costs (-5, -1, -2) -> (c - min) / span = 0, 1, 0.75.
-    w = np.exp(-10.0 * np.array([0.0, 1.0, 0.75]))
-    w /= w.sum()
-    thetas1 = np.stack([e1[1, 0], e2[1, 0], t3[1, 0]])
-    mean1 = w @ thetas1
-    cov1 = 0.5 * 4.0 + 0.5 * (w @ (thetas1 - mean1) ** 2)
-    np.testing.assert_allclose(s3.dist.mean[1], mean1)
-    np.testing.assert_allclose(s3.dist.cov[1], cov1)
+    # Run 1: its trial rollouts are left out, so the update is on its one PS sample alone
+    # (weight 1): the mean moves onto it, eq. 6's new covariance is 0, low-passed with rate 0.5:
+    # 0.5 * 4 = 2 per weight (the floor (0.01 * 2)^2 is far below).
+    np.testing.assert_allclose(s3.dist.mean[1], t3[1, 0])
+    np.testing.assert_allclose(s3.dist.cov[1], [2.0, 2.0])
     # ... and its next rollout is a sample of the new distribution, not the mean.
     assert not np.allclose(next_thetas(s3)[1, 0], s3.dist.mean[1])
 
@@ -114,14 +110,31 @@ def test_a_distrusted_run_never_hands_on_theta_prime():
         )
     assert state.trusted is not None and state.trusted.tolist() == [False]
     t = next_thetas(state)
-    # Even if a caller corrected it anyway, the PS run keeps its sample and the update uses it:
-    # its cost -3 is the iteration's best by 2 = the whole span, so its weight is
-    # 1 / (1 + 2 exp(-10)) and the trial entries' exp(-10) / (1 + 2 exp(-10)) each.
+    # Even if a caller corrected it anyway, the PS run keeps its sample and the update uses it
+    # (alone: the trial's entries are left out).
     s = after(plan, state, t, t + 1.0, np.array([[-3.0]]), rng=rng, n_feedback=np.ones((1, 1)))
     assert s.dist is not None
-    w_trial = np.exp(-10.0) / (1 + 2 * np.exp(-10.0))
-    trial_sum = w_trial * (state.done[0, 0] + state.done[0, 1])
-    np.testing.assert_allclose(s.dist.mean[0], (1 - 2 * w_trial) * t[0, 0] + trial_sum)
+    np.testing.assert_allclose(s.dist.mean[0], t[0, 0])
+
+
+def test_with_every_run_trusted_it_is_simultaneous_bit_for_bit():
+    search = SearchConfig(n_samples=3, n_elite=1, sigma0=2.0)
+    robust = Plan("robust", search, robust=RobustConfig(n_trial=2, min_coherence=0.0, error=1.0))
+    simultaneous = Plan("simultaneous", search)
+    theta0 = np.zeros((2, 2))
+    rng_r, rng_s = np.random.default_rng(5), np.random.default_rng(5)
+    r, s = start(robust, theta0, rng_r), start(simultaneous, theta0, rng_s)
+    shift = np.array([[[0.5, 0.0]], [[0.0, 0.0]]])  # run 0 corrected, run 1 not (a fresh sample)
+    for i in range(7):  # two updates and a bit, the trial inside the first iteration
+        t_r, t_s = next_thetas(r), next_thetas(s)
+        np.testing.assert_array_equal(t_r, t_s)
+        costs = np.array([[-1.0 - i], [-2.0 + i]])
+        fb = np.full((2, 1), 30)
+        r = after(robust, r, t_r, t_r + shift, costs, rng=rng_r, n_feedback=fb)
+        s = after(simultaneous, s, t_s, t_s + shift, costs, rng=rng_s)
+    assert r.trusted is not None and r.trusted.all()
+    assert r.dist is not None and s.dist is not None
+    np.testing.assert_array_equal(r.dist.cov, s.dist.cov)
 
 
 def test_the_trial_needs_the_correction_counts():

@@ -9,13 +9,13 @@ from coachlab.teaching.agents import AgentConfig, run_agent
 from coachlab.teaching.teachers import load_teacher
 
 
-def _run(agent, n_rollouts, **cfg):
+def _run(agent, n_rollouts, eta=0.0, **cfg):
     task = make("cartpole")
     teacher, _ = load_teacher("cartpole")
     return run_agent(
         task,
         agent,
-        0.0,
+        eta,
         8,
         n_rollouts,
         config=AgentConfig(**cfg),
@@ -52,3 +52,28 @@ def test_sequential_hands_over_to_search_and_keeps_improving():
     policy = curves.policy_cost[:, 20:]
     policy = policy[:, ~np.all(np.isnan(policy), axis=0)]
     assert policy[:, -1].mean() < -3000
+
+
+def test_robust_silences_an_untrusted_teacher_after_its_trial_and_keeps_a_trusted_one():
+    from coachlab.learners.robust import RobustConfig
+
+    n_trial = RobustConfig().n_trial
+    never = _run("robust", 15, robust=RobustConfig(min_coherence=1.0))  # coherence <= 1 always
+    assert np.all(never.n_feedback[:, :n_trial] > 0), "advised during the trial"
+    assert np.all(never.n_feedback[:, n_trial:] == 0), "no advice once distrusted"
+    always = _run("robust", 15, robust=RobustConfig(min_coherence=0.0, min_corrections=1))
+    assert np.all(always.n_feedback[:, n_trial : n_trial + 3] > 0)
+
+
+def test_robust_trusts_the_consistent_teacher_of_the_calibration():
+    # eta = 0 on cart-pole: the measured trial coherence is >= 0.082 (learners/robust.py), the
+    # threshold 0.045: every run keeps its teacher and learns as Simultaneous does.
+    curves = _run("robust", 60)
+    assert np.all(curves.n_feedback[:, 3:13].sum(axis=1) > 0)
+    assert curves.cost[:, -5:].mean() < -2500
+
+
+def test_robust_distrusts_the_teacher_who_errs_40_percent_of_the_time():
+    # eta = 0.4: measured trial coherence <= 0.039 (learners/robust.py; e = 10 N from COACH).
+    curves = _run("robust", 8, eta=0.4)
+    assert np.all(curves.n_feedback[:, 3:] == 0)
