@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from coachlab.learners.robust import BoolArray, RobustConfig, displacement, trusts
 from coachlab.learners.search import Gaussian, SearchConfig, ask, tell
@@ -162,7 +162,7 @@ def after(
     costs: FloatArray,
     *,
     rng: np.random.Generator,
-    n_feedback: FloatArray | None = None,
+    n_feedback: ArrayLike | None = None,
 ) -> AgentState:
     """The state after rollouts ran (the first k of :func:`next_thetas`).
 
@@ -234,7 +234,7 @@ def _after_robust(
     theta_start: FloatArray,
     theta_end: FloatArray,
     costs: FloatArray,
-    n_feedback: FloatArray | None,
+    n_feedback: ArrayLike | None,
     *,
     rng: np.random.Generator,
 ) -> AgentState:
@@ -264,7 +264,8 @@ def _after_robust(
     if trusted is None:
         assert n_feedback is not None
         moved = displacement(theta_start, theta_end, plan.robust.error)
-        evidence = evidence + np.stack([moved, np.sum(n_feedback, axis=1)], axis=1)
+        n_corrections = np.sum(np.asarray(n_feedback, dtype=np.float64), axis=1)
+        evidence = evidence + np.stack([moved, n_corrections], axis=1)
         if n_rollouts >= plan.robust.n_trial:
             trusted = trusts(plan.robust, evidence[:, 0], evidence[:, 1])
             ps_rows = ~trusted

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coachlab.bench.teaching_doc import BEGIN, END, band, compare, render, rewrite
+from coachlab.bench.teaching_doc import BEGIN, END, band, compare, distrusted, render, rewrite
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -36,6 +36,33 @@ def test_compare_counts_worse_and_significantly_worse_rollouts():
     }
     half = 1.96 * math.sqrt(2.0) / math.sqrt(2.0)
     assert band(robust)[1][1] == pytest.approx(half)
+
+
+def test_distrusted_counts_runs_without_a_correction_after_the_trial():
+    n_feedback = np.array(
+        [
+            [30.0, 20.0, 0.0, 0.0, 0.0],  # silent after 2 trial rollouts
+            [30.0, 20.0, 5.0, 0.0, 1.0],  # a correction at the last rollout: trusted
+            [0.0, 0.0, 0.0, 0.0, 0.0],  # silent all along
+        ]
+    )
+    assert distrusted(n_feedback, 2) == 2
+    assert distrusted(n_feedback, 3) == 2  # row 1 corrected at rollout 5 still
+    assert distrusted(n_feedback, 4) == 2
+
+
+def test_the_caveat_names_only_the_blocks_measured_before_the_random_starts():
+    summary = {"rows": [], "robust_vs_ps": {}, "robust_vs_simultaneous": {}}
+    head = {"command": "c", "summary": summary, "random_starts": True}
+    live = {"x": {"command": "l", "speed": 1.0, "summary": [], "sessions": [], "minutes": 1.0}}
+    text = render({"live": live, "headless": {"cartpole": head}})
+    assert "The figures of the live teaching benchmark were measured before" in text
+    assert "robust-hybrid comparison were" not in text
+    old = {"cartpole": dict(head, random_starts=False)}
+    both = render({"live": live, "headless": old})
+    assert "live teaching benchmark and of the headless robust-hybrid comparison" in both
+    fresh = {k: dict(v, random_starts=True) for k, v in live.items()}
+    assert "measured before" not in render({"live": fresh, "headless": {"cartpole": head}})
 
 
 def test_rewrite_replaces_only_the_generated_section():

@@ -70,7 +70,8 @@ def test_trial_decides_per_run_and_a_distrusted_run_goes_on_as_pure_policy_searc
     assert advised(s2).tolist() == [True, False]
     assert s2.evidence is not None
     np.testing.assert_allclose(s2.evidence, [[1.5, 5.0], [0.5, 5.0]])
-    # Run 0 carries on with theta'; run 1 samples N(origin, sigma0^2 I), the first iteration's distribution.
+    # Run 0 carries on with theta'; run 1 samples N(origin, sigma0^2 I), the first iteration's
+    # distribution.
     assert s2.dist is not None
     np.testing.assert_array_equal(next_thetas(s2)[0, 0], e2[0, 0])
     np.testing.assert_array_equal(s2.dist.mean[1], origin[1])
