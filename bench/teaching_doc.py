@@ -1,10 +1,11 @@
 """docs/reproduction.md "Beyond the paper": rendered from docs/results/teaching.json only.
 
-``python -m coachlab.bench.teaching_doc --headless FOLDER`` stores the headless robust-hybrid
-comparison (an experiment folder with curves.csv: pibb-cma, simultaneous and robust at eta 0 and
-0.4) under ``"headless"`` in docs/results/teaching.json next to the live benchmark's ``"live"``
-(written by ``python -m coachlab.bench.teaching``), then rewrites the section between the
-markers of docs/reproduction.md from the JSON (without ``--headless``: only that).
+``python -m coachlab.bench.teaching_doc --headless FOLDER --task TASK`` stores the headless
+robust-hybrid comparison of TASK (an experiment folder with curves.csv: pibb-cma, simultaneous
+and robust at eta 0 and 0.4) under ``"headless"`` -> TASK in docs/results/teaching.json next to
+the live benchmark's ``"live"`` (written by ``python -m coachlab.bench.teaching``), then rewrites
+the section between the markers of docs/reproduction.md from the JSON (without ``--headless``:
+only that).
 """
 
 from __future__ import annotations
@@ -52,6 +53,19 @@ def compare(robust: FloatArray, ps: FloatArray) -> dict[str, Any]:
     }
 
 
+def distrusted(n_feedback: FloatArray, n_trial: int) -> int:
+    """Runs whose teacher the robust hybrid silenced after its trial.
+
+    Args:
+        n_feedback: ``(n_runs, n_rollouts)`` corrections per rollout.
+        n_trial: The trial's rollouts.
+
+    Returns:
+        The number of runs without a single correction after the trial.
+    """
+    return int(np.sum(np.all(n_feedback[:, n_trial:] == 0, axis=1)))
+
+
 def headless_summary(curves: dict[tuple[str, float], FloatArray]) -> dict[str, Any]:
     """Final-window means with bands per (agent, eta), and robust vs. PS per eta."""
     rows = []
@@ -77,6 +91,30 @@ def headless_summary(curves: dict[tuple[str, float], FloatArray]) -> dict[str, A
     return {"rows": rows, "robust_vs_ps": versus, "robust_vs_simultaneous": hybrid}
 
 
+def null_summary(
+    curves: dict[tuple[str, float], FloatArray], other_seed: dict[tuple[str, float], FloatArray]
+) -> dict[str, Any]:
+    """The noise reference: each agent of ``other_seed`` (another master seed) vs. ``curves``.
+
+    Returns:
+        ``"agent eta=..."`` -> :func:`compare` of the other seed's curve with this seed's.
+    """
+    return {
+        f"{agent} eta={eta:g}": compare(cost, curves[(agent, eta)])
+        for (agent, eta), cost in sorted(other_seed.items())
+        if (agent, eta) in curves and not (agent in PS_NAMES and eta != min_eta(other_seed))
+    }
+
+
+#: Agents that ignore eta (their curve is the same at every eta).
+PS_NAMES = ("cem", "pibb", "pibb-cma")
+
+
+def min_eta(curves: dict[tuple[str, float], FloatArray]) -> float:
+    """The smallest eta of ``curves``."""
+    return min(eta for _, eta in curves)
+
+
 def _checkpoints(mean: FloatArray) -> list[int]:
     n = mean.size
     return sorted({0, n // 10, n // 3, n // 2, n - 1})
@@ -89,11 +127,16 @@ def render(data: dict[str, Any]) -> str:
         "",
         "## Beyond the paper: learning from people in minutes, and robust advice",
         "",
-        "These figures were measured before the benchmark's random starts landed: the cart-pole "
-        "then started upright at rest (the degenerate start the Fig. 4-7 section above no "
-        "longer uses). They are to be re-measured on the random-start benchmark.",
-        "",
     ]
+    predates = _predating(data)
+    if predates:
+        lines += [
+            f"The figures of {' and of '.join(predates)} were measured before the benchmark's "
+            "random starts landed: the cart-pole then started upright at rest (the degenerate "
+            "start the Fig. 4-7 section above no longer uses). They are to be re-measured on the "
+            "random-start benchmark.",
+            "",
+        ]
     for live in data.get("live", {}).values():
         lines += [
             "### Live teaching benchmark (minutes at human pace)",
@@ -123,22 +166,62 @@ def render(data: dict[str, Any]) -> str:
                 f"{100 * r['n_dropped'] / max(wanted, 1):.0f} % of the advice dropped"
             )
         lines.append("")
-    head = data.get("headless")
-    if head is not None:
+    heads = data.get("headless", {})
+    if heads:
+        lines += _headless_lines(heads)
+    lines.append(END)
+    return "\n".join(lines) + "\n"
+
+
+def _predating(data: dict[str, Any]) -> list[str]:
+    """Names of the blocks measured before the random starts (no ``random_starts`` flag)."""
+    out = []
+    live = data.get("live", {})
+    if live and not all(v.get("random_starts") for v in live.values()):
+        out.append("the live teaching benchmark")
+    heads = data.get("headless", {})
+    if heads and not all(v.get("random_starts") for v in heads.values()):
+        out.append("the headless robust-hybrid comparison")
+    return out
+
+
+def _headless_lines(heads: dict[str, Any]) -> list[str]:
+    """The robust-hybrid block: mechanism, then per task the bands and the comparisons."""
+    lines = [
+        "### Robust hybrid vs. pure policy search (headless)",
+        "",
+        "Why wrong advice hurts Simultaneous COACH+PS (Alg. 4): every corrected theta' is handed "
+        "on and the PS update averages those theta', so at eta = 0.4 the search mean is COACH's "
+        "random walk under 40 % flipped advice, and the covariance, adapted (eq. 6) to the "
+        "spread of the chained theta', is tiny: the samples that would let policy search recover "
+        "are never drawn. A gate on the rollout cost does not catch it in time (the previous "
+        "`robust`, a cost gate on theta' plus a cost-driven exploration floor, missed this "
+        "target): early on a wrongly taught rollout costs what policy search's own samples cost.",
+        "",
+        "Agent `robust` (learners/robust.py, through the agent protocol) asks the corrections "
+        "themselves. Each correction moves the weights by alpha e f_cred, at most e (L1), so "
+        "their coherence, the net distance ||theta' - theta||_1 the trial's corrections moved "
+        "the weights divided by e times their number, is near 0 for a teacher who contradicts "
+        "himself and grows with COACH's confidence alpha for a consistent one. Each run runs "
+        "Alg. 4 for a 3-rollout trial; a run whose teacher gave >= 20 corrections with "
+        "coherence >= 0.045 carries on as Simultaneous, any other run silences the teacher, "
+        "hands no theta' on and is pure PI^BB-CMA (same search config, sigma0 exploration, "
+        "PS's own update schedule). A distrusted run thus differs from pure PI^BB-CMA only in "
+        "its first rollouts (the trial, which never enters an update) and its first update "
+        "(on the 7 samples of the first iteration after the trial), a trusted one not at all "
+        "from Simultaneous. Not caught: a teacher who is consistently "
+        "wrong (coherent), or who turns unreliable after the trial.",
+        "",
+        "With every run trusted `robust` is Simultaneous bit for bit "
+        "(tests/learners/test_robust.py), and with every run distrusted it is PI^BB-CMA but for "
+        "the trial: their curves then differ from those agents' only in the random streams "
+        "(each agent's blocks are seeded by its name), which the noise reference after each "
+        "task measures by comparing each agent with itself from another master seed.",
+        "",
+    ]
+    for task, head in sorted(heads.items()):
         lines += [
-            "### Robust hybrid vs. pure policy search (headless)",
-            "",
-            "Agent `robust` (learners/robust.py, through the agent protocol): Simultaneous "
-            "COACH+PS whose policy-search cost signal (i) gates the corrected theta' (handed on "
-            "only if its rollout cost is no worse than the PI^BB-weighted cost of the previous "
-            "iteration, else a fresh sample of the search distribution), (ii) sets the "
-            "exploration floor (shrinks while the iteration's best cost holds, grows when it "
-            "worsens beyond a tolerance, up to the pure-PS floor: exploration stays alive once "
-            "the advice stops). Tried and dropped (20 runs x 300 rollouts, worse at eta 0.4): "
-            "retrying a rejected rollout from its start weights, and scaling the advice "
-            "probability by the share of accepted corrections.",
-            "",
-            f"`{head['command']}`: executed rollout cost, mean over runs +- the 95 % band "
+            f"{task}: `{head['command']}`: executed rollout cost, mean over runs +- the 95 % band "
             "(1.96 std / sqrt(runs)); cost is lower = better.",
             "",
         ]
@@ -146,25 +229,55 @@ def render(data: dict[str, Any]) -> str:
             cells = ", ".join(f"rollout {k}: {m:.0f} +- {h:.0f}" for k, (m, h) in row["at"].items())
             lines.append(f"- {row['agent']} eta={row['eta']:g} ({row['n_runs']} runs): {cells}")
         lines.append("")
+        for eta, n in head.get("distrusted", {}).items():
+            lines.append(
+                f"- eta={eta}: {n} runs of `robust` silenced their teacher after the trial."
+            )
         for eta, c in head["summary"]["robust_vs_ps"].items():
-            first = c["first_worse_significant"]
-            lines.append(
-                f"- eta={eta}: the robust mean is worse than PI^BB-CMA's at {c['worse_mean']} of "
-                f"{c['n_rollouts']} rollouts, beyond both bands at {c['worse_significant']}"
-                + ("" if first is None else f" (first at rollout {first + 1})")
-                + "."
-            )
+            lines.append(_versus(eta, c, "PI^BB-CMA's"))
         for eta, c in head["summary"].get("robust_vs_simultaneous", {}).items():
-            first = c["first_worse_significant"]
-            lines.append(
-                f"- eta={eta}: the robust mean is worse than Simultaneous' at {c['worse_mean']} "
-                f"of {c['n_rollouts']} rollouts, beyond both bands at {c['worse_significant']}"
-                + ("" if first is None else f" (first at rollout {first + 1})")
-                + "."
-            )
+            lines.append(_versus(eta, c, "Simultaneous'"))
+        null = head.get("null")
+        if null is not None:
+            lines += [
+                "",
+                f"Noise reference, the same agents from another master seed (`{null['command']}`):"
+                " how often an agent is 'worse' than itself.",
+                "",
+            ]
+            for name, c in null["versus"].items():
+                first = c["first_worse_significant"]
+                lines.append(
+                    f"- {name}, second seed vs. first: worse at {c['worse_mean']} of "
+                    f"{c['n_rollouts']} rollouts, beyond both bands at {c['worse_significant']}"
+                    + ("" if first is None else f" (first at rollout {first + 1})")
+                    + "."
+                )
         lines.append("")
-    lines.append(END)
-    return "\n".join(lines) + "\n"
+    lines += [
+        "Reading the counts: 'worse by the mean' happens between two samples of one agent "
+        "(the noise reference), so the test is 'beyond both bands', read against the stray "
+        "rollouts the noise reference shows there too. A rollout 1 beyond the bands on the "
+        "pendulum is the trial: its first rollout runs the start weights, which hang still and "
+        "cost nearly nothing, while a PS sample swings a little. What coherence cannot see: "
+        "on the pendulum the eta = 0.4 teacher is still worth having (Simultaneous is far "
+        "ahead of PI^BB-CMA above) while being no more coherent than on the cart-pole, where "
+        "his advice is harmful, so `robust` gives that advice up. Keeping it needs the cost "
+        "signal "
+        "(e.g. a trusted probe stream raced against the PS stream), which is not built.",
+        "",
+    ]
+    return lines
+
+
+def _versus(eta: str, c: dict[str, Any], other: str) -> str:
+    first = c["first_worse_significant"]
+    return (
+        f"- eta={eta}: the robust mean is worse than {other} at {c['worse_mean']} of "
+        f"{c['n_rollouts']} rollouts, beyond both bands at {c['worse_significant']}"
+        + ("" if first is None else f" (first at rollout {first + 1})")
+        + "."
+    )
 
 
 def rewrite(doc: str, section: str) -> str:
@@ -183,13 +296,39 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m coachlab.bench.teaching_doc")
     p.add_argument("--headless", type=Path, help="experiment folder with curves.csv")
     p.add_argument("--command", default="", help="the command that made --headless")
+    p.add_argument("--task", default="cartpole", help="the task of --headless")
+    p.add_argument("--null", type=Path, help="the same experiment with another --seed")
+    p.add_argument("--null-command", default="", help="the command that made --null")
     p.add_argument("--results", type=Path, default=Path("docs/results/teaching.json"))
     p.add_argument("--doc", type=Path, default=Path("docs/reproduction.md"))
     args = p.parse_args(argv)
     data = json.loads(args.results.read_text()) if args.results.exists() else {}
     if args.headless is not None:
-        curves = {k: c.cost for k, c in read_curves(args.headless / "curves.csv").items()}
-        data["headless"] = {"command": args.command, "summary": headless_summary(curves)}
+        from coachlab.learners.robust import RobustConfig
+
+        curves = read_curves(args.headless / "curves.csv")
+        n_trial = RobustConfig().n_trial
+        heads = data.get("headless", {})
+        if "command" in heads:  # the single cart-pole entry from before the random starts
+            heads = {}
+        heads[args.task] = {
+            "command": args.command,
+            "random_starts": True,
+            "summary": headless_summary({k: c.cost for k, c in curves.items()}),
+            "distrusted": {
+                f"{eta:g}": distrusted(c.n_feedback, n_trial)
+                for (agent, eta), c in sorted(curves.items())
+                if agent == "robust"
+            },
+        }
+        if args.null is not None:
+            other = {k: c.cost for k, c in read_curves(args.null / "curves.csv").items()}
+            main_costs = {k: c.cost for k, c in curves.items()}
+            heads[args.task]["null"] = {
+                "command": args.null_command,
+                "versus": null_summary(main_costs, other),
+            }
+        data["headless"] = heads
         args.results.write_text(json.dumps(data, indent=1))
     args.doc.write_text(rewrite(args.doc.read_text(), render(data)))
 

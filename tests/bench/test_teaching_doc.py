@@ -9,7 +9,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coachlab.bench.teaching_doc import BEGIN, END, band, compare, distrusted, render, rewrite
+from coachlab.bench.teaching_doc import (
+    BEGIN,
+    END,
+    band,
+    compare,
+    distrusted,
+    null_summary,
+    render,
+    rewrite,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -49,6 +58,19 @@ def test_distrusted_counts_runs_without_a_correction_after_the_trial():
     assert distrusted(n_feedback, 2) == 2
     assert distrusted(n_feedback, 3) == 2  # row 1 corrected at rollout 5 still
     assert distrusted(n_feedback, 4) == 2
+
+
+def test_null_summary_compares_each_agent_with_its_other_seed_once_for_ps():
+    zero = np.zeros((2, 2))
+    worse = np.array([[1.0, 0.0], [1.0, 0.0]])  # rollout 0 worse by 1 with no spread
+    curves = {("pibb-cma", 0.0): zero, ("pibb-cma", 0.4): zero, ("simultaneous", 0.4): zero}
+    other = {("pibb-cma", 0.0): worse, ("pibb-cma", 0.4): worse, ("simultaneous", 0.4): zero}
+    out = null_summary(curves, other)
+    # PS ignores eta: compared once (smallest eta). Simultaneous equal to itself: never worse.
+    assert sorted(out) == ["pibb-cma eta=0", "simultaneous eta=0.4"]
+    assert out["pibb-cma eta=0"]["worse_mean"] == 1
+    assert out["pibb-cma eta=0"]["worse_significant"] == 1
+    assert out["simultaneous eta=0.4"]["worse_mean"] == 0
 
 
 def test_the_caveat_names_only_the_blocks_measured_before_the_random_starts():
