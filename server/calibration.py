@@ -145,37 +145,91 @@ async def _db(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     return await asyncio.to_thread(fn, *args, **kwargs)
 
 
-def _study_trials(engine: Any, session_id: str) -> tuple[int, str, str] | None:
-    """``(n_trials, study_id, participant_id)`` for a study session, None outside studies.
+async def start(
+    engine: Any,
+    session_id: str,
+    n_trials: int,
+    *,
+    study_id: str | None = None,
+    participant_id: str | None = None,
+) -> CalibrationPublic:
+    """Store a new pending calibration of a live session and return its schedule.
 
     Raises:
-        HTTPException: 409 unless it is the practice of a study with a calibration.
+        HTTPException: 409 after :data:`MAX_PER_SESSION` calibrations of the session.
     """
-    run = st.run_for_session(engine, session_id)
-    if run is None:
-        return None
-    definition = st.definition_of(st.get_study(engine, run.study_id))
-    practice = definition.practice
-    if not run.is_practice or practice is None or practice.calibration is None:
-        raise HTTPException(409, "this study has no calibration here")
-    return practice.calibration.trials, run.study_id, run.participant_id
+    if await _db(cal.count_for_session, engine, session_id) >= MAX_PER_SESSION:
+        raise HTTPException(409, f"at most {MAX_PER_SESSION} calibrations per session")
+    row = await _db(
+        cal.create_calibration,
+        engine,
+        session_id,
+        n_trials,
+        study_id=study_id,
+        participant_id=participant_id,
+    )
+    return public(row)
+
+
+async def upload(
+    engine: Any,
+    body: CalibrationUpload,
+    *,
+    session_id: str | None = None,
+    participant_id: str | None = None,
+) -> CalibrationPublic:
+    """Check a calibration's trials against its schedule, estimate, store; the result.
+
+    Args:
+        engine: The database.
+        body: The upload.
+        session_id: The calibration must belong to this session (free sessions) ...
+        participant_id: ... or to this participant (studies).
+
+    Raises:
+        HTTPException: 404 for a calibration not of this session / participant, 409 if it
+            was already uploaded, 422 if the trials do not match the schedule.
+    """
+    row = await _db(cal.get_calibration, engine, body.calibration_id)
+    is_theirs = row is not None and (
+        (session_id is not None and row.session_id == session_id and row.participant_id is None)
+        or (participant_id is not None and row.participant_id == participant_id)
+    )
+    if row is None or not is_theirs:
+        raise HTTPException(404, f"no calibration {body.calibration_id!r} here")
+    if row.status != "pending":
+        raise HTTPException(409, "this calibration is already complete; start a new one")
+    for t in body.trials:
+        fp = row.foreperiods_ms[t.i_trial] if t.i_trial < len(row.foreperiods_ms) else 0.0
+        # A stimulus drawn before its foreperiod ended was not drawn by our page.
+        if t.shown_time is not None and t.shown_time - t.start_time < fp - 1.0:
+            raise HTTPException(422, f"trials[{t.i_trial}]: shown before its foreperiod")
+    stamps = [cal.TrialStamps(**t.model_dump()) for t in body.trials]
+    try:
+        done = await _db(cal.complete_calibration, engine, row.id, stamps, body.frame_ms)
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from exc
+    return public(done)
+
+
+#: Error responses of the calibration endpoints.
+ERRORS: dict[int | str, dict[str, Any]] = {
+    **AUTH_ERRORS,
+    404: {"model": ErrorOut, "description": "No such session (or calibration) for this caller."},
+    409: {"model": ErrorOut, "description": "Not now (a study session: its participant uses "
+          "/api/participant/calibration), too many calibrations, or already complete."},
+}  # fmt: skip
 
 
 def build_router() -> APIRouter:
-    """The calibration endpoints (under the session's access rule, like the session itself)."""
+    """The free sessions' calibration endpoints (a study's are ``/api/participant/...``)."""
     router = APIRouter(tags=["calibration"])
-    errors: dict[int | str, dict[str, Any]] = {
-        **AUTH_ERRORS,
-        404: {"model": ErrorOut, "description": "No session with this id (or not yours)."},
-        409: {"model": ErrorOut, "description": "Not here (a study without a calibration in "
-              "this step), too many calibrations, or already complete."},
-    }  # fmt: skip
 
     @router.post(
         "/api/sessions/{session_id}/calibration",
         status_code=201,
         dependencies=[Depends(session_access)],
-        responses=errors,
+        responses=ERRORS,
     )
     async def start_calibration(
         session_id: str, body: CalibrationStart, request: Request
@@ -184,50 +238,20 @@ def build_router() -> APIRouter:
         engine = request.app.state.engine
         if request.app.state.manager.get(session_id) is None:
             raise HTTPException(409, "the session is not live")
-        study = await _db(_study_trials, engine, session_id)
-        if await _db(cal.count_for_session, engine, session_id) >= MAX_PER_SESSION:
-            raise HTTPException(409, f"at most {MAX_PER_SESSION} calibrations per session")
-        if study is None:
-            n_trials = body.n_trials or cal.DEFAULT_TRIALS
-            row = await _db(cal.create_calibration, engine, session_id, n_trials)
-        else:
-            n_trials, study_id, participant_id = study
-            row = await _db(
-                cal.create_calibration,
-                engine,
-                session_id,
-                n_trials,
-                study_id=study_id,
-                participant_id=participant_id,
-            )
-        return public(row)
+        if await _db(st.run_for_session, engine, session_id) is not None:
+            raise HTTPException(409, "a study's participant uses /api/participant/calibration")
+        return await start(engine, session_id, body.n_trials or cal.DEFAULT_TRIALS)
 
     @router.put(
         "/api/sessions/{session_id}/calibration",
         dependencies=[Depends(session_access)],
-        responses=errors,
+        responses=ERRORS,
     )
     async def upload_calibration(
         session_id: str, body: CalibrationUpload, request: Request
     ) -> CalibrationPublic:
         """Upload a calibration's trials; answers the estimate (stored with the stamps)."""
-        engine = request.app.state.engine
-        row = await _db(cal.get_calibration, engine, body.calibration_id)
-        if row is None or row.session_id != session_id:
-            raise HTTPException(404, f"no calibration {body.calibration_id!r} in this session")
-        if row.status != "pending":
-            raise HTTPException(409, "this calibration is already complete; start a new one")
-        for t in body.trials:
-            fp = row.foreperiods_ms[t.i_trial] if t.i_trial < len(row.foreperiods_ms) else 0.0
-            # A stimulus drawn before its foreperiod ended was not drawn by our page.
-            if t.shown_time is not None and t.shown_time - t.start_time < fp - 1.0:
-                raise HTTPException(422, f"trials[{t.i_trial}]: shown before its foreperiod")
-        stamps = [cal.TrialStamps(**t.model_dump()) for t in body.trials]
-        try:
-            done = await _db(cal.complete_calibration, engine, row.id, stamps, body.frame_ms)
-        except ValueError as exc:
-            raise HTTPException(422, str(exc)) from exc
-        return public(done)
+        return await upload(request.app.state.engine, body, session_id=session_id)
 
     return router
 

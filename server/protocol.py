@@ -195,7 +195,8 @@ class FeedbackAckMsg(_Message):
     h: list[float]
     applied: bool
     reason: str | None = Field(
-        description="Why not applied (paused, ps_phase, repeat, finished) or what it did."
+        description="Why not applied (paused, ps_phase, repeat, finished; in a blinded study "
+        "session ps_phase is sent as inactive, which names no condition) or what it did."
     )
 
 
@@ -378,15 +379,15 @@ def _calibration_section() -> list[str]:
     lines = [
         "## Reaction-delay calibration (REST, beside the websocket)",
         "",
-        "The teach page's reaction test (`web/static/calibrate.js`) talks JSON over REST on the "
-        "session's own path, under the session's access rule (a study session: only its "
-        "participant and researchers; others get 404 as for an unknown session). "
-        "`POST /api/sessions/{session_id}/calibration` (`CalibrationStart`) answers 201 with a "
-        "`CalibrationPublic` whose `foreperiods_ms` are the random waits (uniform 1-3 s) of the "
-        "trials; in a study only the practice of a study with `practice.calibration` may start "
-        "one (else 409), and the study fixes the number of trials. The page runs the trials on "
-        "its own clock and `PUT /api/sessions/{session_id}/calibration` (`CalibrationUpload`) "
-        "sends every trial's stamps; the answer is the `CalibrationPublic` with the estimate "
+        "The teach page's reaction test (`web/static/calibrate.js`) talks JSON over REST. A "
+        "free session: `POST /api/sessions/{session_id}/calibration` (`CalibrationStart`) "
+        "answers 201 with a `CalibrationPublic` whose `foreperiods_ms` are the random waits "
+        "(uniform 1-3 s) of the trials, and `PUT` on the same path (`CalibrationUpload`) sends "
+        "every trial's stamps. A study's participant (whose session REST is its researchers' "
+        "only) uses `POST` / `PUT /api/participant/calibration` instead, in the practice of a "
+        "study with `practice.calibration` once its session runs (else 409); the study fixes "
+        "the number of trials (the POST takes no body). The page runs the trials on its own "
+        "clock; the `PUT` answers the `CalibrationPublic` with the estimate "
         "(422 if the trials do not match the schedule or a stimulus is claimed before its "
         "foreperiod ended; 409 if it was already uploaded). `POST /api/sessions` with "
         "`calibration_id` starts a free session whose credit uses the estimate.",

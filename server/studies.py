@@ -36,10 +36,14 @@ from fastapi.responses import (
     Response,
     StreamingResponse,
 )
+from limits import RateLimitItemPerMinute
+from limits.storage import MemoryStorage
+from limits.strategies import MovingWindowRateLimiter
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.requests import HTTPConnection
 
 import coachlab.web
+from coachlab.server import calibration
 from coachlab.server.auth import (
     AUTH_ERRORS,
     PARTICIPANT_COOKIE,
@@ -48,8 +52,8 @@ from coachlab.server.auth import (
     is_token_shaped,
     participant_token,
 )
-from coachlab.server.calibration import calibrated
-from coachlab.server.security import public_base
+from coachlab.server.calibration import CalibrationPublic, calibrated
+from coachlab.server.security import client_key, public_base
 from coachlab.server.settings import Settings
 from coachlab.storage import calibrations as cal
 from coachlab.storage import export as exports
@@ -434,6 +438,9 @@ class StudyService:
         self._locks: dict[str, asyncio.Lock] = {}
         self._pacers: dict[str, Pacer] = {}
         self._tasks: set[asyncio.Task[None]] = set()
+        self.open_link_limiter = MovingWindowRateLimiter(MemoryStorage())
+        """New open-link participants per study and client address (``open_link_item``)."""
+        self.open_link_item = RateLimitItemPerMinute(settings.open_link_per_minute)
 
     # ------------------------------------------------------------------ app resources
 
@@ -453,8 +460,13 @@ class StudyService:
 
     # ------------------------------------------------------------------ access
 
-    async def session_guard(self, conn: HTTPConnection, session_id: str) -> bool:
-        """Whether ``conn`` may reach session ``session_id`` (the app's hook; see module doc)."""
+    async def session_guard(
+        self, conn: HTTPConnection, session_id: str, participants: bool = True
+    ) -> bool:
+        """Whether ``conn`` may reach session ``session_id`` (the app's hook; see module doc).
+
+        ``participants=False``: only the study's researchers (see :func:`session_access`).
+        """
         owner = self._owners.get(session_id)
         if owner is None:
             run = await asyncio.to_thread(st.run_for_session, self.engine, session_id)
@@ -465,7 +477,7 @@ class StudyService:
         if account is not None and await self.auth.may_manage(account, owner[1]):
             return True
         token = participant_token(conn)
-        if not token:
+        if not token or not participants:
             return False
         try:
             p = await self.auth.participant_by_token(conn, token)
@@ -801,7 +813,7 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         rows = await _db(st.list_studies, eng())
         if not account.is_admin:
             assert account.user_id is not None
-            mine = await asyncio.to_thread(users.owned_studies, eng(), account.user_id)
+            mine = await asyncio.to_thread(users.owned, eng(), "study", account.user_id)
             rows = [(r, c) for r, c in rows if r.id in mine]
         return {"studies": [_study_public(r, c) for r, c in rows]}
 
@@ -810,7 +822,7 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         account = await service.auth.require(request)
         definition, text = await definition_from(request)
         row = await _db(st.create_study, eng(), definition, source=text)
-        await asyncio.to_thread(users.set_study_owner, eng(), row.id, account)
+        await asyncio.to_thread(users.set_owner, eng(), "study", row.id, account)
         return _study_public(row, {})
 
     @router.get("/studies/{study_id}")
@@ -928,7 +940,8 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
 
     @router.get("/sessions/{session_id}/export", response_class=StreamingResponse, responses=ZIP)
     async def export_session(request: Request, session_id: str) -> Any:
-        if not await service.session_guard(request, session_id):
+        # Researchers only: the export names the condition a blinded participant ran.
+        if not await service.session_guard(request, session_id, participants=False):
             raise HTTPException(404, "no such session")
         return await _session_zip(service, session_id)
 
@@ -1129,6 +1142,35 @@ def _participant_router(service: StudyService) -> APIRouter:  # noqa: C901 - clo
             p, study = await service.participant(request)
         return await service.state(p, study)
 
+    @router.post(
+        "/calibration",
+        status_code=201,
+        responses={409: {"model": ErrorOut, "description": "No reaction test in this step."}},
+    )
+    async def start_calibration(request: Request) -> CalibrationPublic:
+        """Start the practice's reaction test (the study fixes its trials)."""
+        async with service._lock((await service.participant(request))[0].id):
+            p, study = await service.participant(request)
+            d = st.definition_of(study)
+            step = st.current_step(d, p)
+            cdef = d.practice.calibration if d.practice is not None else None
+            if step.kind != "practice" or cdef is None:
+                raise HTTPException(409, f"no reaction test now (current step: {step.kind})")
+            runs = service._step_runs(await _db(st.runs_of, service.engine, p.id), p.i_step)
+            if not runs or runs[-1].status != "running" or not service._live(runs[-1].session_id):
+                raise HTTPException(409, "start the practice first")
+            return await calibration.start(
+                service.engine, runs[-1].session_id, cdef.trials, study_id=study.id,
+                participant_id=p.id,
+            )  # fmt: skip
+
+    @router.put("/calibration", responses=calibration.ERRORS)
+    async def upload_calibration(request: Request) -> CalibrationPublic:
+        """Upload the reaction test's trials; answers the estimate."""
+        p, _ = await service.participant(request)
+        body = await _json_body(request, calibration.CalibrationUpload)
+        return await calibration.upload(service.engine, body, participant_id=p.id)
+
     @router.post("/questionnaire")
     async def questionnaire(request: Request) -> dict[str, Any]:
         raw = await _body(request, MAX_ANSWERS_BODY)
@@ -1199,11 +1241,13 @@ def _set_participant_cookie(request: Request, response: Response, token: str) ->
     )
 
 
-def _message_page(title: str, text: str, status: int) -> HTMLResponse:
+def _message_page(
+    title: str, text: str, status: int, headers: dict[str, str] | None = None
+) -> HTMLResponse:
     """A participant-facing page with one message (invalid link, closed study, ...)."""
     page = (WEB_DIR / "study_message.html").read_text()
     page = page.replace("{title}", html.escape(title)).replace("{text}", html.escape(text))
-    return HTMLResponse(page, status_code=status)
+    return HTMLResponse(page, status_code=status, headers=headers)
 
 
 def _pages_router(service: StudyService) -> APIRouter:  # noqa: C901 - closures
@@ -1274,9 +1318,20 @@ def _pages_router(service: StudyService) -> APIRouter:  # noqa: C901 - closures
                     return RedirectResponse(f"{root}/study", status_code=303)
             except HTTPException:
                 pass
+        # New participants per client address and minute: anyone holding the public link could
+        # otherwise fill the study's places (max_participants) or its database from one machine.
+        if not service.open_link_limiter.hit(service.open_link_item, study.id, client_key(request)):
+            return _message_page(
+                "Please wait a minute",
+                "Many people joined from your network just now; open the link again in a minute.",
+                429,
+                headers={"Retry-After": "60"},
+            )
         try:
             new = await _db(st.add_participants, service.engine, study.id, 1, external=ids)
         except HTTPException as exc:
+            if exc.status_code == 409 and exc.detail == st.STUDY_FULL:
+                return _message_page("This study is full", str(exc.detail), 409)
             if exc.status_code == 409:
                 return _message_page("You have already taken part", str(exc.detail), 409)
             raise

@@ -138,14 +138,18 @@ def test_study_calibration_is_stored_and_credits_the_next_session(server):
     r = c.post("/api/participant/advance", json={})
     assert r.status_code == 409 and "reaction test" in r.text
 
-    plan = c.post(f"/api/sessions/{sid}/calibration", json={})
+    # A study session's REST is its researchers': the participant has /api/participant/....
+    assert c.post(f"/api/sessions/{sid}/calibration", json={}).status_code == 404
+    r = httpx.post(f"{server.url}/api/sessions/{sid}/calibration", json={}, headers=AUTH)
+    assert r.status_code == 409
+    plan = c.post("/api/participant/calibration", json={})
     assert plan.status_code == 201, plan.text
     plan = plan.json()
     assert plan["status"] == "pending" and plan["n_trials"] == 7
     assert all(1000 <= fp <= 3000 for fp in plan["foreperiods_ms"])
     trials = trials_for(plan["foreperiods_ms"], first_frame)
     body = {"calibration_id": plan["calibration_id"], "trials": trials, "frame_ms": 16.7}
-    result = c.put(f"/api/sessions/{sid}/calibration", json=body)
+    result = c.put("/api/participant/calibration", json=body)
     assert result.status_code == 200, result.text
     result = result.json()
     assert result["status"] == "done"
@@ -157,7 +161,7 @@ def test_study_calibration_is_stored_and_credits_the_next_session(server):
     assert len(result["credit_weights"]) == 19
     assert result["credit_weights"] == pytest.approx(expected, abs=1e-9)
     # Completed once: a second upload is refused.
-    assert c.put(f"/api/sessions/{sid}/calibration", json=body).status_code == 409
+    assert c.put("/api/participant/calibration", json=body).status_code == 409
 
     engine = open_engine(server.settings.resolved_database_url())
     with Session(engine) as db:
@@ -175,7 +179,7 @@ def test_study_calibration_is_stored_and_credits_the_next_session(server):
     assert (shown["n_used"], shown["n_trials"]) == (5, 7)
     c.post("/api/participant/advance", json={}).raise_for_status()
     nxt = c.post("/api/participant/start").json()["session_id"]
-    config = c.get(f"/api/sessions/{nxt}").json()["config"]
+    config = httpx.get(f"{server.url}/api/sessions/{nxt}", headers=AUTH).json()["config"]
     assert config["delay_median"] == pytest.approx(MEDIAN)
     assert config["delay_spread"] == pytest.approx(SPREAD)
     assert config["calibration_id"] == plan["calibration_id"]
@@ -184,7 +188,8 @@ def test_study_calibration_is_stored_and_credits_the_next_session(server):
     finish_practice(server, nxt, p["token"])
     c.post("/api/participant/advance", json={}).raise_for_status()
     fixed = c.post("/api/participant/start").json()["session_id"]
-    assert c.get(f"/api/sessions/{fixed}").json()["config"]["delay_median"] is None
+    fixed_config = httpx.get(f"{server.url}/api/sessions/{fixed}", headers=AUTH).json()["config"]
+    assert fixed_config["delay_median"] is None
     assert credit_of(server, fixed) == pytest.approx([0.0] * 5 + [1 / 11] * 11)
     check_export(server, study_id, plan, trials)
     # Withdrawing deletes the participant's calibrations with the rest of their rows.

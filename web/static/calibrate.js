@@ -10,7 +10,8 @@
   const sessionId = decodeURIComponent(location.pathname.split('/').filter(Boolean).pop());
   const $ = (id) => document.getElementById(id);
   const isStudy = document.body.dataset.study === '1';
-  const api = `${ROOT}/api/sessions/${encodeURIComponent(sessionId)}/calibration`;
+  // A study's participant has the participant API (a study session's REST is researchers').
+  const api = isStudy ? `${ROOT}/api/participant/calibration` : `${ROOT}/api/sessions/${encodeURIComponent(sessionId)}/calibration`;
 
   const panel = document.createElement('div');
   panel.id = 'calib';

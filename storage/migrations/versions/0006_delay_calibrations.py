@@ -1,8 +1,8 @@
 """Delay calibrations: per-participant reaction delay (issue 14).
 
-Revision ID: 0005
-Revises: 0004
-Create Date: 2026-12-17 03:18:28.786502
+Revision ID: 0006
+Revises: 0005
+Create Date: 2026-12-17 04:17:34.904795
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from collections.abc import Sequence
 import sqlalchemy as sa
 from alembic import op
 
-revision: str = "0005"
-down_revision: str | None = "0004"
+revision: str = "0006"
+down_revision: str | None = "0005"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
