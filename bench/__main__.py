@@ -4,6 +4,10 @@ Each section runs in its own Python process (``--section NAME``), so one section
 frozen garbage and compiled kernels do not colour the next, and a section that fails is
 reported as failed (with why) instead of ending the run. ``--quick`` runs every section in
 seconds (for a test of the machinery; its figures are not meant to be quoted).
+
+``--only a,b`` runs those sections and merges them into the stored report of the same mode
+(:func:`coachlab.bench.report.merge`): the other sections stay, and the header lists the
+re-run with its command and time.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from coachlab.bench.report import REPORT_JSON, SECTIONS, machine_info, save
+from coachlab.bench.report import REPORT_JSON, SECTIONS, load, machine_info, merge, save
 
 
 def command_for(name: str, quick: bool) -> str:
@@ -30,9 +34,13 @@ def command_for(name: str, quick: bool) -> str:
 def run_section(name: str, quick: bool) -> dict[str, Any]:
     """Run one section in this process; its dict, with the wall time it took."""
     module = importlib.import_module(f"coachlab.bench.{name}")
+    started_at, load_start = time.strftime("%Y-%m-%d %H:%M", time.gmtime()), os.getloadavg()[0]
     start = time.perf_counter()
     result: dict[str, Any] = module.run(quick)
     result["seconds"] = time.perf_counter() - start
+    result["measured"] = {
+        "started_at": started_at, "load_start": load_start, "load_end": os.getloadavg()[0],
+    }  # fmt: skip
     return result
 
 
@@ -76,6 +84,14 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown section(s) {', '.join(unknown)}; known: {', '.join(SECTIONS)}")
     command = "make bench" if not (args.quick or args.only) else _this_command(args)
+    # --only re-runs some sections and merges them into the stored report (the others stay).
+    stored = load(args.out / "report.json") if (args.out / "report.json").exists() else None
+    if args.only and stored is not None and stored["mode"] != ("quick" if args.quick else "full"):
+        parser.error(
+            f"{args.out / 'report.json'} holds a {stored['mode']} run: a "
+            f"{'quick' if args.quick else 'full'} run of some sections cannot be merged into "
+            "it; pass --out to write elsewhere"
+        )
     report: dict[str, Any] = {
         "command": command,
         "mode": "quick" if args.quick else "full",
@@ -92,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"   {result.get('error') or 'done'} ({result.get('seconds', 0):.0f} s)", flush=True)
     report["seconds"] = time.perf_counter() - start
     report["machine"]["load_end"] = os.getloadavg()[0]
+    if args.only and stored is not None:
+        report = merge(stored, report)
     save(report, args.out / "report.json", args.out / "report.md")
     print(f"wrote {args.out / 'report.json'} and {args.out / 'report.md'}")
     return 0

@@ -15,7 +15,7 @@ rollouts (:func:`coachlab.teaching.experiments.report.rollouts_to_reach`, the ru
 falls to the task's threshold (:data:`THRESHOLDS`); runs that never reach it count as budget + 1.
 The table gives the median over runs with a 95 % bootstrap confidence interval, the share of runs
 that reached the threshold, the mean final cost (last ``FINAL_WINDOW`` rollouts, 95 % CI), and the
-wall time per run, each as a ratio to CMA-ES measured in the same run.
+wall time per run and to the threshold, each as a ratio to CMA-ES measured in the same run.
 """
 
 from __future__ import annotations
@@ -116,6 +116,11 @@ def summarise(costs: np.ndarray, seconds: float, threshold: float) -> dict[str, 
     final = np.nanmean(costs[:, -FINAL_WINDOW:], axis=1)
     lo, hi = bootstrap_ci(reach, np.median)
     flo, fhi = bootstrap_ci(final, np.mean)
+    # Wall time to the threshold per run: its rollouts to the threshold x the learner's measured
+    # wall time per rollout (the runs ran batched in lock-step, so not timed one by one).
+    per_rollout = seconds / costs.size
+    wall = reach * per_rollout
+    wlo, whi = bootstrap_ci(wall, np.median)
     return {
         "reach_median": float(np.median(reach)),
         "reach_lo": lo,
@@ -125,6 +130,9 @@ def summarise(costs: np.ndarray, seconds: float, threshold: float) -> dict[str, 
         "final_lo": flo,
         "final_hi": fhi,
         "seconds_per_run": seconds / costs.shape[0],
+        "wall_median": float(np.median(wall)),
+        "wall_lo": wlo,
+        "wall_hi": whi,
     }
 
 
@@ -156,6 +164,8 @@ def run(quick: bool) -> dict[str, Any]:
                     **r,
                     "reach_ci": f"[{fmt(r['reach_lo'])}, {fmt(r['reach_hi'])}]",
                     "final_ci": f"[{fmt(r['final_lo'])}, {fmt(r['final_hi'])}]",
+                    "wall_ci": f"[{fmt(r['wall_lo'])}, {fmt(r['wall_hi'])}]",
+                    "wall_ratio": ratio(r["wall_median"], ref["wall_median"]),
                     "ratio": ratio(r["reach_median"], ref["reach_median"]),
                     "time_ratio": ratio(r["seconds_per_run"], ref["seconds_per_run"]),
                 }
@@ -180,6 +190,9 @@ def run(quick: bool) -> dict[str, Any]:
             ("final_ci", "95 % CI"),
             ("seconds_per_run", "wall s per run"),
             ("time_ratio", "time / CMA-ES"),
+            ("wall_median", "wall s to threshold (median)"),
+            ("wall_ci", "95 % CI"),
+            ("wall_ratio", "wall to threshold / CMA-ES"),
         ],
         rows,
         [
@@ -191,6 +204,10 @@ def run(quick: bool) -> dict[str, Any]:
             "The hybrids (sequential, simultaneous) are advised by the simulated teacher "
             "(η = 0): they use information CMA-ES and pure PI^BB do not have.",
             "Wall time per run includes every rollout of the run (runs are batched in "
-            "lock-step, as the experiment runner does); the compiled kernel is warmed up first.",
+            "lock-step, as the experiment runner does); the compiled kernel is warmed up first. "
+            "Wall time to threshold per run = its rollouts to the threshold x the learner's "
+            "wall time per rollout (total wall / runs x rollouts), with the same bootstrap; a "
+            "run that never reached the threshold counts budget + 1 rollouts, so for learners "
+            "with a share below 1 it is a lower bound.",
         ],
     )

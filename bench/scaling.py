@@ -11,7 +11,7 @@ would give):
   rows run until they fail or the horizon) per executed row-step;
 - **sessions**: ``n`` cart-pole :class:`~coachlab.teaching.session.TeachingSession` objects
   each handling one ``Tick``, back to back (the live loop's compute, no transport; the median
-  tick).
+  tick), with the compiled step (the kernel warmed first, as the server does at start).
 
 A log-log plot of the three is written to ``bench/scaling.png``.
 """
@@ -97,9 +97,12 @@ def sessions_sweep(sizes: tuple[int, ...], n_ticks: int) -> list[float]:
     The median over ticks, so that other jobs preempting this process now and then (a shared
     box) do not set the figure; episode ends (learning updates) fall within the ticks timed.
     """
+    from coachlab.sims.registry import make as make_task
+    from coachlab.teaching.episodes import warm_kernel
     from coachlab.teaching.events import Tick
     from coachlab.teaching.session import SessionConfig, TeachingSession
 
+    warm_kernel(make_task("cartpole"))  # ticks take the compiled step, as a warm server's do
     out = []
     tick = Tick()
     for n in sizes:
@@ -208,7 +211,8 @@ def run(quick: bool) -> dict[str, Any]:
             "physics); a cost ratio below the size ratio is what batching saves. features: time "
             "per executed row-step; a cost ratio at the size ratio is linear growth. Both: the "
             "best of the repeats.",
-            "sessions: one live tick of every session back to back, as the server's loop does "
+            "sessions: one live tick of every session back to back (compiled step), as the "
+            "server's loop does "
             f"(median over {20 if quick else SESSION_TICKS} ticks); compute per session-tick "
             + ", ".join(f"{v:.0f} µs at {n}" for n, v in zip(sessions, per_session, strict=True))
             + " (issue 16's target: 20 µs).",

@@ -46,9 +46,9 @@ DT = 0.02
 #: What 100 live sessions log [rows/s]: one step sample per 10 steps (SessionConfig.sample_every)
 #: at 50 Hz = 5 rows/s each; their keys (a few per second at most) are left out.
 LIVE_ROWS_PER_S = 100 * 5.0
-#: Rows queued per 50 Hz tick in the blocking test: 500, 2,500 and 10,000 rows/s (1x, 5x and
-#: 20x what 100 live sessions log).
-ROWS_PER_TICK = (10, 50, 200)
+#: Rows queued per 50 Hz tick in the blocking test: 500, 2,500, 5,000 and 10,000 rows/s (1x, 5x,
+#: 10x and 20x what 100 live sessions log).
+ROWS_PER_TICK = (10, 50, 100, 200)
 QUICK_ROWS_PER_TICK = (50,)
 #: Length of each alternating chunk of the blocking test, loaded and not [s].
 CHUNK = 0.5

@@ -42,6 +42,10 @@ def test_the_stored_report_is_quoted_by_the_docs_block():
         "docs/performance.md is stale: run python -m coachlab.bench.report --render-docs"
     )
     assert report.REPORT_MD.read_text() == "# Benchmark report\n\n" + report.render(stored)
+    readme = report.README.read_text()
+    assert readme == report.render_readme(stored, readme), (
+        "the README's speed sentence is stale: run python -m coachlab.bench.report --render-docs"
+    )
     assert stored["mode"] == "full" and stored["command"] == "make bench"
     assert set(stored["order"]) == set(report.SECTIONS)
 
@@ -52,6 +56,8 @@ def test_every_stored_row_has_a_ratio_and_every_section_its_command():
         assert "error" not in sec, f"section {name} failed in the stored run: {sec['error']}"
         assert sec["command"].startswith("python -m coachlab.bench --only " + name)
         assert sec["rows"] and all("ratio" in row for row in sec["rows"])
+        for sub in sec.get("tables", []):
+            assert sub["rows"] and all("ratio" in row for row in sub["rows"]), sub["title"]
 
 
 def test_a_section_needs_a_ratio_column_and_rows_with_every_column():
@@ -59,6 +65,104 @@ def test_a_section_needs_a_ratio_column_and_rows_with_every_column():
         report.section("t", "cmd", "ref", [("name", "name")], [{"name": "a"}])
     with pytest.raises(ValueError, match="lacks"):
         report.section("t", "cmd", "ref", COLUMNS, [{"name": "a", "value": 1.0}])
+
+
+def test_further_tables_are_checked_and_rendered_after_the_first():
+    with pytest.raises(ValueError, match="lacks"):
+        report.section("t", "cmd", "ref", COLUMNS, [], tables=[
+            {"title": "sub", "reference": "r", "columns": COLUMNS, "rows": [{"name": "a"}],
+             "notes": []}])  # fmt: skip
+    sub = {
+        "title": "Physics",
+        "reference": "env.step",
+        "columns": COLUMNS,
+        "rows": [{"name": "x", "value": 2.0, "ratio": 0.5}],
+        "notes": ["sub note"],
+    }
+    sec = report.section(
+        "Speed",
+        "c",
+        "loop",
+        COLUMNS,
+        [{"name": "a", "value": 1.0, "ratio": 1.0}],
+        ["main note"],
+        [sub],
+    )
+    text = report.render_section("speed", sec)
+    main_at, sub_at = text.index("| a | 1.00 | 1.00 |"), text.index("**Physics**")
+    assert main_at < text.index("- main note") < sub_at
+    assert "**Physics**\n\nReference: env.step\n\n| name | steps/s | ratio |" in text
+    assert text.index("| x | 2.00 | 0.5 |") > sub_at and "- sub note" in text
+
+
+def _sec(title: str) -> dict:
+    return report.section(title, f"python -m coachlab.bench --only {title}", "r", COLUMNS,
+                          [{"name": title, "value": 1.0, "ratio": 1.0}])  # fmt: skip
+
+
+def test_merge_replaces_the_rerun_sections_and_keeps_the_others():
+    base = make_report({"simulation": _sec("old sim"), "storage": _sec("old storage")})
+    update = make_report({"simulation": _sec("new sim")})
+    update.update(
+        command="python -m coachlab.bench --only simulation", started_at="2026-01-02 03:04"
+    )
+    merged = report.merge(base, update)
+    assert merged["sections"]["simulation"]["title"] == "new sim"
+    assert merged["sections"]["storage"]["title"] == "old storage"
+    assert merged["order"] == ["simulation", "storage"]  # report order, not run order
+    assert merged["command"] == "make bench" and merged["started_at"] == "2026-01-01 00:00"
+    assert merged["reruns"] == [{"command": "python -m coachlab.bench --only simulation",
+                                 "started_at": "2026-01-02 03:04", "seconds": 12.0,
+                                 "sections": ["simulation"], "load_start": 0.5,
+                                 "load_end": 0.25}]  # fmt: skip
+    text = report.render(merged)
+    assert (
+        "simulation by `python -m coachlab.bench --only simulation` (2026-01-02 03:04 UTC" in text
+    )
+    # A later re-run of the same section replaces the first one in the list.
+    again = report.merge(merged, {**update, "started_at": "2026-01-03 00:00"})
+    assert [r["started_at"] for r in again["reruns"]] == ["2026-01-03 00:00"]
+    with pytest.raises(ValueError, match="quick"):
+        report.merge(base, {**update, "mode": "quick"})
+
+
+def test_only_merges_into_the_stored_report_and_refuses_a_quick_run_into_a_full_one(
+    tmp_path, monkeypatch
+):
+    import coachlab.bench.__main__ as bench_cli
+
+    monkeypatch.setattr(bench_cli, "run_isolated", lambda name, quick, timeout: _sec(name))
+    assert bench_cli.main(["--out", str(tmp_path)]) == 0  # a full run of every section
+    first = json.loads((tmp_path / "report.json").read_text())
+    assert first["command"] == "make bench" and "reruns" not in first
+    assert bench_cli.main(["--only", "storage", "--out", str(tmp_path)]) == 0
+    merged = json.loads((tmp_path / "report.json").read_text())
+    assert merged["order"] == list(report.SECTIONS)
+    assert merged["sections"]["simulation"] == first["sections"]["simulation"]
+    assert [r["sections"] for r in merged["reruns"]] == [["storage"]]
+    with pytest.raises(SystemExit):
+        bench_cli.main(["--only", "storage", "--quick", "--out", str(tmp_path)])
+
+
+def test_readme_summary_quotes_the_compiled_one_core_rows_of_the_largest_batch():
+    rows = [
+        {"task": "cartpole", "kernel": "compiled", "runs": 50, "cores": 1, "ratio": 150.0,
+         "vs_numpy": 12.0},
+        {"task": "cartpole", "kernel": "compiled", "runs": 1, "cores": 1, "ratio": 140.0,
+         "vs_numpy": 200.0},
+        {"task": "cartpole", "kernel": "compiled", "runs": 50, "cores": 2, "ratio": 99.0,
+         "vs_numpy": 9.0},
+        {"task": "cartpole", "kernel": "numpy", "runs": 50, "cores": 1, "ratio": 1.5,
+         "vs_numpy": 1.0},
+    ]  # fmt: skip
+    sim = {"command": "python -m coachlab.bench --only simulation", "rows": rows,
+           "measured": {"started_at": "2026-01-02 03:04"}}  # fmt: skip
+    text = report.readme_summary(make_report({"simulation": sim}))
+    assert "cartpole 150x / 12.0x" in text and "50 runs per batch" in text
+    assert "140" not in text and "99" not in text and "2026-01-02 03:04 UTC" in text
+    readme = f"# R\n\n{report.README_BEGIN}\nold\n{report.README_END}\n\nafter\n"
+    out = report.render_readme(make_report({"simulation": sim}), readme)
+    assert out == f"# R\n\n{report.README_BEGIN}\n{text}{report.README_END}\n\nafter\n"
 
 
 def test_ratio_is_value_over_reference_and_nan_without_a_reference():
