@@ -426,24 +426,24 @@ def gymnasium_vector_steps_per_second(
 
 def worker_steps(
     kind: str, args: tuple[Any, ...], seconds: float, barrier: Any = None
-) -> tuple[float, float, float]:
-    """In a worker: run workload ``kind`` repeatedly for about ``seconds``; (steps, start, end).
+) -> tuple[float, float, float, float]:
+    """In a worker: run workload ``kind`` for about ``seconds``; (steps, start, end, CPU s).
 
     The workload is built and warmed up first, then the worker waits at ``barrier`` (when
     given) so that all workers start together. ``start`` and ``end`` are ``time.monotonic()``
     (one clock for every process on the machine), so the parent can take the pool's steps over
-    the span they covered.
+    the span they covered; the CPU seconds are this process's over the same span.
     """
     with single_threaded():
         repeat = _workload(kind, args)
         repeat(warm=True)
         if barrier is not None:
             barrier.wait(timeout=120)
-        start = time.monotonic()
+        start, cpu = time.monotonic(), time.process_time()
         steps = 0.0
         while time.monotonic() - start < seconds:
             steps += repeat()
-        return steps, start, time.monotonic()
+        return steps, start, time.monotonic(), time.process_time() - cpu
 
 
 def _workload(kind: str, args: tuple[Any, ...]) -> Callable[..., float]:
@@ -467,13 +467,15 @@ def _workload(kind: str, args: tuple[Any, ...]) -> Callable[..., float]:
 
 
 @contextlib.contextmanager
-def worker_pool(workers: int) -> Iterator[Callable[[str, tuple[Any, ...], float], float]]:
+def worker_pool(workers: int) -> Iterator[Callable[[str, tuple[Any, ...], float], Rate]]:
     """The experiments' ``WorkerPool`` of ``workers`` processes, as a measuring function.
 
-    Yields ``measure(kind, args, seconds) -> steps per wall second``: each worker sets the
-    workload up, warms it, waits for the others, then runs it for about ``seconds``; the figure
-    is the steps of all workers over the span from the first start to the last end, i.e. what
-    ``coachlab experiment --jobs N`` gets from N cores.
+    Yields ``measure(kind, args, seconds) -> (steps per wall second, steps per CPU second x
+    workers)``: each worker sets the workload up, warms it, waits for the others, then runs it
+    for about ``seconds``. The first figure is the steps of all workers over the span from the
+    first start to the last end, i.e. what ``coachlab experiment --jobs N`` got from N cores
+    on this machine just now; the second is the workers' steps per CPU second of their own,
+    times the workers: what N cores deliver when nothing else runs on them.
     """
     from multiprocessing import get_context
 
@@ -481,13 +483,14 @@ def worker_pool(workers: int) -> Iterator[Callable[[str, tuple[Any, ...], float]
 
     with get_context("spawn").Manager() as manager, WorkerPool(workers) as pool:
 
-        def measure(kind: str, args: tuple[Any, ...], seconds: float) -> float:
+        def measure(kind: str, args: tuple[Any, ...], seconds: float) -> Rate:
             barrier = manager.Barrier(workers)
             futures = [pool.submit(worker_steps, kind, args, seconds, barrier)
                        for _ in range(workers)]  # fmt: skip
             done = [f.result() for f in futures]
             span = max(d[2] for d in done) - min(d[1] for d in done)
-            return sum(d[0] for d in done) / span
+            steps = sum(d[0] for d in done)
+            return steps / span, workers * steps / sum(d[3] for d in done)
 
         yield measure
 

@@ -23,6 +23,7 @@ from collections.abc import Callable
 from typing import Any
 
 from coachlab.bench import headless
+from coachlab.bench.progress import log
 from coachlab.bench.report import ratio, section
 from coachlab.sims.registry import task_names
 
@@ -31,7 +32,7 @@ RUNS = (1, 50)
 #: Envs of the Gymnasium references (as many as the larger batch).
 N_ENVS = 50
 #: Steps per timed repeat: numpy, compiled (so a repeat lasts ~0.1-2 s on one core).
-MIN_STEPS = {"numpy": 10_000, "numba": 400_000}
+MIN_STEPS = {"numpy": 5_000, "numba": 200_000}
 #: Tasks with a pymunk backend (:mod:`coachlab.sims.pymunk_backend`).
 PYMUNK_TASKS = ("cartpole", "wedge")
 
@@ -43,25 +44,31 @@ def _rollout_table(
     """Rows of the full-rollout table, and the one-core steps/CPU-s per (task, backend, runs)."""
     runs = (1, 5) if quick else RUNS
     n_envs, n_steps = (5, 10) if quick else (N_ENVS, 100)
-    seconds = 0.3 if quick else 1.5
+    seconds = 0.3 if quick else 1.0
     gym = {1: headless.gymnasium_policy_steps_per_second(n_envs, n_steps, repeats)[1]}
     vec = {1: headless.gymnasium_policy_steps_per_second(n_envs, n_steps * 4, repeats,
                                                          vector=True)[1]}  # fmt: skip
+    # Per CPU second x cores, per (kind, cores): what the cores deliver when they are ours.
+    cpu: dict[tuple[str, int], float] = {("gym", 1): gym[1], ("vec", 1): vec[1]}
     if measure is not None:  # (a quick run only checks that the pool measures)
-        gym[workers] = measure("gym", (n_envs, n_steps), seconds)
+        log(f"gymnasium references on 1 core done; on {workers} workers")
+        gym[workers], cpu[("gym", workers)] = measure("gym", (n_envs, n_steps), seconds)
         if not quick:
-            vec[workers] = measure("gym-vector", (n_envs, n_steps * 4), seconds)
+            vec[workers], cpu[("vec", workers)] = measure(
+                "gym-vector", (n_envs, n_steps * 4), seconds
+            )
     rows: list[dict[str, Any]] = []
     for cores in gym:
-        for label, rates in (("Gymnasium, envs one at a time", gym),
-                             ("Gymnasium SyncVectorEnv", vec)):  # fmt: skip
+        for key, label, rates in (("gym", "Gymnasium, envs one at a time", gym),
+                                  ("vec", "Gymnasium SyncVectorEnv", vec)):  # fmt: skip
             if cores in rates:
+                per_cpu = cpu[(key, cores)]
                 rows.append(
                     {"task": "cartpole (Gymnasium CartPole-v1)", "kernel": label,
-                     "runs": n_envs, "cores": cores, "value": rates[cores],
+                     "runs": n_envs, "cores": cores, "value": rates[cores], "cpu_value": per_cpu,
                      "ratio": ratio(rates[cores], gym[cores]),
                      "vs_vector": ratio(rates[cores], vec.get(cores, math.nan)),
-                     "vs_numpy": math.nan, "vs_one_core": ratio(rates[cores], rates[1])}
+                     "vs_numpy": math.nan, "vs_one_core": ratio(per_cpu, rates[1])}
                 )  # fmt: skip
     one_core: dict[tuple[str, str, int], float] = {}
     scale = 20 if quick else 1
@@ -75,17 +82,23 @@ def _rollout_table(
                 except ValueError:  # numba missing: no compiled rows
                     continue
                 one_core[(name, backend, n_runs)] = rate
-                rates = {1: rate}
+                log(f"{name} {backend} {n_runs} run(s), 1 core: {rate:,.0f} steps/CPU-s")
+                rates, per_cpu = {1: rate}, {1: rate}
                 if measure is not None and not quick:
-                    rates[workers] = measure("task", (name, backend, n_runs, min_steps), seconds)
+                    rates[workers], per_cpu[workers] = measure(
+                        "task", (name, backend, n_runs, min_steps), seconds
+                    )
+                    log(f"  on {workers} workers: {rates[workers]:,.0f} steps/s")
                 for cores, value in rates.items():
                     numpy_rate = one_core[(name, "numpy", n_runs)] if cores == 1 else None
                     rows.append(
                         {"task": name, "kernel": label, "runs": n_runs, "cores": cores,
-                         "value": value, "ratio": ratio(value, gym[cores]),
+                         "value": value, "cpu_value": per_cpu[cores],
+                         "ratio": ratio(value, gym[cores]),
                          "vs_vector": ratio(value, vec.get(cores, math.nan)),
                          "vs_numpy": ratio(value, numpy_rate) if numpy_rate else math.nan,
-                         "vs_one_core": ratio(value, rate), "_numpy_key": (name, n_runs, cores)}
+                         "vs_one_core": ratio(per_cpu[cores], rate),
+                         "_numpy_key": (name, n_runs, cores)}
                     )  # fmt: skip
     # numpy on all cores is the compiled rows' reference there too (same task, runs, cores).
     by_key = {r["_numpy_key"]: r["value"] for r in rows if r.get("kernel") == "numpy"}
@@ -172,6 +185,22 @@ def _tick_table(quick: bool, notes: list[str]) -> list[dict[str, Any]]:
     ]  # fmt: skip
 
 
+def _autogroup_note() -> list[str]:
+    """Why wall figures on this box fall short: the scheduler's autogroups (Linux only)."""
+    try:
+        enabled = open("/proc/sys/kernel/sched_autogroup_enabled").read().strip() == "1"
+    except OSError:
+        return []
+    if not enabled:
+        return []
+    return [
+        "This kernel schedules by autogroup (`/proc/sys/kernel/sched_autogroup_enabled` = 1): "
+        "each session's processes share one slice of the CPUs, and `nice` only orders "
+        "processes within their session, so other sessions' `nice -n 19` jobs still take "
+        "their share of the wall clock from these workers."
+    ]
+
+
 def run(quick: bool) -> dict[str, Any]:
     """Every table of the section (see the module docstring)."""
     names = ("cartpole",) if quick else tuple(task_names())
@@ -185,8 +214,11 @@ def run(quick: bool) -> dict[str, Any]:
         else:
             rollout_rows, one_core = _rollout_table(quick, names, repeats, None, workers)
             notes.append("one CPU: no all-cores rows")
+        log("physics only")
         physics_rows = _physics_table(quick, names, repeats)
+        log("split")
         split_rows = _split_table(quick, names, repeats, one_core)
+        log("live tick")
         tick_rows = _tick_table(quick, notes)
     command = "python -m coachlab.bench --only simulation" + (" --quick" if quick else "")
     return section(
@@ -207,7 +239,8 @@ def run(quick: bool) -> dict[str, Any]:
             ("ratio", "/ Gymnasium one at a time"),
             ("vs_vector", "/ SyncVectorEnv"),
             ("vs_numpy", "/ numpy (same task, runs, cores)"),
-            ("vs_one_core", "/ same row on 1 core"),
+            ("cpu_value", "steps/CPU-s x cores"),
+            ("vs_one_core", "(steps/CPU-s x cores) / same row on 1 core"),
         ],
         rollout_rows,
         [
@@ -221,14 +254,18 @@ def run(quick: bool) -> dict[str, Any]:
             "thread), steps per CPU second of the process, the best of "
             f"{repeats} repeats. All cores: the experiments' `WorkerPool` with one "
             "single-threaded process per CPU (what `coachlab experiment --jobs N` runs; the "
-            "compiled kernel has no numba-thread mode, see `teaching/fastkernel.py`), steps "
-            "per wall second of all workers running at once; the Gymnasium references ran the "
-            "same way. On a shared box `/ same row on 1 core` stays below the core count by "
-            "what other processes took.",
+            "compiled kernel has no numba-thread mode, see `teaching/fastkernel.py`), all "
+            "workers running at once for about a second after a barrier: `steps/s` is the "
+            "steps of all workers per wall second (what the box gave just then; the Gymnasium "
+            "references ran the same way, so the ratios compare like with like), `steps/CPU-s "
+            "x cores` the workers' steps per CPU second of their own times the cores (what the "
+            "cores deliver when nothing else runs on them). On a shared box the wall figure "
+            "falls below one core's CPU figure by what other processes took.",
             "DESIGN.md's target: compiled kernels >= 40x Gymnasium CartPole-v1 one env at a "
             "time, per core, for every task (the `/ Gymnasium one at a time` column of the "
             "compiled 1-core rows).",
             *notes,
+            *_autogroup_note(),
         ],
         tables=[
             {
