@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 
 import numpy as np
@@ -227,8 +228,14 @@ def test_a_quick_run_writes_json_and_markdown(tmp_path, monkeypatch, capsys):
     sec = stored["sections"]["simulation"]
     assert sec["command"] == "python -m coachlab.bench --only simulation --quick"
     assert sec["rows"] and all(r["ratio"] > 0 for r in sec["rows"])
-    row = sec["rows"][0]
-    assert row["ratio"] == pytest.approx(row["value"] / row["reference"])
+    gym = [r for r in sec["rows"] if r["kernel"] == "Gymnasium, envs one at a time"]
+    for row in sec["rows"]:  # every ratio is the row over its same-cores reference row
+        ref = next(g["value"] for g in gym if g["cores"] == row["cores"])
+        assert row["ratio"] == pytest.approx(row["value"] / ref)
+    assert {r["cores"] for r in gym} == {1, os.cpu_count()}  # the pool measured too
+    assert [t["title"].split(":")[0] for t in sec["tables"]] == [
+        "Physics only", "The split", "The live tick"]  # fmt: skip
+    assert all(t["rows"] for t in sec["tables"])
     md = (tmp_path / "report.md").read_text()
     assert md == "# Benchmark report\n\n" + report.render(stored)
 
