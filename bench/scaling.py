@@ -7,8 +7,8 @@ would give):
 - **runs**: one :func:`~coachlab.teaching.episodes.run_batch` of ``n`` cart-pole rollouts of
   the shipped balancing teacher's weights (``RUNS_HORIZON`` steps each, none fails), numpy and
   compiled kernels, for ``n`` in :data:`RUNS`: time per step of the whole batch;
-- **features**: the same with ``k^4`` RBF centres (256 -> 4096 features, θ small random, the
-  rows run until they fail or the horizon) per executed row-step;
+- **features**: the same with ``k^4`` RBF centres (256 -> 4096 features, θ = 0 so that every
+  size runs the same trajectories until the pole falls) per executed row-step;
 - **sessions**: ``n`` cart-pole :class:`~coachlab.teaching.session.TeachingSession` objects
   each handling one ``Tick``, back to back (the live loop's compute, no transport; the median
   tick), with the compiled step (the kernel warmed first, as the server does at start).
@@ -78,7 +78,9 @@ def features_sweep(
     out = []
     for k in centres:
         grid = RBFGrid(base.low, base.high, (k,) * len(base.n_centres))
-        theta = np.random.default_rng(1).normal(0, 0.5, (n_rows, grid.n_features, 1))
+        # Zero weights: every grid size then runs the same trajectories (the pole falls in the
+        # same step), so the batch shrinks alike and only the feature count differs.
+        theta = np.zeros((n_rows, grid.n_features, 1))
         run_batch(task, grid, theta[:1], rng=np.random.default_rng(0), max_steps=3, backend=backend)
         best = float("inf")
         for _ in range(repeats):
