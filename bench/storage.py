@@ -46,9 +46,9 @@ DT = 0.02
 #: What 100 live sessions log [rows/s]: one step sample per 10 steps (SessionConfig.sample_every)
 #: at 50 Hz = 5 rows/s each; their keys (a few per second at most) are left out.
 LIVE_ROWS_PER_S = 100 * 5.0
-#: Rows queued per 50 Hz tick in the blocking test: 500, 2,500, 5,000 and 10,000 rows/s (1x, 5x,
-#: 10x and 20x what 100 live sessions log).
-ROWS_PER_TICK = (10, 50, 100, 200)
+#: Rows queued per 50 Hz tick in the blocking test: 500, 2,500, 5,000, 10,000 and 20,000 rows/s
+#: (1x, 5x, 10x, 20x and 40x what 100 live sessions log; the last near SQLite's throughput).
+ROWS_PER_TICK = (10, 50, 100, 200, 400)
 QUICK_ROWS_PER_TICK = (50,)
 #: Length of each alternating chunk of the blocking test, loaded and not [s].
 CHUNK = 0.5
@@ -223,7 +223,8 @@ def measure(name: str, url: str, quick: bool) -> list[dict[str, Any]]:
          "ratio": ratio(writer_rate, direct_rate), "extra": f"batch {batch}"},
     ]  # fmt: skip
     sustained = 0.0
-    for per_tick in QUICK_ROWS_PER_TICK if quick else ROWS_PER_TICK:
+    grid = QUICK_ROWS_PER_TICK if quick else ROWS_PER_TICK
+    for per_tick in grid:
         ticks = tick_lateness(url, per_tick, 1.0 if quick else 4.0)
         rate = per_tick / DT
         kept_up = ticks["backlog"] <= 2 * rate * ticks["max_delay"]
@@ -245,7 +246,9 @@ def measure(name: str, url: str, quick: bool) -> list[dict[str, Any]]:
          "value": sustained, "unit": "rows/s", "reference": LIVE_ROWS_PER_S,
          "ref_unit": "rows/s, 100 live sessions' log", "ratio": ratio(sustained, LIVE_ROWS_PER_S),
          "extra": "late ticks with the load <= late ticks of the same loop without it, and the "
-                  "writer kept up (backlog at the end within two batches' delay)"}
+                  "writer kept up (backlog at the end within two batches' delay)"
+                  + ("; the highest rate offered, so a lower bound"
+                     if sustained == grid[-1] / DT else "")}
     )  # fmt: skip
     return rows
 
