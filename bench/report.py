@@ -7,8 +7,11 @@ ratios between machines and runs rather than absolute times on a shared box.
 
 ``python -m coachlab.bench`` runs the sections and writes ``bench/report.json`` and
 ``bench/report.md``; ``python -m coachlab.bench.report --render-docs`` re-renders the marked
-block of ``docs/performance.md`` from the stored JSON (a test checks the two agree), so no
-number in the docs is typed by hand.
+block of ``docs/performance.md`` and the README's speed sentence from the stored JSON (a test
+checks they agree), so no number in the docs is typed by hand. ``--only SECTION`` re-runs one
+section and merges it in (:func:`merge`); ``--take-from OTHER.json --sections a,b`` copies
+sections from another checkout's report (:func:`take_sections`), e.g. when merging branches
+that each re-ran some.
 """
 
 from __future__ import annotations
@@ -209,6 +212,39 @@ def merge(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
     return {**base, "order": order, "sections": sections, "reruns": [*reruns, rerun]}
 
 
+def take_sections(
+    base: Mapping[str, Any], other: Mapping[str, Any], names: Sequence[str]
+) -> dict[str, Any]:
+    """``base`` with sections ``names`` copied from report ``other`` (no measuring).
+
+    For combining the reports of two checkouts that each re-ran some sections: each section
+    taken is listed as a re-run with its own command, time and load (its ``measured`` record,
+    else ``other``'s header).
+
+    Raises:
+        KeyError: When ``other`` lacks one of the sections.
+    """
+    out = dict(base)
+    for name in names:
+        sec = other["sections"][name]
+        when = sec.get("measured") or {
+            "started_at": other["started_at"],
+            "load_start": other["machine"]["load_start"],
+            "load_end": other["machine"]["load_end"],
+        }
+        update = {
+            "command": sec.get("command", other["command"]),
+            "mode": other["mode"],
+            "started_at": when["started_at"],
+            "seconds": sec.get("seconds", math.nan),
+            "machine": {"load_start": when["load_start"], "load_end": when["load_end"]},
+            "order": [name],
+            "sections": {name: sec},
+        }
+        out = merge(out, update)
+    return out
+
+
 def render(report: Mapping[str, Any], image_prefix: str = "") -> str:
     """Markdown for a whole report (deterministic: a function of the JSON and the prefix)."""
     machine = report["machine"]
@@ -335,8 +371,19 @@ def main(argv: list[str] | None = None) -> int:
         "--render-docs", action="store_true", help="update docs/performance.md and the README"
     )
     parser.add_argument("--json", type=Path, default=REPORT_JSON, help="report to render")
+    parser.add_argument("--take-from", type=Path, help="another report.json to copy from")
+    parser.add_argument(
+        "--sections", default="", help="with --take-from: comma-separated sections to copy"
+    )
     args = parser.parse_args(argv)
     report = load(args.json)
+    if args.take_from:
+        names = [n for n in args.sections.split(",") if n]
+        if not names:
+            parser.error("--take-from needs --sections")
+        report = take_sections(report, load(args.take_from), names)
+        save(report, args.json, args.json.with_suffix(".md"))
+        print(f"copied {', '.join(names)} from {args.take_from} into {args.json}")
     if args.render_docs:
         DOC.write_text(render_docs(report, DOC.read_text()))
         README.write_text(render_readme(report, README.read_text()))

@@ -127,6 +127,25 @@ def test_merge_replaces_the_rerun_sections_and_keeps_the_others():
         report.merge(base, {**update, "mode": "quick"})
 
 
+def test_take_sections_copies_a_section_with_its_own_time_from_another_report():
+    base = make_report({"simulation": _sec("old sim"), "realtime": _sec("old rt")})
+    rt = {
+        **_sec("new rt"),
+        "seconds": 7.0,
+        "measured": {"started_at": "2026-02-02 02:02", "load_start": 1.5, "load_end": 2.5},
+    }
+    other = make_report({"simulation": _sec("other sim"), "realtime": rt})
+    out = report.take_sections(base, other, ["realtime"])
+    assert out["sections"]["realtime"]["title"] == "new rt"
+    assert out["sections"]["simulation"]["title"] == "old sim"  # not asked for
+    assert out["reruns"] == [
+        {"command": "python -m coachlab.bench --only new rt", "started_at": "2026-02-02 02:02",
+         "seconds": 7.0, "sections": ["realtime"], "load_start": 1.5, "load_end": 2.5}
+    ]  # fmt: skip
+    with pytest.raises(KeyError):
+        report.take_sections(base, other, ["storage"])
+
+
 def test_only_merges_into_the_stored_report_and_refuses_a_quick_run_into_a_full_one(
     tmp_path, monkeypatch
 ):
