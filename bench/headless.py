@@ -440,7 +440,7 @@ def worker_steps(
         if barrier is not None:
             barrier.wait(timeout=120)
         start, cpu = time.monotonic(), time.process_time()
-        steps = 0.0
+        steps = repeat()  # at least one repeat, however short ``seconds``
         while time.monotonic() - start < seconds:
             steps += repeat()
         return steps, start, time.monotonic(), time.process_time() - cpu
