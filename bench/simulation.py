@@ -66,8 +66,8 @@ def _rollout_table(
                 rows.append(
                     {"task": "cartpole (Gymnasium CartPole-v1)", "kernel": label,
                      "runs": n_envs, "cores": cores, "value": rates[cores], "cpu_value": per_cpu,
-                     "ratio": ratio(rates[cores], gym[cores]),
-                     "vs_vector": ratio(rates[cores], vec.get(cores, math.nan)),
+                     "ratio": ratio(per_cpu, cpu[("gym", cores)]),
+                     "vs_vector": ratio(per_cpu, cpu.get(("vec", cores), math.nan)),
                      "vs_numpy": math.nan, "vs_one_core": ratio(per_cpu, rates[1])}
                 )  # fmt: skip
     one_core: dict[tuple[str, str, int], float] = {}
@@ -91,21 +91,22 @@ def _rollout_table(
                     log(f"  on {workers} workers: {rates[workers]:,.0f} steps/s")
                 for cores, value in rates.items():
                     numpy_rate = one_core[(name, "numpy", n_runs)] if cores == 1 else None
+                    mine = per_cpu[cores]
                     rows.append(
                         {"task": name, "kernel": label, "runs": n_runs, "cores": cores,
-                         "value": value, "cpu_value": per_cpu[cores],
-                         "ratio": ratio(value, gym[cores]),
-                         "vs_vector": ratio(value, vec.get(cores, math.nan)),
-                         "vs_numpy": ratio(value, numpy_rate) if numpy_rate else math.nan,
+                         "value": value, "cpu_value": mine,
+                         "ratio": ratio(mine, cpu[("gym", cores)]),
+                         "vs_vector": ratio(mine, cpu.get(("vec", cores), math.nan)),
+                         "vs_numpy": ratio(mine, numpy_rate) if numpy_rate else math.nan,
                          "vs_one_core": ratio(per_cpu[cores], rate),
                          "_numpy_key": (name, n_runs, cores)}
                     )  # fmt: skip
     # numpy on all cores is the compiled rows' reference there too (same task, runs, cores).
-    by_key = {r["_numpy_key"]: r["value"] for r in rows if r.get("kernel") == "numpy"}
+    by_key = {r["_numpy_key"]: r["cpu_value"] for r in rows if r.get("kernel") == "numpy"}
     for r in rows:
         key = r.pop("_numpy_key", None)
         if key is not None and math.isnan(r["vs_numpy"]) and key in by_key:
-            r["vs_numpy"] = ratio(r["value"], by_key[key])
+            r["vs_numpy"] = ratio(r["cpu_value"], by_key[key])
     return rows, one_core
 
 
@@ -235,12 +236,12 @@ def run(quick: bool) -> dict[str, Any]:
             ("kernel", "kernel"),
             ("runs", "runs per batch"),
             ("cores", "cores"),
-            ("value", "steps/s"),
+            ("value", "steps/s (wall)"),
+            ("cpu_value", "steps/CPU-s x cores"),
             ("ratio", "/ Gymnasium one at a time"),
             ("vs_vector", "/ SyncVectorEnv"),
             ("vs_numpy", "/ numpy (same task, runs, cores)"),
-            ("cpu_value", "steps/CPU-s x cores"),
-            ("vs_one_core", "(steps/CPU-s x cores) / same row on 1 core"),
+            ("vs_one_core", "/ same row on 1 core"),
         ],
         rollout_rows,
         [
@@ -255,12 +256,15 @@ def run(quick: bool) -> dict[str, Any]:
             f"{repeats} repeats. All cores: the experiments' `WorkerPool` with one "
             "single-threaded process per CPU (what `coachlab experiment --jobs N` runs; the "
             "compiled kernel has no numba-thread mode, see `teaching/fastkernel.py`), all "
-            "workers running at once for about a second after a barrier: `steps/s` is the "
-            "steps of all workers per wall second (what the box gave just then; the Gymnasium "
-            "references ran the same way, so the ratios compare like with like), `steps/CPU-s "
-            "x cores` the workers' steps per CPU second of their own times the cores (what the "
-            "cores deliver when nothing else runs on them). On a shared box the wall figure "
-            "falls below one core's CPU figure by what other processes took.",
+            "workers running at once for about a second after a barrier: `steps/s (wall)` is "
+            "the steps of all workers per wall second (what the box gave just then), "
+            "`steps/CPU-s x cores` the workers' steps per CPU second of their own times the "
+            "cores (what the cores deliver when nothing else runs on them). Every ratio is "
+            "taken on `steps/CPU-s x cores` against the reference measured the same way on the "
+            "same number of cores (the Gymnasium loops ran in the same pool), so load that "
+            "changes during the run does not enter it; on a shared box the wall figure falls "
+            "below one core's by what other processes took. On 1 core both columns are the "
+            "CPU figure.",
             "DESIGN.md's target: compiled kernels >= 40x Gymnasium CartPole-v1 one env at a "
             "time, per core, for every task (the `/ Gymnasium one at a time` column of the "
             "compiled 1-core rows).",

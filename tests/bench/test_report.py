@@ -249,8 +249,8 @@ def test_a_quick_run_writes_json_and_markdown(tmp_path, monkeypatch, capsys):
     assert sec["rows"] and all(r["ratio"] > 0 for r in sec["rows"])
     gym = [r for r in sec["rows"] if r["kernel"] == "Gymnasium, envs one at a time"]
     for row in sec["rows"]:  # every ratio is the row over its same-cores reference row
-        ref = next(g["value"] for g in gym if g["cores"] == row["cores"])
-        assert row["ratio"] == pytest.approx(row["value"] / ref)
+        ref = next(g["cpu_value"] for g in gym if g["cores"] == row["cores"])
+        assert row["ratio"] == pytest.approx(row["cpu_value"] / ref)
     assert {r["cores"] for r in gym} == {1, os.cpu_count()}  # the pool measured too
     assert [t["title"].split(":")[0] for t in sec["tables"]] == [
         "Physics only", "The split", "The live tick"]  # fmt: skip
