@@ -30,8 +30,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("results", nargs="?", type=Path, help="collect: the --preset all folder")
     p.add_argument("--check", action="store_true", help="render: compare only (exit 1 if stale)")
     p.add_argument("--timing", type=Path, help="collect: a JSON file with the run's timing")
-    p.add_argument("--runs", type=int, default=20, help="sigma: runs (20)")
-    p.add_argument("--rollouts", type=int, default=300, help="sigma: rollouts (300)")
+    p.add_argument(
+        "--runs", type=int, default=None, help="sigma: runs (50); spread: per teacher (25)"
+    )
+    p.add_argument("--rollouts", type=int, default=300, help="sigma, spread: rollouts (300)")
+    p.add_argument("--jobs", type=int, default=1, help="spread: worker processes (1)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -46,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"summaries written to {rep.DOCS_RESULTS}")
         return 0
     if args.action == "sigma":
-        data = rep.sigma_trace(args.runs, args.rollouts)
+        data = rep.sigma_trace(args.runs or 50, args.rollouts)
         folder = rep.DOCS_RESULTS / "sigma"
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "summary.json").write_text(json.dumps(data, indent=1) + "\n")
@@ -54,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"variance trace written to {folder}")
         return 0
     if args.action == "spread":
-        data = rep.teacher_spread(runs=args.runs, rollouts=args.rollouts)
+        data = rep.teacher_spread(runs=args.runs or 25, rollouts=args.rollouts, jobs=args.jobs)
         folder = rep.DOCS_RESULTS / "spread"
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "summary.json").write_text(json.dumps(data, indent=1) + "\n")

@@ -16,6 +16,7 @@ import numpy as np
 
 from coachlab.sims.registry import make
 from coachlab.teaching.agents import PS_AGENTS, Curves, run_agent
+from coachlab.teaching.episodes import TeacherPolicy
 from coachlab.teaching.experiments.spec import ExperimentSpec
 from coachlab.teaching.teachers import load_teacher
 
@@ -70,7 +71,10 @@ def total_rollouts(spec: ExperimentSpec) -> int:
 
 
 def run_block(
-    spec: ExperimentSpec, block: Block, progress: Callable[[int], None] | None = None
+    spec: ExperimentSpec,
+    block: Block,
+    progress: Callable[[int], None] | None = None,
+    teacher: TeacherPolicy | None = None,
 ) -> Curves:
     """Run one block in this process.
 
@@ -79,12 +83,15 @@ def run_block(
         block: Which runs.
         progress: Called with the number of rollouts done since the last call (they add up to
             :meth:`Block.n_rollouts`); it may raise to stop the block.
+        teacher: A teacher policy instead of the one ``spec.teacher`` names (the spread over
+            teachers runs the same blocks under each shipped teacher).
 
     Returns:
         The block's curves ``(block.n_runs, spec.rollouts)``.
     """
     task = make(spec.task)
-    teacher, _ = load_teacher(spec.task, spec.teacher)
+    if teacher is None:
+        teacher, _ = load_teacher(spec.task, spec.teacher)
     rng = np.random.default_rng(block.seed(spec.seed))
     return run_agent(
         task,

@@ -101,7 +101,7 @@ def collect(results: Path, out: Path = DOCS_RESULTS, timing: dict[str, Any] | No
         (out / "timing.json").write_text(json.dumps(timing, indent=1) + "\n")
 
 
-def sigma_trace(runs: int = 20, rollouts: int = 300, seed: int = 0) -> dict[str, Any]:
+def sigma_trace(runs: int = 50, rollouts: int = 300, seed: int = 0) -> dict[str, Any]:
     """Mean search variance (trace(Sigma) / n_params) after every update, cart-pole, per method.
 
     Runs the agent protocol (the same functions as every experiment) for CEM, PI^BB and PI^BB-CMA
@@ -133,81 +133,276 @@ def sigma_trace(runs: int = 20, rollouts: int = 300, seed: int = 0) -> dict[str,
     return out
 
 
+#: Fig. 5's advised agents, run under every shipped cart-pole teacher by :func:`teacher_spread`.
+SPREAD_AGENTS = ("coach", "sequential", "simultaneous")
+
+
 def teacher_spread(
-    agents: tuple[str, ...] = ("coach", "simultaneous"),
-    runs: int = 10,
-    rollouts: int = 60,
+    agents: tuple[str, ...] = SPREAD_AGENTS,
+    runs: int = 25,
+    rollouts: int = 300,
     seed: int = 0,
+    jobs: int = 1,
 ) -> dict[str, Any]:
     """Fig. 5's advised agents under every shipped cart-pole teacher (the spread over teachers).
 
-    Each teacher file (the shipped one and the ``_seedN`` ones, all made from the same recipe with
-    different seeds) teaches ``runs`` runs of each agent at eta 0 with Fig. 5's settings; per
-    teacher: its own cost, each agent's final cost and rollouts to the fixed threshold.
+    Every teacher file (the shipped one and the ``_seedN`` ones, all made by the same recipe with
+    other seeds, each picked by its own cost before any learning result was seen) teaches the
+    same blocks of Fig. 5 (eta 0, the same seeds: under the shipped teacher the curves are the
+    first ``runs`` x ``rollouts`` of Fig. 5's). PI^BB-CMA, which no teacher advises, runs once
+    as the reference of the speed-up.
+
+    Args:
+        agents: Advised agents.
+        runs: Runs per teacher and agent.
+        rollouts: Rollouts per run.
+        seed: Master seed (Fig. 5's is 0).
+        jobs: Worker processes.
+
+    Returns:
+        Per teacher and agent: the final cost with a CI over runs, rollouts to the fixed threshold
+        and the speed-up over PI^BB-CMA with CIs over runs; per agent over teachers: the mean with
+        a CI over teachers and one over teachers and runs (:func:`_over_teachers`).
     """
     from coachlab.teaching import teachers as t
-    from coachlab.teaching.agents import run_agent
+    from coachlab.teaching.experiments.blocks import blocks, run_block
+    from coachlab.teaching.experiments.executors import WorkerPool
     from coachlab.teaching.experiments.presets import resolve
-    from coachlab.teaching.experiments.report import per_run_final, rollouts_to_reach
+    from coachlab.teaching.experiments.report import (
+        bootstrap_ci,
+        final_stats,
+        per_run_final,
+        reach_ci,
+    )
 
     spec = resolve("fig5", {"runs": runs, "rollouts": rollouts, "seed": seed})
-    config = spec.agent_config()
     task = make("cartpole")
     threshold = THRESHOLDS["cartpole"]
-    out: dict[str, Any] = {"runs": runs, "rollouts": rollouts, "seed": seed, "teachers": {}}
-    for path in t.teacher_files("cartpole"):
+    files = t.teacher_files("cartpole")
+    todo: list[tuple[str, Any, Any]] = []  # (teacher file or "", block, policy)
+    for block in blocks(spec):
+        if block.agent == "pibb-cma":
+            todo.append(("", block, None))
+    for path in files:
+        policy = t.rbf_teacher(np.asarray(json.loads(path.read_text())["theta"]), task)
+        todo += [(path.name, b, policy) for b in blocks(spec) if b.agent in agents]
+    if jobs > 1:
+        with WorkerPool(jobs) as pool:
+            futures = [pool.submit(run_block, spec, b, None, p) for _, b, p in todo]
+            parts = [f.result() for f in futures]
+    else:
+        parts = [run_block(spec, b, None, p) for _, b, p in todo]
+    cost: dict[tuple[str, str], list[Any]] = {}
+    for (name, block, _), curves in zip(todo, parts, strict=True):
+        cost.setdefault((name, block.agent), []).append((block.first_run, curves.cost))
+    merged = {
+        k: np.concatenate([c for _, c in sorted(v, key=lambda p: p[0])]) for k, v in cost.items()
+    }
+    ref = merged[("", "pibb-cma")]
+    out: dict[str, Any] = {
+        "task": "cartpole",
+        "eta": 0.0,
+        "runs": runs,
+        "rollouts": rollouts,
+        "seed": seed,
+        "threshold": threshold,
+        "selection": "each teacher: the best of its recipe's candidates by own mean cost from "
+        "random starts (coachlab.teaching.teachers.Recipe, pick 'best')",
+        "reference": {
+            "agent": "pibb-cma",
+            "final_cost_mean": final_stats(ref)[0],
+            "fixed_threshold": reach_ci(ref, None, threshold),
+        },
+        "teachers": {},
+    }
+    for path in files:
         data = json.loads(path.read_text())
-        policy = t.rbf_teacher(np.asarray(data["theta"], dtype=np.float64), task)
-        entry: dict[str, Any] = {"seed": data["recipe"]["seed"], "own_cost": data["cost"]}
+        entry: dict[str, Any] = {
+            "seed": data["recipe"]["seed"],
+            "own_cost": data["cost"],
+            "agents": {},
+        }
         for agent in agents:
-            curves = run_agent(
-                task,
-                agent,
-                0.0,
-                runs,
-                rollouts,
-                config=config,
-                teacher=policy,
-                rng=np.random.default_rng(seed),
-            )
-            entry[agent] = {
-                "final_cost_mean": float(np.mean(per_run_final(curves.cost))),
-                "rollouts_to_threshold": rollouts_to_reach(curves.cost, threshold),
+            c = merged[(path.name, agent)]
+            finals = per_run_final(c)
+            entry["agents"][agent] = {
+                "final_cost_mean": float(finals.mean()),
+                "final_cost_ci": bootstrap_ci(finals),
+                "fixed_threshold": reach_ci(c, ref, threshold),
             }
         out["teachers"][path.name] = entry
+    out["over_teachers"] = {
+        agent: _over_teachers([merged[(p.name, agent)] for p in files], ref, threshold)
+        for agent in agents
+    }
     return out
 
 
-def table_spread(data: dict[str, Any]) -> str:
-    """One row per teacher, then the range and a bootstrap CI over teachers."""
-    from coachlab.teaching.experiments.report import bootstrap_ci
+def _over_teachers(
+    costs: list[Any], ref: Any, threshold: float, n_boot: int = 500
+) -> dict[str, Any]:
+    """One agent's final cost, rollouts to ``threshold`` and speed-up over teachers.
 
+    "Over teachers": each teacher's value counts once (the mean over teachers, a bootstrap CI
+    resampling teachers). "Over teachers and runs": the runs of all teachers pooled into one mean
+    curve; the two-level bootstrap resamples teachers, then runs within each resampled teacher
+    (and the reference's runs), so the interval holds both sources of spread. A curve that never
+    reaches the threshold counts as the budget (as in :func:`~coachlab.teaching.experiments.
+    report.reach_ci`).
+
+    Args:
+        costs: Per teacher, the ``(n_runs, n_rollouts)`` executed costs.
+        ref: ``(n_runs, n_rollouts)`` executed costs of the PS reference.
+        threshold: The fixed threshold.
+        n_boot: Resamples of the two-level bootstrap.
+    """
+    from coachlab.teaching.experiments.report import (
+        BOOT_SEED,
+        bootstrap_ci,
+        per_run_final,
+        rollouts_to_reach,
+    )
+
+    budget = costs[0].shape[1]
+
+    def reach(c: Any) -> int:
+        r = rollouts_to_reach(c, threshold)
+        return budget if r is None else r
+
+    ref_reach = reach(ref)
+    finals = np.array([per_run_final(c).mean() for c in costs])
+    reaches = np.array([float(reach(c)) for c in costs])
+    speeds = ref_reach / reaches
+    rng = np.random.default_rng(BOOT_SEED)
+    boot_final, boot_reach, boot_speed = [], [], []
+    n_t = len(costs)
+    for _ in range(n_boot):
+        picks = [costs[i] for i in rng.integers(0, n_t, n_t)]
+        pooled = np.concatenate([c[rng.integers(0, c.shape[0], c.shape[0])] for c in picks])
+        r = reach(pooled)
+        rr = reach(ref[rng.integers(0, ref.shape[0], ref.shape[0])])
+        boot_final.append(per_run_final(pooled).mean())
+        boot_reach.append(r)
+        boot_speed.append(rr / r)
+    pooled_all = np.concatenate(costs)
+
+    def pct(v: list[float]) -> list[float]:
+        return [float(x) for x in np.percentile(v, [2.5, 97.5])]
+
+    return {
+        "n_teachers": n_t,
+        "final_cost_per_teacher": [float(v) for v in finals],
+        "final_cost_mean": float(finals.mean()),
+        "final_cost_ci_teachers": bootstrap_ci(finals),
+        "final_cost_ci_teachers_runs": pct(boot_final),
+        "rollouts_per_teacher": [int(v) for v in reaches],
+        "rollouts_mean": float(reaches.mean()),
+        "rollouts_ci_teachers": bootstrap_ci(reaches),
+        "rollouts_pooled": reach(pooled_all),
+        "rollouts_ci_teachers_runs": pct(boot_reach),
+        "n_teachers_reaching": int(np.sum(reaches < budget)),
+        "reference_rollouts": ref_reach,
+        "speedup_is_lower_bound": ref_reach == budget,
+        "speedup_per_teacher": [float(v) for v in speeds],
+        "speedup_mean": float(speeds.mean()),
+        "speedup_ci_teachers": bootstrap_ci(speeds),
+        "speedup_pooled": ref_reach / reach(pooled_all),
+        "speedup_ci_teachers_runs": pct(boot_speed),
+    }
+
+
+def table_spread(data: dict[str, Any]) -> str:
+    """Per teacher and agent: final cost, rollouts to threshold, speed-up; then over teachers."""
     sp = data["spread"]
     teachers = sp["teachers"]
-    agents = [k for k in next(iter(teachers.values())) if k not in ("seed", "own_cost")]
-    head = " | ".join(f"{a} final | {a} rollouts to threshold" for a in agents)
+    agents = list(sp["over_teachers"])
+    ref = sp["reference"]
+    bound = ">= " if ref["fixed_threshold"]["rollouts"] is None else ""
     lines = [
-        f"eta 0, Fig. 5's settings, {sp['runs']} runs x {sp['rollouts']} rollouts per teacher "
-        f"and agent, seed {sp['seed']}",
+        f"cart-pole, eta 0, Fig. 5's settings and seeds, {sp['runs']} runs x {sp['rollouts']} "
+        f"rollouts per teacher and agent, seed {sp['seed']}; fixed threshold "
+        f"{_f(sp['threshold'])}; reference PI^BB-CMA (no teacher): final cost "
+        f"{_f(ref['final_cost_mean'])}, reaches the threshold: "
+        f"{ref['fixed_threshold']['rollouts'] or 'never (counted as the budget)'}",
         "",
-        f"| teacher (recipe seed) | own cost | {head} |",
-        "|---|---|" + "---|---|" * len(agents),
+        "Final cost (mean of each run's last 10 rollouts) [95 % CI over runs]:",
+        "",
+        "| teacher (recipe seed) | own cost | " + " | ".join(agents) + " |",
+        "|---|---|" + "---|" * len(agents),
     ]
     for entry in teachers.values():
-        row = " | ".join(
-            f"{_f(entry[a]['final_cost_mean'])} | {entry[a]['rollouts_to_threshold'] or 'never'}"
+        cells = [
+            f"{_f(entry['agents'][a]['final_cost_mean'])} "
+            f"{_ci(entry['agents'][a]['final_cost_ci'])}"
+            for a in agents
+        ]
+        lines.append(f"| {entry['seed']} | {_f(entry['own_cost'])} | " + " | ".join(cells) + " |")
+    over = sp["over_teachers"]
+    lines += [
+        "| mean over teachers [CI over teachers] | | "
+        + " | ".join(
+            f"{_f(over[a]['final_cost_mean'])} {_ci(over[a]['final_cost_ci_teachers'])}"
             for a in agents
         )
-        lines.append(f"| {entry['seed']} | {_f(entry['own_cost'])} | {row} |")
-    cells: list[str] = []
-    for a in agents:
-        finals = np.array([e[a]["final_cost_mean"] for e in teachers.values()])
-        cells.append(f"{_f(float(finals.mean()))} {_ci(bootstrap_ci(finals))}")
-        reach = [e[a]["rollouts_to_threshold"] for e in teachers.values()]
-        hit = [r for r in reach if r is not None]
-        cells.append(f"{len(hit)} of {len(reach)} reach it")
-    lines.append("| mean over teachers [95 % CI] | | " + " | ".join(cells) + " |")
+        + " |",
+        "| pooled [CI over teachers and runs] | | "
+        + " | ".join(
+            f"{_f(over[a]['final_cost_mean'])} {_ci(over[a]['final_cost_ci_teachers_runs'])}"
+            for a in agents
+        )
+        + " |",
+        "",
+        "Rollouts to the fixed threshold [95 % CI over runs] (over teachers, a teacher under "
+        "which it never reaches it counts as the budget); speed-up over PI^BB-CMA [CI]:",
+        "",
+        "| teacher (recipe seed) | "
+        + " | ".join(f"{a} rollouts | {a} speed-up" for a in agents)
+        + " |",
+        "|---|" + "---|---|" * len(agents),
+    ]
+    for entry in teachers.values():
+        cells = [f"{_reach(entry['agents'][a])} | {_speed(entry['agents'][a])}" for a in agents]
+        lines.append(f"| {entry['seed']} | " + " | ".join(cells) + " |")
+    lines += [
+        "| mean over teachers [CI over teachers] | "
+        + " | ".join(
+            f"{over[a]['rollouts_mean']:.3g} {_ci(over[a]['rollouts_ci_teachers'], 3)} | "
+            f"{bound}{over[a]['speedup_mean']:.3g}x {_ci(over[a]['speedup_ci_teachers'], 3)}"
+            for a in agents
+        )
+        + " |",
+        "| pooled [CI over teachers and runs] | "
+        + " | ".join(
+            f"{over[a]['rollouts_pooled']} {_ci(over[a]['rollouts_ci_teachers_runs'], 3)} | "
+            f"{bound}{over[a]['speedup_pooled']:.3g}x "
+            f"{_ci(over[a]['speedup_ci_teachers_runs'], 3)}"
+            for a in agents
+        )
+        + " |",
+        "",
+        _spread_verdict(sp),
+    ]
     return "\n".join(lines)
+
+
+def _spread_verdict(sp: dict[str, Any]) -> str:
+    """What the spread says about Fig. 5's claims, from the numbers."""
+    over = sp["over_teachers"]
+    n = next(iter(over.values()))["n_teachers"]
+    agents = list(over)
+    faster = [a for a in agents if over[a]["speedup_ci_teachers_runs"][0] > 1.0]
+    best = {
+        name: min(e["agents"], key=lambda a: e["agents"][a]["final_cost_mean"])
+        for name, e in sp["teachers"].items()
+    }
+    hybrid_best = sum(b != "coach" for b in best.values())
+    reaching = ", ".join(f"{a} {over[a]['n_teachers_reaching']} of {n}" for a in agents)
+    return (
+        f"Over the {n} teachers: teachers under which the agent reaches the threshold: "
+        f"{reaching}; faster than PI^BB-CMA with the CI over teachers and runs above 1x: "
+        f"{', '.join(faster) or 'none'}; a hybrid ends best under {hybrid_best} of {n} teachers "
+        "(COACH under the others)."
+    )
 
 
 def plot_sigma(data: dict[str, Any], path: Path) -> None:
