@@ -14,12 +14,17 @@ import argparse
 import contextlib
 import json
 import os
+import resource
 import sys
+import threading
+import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
 from coachlab.cli import UsageError
+from coachlab.commands import commit, load_average
 from coachlab.teaching.experiments.presets import PRESETS
 from coachlab.teaching.experiments.spec import (
     ExperimentSpec,
@@ -187,8 +192,8 @@ def _executor(placement: Placement, jobs: int, stack: contextlib.ExitStack) -> A
 class _Bar:
     """A tqdm progress bar as the runner's progress sink."""
 
-    def __init__(self, desc: str, enabled: bool) -> None:
-        self.desc, self.enabled = desc, enabled
+    def __init__(self, desc: str, enabled: bool, position: int = 0) -> None:
+        self.desc, self.enabled, self.position = desc, enabled, position
         self.bar: Any = None
 
     def start(self, total: int, done: int) -> None:
@@ -201,6 +206,7 @@ class _Bar:
             desc=self.desc,
             disable=not self.enabled,
             smoothing=0.05,
+            position=self.position,
         )
 
     def __call__(self, n: int) -> None:
@@ -212,10 +218,14 @@ class _Bar:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the experiment(s) and write the outputs."""
-    from coachlab.teaching.experiments.report import outputs, speedup_table, write_outputs
-    from coachlab.teaching.experiments.runner import FolderCheckpoints, run_experiment
+    """Run the experiment(s) and write the outputs.
 
+    Several experiments (``--preset all``) on worker processes run at once: every experiment
+    hands its blocks to the one pool as it starts, so no worker waits for the last block of one
+    figure before the next figure's blocks start, and one figure's plots are drawn while the
+    workers run the others' blocks. Blocks carry their own seeds, so the results are those of
+    running the experiments one after the other (``--jobs 1`` does).
+    """
     if args.jobs < 1:
         raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
     try:
@@ -230,26 +240,70 @@ def run(args: argparse.Namespace) -> int:
         probe.unlink()
     except OSError as exc:
         raise UsageError(f"cannot write to --out {args.out}: {exc.strerror or exc}") from exc
-    timings = {}
+    start, load_start = time.monotonic(), load_average()
+    timings: dict[str, float] = {}
     with contextlib.ExitStack() as stack:
         executor = _executor(placement, args.jobs, stack)
-        for name, spec in specs:
-            out = args.out / name if name and len(specs) > 1 else args.out
-            out.mkdir(parents=True, exist_ok=True)
-            bar = _Bar(spec.task, not args.no_progress)
-            try:
-                results = run_experiment(
-                    spec, executor, checkpoints=FolderCheckpoints(out), progress=bar
-                )
-            except ValueError as exc:  # e.g. --teacher rbf for a task without a teacher file
-                raise UsageError(str(exc)) from exc
-            finally:
-                bar.close()
-            made = outputs(results)
-            write_outputs(made, out)
-            timings[name or spec.task] = results.wall_time
-            print(f"\n{name or spec.task}: {results.wall_time:.1f} s -> {out}", file=sys.stderr)
-            print(speedup_table(made.summary))
+        concurrent = len(specs) > 1 and args.jobs > 1 and placement.executor != "ray"
+        jobs = [
+            (name, spec, args.out / name if name and len(specs) > 1 else args.out, i)
+            for i, (name, spec) in enumerate(specs)
+        ]
+
+        def one(name: str, spec: ExperimentSpec, out: Path, position: int) -> str:
+            text = _run_one(name, spec, executor, out, not args.no_progress, position)
+            timings[name or spec.task] = time.monotonic() - start
+            return text
+
+        if concurrent:
+            with ThreadPoolExecutor(len(jobs), thread_name_prefix="experiment") as threads:
+                futures = [threads.submit(one, *job) for job in jobs]
+                tables = [f.result() for f in futures]
+        else:
+            tables = [one(*job) for job in jobs]
+    for table in tables:
+        print(table)
     if len(specs) > 1:
-        (args.out / "timings.json").write_text(json.dumps(timings, indent=1))
+        self_use = resource.getrusage(resource.RUSAGE_SELF)
+        children = resource.getrusage(resource.RUSAGE_CHILDREN)  # the workers, once joined
+        record = {
+            "wall_s": round(time.monotonic() - start, 2),
+            "cpu_s": round(
+                self_use.ru_utime + self_use.ru_stime + children.ru_utime + children.ru_stime, 2
+            ),
+            "jobs": args.jobs,
+            "concurrent": concurrent,
+            "load_start": load_start,
+            "load_end": load_average(),
+            "commit": commit(),
+            "runs": sorted({spec.runs for _, spec in specs}),
+            "preset_finished_s": {k: round(v, 2) for k, v in timings.items()},
+        }
+        (args.out / "timings.json").write_text(json.dumps(record, indent=1) + "\n")
     return 0
+
+
+#: Held while an experiment's outputs (plots) are made: experiments may finish at once.
+_OUTPUTS = threading.Lock()
+
+
+def _run_one(
+    name: str, spec: ExperimentSpec, executor: Any, out: Path, progress: bool, position: int
+) -> str:
+    """Run one experiment, write its outputs into ``out``; returns its speed-up table."""
+    from coachlab.teaching.experiments.report import outputs, speedup_table, write_outputs
+    from coachlab.teaching.experiments.runner import FolderCheckpoints, run_experiment
+
+    out.mkdir(parents=True, exist_ok=True)
+    bar = _Bar(name or spec.task, progress, position)
+    try:
+        results = run_experiment(spec, executor, checkpoints=FolderCheckpoints(out), progress=bar)
+    except ValueError as exc:  # e.g. --teacher rbf for a task without a teacher file
+        raise UsageError(str(exc)) from exc
+    finally:
+        bar.close()
+    with _OUTPUTS:  # matplotlib is not thread-safe
+        made = outputs(results)
+        write_outputs(made, out)
+    print(f"\n{name or spec.task}: {results.wall_time:.1f} s -> {out}", file=sys.stderr)
+    return speedup_table(made.summary)

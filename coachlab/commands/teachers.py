@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from coachlab.cli import UsageError
+from coachlab.commands import commit, load_average
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -29,6 +32,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--check", action="store_true", help="compare with the files, write nothing")
     p.add_argument("--seeds", default=None, help="make spread teachers with these seeds: 1-4")
     p.add_argument("--dir", type=Path, default=None, help="teacher folder (default: shipped)")
+    p.add_argument(
+        "--timing",
+        type=Path,
+        default=None,
+        help="write each teacher's result, wall and CPU time of the build, the load average and "
+        "the commit to this JSON file (docs/results/teachers.json is what the doc shows)",
+    )
 
 
 def _seeds(text: str) -> list[int]:
@@ -54,15 +64,34 @@ def run(args: argparse.Namespace) -> int:
     else:
         jobs = [(path, t.recipe_of(path)) for path in paths]
     status = 0
+    record: dict[str, Any] = {
+        "check": bool(args.check),
+        "load_start": load_average(),
+        "teachers": {},
+    }
     for path, recipe in jobs:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         data = t.build_teacher(recipe, progress=False)
-        wall = time.perf_counter() - start
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu
         if args.check:
             same = t.same_bits(json.loads(path.read_text()), data)
-            print(f"{path.name}: {'bit-identical' if same else 'DIFFERS'} ({wall:.1f} s)")
+            result = "bit-identical" if same else "DIFFERS"
+            print(f"{path.name}: {result} ({wall:.1f} s)")
             status = status if same else 1
         else:
             t.write_teacher(data, path)
+            result = "written"
             print(f"{path.name}: cost {data['cost']:.1f}, written ({wall:.1f} s)")
+        record["teachers"][path.name] = {
+            "recipe": dataclasses.asdict(recipe),
+            "result": result,
+            "own_cost": data["cost"],
+            "chosen": data["chosen"],
+            "wall_s": round(wall, 2),
+            "cpu_s": round(cpu, 2),
+        }
+    if args.timing is not None:
+        record["load_end"] = load_average()
+        record["commit"] = commit()
+        args.timing.write_text(json.dumps(record, indent=1) + "\n")
     return status

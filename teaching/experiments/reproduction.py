@@ -438,8 +438,9 @@ def load(folder: Path = DOCS_RESULTS) -> dict[str, Any]:
         path = folder / preset / "summary.json"
         if path.exists():
             out[preset] = json.loads(path.read_text())
-    for name in ("timing", "sigma", "spread"):
-        path = folder / (f"{name}.json" if name == "timing" else f"{name}/summary.json")
+    for name in ("timing", "sigma", "spread", "teachers"):
+        flat = name in ("timing", "teachers")
+        path = folder / (f"{name}.json" if flat else f"{name}/summary.json")
         if path.exists():
             out[name] = json.loads(path.read_text())
     return out
@@ -532,25 +533,55 @@ def table_fig4(summary: dict[str, Any]) -> str:
 
 def table_timing(data: dict[str, Any]) -> str:
     """Wall time per preset and of the whole run, CPU time, load average, commit."""
-    t = data.get("timing")
-    own = (t or {}).get("preset_wall_s", {})
-    lines = ["| preset | runs x rollouts | wall time |", "|---|---|---|"]
+    t = data.get("timing") or {}
+    finished = t.get("preset_finished_s", {})
+    if finished:  # the presets ran at once on one pool
+        lines = [
+            "| preset | runs x rollouts | done after (all presets run at once, from the start) |",
+            "|---|---|---|",
+        ]
+    else:
+        lines = ["| preset | runs x rollouts | wall time |", "|---|---|---|"]
     for preset in PRESET_ORDER:
         if preset in data:
             s = data[preset]
             spec = s["spec"]
-            wall = own.get(preset, s["wall_time_s"])
-            mark = " (own run)" if preset in own else ""
-            lines.append(f"| {preset} | {spec['runs']} x {spec['rollouts']} | {wall:.0f} s{mark} |")
+            wall = finished.get(preset, s["wall_time_s"])
+            lines.append(f"| {preset} | {spec['runs']} x {spec['rollouts']} | {wall:.0f} s |")
     if t:
+        runs = t.get("runs", "-")
+        runs = ", ".join(str(r) for r in runs) if isinstance(runs, list) else runs
         lines.append(
-            f"| **all** | {t.get('runs', '-')} runs "
+            f"| **all** | {runs} runs "
             f"| **{t['wall_s']:.0f} s** wall, {t['cpu_s']:.0f} s CPU "
             f"(jobs: {t['jobs']}; load average {t['load_start']} at the start, "
             f"{t['load_end']} at the end; commit {t['commit']}) |"
         )
-        for name, wall in t.get("teacher_build_s", {}).items():
-            lines.append(f"| teacher {name} | full recipe | {wall:.0f} s |")
+    return "\n".join(lines)
+
+
+def table_teachers(data: dict[str, Any]) -> str:
+    """The full-recipe rebuild of every shipped teacher: result, own cost, wall and CPU time."""
+    t = data["teachers"]
+    what = "rebuilt and compared (--check)" if t["check"] else "built"
+    lines = [
+        f"`coachlab teachers build cartpole{' --check' if t['check'] else ''}`: every teacher "
+        f"{what} from its full recipe at commit {t['commit']}, one after the other in one "
+        f"process (load average {t['load_start']} at the start, {t['load_end']} at the end)",
+        "",
+        "| teacher file | recipe seed | candidates x rollouts | chosen candidate | own cost "
+        "| result | wall time | CPU time |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, e in t["teachers"].items():
+        r = e["recipe"]
+        lines.append(
+            f"| {name} | {r['seed']} | {r['n_candidates']} x {r['n_rollouts']} | {e['chosen']} "
+            f"| {_f(e['own_cost'])} | {e['result']} | {e['wall_s']:.0f} s | {e['cpu_s']:.0f} s |"
+        )
+    wall = sum(e["wall_s"] for e in t["teachers"].values())
+    cpu = sum(e["cpu_s"] for e in t["teachers"].values())
+    lines.append(f"| **all** | | | | | | **{wall:.0f} s** | {cpu:.0f} s |")
     return "\n".join(lines)
 
 
@@ -660,6 +691,7 @@ RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "thresholds": lambda d: table_thresholds(),
     "sigma": table_sigma,
     "spread": table_spread,
+    "teachers": table_teachers,
     "fig4-diff": lambda d: table_fig4(d["fig4"]),
     **{p: (lambda d, p=p: table_preset(d[p])) for p in PRESET_ORDER},  # type: ignore[misc]
 }
