@@ -33,7 +33,25 @@ def test_every_preset_has_a_committed_summary() -> None:
     data = rep.load()
     for preset in rep.PRESET_ORDER:
         assert preset in data, f"docs/results/{preset}/summary.json missing"
-    assert "timing" in data and "sigma" in data
+    for name in ("timing", "sigma", "spread", "teachers"):
+        assert name in data, f"docs/results: {name} missing"
+
+
+def test_the_spread_covers_at_least_five_teachers_and_every_advised_agent() -> None:
+    spread = rep.load()["spread"]
+    assert len(spread["teachers"]) >= 5
+    assert set(spread["over_teachers"]) == set(rep.SPREAD_AGENTS)
+    seeds = [entry["seed"] for entry in spread["teachers"].values()]
+    assert len(set(seeds)) == len(seeds), "teachers must come from different recipe seeds"
+
+
+def test_every_shipped_teacher_was_rebuilt_bit_identically() -> None:
+    from coachlab.teaching.teachers import teacher_files
+
+    record = rep.load()["teachers"]
+    assert record["check"], "the stored rebuild must be a --check run"
+    assert set(record["teachers"]) == {p.name for p in teacher_files("cartpole")}
+    assert {e["result"] for e in record["teachers"].values()} == {"bit-identical"}
 
 
 @pytest.mark.parametrize("path", rep.DOCS, ids=lambda p: p.name)
