@@ -45,6 +45,28 @@ def driver_for(task: Task) -> Any:
     return fastkernel.driver(task.algebra)
 
 
+def plain_for(task: Task) -> Any:
+    """The task's compiled loop of rows that only act (see :func:`fastkernel.plain`), or None."""
+    if task.algebra is None:
+        return None
+    try:
+        from coachlab.teaching import fastkernel
+    except ImportError:
+        return None
+    return fastkernel.plain(task.algebra)
+
+
+def advance_plain(compiled: Any, task: Task, grid: RBFGrid, weights: FloatArray, ro: Rollout,
+                  horizon: int) -> None:
+    """Run the rows of ``ro`` with fixed ``weights`` for up to ``horizon`` steps (in place)."""
+    low, high = task.spec.bounds_arrays
+    compiled(
+        task.algebra.coeffs, low, high, grid.padded_centres, grid.n_centres_array,
+        grid.width_array, np.ascontiguousarray(weights, dtype=np.float64), horizon,
+        ro.states, ro.totals, ro.n_steps, ro.failed, ro.last_action,
+    )  # fmt: skip
+
+
 _ZEROS: dict[tuple[int, ...], FloatArray] = {}
 _ONES: dict[tuple[int, ...], FloatArray] = {}
 

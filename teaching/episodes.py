@@ -33,9 +33,11 @@ from coachlab.teaching.compiled import (
     THETA,
     USE_GIVEN,
     advance_compiled,
+    advance_plain,
     driver_for,
     is_warm,
     kernel_args,
+    plain_for,
     rollout_args,
     zeros,
 )
@@ -144,6 +146,11 @@ def advance(
         raise ValueError(f"backend must be auto, numpy or numba, got {choice!r}")
     if choice != "numpy":
         kind = _teacher_kind(task, teacher)
+        if kind == 0 and coach is None and inputs is None:
+            plain = plain_for(task)  # rows that only act: four at a time, the same bits
+            if plain is not None:
+                advance_plain(plain, task, grid, weights, rollout, n_steps)
+                return
         compiled = driver_for(task) if kind >= 0 else None
         if compiled is not None:
             args = kernel_args(

@@ -277,6 +277,112 @@ def _physics_template(step: Any, failed: Any) -> Any:
     return physics
 
 
+def _plain_template(step: Any, cost: Any, failed: Any, observe: Any) -> Any:  # noqa: C901
+    """The loop of rows that only act (no teacher, no learning), four rows at a time.
+
+    A row's policy output is a sum over hundreds of features, each term added to the last: one
+    long chain of dependent additions, which keeps the core waiting on each one. Four rows in
+    lock-step add their terms in turn, so four chains are in flight at once; every row's sum
+    still runs left to right over the same terms, so every row gets the bits it gets alone (and
+    in the numpy path). A finished row's lane takes the next row.
+    """
+
+    def plain(  # noqa: C901 - one flat compiled loop is the point
+        c: Any,
+        low: FloatArray,
+        high: FloatArray,
+        centres: FloatArray,
+        n_centres: Any,
+        widths: FloatArray,
+        theta: FloatArray,
+        horizon: int,
+        states: FloatArray,
+        totals: FloatArray,
+        n_steps: Any,
+        is_failed: Any,
+        last_action: FloatArray,
+    ) -> None:
+        n_rows, n_f, n_a = theta.shape
+        n_state = states.shape[1]
+        n_obs = n_centres.shape[0]
+        lanes = 4
+        fac = np.empty((lanes, n_obs, centres.shape[1]))
+        work = np.empty((lanes, 2, n_f))
+        sizes = np.empty((lanes, n_obs), dtype=np.int64)
+        obs = np.empty((lanes, n_obs))
+        f = np.zeros((lanes, n_f))
+        a = np.zeros((lanes, n_a))
+        s = np.zeros((lanes, n_state))
+        row = np.full(lanes, -1, dtype=np.int64)  # the row each lane runs; -1: idle
+        age = np.zeros(lanes, dtype=np.int64)  # steps the lane's row has taken
+        todo = 0
+        if horizon <= 0:
+            return
+        for k in range(lanes):
+            if todo < n_rows:
+                row[k] = todo
+                for i in range(n_state):
+                    s[k, i] = states[todo, i]
+                todo += 1
+        n_busy = min(lanes, n_rows)
+        while n_busy > 0:
+            for k in range(lanes):
+                if row[k] >= 0:
+                    o = observe(c, s[k])
+                    for i in range(n_obs):
+                        obs[k, i] = o[i]
+                    _features(obs[k], centres, n_centres, widths, fac[k], work[k], sizes[k], f[k])
+            # An idle lane sums its stale features with row 0's weights; nothing reads it.
+            r0, r1 = max(row[0], 0), max(row[1], 0)
+            r2, r3 = max(row[2], 0), max(row[3], 0)
+            for j in range(n_a):
+                acc0 = f[0, 0] * theta[r0, 0, j]
+                acc1 = f[1, 0] * theta[r1, 0, j]
+                acc2 = f[2, 0] * theta[r2, 0, j]
+                acc3 = f[3, 0] * theta[r3, 0, j]
+                for q in range(1, n_f):
+                    acc0 += f[0, q] * theta[r0, q, j]
+                    acc1 += f[1, q] * theta[r1, q, j]
+                    acc2 += f[2, q] * theta[r2, q, j]
+                    acc3 += f[3, q] * theta[r3, q, j]
+                a[0, j] = min(max(acc0, low[j]), high[j])
+                a[1, j] = min(max(acc1, low[j]), high[j])
+                a[2, j] = min(max(acc2, low[j]), high[j])
+                a[3, j] = min(max(acc3, low[j]), high[j])
+            for k in range(lanes):
+                r = row[k]
+                if r < 0:
+                    continue
+                totals[r] += cost(c, s[k], a[k])
+                n_steps[r] += 1
+                new = step(c, s[k], a[k])
+                for i in range(n_state):
+                    s[k, i] = new[i]
+                for j in range(n_a):
+                    last_action[r, j] = a[k, j]
+                age[k] += 1
+                done = False
+                if failed(c, s[k]):
+                    is_failed[r] = True
+                    done = True
+                elif age[k] == horizon:
+                    done = True
+                if done:
+                    for i in range(n_state):
+                        states[r, i] = s[k, i]
+                    age[k] = 0
+                    if todo < n_rows:
+                        row[k] = todo
+                        for i in range(n_state):
+                            s[k, i] = states[todo, i]
+                        todo += 1
+                    else:
+                        row[k] = -1
+                        n_busy -= 1
+
+    return plain
+
+
 def _template(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -> Any:  # noqa: C901
     """The row loop, generic in the task's functions ``step, cost, failed, observe, expert``.
 
@@ -412,6 +518,11 @@ from coachlab.teaching.fastkernel import (
 rows = numba.njit(cache=True)(rows)
 
 
+{plain}
+
+plain = numba.njit(cache=True)(plain)
+
+
 {physics}
 
 physics = numba.njit(cache=True)(physics)
@@ -447,6 +558,7 @@ def _compile(algebra: TaskAlgebra) -> Any:
         digest=digest,
         imports=imports,
         rows=_rows_source(),
+        plain=_inner_source(_plain_template, "plain"),
         physics=_inner_source(_physics_template, "physics"),
     )
     # The digest is part of the name: checkouts (or versions) with other sources never share
@@ -475,6 +587,17 @@ def driver(algebra: TaskAlgebra) -> Any:
                 _REGISTERED.add(helper)
         _DRIVERS[key] = _compile(algebra)
     return _DRIVERS[key].rows
+
+
+def plain(algebra: TaskAlgebra) -> Any:
+    """The task's compiled loop of rows that only act (no teacher, no learning).
+
+    See :func:`_plain_template`: ``plain(coeffs, low, high, centres, n_centres, widths, theta,
+    horizon, states, totals, n_steps, is_failed, last_action)``.
+    """
+    driver(algebra)
+    key = (algebra.step, algebra.cost, algebra.failed, algebra.observe, algebra.expert)
+    return _DRIVERS[key].plain
 
 
 def physics(algebra: TaskAlgebra) -> Any:

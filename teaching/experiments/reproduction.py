@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from coachlab.learners.agent import Plan, after, mean_policy, next_thetas, start
+from coachlab.learners.agent import PS_AGENTS, Plan, after, mean_policy, next_thetas, start
 from coachlab.learners.features import RBFGrid
 from coachlab.learners.search import SearchConfig
 from coachlab.sims.registry import make
@@ -606,6 +606,26 @@ def table_sigma(data: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def table_advice(summary: dict[str, Any]) -> str:
+    """How much advice each advised agent of a preset got: the budget, corrected steps per run."""
+    spec = summary["spec"]
+    budget = spec.get("advice_rollouts")
+    agents = _agents(summary)[1]["agents"]
+    lines = [
+        "advice in the first "
+        + ("all" if budget is None else str(budget))
+        + f" rollouts for every advised agent (advice_rollouts = {budget}); epsilon0 "
+        f"{spec['epsilon0']:g} x {spec['epsilon_decay']:g} per rollout",
+        "",
+        "| agent | corrected steps per run (mean over runs, all rollouts) |",
+        "|---|---|",
+    ]
+    for agent, info in agents.items():
+        if agent not in PS_AGENTS:
+            lines.append(f"| {agent} | {info['feedback_steps_total_mean']:.4g} |")
+    return "\n".join(lines)
+
+
 def table_thresholds() -> str:
     """The fixed thresholds per task."""
     lines = ["| task | threshold |", "|---|---|"]
@@ -622,6 +642,18 @@ def table_claims(data: dict[str, Any]) -> str:
         fig, setup, claim = PAPER[preset]
         ours, verdict = _verdict(preset, data[preset])
         lines.append(f"| {fig} | {setup} | {claim} | {ours} | {verdict} |")
+        if preset == "fig5" and "spread" in data:
+            sp = data["spread"]
+            over = sp["over_teachers"]
+            n = len(sp["teachers"])
+            ours = "final cost, mean over teachers: " + ", ".join(
+                f"{a} {_f(over[a]['final_cost_mean'])} {_ci(over[a]['final_cost_ci_teachers'])}"
+                for a in over
+            )
+            lines.append(
+                f"| Fig. 5 under {n} teachers | as Fig. 5, {n} teachers from one recipe "
+                f"({sp['runs']} runs each) | {claim} | {ours} | {_spread_verdict(sp)} |"
+            )
     return "\n".join(lines)
 
 
@@ -693,6 +725,7 @@ RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "spread": table_spread,
     "teachers": table_teachers,
     "fig4-diff": lambda d: table_fig4(d["fig4"]),
+    "fig12-advice": lambda d: table_advice(d["fig12"]),
     **{p: (lambda d, p=p: table_preset(d[p])) for p in PRESET_ORDER},  # type: ignore[misc]
 }
 

@@ -152,3 +152,28 @@ def test_is_warm_while_another_thread_imports_the_kernel_module():
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert int(out.stdout.split()[-1]) > 0  # the window was really hit: the test can fail
+
+
+@pytest.mark.parametrize("name", task_names())
+@pytest.mark.parametrize("n_rows", [1, 6, 11])
+def test_rows_that_only_act_run_four_at_a_time_with_the_same_bits(name, n_rows):
+    # The plain loop (no teacher, no learning) runs rows in lanes of four and refills a lane
+    # when its row ends: rows that fail at different steps, and row counts that are not a
+    # multiple of four, must give what the numpy reference gives row by row.
+    task = make(name)
+    grid = RBFGrid.for_task(task.spec)
+    rng = np.random.default_rng(7)
+    base = _start_theta(name, grid, task.spec.n_action)[:1]
+    # Scaled copies of a policy that lasts (negative scales fail at once, small ones soon), plus
+    # noise for the tasks whose start weights are zero.
+    scale = np.linspace(-0.5, 1.0, n_rows)[:, None, None]
+    theta = base * scale + rng.normal(0.0, 0.5, (n_rows, *base.shape[1:])) * np.abs(scale)
+    out = {}
+    for backend in ("numpy", "numba"):
+        out[backend] = run_batch(task, grid, theta, rng=np.random.default_rng(3), backend=backend)
+    a, b = out["numpy"], out["numba"]
+    np.testing.assert_array_equal(a.n_steps, b.n_steps)
+    np.testing.assert_array_equal(a.failed, b.failed)
+    np.testing.assert_array_equal(a.costs, b.costs)
+    if name == "cartpole" and n_rows == 11:
+        assert len(set(a.n_steps.tolist())) > 2, "rows must end at different steps"
