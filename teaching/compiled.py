@@ -56,8 +56,9 @@ def plain_for(task: Task) -> Any:
     return fastkernel.plain(task.algebra)
 
 
-def advance_plain(compiled: Any, task: Task, grid: RBFGrid, weights: FloatArray, ro: Rollout,
-                  horizon: int) -> None:
+def advance_plain(
+    compiled: Any, task: Task, grid: RBFGrid, weights: FloatArray, ro: Rollout, horizon: int
+) -> None:
     """Run the rows of ``ro`` with fixed ``weights`` for up to ``horizon`` steps (in place)."""
     low, high = task.spec.bounds_arrays
     compiled(

@@ -87,7 +87,14 @@ def teacher_cost(task_name: str, kind: str = "auto") -> float:
 def run_policy(
     task: Task, grid: RBFGrid, policy: TeacherPolicy, n_starts: int, rng: np.random.Generator
 ) -> FloatArray:
-    """Episode costs ``(n_starts,)`` of ``policy`` acting alone from random starts."""
+    """Episode costs ``(n_starts,)`` of ``policy`` acting alone from random starts.
+
+    An RBF policy runs as a batch of rollouts with its weights (the compiled loop where numba
+    is installed; the same bits as the step loop below, which any other policy runs).
+    """
+    if isinstance(policy, RBFTeacher):
+        weights = np.repeat(policy.theta[None], n_starts, axis=0)
+        return run_batch(task, grid, weights, rng=rng).costs
     spec = task.spec
     states = task.reset(n_starts, rng=rng)
     total = np.zeros(n_starts)
