@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -286,7 +286,7 @@ def _over_teachers(
         boot_speed.append(rr / r)
     pooled_all = np.concatenate(costs)
 
-    def pct(v: list[float]) -> list[float]:
+    def pct(v: Sequence[float]) -> list[float]:
         return [float(x) for x in np.percentile(v, [2.5, 97.5])]
 
     return {
