@@ -18,7 +18,7 @@ import resource
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -250,8 +250,21 @@ def run(args: argparse.Namespace) -> int:
             for i, (name, spec) in enumerate(specs)
         ]
 
+        # Each experiment queues its blocks after the one before it has queued all of its own:
+        # the pool runs blocks first come, first served, and the presets are listed largest
+        # first (Fig. 4's long policy-search blocks), so small blocks fill the end.
+        queued = [threading.Event() for _ in jobs]
+
         def one(name: str, spec: ExperimentSpec, out: Path, position: int) -> str:
-            text = _run_one(name, spec, executor, out, not args.no_progress, position)
+            try:
+                if concurrent and position > 0:
+                    queued[position - 1].wait()
+                text = _run_one(
+                    name, spec, executor, out, not args.no_progress, position,
+                    queued[position].set,
+                )  # fmt: skip
+            finally:
+                queued[position].set()
             timings[name or spec.task] = time.monotonic() - start
             return text
 
@@ -288,7 +301,13 @@ _OUTPUTS = threading.Lock()
 
 
 def _run_one(
-    name: str, spec: ExperimentSpec, executor: Any, out: Path, progress: bool, position: int
+    name: str,
+    spec: ExperimentSpec,
+    executor: Any,
+    out: Path,
+    progress: bool,
+    position: int,
+    submitted: Callable[[], None] | None = None,
 ) -> str:
     """Run one experiment, write its outputs into ``out``; returns its speed-up table."""
     from coachlab.teaching.experiments.report import outputs, speedup_table, write_outputs
@@ -297,7 +316,9 @@ def _run_one(
     out.mkdir(parents=True, exist_ok=True)
     bar = _Bar(name or spec.task, progress, position)
     try:
-        results = run_experiment(spec, executor, checkpoints=FolderCheckpoints(out), progress=bar)
+        results = run_experiment(
+            spec, executor, checkpoints=FolderCheckpoints(out), progress=bar, submitted=submitted
+        )
     except ValueError as exc:  # e.g. --teacher rbf for a task without a teacher file
         raise UsageError(str(exc)) from exc
     finally:

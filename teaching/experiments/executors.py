@@ -73,6 +73,8 @@ class Job:
         progress: Call with rollouts done; over a block they add up to its
             :meth:`~coachlab.teaching.experiments.blocks.Block.n_rollouts`.
         stop: Polled; once set, stop soon and raise :class:`ExperimentCancelled`.
+        submitted: Called once every block has been handed to the executor's queue (so several
+            experiments sharing one pool can queue their blocks in a chosen order).
     """
 
     spec: ExperimentSpec
@@ -80,6 +82,7 @@ class Job:
     finish: Finish
     progress: ProgressSink
     stop: StopToken
+    submitted: Callable[[], None] = lambda: None
 
 
 class Executor(Protocol):
@@ -132,6 +135,7 @@ class InProcess:
             job.progress(n)
             job.stop.check()
 
+        job.submitted()
         for block in job.todo:
             job.stop.check()
             job.finish(block, run_block(job.spec, block, report))
@@ -271,6 +275,7 @@ class WorkerPool:
             for block in job.todo:
                 reported[block.name] = 0
                 futures.add(pool.submit(_pool_block, run_id, job.spec, block))
+            job.submitted()
             while futures:
                 job.stop.check()
                 done, futures = wait(futures, timeout=self.poll_s, return_when=FIRST_COMPLETED)

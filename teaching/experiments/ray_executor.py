@@ -93,6 +93,7 @@ class RayExecutor:
         try:
             task = ray.remote(_ray_block)
             pending: dict[Any, Block] = {task.remote(job.spec, b): b for b in job.todo}
+            job.submitted()
             while pending:
                 if job.stop.is_set():
                     for ref in pending:

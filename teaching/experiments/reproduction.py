@@ -491,7 +491,7 @@ def table_preset(summary: dict[str, Any]) -> str:
     head = (
         f"{spec['task']}, eta {eta}, {spec['runs']} runs x {n} rollouts, seed {spec['seed']}; "
         f"teacher's own cost {_f(summary.get('teacher_cost'))}; fixed threshold "
-        f"{_f(fixed.get('value'))}; wall time {summary['wall_time_s']:.0f} s"
+        f"{_f(fixed.get('value'))} (time: see the timing table)"
     )
     cols = " | ".join(f"r{r}" for r in marks)
     lines = [

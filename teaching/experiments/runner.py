@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -147,6 +147,7 @@ def run_experiment(
     checkpoints: Checkpoints | None = None,
     progress: Progress | None = None,
     stop: StopToken | None = None,
+    submitted: Callable[[], None] | None = None,
 ) -> Results:
     """Run (or resume) an experiment.
 
@@ -156,6 +157,8 @@ def run_experiment(
         checkpoints: Where finished blocks are kept and found again (None: nowhere).
         progress: Told the total, then every rollout done (runs x rollouts).
         stop: Set it to stop early (:class:`ExperimentCancelled`; finished blocks are kept).
+        submitted: Called once every remaining block is queued on the executor (at once when
+            none remain).
 
     Returns:
         The assembled results.
@@ -177,9 +180,12 @@ def run_experiment(
             checkpoints.save(spec, block, curves)
         done[block.name] = curves
 
+    queued = submitted if submitted is not None else (lambda: None)
     if remaining:
         runner = executor if executor is not None else InProcess()
-        runner.run(Job(spec, remaining, finish, sink, stop or StopToken()))
+        runner.run(Job(spec, remaining, finish, sink, stop or StopToken(), queued))
+    else:
+        queued()
     curves = _assemble(spec, done)
     tcost = teacher_cost(spec.task, spec.teacher) if "teacher" in spec.agents else None
     return Results(spec, curves, tcost, time.monotonic() - start)
