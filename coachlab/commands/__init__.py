@@ -12,6 +12,11 @@ def load_average() -> str:
     return f"{os.getloadavg()[0]:.2f}"
 
 
+def niceness() -> int:
+    """This process's nice value (0: normal priority; heavy jobs here run at 19)."""
+    return os.nice(0)
+
+
 def commit() -> str:
     """The short commit of the checkout this package runs from, or "unknown"."""
     try:

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from coachlab.cli import UsageError
-from coachlab.commands import commit, load_average
+from coachlab.commands import commit, load_average, niceness
 from coachlab.teaching.experiments.presets import PRESETS
 from coachlab.teaching.experiments.spec import (
     ExperimentSpec,
@@ -289,6 +289,7 @@ def run(args: argparse.Namespace) -> int:
             "load_start": load_start,
             "load_end": load_average(),
             "commit": commit(),
+            "nice": niceness(),
             "runs": sorted({spec.runs for _, spec in specs}),
             "preset_finished_s": {k: round(v, 2) for k, v in timings.items()},
         }

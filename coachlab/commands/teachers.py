@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from coachlab.cli import UsageError
-from coachlab.commands import commit, load_average
+from coachlab.commands import commit, load_average, niceness
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -67,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
     record: dict[str, Any] = {
         "check": bool(args.check),
         "load_start": load_average(),
+        "nice": niceness(),
         "teachers": {},
     }
     for path, recipe in jobs:

@@ -554,7 +554,8 @@ def table_timing(data: dict[str, Any]) -> str:
         lines.append(
             f"| **all** | {runs} runs "
             f"| **{t['wall_s']:.0f} s** wall, {t['cpu_s']:.0f} s CPU "
-            f"(jobs: {t['jobs']}; load average {t['load_start']} at the start, "
+            f"(jobs: {t['jobs']}; nice {t.get('nice', '-')}; load average {t['load_start']} "
+            "at the start, "
             f"{t['load_end']} at the end; commit {t['commit']}) |"
         )
     return "\n".join(lines)
@@ -567,7 +568,8 @@ def table_teachers(data: dict[str, Any]) -> str:
     lines = [
         f"`coachlab teachers build cartpole{' --check' if t['check'] else ''}`: every teacher "
         f"{what} from its full recipe at commit {t['commit']}, one after the other in one "
-        f"process (load average {t['load_start']} at the start, {t['load_end']} at the end)",
+        f"process at nice {t.get('nice', '-')} (load average {t['load_start']} at the start, "
+        f"{t['load_end']} at the end)",
         "",
         "| teacher file | recipe seed | candidates x rollouts | chosen candidate | own cost "
         "| result | wall time | CPU time |",
