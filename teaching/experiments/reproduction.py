@@ -554,11 +554,19 @@ def table_timing(data: dict[str, Any]) -> str:
         lines.append(
             f"| **all** | {runs} runs "
             f"| **{t['wall_s']:.0f} s** wall, {t['cpu_s']:.0f} s CPU "
-            f"(jobs: {t['jobs']}; nice {t.get('nice', '-')}; load average {t['load_start']} "
+            f"(jobs: {t['jobs']}; {_nice(t)}; load average {t['load_start']} "
             "at the start, "
             f"{t['load_end']} at the end; commit {t['commit']}) |"
         )
     return "\n".join(lines)
+
+
+def _nice(record: dict[str, Any]) -> str:
+    """At what priority a timed run ran (older records did not say)."""
+    nice = record.get("nice")
+    if nice is None:
+        return "priority not recorded"
+    return "normal priority" if nice == 0 else f"at nice {nice}"
 
 
 def table_teachers(data: dict[str, Any]) -> str:
@@ -568,7 +576,7 @@ def table_teachers(data: dict[str, Any]) -> str:
     lines = [
         f"`coachlab teachers build cartpole{' --check' if t['check'] else ''}`: every teacher "
         f"{what} from its full recipe at commit {t['commit']}, one after the other in one "
-        f"process at nice {t.get('nice', '-')} (load average {t['load_start']} at the start, "
+        f"process, {_nice(t)} (load average {t['load_start']} at the start, "
         f"{t['load_end']} at the end)",
         "",
         "| teacher file | recipe seed | candidates x rollouts | chosen candidate | own cost "
