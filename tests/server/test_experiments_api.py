@@ -324,11 +324,14 @@ def test_openapi_documents_models_and_errors(server):
 
 def test_restart_during_an_experiment_resumes_it(tmp_path):
     data = tmp_path / "data"
-    body = {**LONG, "rollouts": 150, "runs": 4, "agents": ["coach"], "eta": [0.2]}
+    # eta 0: COACH learns to balance, so its episodes grow long and the run lasts some seconds
+    # (at eta 0.2 the rebuilt teacher's COACH barely learns: short episodes, and the whole run
+    # could end before the server is shut down).
+    body = {**LONG, "rollouts": 300, "runs": 4, "agents": ["coach"], "eta": [0.0]}
     with ServerThread(settings_for(data, experiment_workers=1)) as srv:
         eid = create(srv, body).json()["id"]
         before = wait_for(
-            srv, eid, lambda i: i["status"] == "running" and i["progress"]["done"] >= 150
+            srv, eid, lambda i: i["status"] == "running" and i["progress"]["done"] >= 300
         )
         assert before["progress"]["done"] < before["progress"]["total"]
     # The first server has shut down mid-run: the experiment says so and keeps its blocks.
@@ -336,7 +339,7 @@ def test_restart_during_an_experiment_resumes_it(tmp_path):
         info = status(srv, eid)
         assert info["status"] == "interrupted" and "resume" in info["error"]
         kept = info["progress"]["done"]
-        assert kept >= 150
+        assert kept >= 300
     with ServerThread(settings_for(data)) as srv:
         info = status(srv, eid)
         assert info["status"] in ("queued", "running") and info["n_resumes"] == 1
