@@ -15,13 +15,13 @@ from __future__ import annotations
 import json
 import re
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from coachlab.learners.agent import Plan, after, mean_policy, next_thetas, start
+from coachlab.learners.agent import PS_AGENTS, Plan, after, mean_policy, next_thetas, start
 from coachlab.learners.features import RBFGrid
 from coachlab.learners.search import SearchConfig
 from coachlab.sims.registry import make
@@ -101,7 +101,7 @@ def collect(results: Path, out: Path = DOCS_RESULTS, timing: dict[str, Any] | No
         (out / "timing.json").write_text(json.dumps(timing, indent=1) + "\n")
 
 
-def sigma_trace(runs: int = 20, rollouts: int = 300, seed: int = 0) -> dict[str, Any]:
+def sigma_trace(runs: int = 50, rollouts: int = 300, seed: int = 0) -> dict[str, Any]:
     """Mean search variance (trace(Sigma) / n_params) after every update, cart-pole, per method.
 
     Runs the agent protocol (the same functions as every experiment) for CEM, PI^BB and PI^BB-CMA
@@ -133,81 +133,276 @@ def sigma_trace(runs: int = 20, rollouts: int = 300, seed: int = 0) -> dict[str,
     return out
 
 
+#: Fig. 5's advised agents, run under every shipped cart-pole teacher by :func:`teacher_spread`.
+SPREAD_AGENTS = ("coach", "sequential", "simultaneous")
+
+
 def teacher_spread(
-    agents: tuple[str, ...] = ("coach", "simultaneous"),
-    runs: int = 10,
-    rollouts: int = 60,
+    agents: tuple[str, ...] = SPREAD_AGENTS,
+    runs: int = 25,
+    rollouts: int = 300,
     seed: int = 0,
+    jobs: int = 1,
 ) -> dict[str, Any]:
     """Fig. 5's advised agents under every shipped cart-pole teacher (the spread over teachers).
 
-    Each teacher file (the shipped one and the ``_seedN`` ones, all made from the same recipe with
-    different seeds) teaches ``runs`` runs of each agent at eta 0 with Fig. 5's settings; per
-    teacher: its own cost, each agent's final cost and rollouts to the fixed threshold.
+    Every teacher file (the shipped one and the ``_seedN`` ones, all made by the same recipe with
+    other seeds, each picked by its own cost before any learning result was seen) teaches the
+    same blocks of Fig. 5 (eta 0, the same seeds: under the shipped teacher the curves are the
+    first ``runs`` x ``rollouts`` of Fig. 5's). PI^BB-CMA, which no teacher advises, runs once
+    as the reference of the speed-up.
+
+    Args:
+        agents: Advised agents.
+        runs: Runs per teacher and agent.
+        rollouts: Rollouts per run.
+        seed: Master seed (Fig. 5's is 0).
+        jobs: Worker processes.
+
+    Returns:
+        Per teacher and agent: the final cost with a CI over runs, rollouts to the fixed threshold
+        and the speed-up over PI^BB-CMA with CIs over runs; per agent over teachers: the mean with
+        a CI over teachers and one over teachers and runs (:func:`_over_teachers`).
     """
     from coachlab.teaching import teachers as t
-    from coachlab.teaching.agents import run_agent
+    from coachlab.teaching.experiments.blocks import blocks, run_block
+    from coachlab.teaching.experiments.executors import WorkerPool
     from coachlab.teaching.experiments.presets import resolve
-    from coachlab.teaching.experiments.report import per_run_final, rollouts_to_reach
+    from coachlab.teaching.experiments.report import (
+        bootstrap_ci,
+        final_stats,
+        per_run_final,
+        reach_ci,
+    )
 
     spec = resolve("fig5", {"runs": runs, "rollouts": rollouts, "seed": seed})
-    config = spec.agent_config()
     task = make("cartpole")
     threshold = THRESHOLDS["cartpole"]
-    out: dict[str, Any] = {"runs": runs, "rollouts": rollouts, "seed": seed, "teachers": {}}
-    for path in t.teacher_files("cartpole"):
+    files = t.teacher_files("cartpole")
+    todo: list[tuple[str, Any, Any]] = []  # (teacher file or "", block, policy)
+    for block in blocks(spec):
+        if block.agent == "pibb-cma":
+            todo.append(("", block, None))
+    for path in files:
+        policy = t.rbf_teacher(np.asarray(json.loads(path.read_text())["theta"]), task)
+        todo += [(path.name, b, policy) for b in blocks(spec) if b.agent in agents]
+    if jobs > 1:
+        with WorkerPool(jobs) as pool:
+            futures = [pool.submit(run_block, spec, b, None, p) for _, b, p in todo]
+            parts = [f.result() for f in futures]
+    else:
+        parts = [run_block(spec, b, None, p) for _, b, p in todo]
+    cost: dict[tuple[str, str], list[Any]] = {}
+    for (name, block, _), curves in zip(todo, parts, strict=True):
+        cost.setdefault((name, block.agent), []).append((block.first_run, curves.cost))
+    merged = {
+        k: np.concatenate([c for _, c in sorted(v, key=lambda p: p[0])]) for k, v in cost.items()
+    }
+    ref = merged[("", "pibb-cma")]
+    out: dict[str, Any] = {
+        "task": "cartpole",
+        "eta": 0.0,
+        "runs": runs,
+        "rollouts": rollouts,
+        "seed": seed,
+        "threshold": threshold,
+        "selection": "each teacher: the best of its recipe's candidates by own mean cost from "
+        "random starts (coachlab.teaching.teachers.Recipe, pick 'best')",
+        "reference": {
+            "agent": "pibb-cma",
+            "final_cost_mean": final_stats(ref)[0],
+            "fixed_threshold": reach_ci(ref, None, threshold),
+        },
+        "teachers": {},
+    }
+    for path in files:
         data = json.loads(path.read_text())
-        policy = t.rbf_teacher(np.asarray(data["theta"], dtype=np.float64), task)
-        entry: dict[str, Any] = {"seed": data["recipe"]["seed"], "own_cost": data["cost"]}
+        entry: dict[str, Any] = {
+            "seed": data["recipe"]["seed"],
+            "own_cost": data["cost"],
+            "agents": {},
+        }
         for agent in agents:
-            curves = run_agent(
-                task,
-                agent,
-                0.0,
-                runs,
-                rollouts,
-                config=config,
-                teacher=policy,
-                rng=np.random.default_rng(seed),
-            )
-            entry[agent] = {
-                "final_cost_mean": float(np.mean(per_run_final(curves.cost))),
-                "rollouts_to_threshold": rollouts_to_reach(curves.cost, threshold),
+            c = merged[(path.name, agent)]
+            finals = per_run_final(c)
+            entry["agents"][agent] = {
+                "final_cost_mean": float(finals.mean()),
+                "final_cost_ci": bootstrap_ci(finals),
+                "fixed_threshold": reach_ci(c, ref, threshold),
             }
         out["teachers"][path.name] = entry
+    out["over_teachers"] = {
+        agent: _over_teachers([merged[(p.name, agent)] for p in files], ref, threshold)
+        for agent in agents
+    }
     return out
 
 
-def table_spread(data: dict[str, Any]) -> str:
-    """One row per teacher, then the range and a bootstrap CI over teachers."""
-    from coachlab.teaching.experiments.report import bootstrap_ci
+def _over_teachers(
+    costs: list[Any], ref: Any, threshold: float, n_boot: int = 500
+) -> dict[str, Any]:
+    """One agent's final cost, rollouts to ``threshold`` and speed-up over teachers.
 
+    "Over teachers": each teacher's value counts once (the mean over teachers, a bootstrap CI
+    resampling teachers). "Over teachers and runs": the runs of all teachers pooled into one mean
+    curve; the two-level bootstrap resamples teachers, then runs within each resampled teacher
+    (and the reference's runs), so the interval holds both sources of spread. A curve that never
+    reaches the threshold counts as the budget (as in :func:`~coachlab.teaching.experiments.
+    report.reach_ci`).
+
+    Args:
+        costs: Per teacher, the ``(n_runs, n_rollouts)`` executed costs.
+        ref: ``(n_runs, n_rollouts)`` executed costs of the PS reference.
+        threshold: The fixed threshold.
+        n_boot: Resamples of the two-level bootstrap.
+    """
+    from coachlab.teaching.experiments.report import (
+        BOOT_SEED,
+        bootstrap_ci,
+        per_run_final,
+        rollouts_to_reach,
+    )
+
+    budget = costs[0].shape[1]
+
+    def reach(c: Any) -> int:
+        r = rollouts_to_reach(c, threshold)
+        return budget if r is None else r
+
+    ref_reach = reach(ref)
+    finals = np.array([per_run_final(c).mean() for c in costs])
+    reaches = np.array([float(reach(c)) for c in costs])
+    speeds = ref_reach / reaches
+    rng = np.random.default_rng(BOOT_SEED)
+    boot_final, boot_reach, boot_speed = [], [], []
+    n_t = len(costs)
+    for _ in range(n_boot):
+        picks = [costs[i] for i in rng.integers(0, n_t, n_t)]
+        pooled = np.concatenate([c[rng.integers(0, c.shape[0], c.shape[0])] for c in picks])
+        r = reach(pooled)
+        rr = reach(ref[rng.integers(0, ref.shape[0], ref.shape[0])])
+        boot_final.append(per_run_final(pooled).mean())
+        boot_reach.append(r)
+        boot_speed.append(rr / r)
+    pooled_all = np.concatenate(costs)
+
+    def pct(v: Sequence[float]) -> list[float]:
+        return [float(x) for x in np.percentile(v, [2.5, 97.5])]
+
+    return {
+        "n_teachers": n_t,
+        "final_cost_per_teacher": [float(v) for v in finals],
+        "final_cost_mean": float(finals.mean()),
+        "final_cost_ci_teachers": bootstrap_ci(finals),
+        "final_cost_ci_teachers_runs": pct(boot_final),
+        "rollouts_per_teacher": [int(v) for v in reaches],
+        "rollouts_mean": float(reaches.mean()),
+        "rollouts_ci_teachers": bootstrap_ci(reaches),
+        "rollouts_pooled": reach(pooled_all),
+        "rollouts_ci_teachers_runs": pct(boot_reach),
+        "n_teachers_reaching": int(np.sum(reaches < budget)),
+        "reference_rollouts": ref_reach,
+        "speedup_is_lower_bound": ref_reach == budget,
+        "speedup_per_teacher": [float(v) for v in speeds],
+        "speedup_mean": float(speeds.mean()),
+        "speedup_ci_teachers": bootstrap_ci(speeds),
+        "speedup_pooled": ref_reach / reach(pooled_all),
+        "speedup_ci_teachers_runs": pct(boot_speed),
+    }
+
+
+def table_spread(data: dict[str, Any]) -> str:
+    """Per teacher and agent: final cost, rollouts to threshold, speed-up; then over teachers."""
     sp = data["spread"]
     teachers = sp["teachers"]
-    agents = [k for k in next(iter(teachers.values())) if k not in ("seed", "own_cost")]
-    head = " | ".join(f"{a} final | {a} rollouts to threshold" for a in agents)
+    agents = list(sp["over_teachers"])
+    ref = sp["reference"]
+    bound = ">= " if ref["fixed_threshold"]["rollouts"] is None else ""
     lines = [
-        f"eta 0, Fig. 5's settings, {sp['runs']} runs x {sp['rollouts']} rollouts per teacher "
-        f"and agent, seed {sp['seed']}",
+        f"cart-pole, eta 0, Fig. 5's settings and seeds, {sp['runs']} runs x {sp['rollouts']} "
+        f"rollouts per teacher and agent, seed {sp['seed']}; fixed threshold "
+        f"{_f(sp['threshold'])}; reference PI^BB-CMA (no teacher): final cost "
+        f"{_f(ref['final_cost_mean'])}, reaches the threshold: "
+        f"{ref['fixed_threshold']['rollouts'] or 'never (counted as the budget)'}",
         "",
-        f"| teacher (recipe seed) | own cost | {head} |",
-        "|---|---|" + "---|---|" * len(agents),
+        "Final cost (mean of each run's last 10 rollouts) [95 % CI over runs]:",
+        "",
+        "| teacher (recipe seed) | own cost | " + " | ".join(agents) + " |",
+        "|---|---|" + "---|" * len(agents),
     ]
     for entry in teachers.values():
-        row = " | ".join(
-            f"{_f(entry[a]['final_cost_mean'])} | {entry[a]['rollouts_to_threshold'] or 'never'}"
+        cells = [
+            f"{_f(entry['agents'][a]['final_cost_mean'])} "
+            f"{_ci(entry['agents'][a]['final_cost_ci'])}"
+            for a in agents
+        ]
+        lines.append(f"| {entry['seed']} | {_f(entry['own_cost'])} | " + " | ".join(cells) + " |")
+    over = sp["over_teachers"]
+    lines += [
+        "| mean over teachers [CI over teachers] | | "
+        + " | ".join(
+            f"{_f(over[a]['final_cost_mean'])} {_ci(over[a]['final_cost_ci_teachers'])}"
             for a in agents
         )
-        lines.append(f"| {entry['seed']} | {_f(entry['own_cost'])} | {row} |")
-    cells: list[str] = []
-    for a in agents:
-        finals = np.array([e[a]["final_cost_mean"] for e in teachers.values()])
-        cells.append(f"{_f(float(finals.mean()))} {_ci(bootstrap_ci(finals))}")
-        reach = [e[a]["rollouts_to_threshold"] for e in teachers.values()]
-        hit = [r for r in reach if r is not None]
-        cells.append(f"{len(hit)} of {len(reach)} reach it")
-    lines.append("| mean over teachers [95 % CI] | | " + " | ".join(cells) + " |")
+        + " |",
+        "| pooled [CI over teachers and runs] | | "
+        + " | ".join(
+            f"{_f(over[a]['final_cost_mean'])} {_ci(over[a]['final_cost_ci_teachers_runs'])}"
+            for a in agents
+        )
+        + " |",
+        "",
+        "Rollouts to the fixed threshold [95 % CI over runs] (over teachers, a teacher under "
+        "which it never reaches it counts as the budget); speed-up over PI^BB-CMA [CI]:",
+        "",
+        "| teacher (recipe seed) | "
+        + " | ".join(f"{a} rollouts | {a} speed-up" for a in agents)
+        + " |",
+        "|---|" + "---|---|" * len(agents),
+    ]
+    for entry in teachers.values():
+        cells = [f"{_reach(entry['agents'][a])} | {_speed(entry['agents'][a])}" for a in agents]
+        lines.append(f"| {entry['seed']} | " + " | ".join(cells) + " |")
+    lines += [
+        "| mean over teachers [CI over teachers] | "
+        + " | ".join(
+            f"{over[a]['rollouts_mean']:.3g} {_ci(over[a]['rollouts_ci_teachers'], 3)} | "
+            f"{bound}{over[a]['speedup_mean']:.3g}x {_ci(over[a]['speedup_ci_teachers'], 3)}"
+            for a in agents
+        )
+        + " |",
+        "| pooled [CI over teachers and runs] | "
+        + " | ".join(
+            f"{over[a]['rollouts_pooled']} {_ci(over[a]['rollouts_ci_teachers_runs'], 3)} | "
+            f"{bound}{over[a]['speedup_pooled']:.3g}x "
+            f"{_ci(over[a]['speedup_ci_teachers_runs'], 3)}"
+            for a in agents
+        )
+        + " |",
+        "",
+        _spread_verdict(sp),
+    ]
     return "\n".join(lines)
+
+
+def _spread_verdict(sp: dict[str, Any]) -> str:
+    """What the spread says about Fig. 5's claims, from the numbers."""
+    over = sp["over_teachers"]
+    n = next(iter(over.values()))["n_teachers"]
+    agents = list(over)
+    faster = [a for a in agents if over[a]["speedup_ci_teachers_runs"][0] > 1.0]
+    best = {
+        name: min(e["agents"], key=lambda a: e["agents"][a]["final_cost_mean"])
+        for name, e in sp["teachers"].items()
+    }
+    hybrid_best = sum(b != "coach" for b in best.values())
+    reaching = ", ".join(f"{a} {over[a]['n_teachers_reaching']} of {n}" for a in agents)
+    return (
+        f"Over the {n} teachers: teachers under which the agent reaches the threshold: "
+        f"{reaching}; faster than PI^BB-CMA with the CI over teachers and runs above 1x: "
+        f"{', '.join(faster) or 'none'}; a hybrid ends best under {hybrid_best} of {n} teachers "
+        "(COACH under the others)."
+    )
 
 
 def plot_sigma(data: dict[str, Any], path: Path) -> None:
@@ -243,8 +438,9 @@ def load(folder: Path = DOCS_RESULTS) -> dict[str, Any]:
         path = folder / preset / "summary.json"
         if path.exists():
             out[preset] = json.loads(path.read_text())
-    for name in ("timing", "sigma", "spread"):
-        path = folder / (f"{name}.json" if name == "timing" else f"{name}/summary.json")
+    for name in ("timing", "sigma", "spread", "teachers"):
+        flat = name in ("timing", "teachers")
+        path = folder / (f"{name}.json" if flat else f"{name}/summary.json")
         if path.exists():
             out[name] = json.loads(path.read_text())
     return out
@@ -295,7 +491,7 @@ def table_preset(summary: dict[str, Any]) -> str:
     head = (
         f"{spec['task']}, eta {eta}, {spec['runs']} runs x {n} rollouts, seed {spec['seed']}; "
         f"teacher's own cost {_f(summary.get('teacher_cost'))}; fixed threshold "
-        f"{_f(fixed.get('value'))}; wall time {summary['wall_time_s']:.0f} s"
+        f"{_f(fixed.get('value'))} (time: see the timing table)"
     )
     cols = " | ".join(f"r{r}" for r in marks)
     lines = [
@@ -337,25 +533,65 @@ def table_fig4(summary: dict[str, Any]) -> str:
 
 def table_timing(data: dict[str, Any]) -> str:
     """Wall time per preset and of the whole run, CPU time, load average, commit."""
-    t = data.get("timing")
-    own = (t or {}).get("preset_wall_s", {})
-    lines = ["| preset | runs x rollouts | wall time |", "|---|---|---|"]
+    t = data.get("timing") or {}
+    finished = t.get("preset_finished_s", {})
+    if finished:  # the presets ran at once on one pool
+        lines = [
+            "| preset | runs x rollouts | done after (all presets run at once, from the start) |",
+            "|---|---|---|",
+        ]
+    else:
+        lines = ["| preset | runs x rollouts | wall time |", "|---|---|---|"]
     for preset in PRESET_ORDER:
         if preset in data:
             s = data[preset]
             spec = s["spec"]
-            wall = own.get(preset, s["wall_time_s"])
-            mark = " (own run)" if preset in own else ""
-            lines.append(f"| {preset} | {spec['runs']} x {spec['rollouts']} | {wall:.0f} s{mark} |")
+            wall = finished.get(preset, s["wall_time_s"])
+            lines.append(f"| {preset} | {spec['runs']} x {spec['rollouts']} | {wall:.0f} s |")
     if t:
+        runs = t.get("runs", "-")
+        runs = ", ".join(str(r) for r in runs) if isinstance(runs, list) else runs
         lines.append(
-            f"| **all** | {t.get('runs', '-')} runs "
+            f"| **all** | {runs} runs "
             f"| **{t['wall_s']:.0f} s** wall, {t['cpu_s']:.0f} s CPU "
-            f"(jobs: {t['jobs']}; load average {t['load_start']} at the start, "
+            f"(jobs: {t['jobs']}; {_nice(t)}; load average {t['load_start']} "
+            "at the start, "
             f"{t['load_end']} at the end; commit {t['commit']}) |"
         )
-        for name, wall in t.get("teacher_build_s", {}).items():
-            lines.append(f"| teacher {name} | full recipe | {wall:.0f} s |")
+    return "\n".join(lines)
+
+
+def _nice(record: dict[str, Any]) -> str:
+    """At what priority a timed run ran (older records did not say)."""
+    nice = record.get("nice")
+    if nice is None:
+        return "priority not recorded"
+    return "normal priority" if nice == 0 else f"at nice {nice}"
+
+
+def table_teachers(data: dict[str, Any]) -> str:
+    """The full-recipe rebuild of every shipped teacher: result, own cost, wall and CPU time."""
+    t = data["teachers"]
+    what = "rebuilt and compared (--check)" if t["check"] else "built"
+    lines = [
+        f"`coachlab teachers build cartpole{' --check' if t['check'] else ''}`: every teacher "
+        f"{what} from its full recipe at commit {t['commit']}, one after the other in one "
+        f"process, {_nice(t)} (load average {t['load_start']} at the start, "
+        f"{t['load_end']} at the end)",
+        "",
+        "| teacher file | recipe seed | candidates x rollouts | chosen candidate | own cost "
+        "| result | wall time | CPU time |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, e in t["teachers"].items():
+        r = e["recipe"]
+        lines.append(
+            f"| {name} | {r['seed']} | {r['n_candidates']} x {r['n_rollouts']} | {e['chosen']} "
+            f"| {_f(e['own_cost'])} | {e['result']} | {e['wall_s']:.0f} s | {e['cpu_s']:.0f} s |"
+        )
+    wall = sum(e["wall_s"] for e in t["teachers"].values())
+    cpu = sum(e["cpu_s"] for e in t["teachers"].values())
+    lines.append(f"| **all** | | | | | | **{wall:.0f} s** | {cpu:.0f} s |")
     return "\n".join(lines)
 
 
@@ -380,6 +616,26 @@ def table_sigma(data: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def table_advice(summary: dict[str, Any]) -> str:
+    """How much advice each advised agent of a preset got: the budget, corrected steps per run."""
+    spec = summary["spec"]
+    budget = spec.get("advice_rollouts")
+    agents = _agents(summary)[1]["agents"]
+    lines = [
+        "advice in the first "
+        + ("all" if budget is None else str(budget))
+        + f" rollouts for every advised agent (advice_rollouts = {budget}); epsilon0 "
+        f"{spec['epsilon0']:g} x {spec['epsilon_decay']:g} per rollout",
+        "",
+        "| agent | corrected steps per run (mean over runs, all rollouts) |",
+        "|---|---|",
+    ]
+    for agent, info in agents.items():
+        if agent not in PS_AGENTS:
+            lines.append(f"| {agent} | {info['feedback_steps_total_mean']:.4g} |")
+    return "\n".join(lines)
+
+
 def table_thresholds() -> str:
     """The fixed thresholds per task."""
     lines = ["| task | threshold |", "|---|---|"]
@@ -396,6 +652,18 @@ def table_claims(data: dict[str, Any]) -> str:
         fig, setup, claim = PAPER[preset]
         ours, verdict = _verdict(preset, data[preset])
         lines.append(f"| {fig} | {setup} | {claim} | {ours} | {verdict} |")
+        if preset == "fig5" and "spread" in data:
+            sp = data["spread"]
+            over = sp["over_teachers"]
+            n = len(sp["teachers"])
+            ours = "final cost, mean over teachers: " + ", ".join(
+                f"{a} {_f(over[a]['final_cost_mean'])} {_ci(over[a]['final_cost_ci_teachers'])}"
+                for a in over
+            )
+            lines.append(
+                f"| Fig. 5 under {n} teachers | as Fig. 5, {n} teachers from one recipe "
+                f"({sp['runs']} runs each) | {claim} | {ours} | {_spread_verdict(sp)} |"
+            )
     return "\n".join(lines)
 
 
@@ -465,7 +733,9 @@ RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "thresholds": lambda d: table_thresholds(),
     "sigma": table_sigma,
     "spread": table_spread,
+    "teachers": table_teachers,
     "fig4-diff": lambda d: table_fig4(d["fig4"]),
+    "fig12-advice": lambda d: table_advice(d["fig12"]),
     **{p: (lambda d, p=p: table_preset(d[p])) for p in PRESET_ORDER},  # type: ignore[misc]
 }
 
