@@ -16,9 +16,12 @@ simulated minutes = wall minutes x S. What is not scaled: the server's own laten
 websocket round trip), which at S = 4 counts four times as much in simulated time as at S = 1, so
 a speed-4 run is slightly pessimistic for the teacher.
 
-``python -m coachlab.bench.teaching [--speed 4] [--minutes 5] [--seeds 5] [--quick]
+``python -m coachlab.bench.teaching [--speed 4] [--minutes 5] [--seeds 5] [--quick] [--merge]
 [--out docs/results/teaching.json]``; the results go under ``"live"`` -> the task list in the
-JSON, and ``python -m coachlab.bench.teaching_doc`` puts them into docs/reproduction.md.
+JSON, and ``python -m coachlab.bench.teaching_doc`` puts them into docs/reproduction.md. With
+``--merge`` the sessions of other (task, agent, eta, seed) cases already stored under the same
+task list are kept and the summary covers them all, so a benchmark can be measured in short
+runs (each command is recorded).
 """
 
 from __future__ import annotations
@@ -103,6 +106,7 @@ def run_case(
     )
     return {
         **case.__dict__,
+        "minutes": minutes,
         "episodes": episodes,
         "minutes_to_full": first,
         "n_presses": report.n_presses,
@@ -168,6 +172,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--etas", default="0,0.2")
     p.add_argument("--quick", action="store_true", help="one short cart-pole session (tests)")
     p.add_argument("--out", type=Path, default=Path("docs/results/teaching.json"))
+    p.add_argument(
+        "--merge", action="store_true", help="keep the stored sessions of the other cases"
+    )
     args = p.parse_args(argv)
     if not 0.25 <= args.speed <= 4:
         p.error(f"--speed must be in 0.25...4, got {args.speed}")
@@ -191,24 +198,42 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                     flush=True,
                 )
                 results.append(r)
-    out = {
-        "command": "python -m coachlab.bench.teaching "
+    command = (
+        "python -m coachlab.bench.teaching "
         f"--speed {args.speed:g} --minutes {args.minutes:g} --seeds {len(seeds)} "
         f"--tasks {','.join(tasks)} --agents {','.join(agents)} "
-        f"--etas {','.join(f'{e:g}' for e in etas)}",
+        f"--etas {','.join(f'{e:g}' for e in etas)}" + (" --merge" if args.merge else "")
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    stored = json.loads(args.out.read_text()) if args.out.exists() else {}
+    key = ",".join(tasks)
+    commands, sessions = [command], results
+    before = stored.get("live", {}).get(key)
+    if args.merge and before is not None:
+        if before["speed"] != args.speed or before["teacher"] != HUMAN.__dict__:
+            p.error("--merge needs the stored sessions' speed and teacher")
+        new = {(r["task"], r["agent"], r["eta"], r["seed"]) for r in results}
+        kept = [
+            r
+            for r in before["sessions"]
+            if (r["task"], r["agent"], r["eta"], r["seed"]) not in new
+        ]
+        commands = [*before.get("commands", [before["command"]]), command]
+        sessions = kept + results
+    out = {
+        "command": command,
+        "commands": commands,
         "speed": args.speed,
         "minutes": args.minutes,
         "teacher": HUMAN.__dict__,
         "references": refs,
-        "summary": summarise(results),
-        "sessions": results,
+        "summary": summarise(sessions),
+        "sessions": sessions,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    stored = json.loads(args.out.read_text()) if args.out.exists() else {}
     # One entry per task set (beside the headless results of bench/teaching_doc.py).
-    stored.setdefault("live", {})[",".join(tasks)] = out
+    stored.setdefault("live", {})[key] = out
     args.out.write_text(json.dumps(stored, indent=1))
-    plot(results, args.out.with_name(f"{args.out.stem}_{'_'.join(tasks)}.png"))
+    plot(sessions, args.out.with_name(f"{args.out.stem}_{'_'.join(tasks)}.png"))
     for row in out["summary"]:
         print(json.dumps(row))
     return out

@@ -10,6 +10,12 @@ teacher's corrections; its magnitude is the adaptive learning rate of the policy
 
 with e the assumed error magnitude (half the action range by default). All arrays carry a
 leading run axis so many runs learn in lock-step; rows without feedback are left untouched.
+
+``normalised_model`` divides the psi step by |f_cred|^2 (normalised LMS), so one correction moves
+H at the credited state exactly beta of the way to h, whatever the number and width of the
+features. With the paper's step, H moves by beta |f_cred|^2 (h - H): with normalised RBFs
+|f_cred|^2 is about 0.02 on the cart-pole's 256 features, so H, and with it the learning rate
+alpha, stays near 0.1 under a person's few presses per second (measured live, issue 14).
 """
 
 from __future__ import annotations
@@ -36,6 +42,9 @@ class CoachConfig:
     """e per action dimension [action units]; None means half the action range."""
     credit: CreditAssigner = field(default_factory=CreditAssigner.uniform)
     """Delay model for crediting feedback to past steps (default uniform 0.2-0.6 s)."""
+    normalised_model: bool = False
+    """Divide the human model's step by |f_cred|^2 (H moves beta of the way to h per correction);
+    False is the paper's Alg. 3 step."""
 
     def __post_init__(self) -> None:
         if not 0 < self.beta <= 1:
@@ -130,8 +139,23 @@ class Coach:
         psi = self.psi[rows]  # (r, F, A)
         big_h = np.clip(dot_features(f_cred, psi), -1.0, 1.0)
         mask = hr != 0
-        psi = psi + self.config.beta * ((hr - big_h) * mask)[:, None, :] * f_cred[:, :, None]
+        f_model = f_cred
+        if self.config.normalised_model:
+            f_model = model_features(f_cred)
+        psi = psi + self.config.beta * ((hr - big_h) * mask)[:, None, :] * f_model[:, :, None]
         alpha = np.abs(np.clip(dot_features(f_cred, psi), -1.0, 1.0))
         self.psi[rows] = psi
         self.theta[rows] += (alpha * hr * self.e)[:, None, :] * f_cred[:, :, None]
         self.n_corrections[rows] += 1
+
+
+def model_features(f_cred: FloatArray) -> FloatArray:
+    """f_cred / |f_cred|^2 per row ``(n_rows, n_features)`` (zero rows stay zero).
+
+    The normalised-LMS direction of the human model's step: f_cred . (beta (h - H) f_model) is
+    beta (h - H) exactly. A zero f_cred (a correction before the credit window has any history,
+    at an episode's first steps) gets no step, as with the paper's rule.
+    """
+    norm2 = dot_features(f_cred, f_cred[:, :, None])[:, 0]  # the compiled kernel's order
+    safe = np.where(norm2 > 0.0, norm2, 1.0)
+    return np.where((norm2 > 0.0)[:, None], f_cred / safe[:, None], 0.0)

@@ -76,9 +76,9 @@ def advance_compiled(compiled: Any, args: list[Any], coach: Coach | None) -> Non
 
 
 # Positions of the per-step arguments of the compiled row loop (see fastkernel.rows).
-NEWEST, KIND, GIVEN_H, GIVEN_ACTION, USE_GIVEN, HORIZON, N_FEEDBACK = 11, 15, 22, 23, 24, 25, 30
+NEWEST, KIND, GIVEN_H, GIVEN_ACTION, USE_GIVEN, HORIZON, N_FEEDBACK = 11, 16, 23, 24, 25, 26, 31
 # Positions of the COACH arrays and of the first of the rollout's arrays (rollout_args).
-THETA, PSI, HIST, ROLLOUT = 7, 9, 10, 26
+THETA, PSI, HIST, ROLLOUT = 7, 9, 10, 27
 
 
 def rollout_args(ro: Rollout) -> list[Any]:
@@ -130,15 +130,16 @@ def kernel_args(
     if coach is not None:
         theta, psi, hist = coach.theta, coach.psi, coach.history
         credit, e, beta = coach.credit_weights, coach.e, coach.config.beta
+        normalise = coach.config.normalised_model
         newest = np.full(n_rows, coach.newest, dtype=np.int64)
     else:
         theta = np.ascontiguousarray(weights, dtype=np.float64)
         psi, hist = zeros(n_rows, 1, 1), zeros(n_rows, 1, 1)
-        credit, e, beta = ones(1), zeros(n_a), 0.0
+        credit, e, beta, normalise = ones(1), zeros(n_a), 0.0, False
         newest = np.zeros(n_rows, dtype=np.int64)
     return [
         alg.coeffs, tc, low, high, grid.padded_centres, grid.n_centres_array, grid.width_array,
-        theta, coach is not None, psi, hist, newest, credit, e, beta,
+        theta, coach is not None, psi, hist, newest, credit, e, beta, normalise,
         kind, t_theta, eps, eta, delay, give, flip, given_h, given_action, use_given,
         horizon, *rollout_args(ro),
     ]  # fmt: skip

@@ -164,15 +164,32 @@ def _dot(f: FloatArray, w: FloatArray, j: int) -> float:
 
 @numba.njit(cache=True)  # type: ignore[misc]
 def _coach(
-    h: FloatArray, fc: FloatArray, theta: FloatArray, psi: FloatArray, e: FloatArray, beta: float
+    h: FloatArray,
+    fc: FloatArray,
+    theta: FloatArray,
+    psi: FloatArray,
+    e: FloatArray,
+    beta: float,
+    normalise: bool,
 ) -> None:
-    """COACH (paper Alg. 3) on one row's ``theta``/``psi`` ``(F, A)``, as learners.coach."""
+    """COACH (paper Alg. 3) on one row's ``theta``/``psi`` ``(F, A)``, as learners.coach.
+
+    ``normalise``: the human model's step along f_cred / |f_cred|^2 (CoachConfig.normalised_model).
+    """
+    norm2 = 1.0
+    if normalise:
+        norm2 = fc[0] * fc[0]
+        for q in range(1, fc.shape[0]):
+            norm2 += fc[q] * fc[q]
     for j in range(h.shape[0]):
         mask = 1.0 if h[j] != 0.0 else 0.0
         big_h = min(max(_dot(fc, psi, j), -1.0), 1.0)
         step_psi = beta * ((h[j] - big_h) * mask)
         for q in range(fc.shape[0]):
-            psi[q, j] = psi[q, j] + step_psi * fc[q]
+            if not normalise:
+                psi[q, j] = psi[q, j] + step_psi * fc[q]
+            elif norm2 > 0.0:
+                psi[q, j] = psi[q, j] + step_psi * (fc[q] / norm2)
         alpha = abs(min(max(_dot(fc, psi, j), -1.0), 1.0))
         gain = alpha * h[j] * e[j]
         for q in range(fc.shape[0]):
@@ -211,6 +228,7 @@ def _correct(
     psi: FloatArray,
     e: FloatArray,
     beta: float,
+    normalise: bool,
 ) -> bool:
     """Apply one correction ``h`` (n_action,) to a row's COACH; False if it is all zero."""
     any_h = False
@@ -218,7 +236,7 @@ def _correct(
         any_h = any_h or h[j] != 0.0
     if any_h:
         _credited(f, hist, newest, credit, fc)
-        _coach(h, fc, theta, psi, e, beta)
+        _coach(h, fc, theta, psi, e, beta, normalise)
     return any_h
 
 
@@ -300,6 +318,7 @@ def _template(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -> A
         credit: FloatArray,
         e: FloatArray,
         beta: float,
+        normalise: bool,
         kind: int,
         t_theta: FloatArray,
         eps: FloatArray,
@@ -354,7 +373,7 @@ def _template(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -> A
                 if kind == GIVEN:
                     for m in range(given_h.shape[2]):
                         if _correct(
-                            given_h[t, r, m], f, hr, newest[r], credit, fc, th, ps, e, beta
+                            given_h[t, r, m], f, hr, newest[r], credit, fc, th, ps, e, beta, normalise
                         ):
                             n_feedback[r] += 1
                 elif kind != NO_TEACHER:
@@ -376,7 +395,7 @@ def _template(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -> A
                     if t >= delay and asks:
                         seen = (t - delay) % (delay + 1)
                         _advice(past_t[seen], past_l[seen], flip[t, r], eta[r], h)
-                        if _correct(h, f, hr, newest[r], credit, fc, th, ps, e, beta):
+                        if _correct(h, f, hr, newest[r], credit, fc, th, ps, e, beta, normalise):
                             n_feedback[r] += 1
                 totals[r] += cost(c, s, a)
                 n_steps[r] += 1

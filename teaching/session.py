@@ -138,7 +138,9 @@ class TeachingSession:
             if config.immediate_credit
             else CreditAssigner.uniform(config.credit_low, config.credit_high, spec.dt)
         )
-        coach_config = CoachConfig(config.beta, config.error_magnitude, credit)
+        coach_config = CoachConfig(
+            config.beta, config.error_magnitude, credit, config.normalised_model
+        )
         self._coach = Coach(
             coach_config, np.zeros((1, n_features, n_action)), self._low, self._high
         )

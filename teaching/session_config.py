@@ -38,6 +38,10 @@ class SessionConfig:
     """Longest assumed human reaction delay [s]."""
     immediate_credit: bool = False
     """Credit corrections to the current step (for simulated teachers without delay)."""
+    normalised_model: bool = True
+    """COACH's human model moves beta of the way to each correction at the credited state
+    (``CoachConfig.normalised_model``): at a person's few presses per second the paper's step
+    leaves the learning rate near 0.1 (issue 14). False: the paper's Alg. 3 step."""
     n_coach_episodes: int = 30
     """Sequential: COACH episodes before policy search (paper: 30 for real users)."""
     search_method: Method = "pibb-cma"
@@ -91,6 +95,8 @@ class SessionConfig:
         if unknown:
             raise ValueError(f"unknown session config keys: {', '.join(sorted(unknown))}")
         values = dict(data)
+        # Sessions stored before the field existed ran the paper's step: replay them with it.
+        values.setdefault("normalised_model", False)
         if values.get("error_magnitude") is not None:
             values["error_magnitude"] = tuple(float(e) for e in values["error_magnitude"])
         return cls(**values)

@@ -9,8 +9,10 @@ from coachlab.learners.credit import CreditAssigner
 LOW, HIGH = np.array([-10.0]), np.array([10.0])
 
 
-def make(n_runs=1, n_features=2, credit=None):
-    cfg = CoachConfig(beta=0.3, credit=credit or CreditAssigner.immediate())
+def make(n_runs=1, n_features=2, credit=None, normalised=False):
+    cfg = CoachConfig(
+        beta=0.3, credit=credit or CreditAssigner.immediate(), normalised_model=normalised
+    )
     return Coach(cfg, np.zeros((n_runs, n_features, 1)), LOW, HIGH)
 
 
@@ -70,3 +72,26 @@ def test_human_model_saturates_at_one():
         coach.correct(np.array([[1.0]]))
     h_model = coach.psi[0, 0, 0]
     assert h_model == pytest.approx(1.0, abs=1e-6)
+
+
+def test_normalised_human_model_moves_beta_of_the_way_by_hand():
+    coach = make(normalised=True)
+    f = np.array([[0.5, 0.5]])  # |f|^2 = 0.5
+    coach.observe(f)
+    coach.correct(np.array([[1.0]]))
+    # psi = 0.3 (1 - 0) f / 0.5 = [.3, .3]; H = f.psi = .3 (= beta); theta = .3*10*f = [1.5, 1.5]
+    np.testing.assert_allclose(coach.psi[0, :, 0], [0.3, 0.3])
+    np.testing.assert_allclose(coach.theta[0, :, 0], [1.5, 1.5])
+    coach.observe(f)
+    coach.correct(np.array([[1.0]]))
+    # psi += 0.3 (1 - .3) f / .5 = [.21, .21] -> [.51, .51]; H = .51; theta += .51*10*f = 2.55
+    np.testing.assert_allclose(coach.psi[0, :, 0], [0.51, 0.51])
+    np.testing.assert_allclose(coach.theta[0, :, 0], [4.05, 4.05])
+    # The paper's step on the same features (test above): H only .15 after the first press.
+
+
+def test_normalised_model_ignores_a_correction_without_credited_features():
+    coach = make(credit=CreditAssigner((0.0, 1.0)), normalised=True)
+    coach.observe(np.array([[1.0, 0.0]]))  # the credited step (one back) is still empty
+    coach.correct(np.array([[1.0]]))
+    assert np.all(coach.psi == 0.0) and np.all(coach.theta == 0.0)

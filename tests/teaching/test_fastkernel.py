@@ -39,7 +39,7 @@ def _start_theta(name, grid, n_action):
     return np.repeat(theta[None], N_ROWS, axis=0) + rng.normal(0, 0.05, (N_ROWS, *theta.shape))
 
 
-def _run(name, backend, *, kind, delayed, learn=True, inputs=None):
+def _run(name, backend, *, kind, delayed, learn=True, inputs=None, normalised=False):
     task = make(name)
     grid = RBFGrid.for_task(task.spec)
     low, high = task.spec.action_bounds
@@ -47,7 +47,8 @@ def _run(name, backend, *, kind, delayed, learn=True, inputs=None):
     coach = teacher = None
     if learn:
         credit = CreditAssigner.uniform() if delayed else CreditAssigner.immediate()
-        coach = Coach(CoachConfig(credit=credit), theta0, low, high)
+        config = CoachConfig(credit=credit, normalised_model=normalised)
+        coach = Coach(config, theta0, low, high)
     if kind is not None:
         policy, _ = load_teacher(name, kind)
         teacher = TeacherRun(policy, np.full(N_ROWS, 0.3), np.full(N_ROWS, 0.2), 5 * delayed)
@@ -85,6 +86,15 @@ def test_compiled_equals_numpy_with_coach_and_teacher_over_full_episodes(name, k
     batch, coach = a
     assert batch.n_steps.max() == make(name).spec.max_steps, "a full-length episode"
     assert batch.n_feedback.min() > 0 and np.all(coach.n_corrections == batch.n_feedback)
+
+
+@pytest.mark.parametrize("name", task_names())
+def test_compiled_equals_numpy_with_the_normalised_human_model(name):
+    a = _run(name, "numpy", kind="expert", delayed=True, normalised=True)
+    b = _run(name, "numba", kind="expert", delayed=True, normalised=True)
+    _assert_same(a, b)
+    # The option is live: the paper's step gives other weights.
+    assert not np.array_equal(a[1].psi, _run(name, "numpy", kind="expert", delayed=True)[1].psi)
 
 
 @pytest.mark.parametrize("name", task_names())
