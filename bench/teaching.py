@@ -167,6 +167,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--speed", type=float, default=4.0, help="session speed 0.25-4 (4)")
     p.add_argument("--minutes", type=float, default=5.0, help="simulated minutes per session")
     p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--first-seed", type=int, default=0, help="seeds first-seed ... + seeds - 1")
     p.add_argument("--tasks", default="cartpole,pendulum")
     p.add_argument("--agents", default="coach,simultaneous")
     p.add_argument("--etas", default="0,0.2")
@@ -179,7 +180,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if not 0.25 <= args.speed <= 4:
         p.error(f"--speed must be in 0.25...4, got {args.speed}")
     tasks, agents = args.tasks.split(","), args.agents.split(",")
-    etas, seeds = [float(e) for e in args.etas.split(",")], list(range(args.seeds))
+    etas = [float(e) for e in args.etas.split(",")]
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     if args.quick:
         tasks, agents, etas, seeds, args.minutes = ["cartpole"], ["coach"], [0.0], [0], 0.25
     cases = [Case(t, a, e, s) for t in tasks for a in agents for e in etas for s in seeds]
@@ -201,7 +203,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     command = (
         "python -m coachlab.bench.teaching "
         f"--speed {args.speed:g} --minutes {args.minutes:g} --seeds {len(seeds)} "
-        f"--tasks {','.join(tasks)} --agents {','.join(agents)} "
+        + (f"--first-seed {seeds[0]} " if seeds and seeds[0] else "")
+        + f"--tasks {','.join(tasks)} --agents {','.join(agents)} "
         f"--etas {','.join(f'{e:g}' for e in etas)}" + (" --merge" if args.merge else "")
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -214,9 +217,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             p.error("--merge needs the stored sessions' speed and teacher")
         new = {(r["task"], r["agent"], r["eta"], r["seed"]) for r in results}
         kept = [
-            r
-            for r in before["sessions"]
-            if (r["task"], r["agent"], r["eta"], r["seed"]) not in new
+            r for r in before["sessions"] if (r["task"], r["agent"], r["eta"], r["seed"]) not in new
         ]
         commands = [*before.get("commands", [before["command"]]), command]
         sessions = kept + results

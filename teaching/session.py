@@ -17,7 +17,9 @@ kernel.
 In ``teleop`` mode the keys drive the actuator directly and the learner is left alone, for the
 paper's Table 2 comparison. Time only passes through :class:`~coachlab.teaching.events.Tick`
 events; a correction that arrives between ticks is applied in the next step, to the credited
-features of the last 0.2-0.6 s (the default uniform human-delay window). Given the seed, the
+features of the last 0.2-0.6 s (the default uniform human-delay window). A key whose meaning
+depends on the state (the pendulum's effector-space keys) is read in the state of the frame the
+person pressed about (``keys_at_seen_state``). Given the seed, the
 session is a deterministic function of the order of its inputs and the step each arrived at, which
 :mod:`coachlab.teaching.replay` uses to re-run a logged session (its names are re-exported here,
 as are the configuration's from :mod:`coachlab.teaching.session_config`).
@@ -68,6 +70,10 @@ from coachlab.teaching.session_config import (
     SessionConfig,
     build_task,
 )
+
+#: Steps of past states kept to read a key in the state its person saw (2.56 s at 50 Hz: a
+#: 0.6 s reaction delay at speed 4 is 120 steps).
+SEEN_STEPS = 128
 
 __all__ = [
     "AGENTS", "MODES", "Agent", "LoggedInput", "ReplayResult",
@@ -176,6 +182,9 @@ class TeachingSession:
         self._seq = 0
         self.frame_id = 0
         self.i_episode = 0
+        # States by frame id (ring), from the running episode's first frame on.
+        self._seen = np.zeros((SEEN_STEPS, spec.n_state))
+        self._first_frame = 0
         self._stepper = RowStepper(self.task, self._grid, self._coach, backend)
         self._episode = self._new_episode(self._coach.theta[0])
 
@@ -262,11 +271,25 @@ class TeachingSession:
     def _new_episode(self, theta: FloatArray) -> _Episode:
         self._coach.theta[0] = theta
         self._coach.reset_history()
-        return _Episode(
+        episode = _Episode(
             rollout=Rollout.start(self.task, 1, self._rng),
             theta_start=np.array(theta),
             psi_start=np.array(self._coach.psi[0]),
         )
+        self._first_frame = self.frame_id
+        self._seen[self.frame_id % SEEN_STEPS] = episode.state
+        return episode
+
+    def _seen_state(self, frame_id: int | None) -> FloatArray:
+        """The state of frame ``frame_id`` of the running episode, else the current state."""
+        if (
+            self.config.keys_at_seen_state
+            and frame_id is not None
+            and self._first_frame <= frame_id <= self.frame_id
+            and self.frame_id - frame_id < SEEN_STEPS
+        ):
+            return self._seen[frame_id % SEEN_STEPS]
+        return self._episode.state
 
     def _cost(self, is_failed: bool) -> float:
         """The episode's cost so far (and at its end), by the headless kernel's aggregation."""
@@ -348,6 +371,7 @@ class TeachingSession:
             pending.clear()
             self._h_recent += h_step
         self.frame_id += 1
+        self._seen[self.frame_id % SEEN_STEPS] = ep.state
         effects: list[Effect] = []
         rollout = ep.rollout
         step = int(rollout.n_steps[0])
@@ -438,10 +462,12 @@ class TeachingSession:
         if selection is not None:
             self._selection = selection
             return [self._key_effect(event, zeros, True, "select"), self._publish()]
-        h = self.keymap.correction(event.key, self._episode.state, self._selection)
         idle = self._idle_reason()
         if self.mode == "teleop":
+            h = self.keymap.correction(event.key, self._episode.state, self._selection)
             return [self._key_effect(event, h, idle is None, idle or "teleop"), self._publish()]
+        # A correction is about what the person saw (a reaction time ago), tele-op about now.
+        h = self.keymap.correction(event.key, self._seen_state(event.frame_id), self._selection)
         reason = idle
         if reason is None and self.phase == "ps":
             reason = "ps_phase"

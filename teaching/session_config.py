@@ -42,6 +42,10 @@ class SessionConfig:
     """COACH's human model moves beta of the way to each correction at the credited state
     (``CoachConfig.normalised_model``): at a person's few presses per second the paper's step
     leaves the learning rate near 0.1 (issue 14). False: the paper's Alg. 3 step."""
+    keys_at_seen_state: bool = True
+    """A key whose meaning depends on the state (the pendulum's "push the weight right") is read
+    in the state of the frame the person pressed about (the key message's ``frame_id``), not in
+    the state when it arrives a reaction time later. False: the arrival state."""
     n_coach_episodes: int = 30
     """Sequential: COACH episodes before policy search (paper: 30 for real users)."""
     search_method: Method = "pibb-cma"
@@ -97,6 +101,7 @@ class SessionConfig:
         values = dict(data)
         # Sessions stored before the field existed ran the paper's step: replay them with it.
         values.setdefault("normalised_model", False)
+        values.setdefault("keys_at_seen_state", False)
         if values.get("error_magnitude") is not None:
             values["error_magnitude"] = tuple(float(e) for e in values["error_magnitude"])
         return cls(**values)

@@ -318,3 +318,33 @@ def test_pendulum_effector_rule():
     side = np.array([np.pi / 2, 0.0])  # weight to the side: up pushes +
     assert km.correction("ArrowUp", side, 0).tolist() == [1.0]
     assert km.correction("ArrowDown", side, 0).tolist() == [-1.0]
+
+
+def test_a_state_dependent_key_is_read_in_the_state_the_person_saw():
+    # Pendulum: right means h = sign(cos theta) ("push the weight right", DESIGN.md).
+    s = TeachingSession(SessionConfig(task="pendulum", seed=0))
+    s.handle(Tick())
+    seen_id, seen = s.frame_id, np.array(s.frame().state)  # hanging: cos > 0, so right = +1
+    assert np.cos(seen[0]) > 0
+    s.handle(Tick())
+    s._episode.rollout.states[0] = [2.5, 0.0]  # it swung past horizontal: cos < 0 now
+
+    def h_of(session, frame_id):
+        (logged,) = of_type(
+            session.handle(KeyDown("ArrowRight", frame_id=frame_id)), FeedbackLogged
+        )
+        session.handle(KeyUp("ArrowRight"))
+        return logged.h
+
+    assert h_of(s, seen_id) == (1.0,)
+    assert h_of(s, None) == (-1.0,)  # no frame id: the arrival state
+    assert h_of(s, s.frame_id + 5) == (-1.0,)  # a frame not shown yet: the arrival state
+    legacy = TeachingSession(SessionConfig(task="pendulum", seed=0, keys_at_seen_state=False))
+    legacy.handle(Tick())
+    legacy_id = legacy.frame_id
+    legacy.handle(Tick())
+    legacy._episode.rollout.states[0] = [2.5, 0.0]
+    assert h_of(legacy, legacy_id) == (-1.0,)
+    # Configs stored before the field existed replay with the arrival state (and paper step).
+    old = SessionConfig.from_dict({"task": "pendulum"})
+    assert not old.keys_at_seen_state and not old.normalised_model

@@ -1,0 +1,177 @@
+"""Why teaching is slow at human pace: the live session and teacher on a virtual clock.
+
+The same :class:`~coachlab.teaching.session.TeachingSession` and
+:class:`~coachlab.teaching.live_teacher.LiveTeacher` as the live benchmark
+(:mod:`coachlab.bench.teaching`), with the transport replaced by a virtual 50 Hz clock: one tick
+per step (speed 1), every state frame goes to the teacher, and its key messages reach the session
+at the first tick at or after they are due. So there is no server latency and no machine load:
+minutes are simulated minutes, and a profile takes seconds. Per case it reports the minutes to
+the first full-length episode (as the live benchmark judges it), the presses per second, the
+share of advice the rate limit dropped, and what one press does: the change of the policy's
+action at the state the press arrived in (median |f(s) . delta theta| per applied correction)
+and COACH's learning rate alpha = |H| at that state after the press.
+
+``python -m coachlab.bench.teaching_profile [--seeds 3] [--out docs/results/teaching.json]``
+stores the profile under ``"profile"``; ``python -m coachlab.bench.teaching_doc`` renders it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import json
+import statistics
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coachlab.bench.teaching import HUMAN, success
+from coachlab.learners.policy import dot_features
+from coachlab.teaching.events import EpisodeEnded, Frame, KeyDown, KeyUp, PublishState, Tick
+from coachlab.teaching.live_teacher import KeyPress, LiveTeacher, LiveTeacherConfig
+from coachlab.teaching.session import SessionConfig, TeachingSession
+from coachlab.teaching.teachers import teacher_cost
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One profiled setting: session overrides and teacher overrides."""
+
+    name: str
+    session: dict[str, Any] = field(default_factory=dict)
+    teacher: dict[str, Any] = field(default_factory=dict)
+
+
+#: What is profiled: the paper's COACH step against the normalised human model at human pace;
+#: on the pendulum also where its keys are read and how the reaction delay limits learning.
+VARIANTS: dict[str, tuple[Variant, ...]] = {
+    "cartpole": (
+        Variant("paper step (Alg. 3)", {"normalised_model": False}),
+        Variant("paper step, no rate limit (24 presses/s)", {"normalised_model": False},
+                {"max_rate": 24.0, "hold_ms": 20.0}),
+        Variant("normalised human model (session default)"),
+    ),
+    "pendulum": (
+        Variant("paper step, keys read on arrival",
+                {"normalised_model": False, "keys_at_seen_state": False}),
+        Variant("normalised human model, keys read on arrival", {"keys_at_seen_state": False}),
+        Variant("normalised, keys read in the seen state (session default)"),
+        Variant("same, credit window 0.25-0.35 s (the teacher's delay +- jitter)",
+                {"credit_low": 0.25, "credit_high": 0.35}),
+        Variant("same, teacher without delay, immediate credit", {"immediate_credit": True},
+                {"delay_ms": 0.0, "jitter_ms": 0.0}),
+    ),
+}  # fmt: skip
+
+
+def message(frame: Frame) -> dict[str, Any]:
+    """The fields of a ``state`` message the teacher reads (as server/manager.py sends them)."""
+    return {
+        "frame_id": frame.frame_id,
+        "episode": frame.i_episode,
+        "step": frame.step,
+        "state": list(frame.state),
+        "action": list(frame.action),
+        "mode": frame.mode,
+        "phase": frame.phase,
+        "paused": frame.is_paused,
+        "finished": frame.is_finished,
+        "selection": frame.selection,
+    }
+
+
+def run_virtual(
+    config: SessionConfig, teacher: LiveTeacherConfig, minutes: float, *, seed: int
+) -> dict[str, Any]:
+    """Teach one session for ``minutes`` simulated minutes on the virtual clock."""
+    session = TeachingSession(config)
+    live = LiveTeacher(config.task, teacher, rng=np.random.default_rng(seed))
+    dt = session.task.spec.dt
+    grid, coach = session._grid, session._coach  # the profile reads the learner's internals
+    due: list[tuple[float, int, KeyPress]] = []
+    episodes: list[dict[str, Any]] = []
+    changes: list[float] = []
+    alphas: list[float] = []
+    n_pushed = 0
+    for k in range(int(round(minutes * 60.0 / dt))):
+        now = k * dt
+        while due and due[0][0] <= now:
+            press = heapq.heappop(due)[2]
+            kind = KeyDown if press.action == "down" else KeyUp
+            session.handle(kind(press.key, frame_id=press.seen_frame_id))
+        n_before = len(session._pending)
+        theta = session.theta if n_before else None
+        obs = session.task.observe(session.state[None])
+        effects = session.handle(Tick())
+        if theta is not None and not any(isinstance(e, EpisodeEnded) for e in effects):
+            f = grid(obs)
+            du = dot_features(f, (session.theta - theta)[None])[0]
+            changes.append(float(np.max(np.abs(du))) / n_before)
+            alphas.append(float(np.max(np.abs(dot_features(f, coach.psi)[0].clip(-1, 1)))))
+        for e in effects:
+            if isinstance(e, PublishState):
+                for p in live.on_state(message(e.frame), now):
+                    n_pushed += 1
+                    heapq.heappush(due, (p.at, n_pushed, p))
+            elif isinstance(e, EpisodeEnded):
+                episodes.append({"minute": (k + 1) * dt / 60.0, "steps": e.n_steps, "cost": e.cost})
+    n_presses = live.n_advice - live.n_dropped
+    return {
+        "episodes": episodes,
+        "n_presses": n_presses,
+        "n_dropped": live.n_dropped,
+        "presses_per_s": n_presses / (minutes * 60.0),
+        "median_action_change": statistics.median(changes) if changes else None,
+        "median_alpha": statistics.median(alphas) if alphas else None,
+    }
+
+
+def profile(task: str, seeds: list[int], minutes: float) -> list[dict[str, Any]]:
+    """Every variant of ``task`` over ``seeds`` (COACH, eta = 0, the human-paced teacher)."""
+    reference = teacher_cost(task) if task == "pendulum" else None
+    rows = []
+    for variant in VARIANTS[task]:
+        runs = []
+        for seed in seeds:
+            config = SessionConfig(task=task, agent="coach", seed=seed, **variant.session)
+            r = run_virtual(config, replace(HUMAN, **variant.teacher), minutes, seed=seed)
+            first = next(
+                (
+                    e["minute"]
+                    for e in r["episodes"]
+                    if success(task, e["steps"], e["cost"], reference)
+                ),
+                None,
+            )
+            best = min(e["cost"] for e in r["episodes"])
+            runs.append({"seed": seed, "minutes_to_full": first, "best_cost": best, **r})
+            del runs[-1]["episodes"]
+            print(f"{task} {variant.name} seed {seed}: {first} min, best {best:.0f}", flush=True)
+        rows.append({"task": task, "variant": variant.name, "minutes": minutes, "runs": runs})
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the profile and store it in the teaching results JSON."""
+    p = argparse.ArgumentParser(prog="python -m coachlab.bench.teaching_profile")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--tasks", default="cartpole,pendulum")
+    p.add_argument("--out", type=Path, default=Path("docs/results/teaching.json"))
+    args = p.parse_args(argv)
+    minutes = {"cartpole": 3.0, "pendulum": 2.0}
+    rows = []
+    for task in args.tasks.split(","):
+        rows += profile(task, list(range(args.seeds)), minutes.get(task, 3.0))
+    stored = json.loads(args.out.read_text()) if args.out.exists() else {}
+    stored["profile"] = {
+        "command": f"python -m coachlab.bench.teaching_profile --seeds {args.seeds} "
+        f"--tasks {args.tasks}",
+        "rows": rows,
+    }
+    args.out.write_text(json.dumps(stored, indent=1))
+
+
+if __name__ == "__main__":
+    main()
