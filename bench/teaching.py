@@ -138,6 +138,24 @@ def summarise(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def merge(
+    before: dict[str, Any] | None, results: list[dict[str, Any]], command: str
+) -> tuple[list[str], list[dict[str, Any]]]:
+    """Commands and sessions of a stored benchmark entry plus a new run (``--merge``).
+
+    A stored session of a (task, agent, eta, seed) case the new run measured again is dropped.
+    """
+    if before is None:
+        return [command], results
+    new = {_case_key(r) for r in results}
+    kept = [r for r in before["sessions"] if _case_key(r) not in new]
+    return [*before.get("commands", [before["command"]]), command], kept + results
+
+
+def _case_key(r: dict[str, Any]) -> tuple[str, str, float, int]:
+    return (r["task"], r["agent"], r["eta"], r["seed"])
+
+
 def plot(results: list[dict[str, Any]], path: Path) -> None:
     """Episode length vs. simulated minutes, one panel per task."""
     import matplotlib
@@ -210,17 +228,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     stored = json.loads(args.out.read_text()) if args.out.exists() else {}
     key = ",".join(tasks)
-    commands, sessions = [command], results
-    before = stored.get("live", {}).get(key)
-    if args.merge and before is not None:
-        if before["speed"] != args.speed or before["teacher"] != HUMAN.__dict__:
-            p.error("--merge needs the stored sessions' speed and teacher")
-        new = {(r["task"], r["agent"], r["eta"], r["seed"]) for r in results}
-        kept = [
-            r for r in before["sessions"] if (r["task"], r["agent"], r["eta"], r["seed"]) not in new
-        ]
-        commands = [*before.get("commands", [before["command"]]), command]
-        sessions = kept + results
+    before = stored.get("live", {}).get(key) if args.merge else None
+    if before is not None and (
+        before["speed"] != args.speed or before["teacher"] != HUMAN.__dict__
+    ):
+        p.error("--merge needs the stored sessions' speed and teacher")
+    commands, sessions = merge(before, results, command)
     out = {
         "command": command,
         "commands": commands,

@@ -89,18 +89,32 @@ def render(data: dict[str, Any]) -> str:
         "",
         "## Beyond the paper: learning from people in minutes, and robust advice",
         "",
-        "These figures were measured before the benchmark's random starts landed: the cart-pole "
-        "then started upright at rest (the degenerate start the Fig. 4-7 section above no "
-        "longer uses). They are to be re-measured on the random-start benchmark.",
-        "",
     ]
     for live in data.get("live", {}).values():
+        commands = live.get("commands", [live["command"]])
         lines += [
             "### Live teaching benchmark (minutes at human pace)",
             "",
-            f"`{live['command']}` (session speed {live['speed']:g}; the teacher's delay, jitter, "
-            "hold and press rate divided by the speed, so it is human-paced in simulated time; "
-            "server latency is not scaled, see bench/teaching.py).",
+            "Measured on the random-start benchmark (every episode starts from the task's seeded "
+            "random start), through a real server, with "
+            + " and ".join(f"`{c}`" for c in commands)
+            + f". Session speed {live['speed']:g}: the session takes {live['speed']:g} steps per "
+            "50 Hz tick and the teacher's delay, jitter, hold and press rate are divided by the "
+            "speed, so in simulated time it is the human-paced teacher (at most "
+            f"{live['teacher']['max_rate']:g} presses/s, {live['teacher']['delay_ms']:g} +- "
+            f"{live['teacher']['jitter_ms']:g} ms reaction delay). **Minutes are simulated "
+            f"minutes** = wall minutes x {live['speed']:g}: what a person at speed 1 would spend "
+            "in wall minutes, except that the server's own latency (a tick, the websocket round "
+            f"trip) is not scaled and so counts {live['speed']:g} times in simulated time "
+            "(pessimistic for the teacher). A session's minute is stamped when its first "
+            "full-length episode *ends*: on the cart-pole a 5000-step episode alone lasts 100 s "
+            "= 1.67 minutes."
+            + "".join(
+                f" {task}: full length = an episode cost no worse than the teacher policy's "
+                f"own mean cost, {ref:.1f}."
+                for task, ref in live.get("references", {}).items()
+                if ref is not None
+            ),
             "",
             "| task | agent | eta | seeds | reached | median minutes to a full-length episode |",
             "|---|---|---|---|---|---|",
@@ -114,7 +128,7 @@ def render(data: dict[str, Any]) -> str:
         lines += ["", "Per session (profile: presses sent, advice dropped by the rate limit):", ""]
         for r in live["sessions"]:
             steps = [e["steps"] for e in r["episodes"]]
-            per_min = r["n_presses"] / live["minutes"]
+            per_min = r["n_presses"] / r.get("minutes", live["minutes"])
             wanted = r["n_presses"] + r["n_dropped"]
             lines.append(
                 f"- {r['task']} {r['agent']} eta={r['eta']:g} seed {r['seed']}: "
@@ -123,10 +137,16 @@ def render(data: dict[str, Any]) -> str:
                 f"{100 * r['n_dropped'] / max(wanted, 1):.0f} % of the advice dropped"
             )
         lines.append("")
+    lines += _profile_lines(data.get("profile"))
     head = data.get("headless")
     if head is not None:
         lines += [
             "### Robust hybrid vs. pure policy search (headless)",
+            "",
+            "These headless figures were measured before the benchmark's random starts landed: "
+            "the cart-pole then started upright at rest (the degenerate start the Fig. 4-7 "
+            "section above no longer uses). They are to be re-measured on the random-start "
+            "benchmark.",
             "",
             "Agent `robust` (learners/robust.py, through the agent protocol): Simultaneous "
             "COACH+PS whose policy-search cost signal (i) gates the corrected theta' (handed on "
@@ -165,6 +185,44 @@ def render(data: dict[str, Any]) -> str:
         lines.append("")
     lines.append(END)
     return "\n".join(lines) + "\n"
+
+
+def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
+    """The profile table (bench/teaching_profile.py) of why teaching is slow at human pace."""
+    if profile is None:
+        return []
+    lines = [
+        "### Why it was slow at human pace (profile, virtual clock)",
+        "",
+        f"`{profile['command']}`: the same session and teacher (COACH, eta = 0, the human-paced "
+        "teacher) on a virtual 50 Hz clock, no server: simulated minutes, no latency. "
+        "'Action change' is the median change of the policy's action per applied press at the "
+        "state it arrived in, alpha = |H| COACH's learning rate there after the press "
+        "(medians over the session, then over seeds).",
+        "",
+        "| task | variant | reached | median minutes | best cost (median) | presses/s | "
+        "advice dropped | action change per press | alpha |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in profile["rows"]:
+        runs = row["runs"]
+        mins = [math.inf if r["minutes_to_full"] is None else r["minutes_to_full"] for r in runs]
+        med = float(np.median(mins))
+        wanted = sum(r["n_presses"] + r["n_dropped"] for r in runs)
+        dropped = 100 * sum(r["n_dropped"] for r in runs) / max(wanted, 1)
+
+        def median_of(name: str, runs: list[dict[str, Any]] = runs) -> float:
+            return float(np.median([r[name] for r in runs if r[name] is not None]))
+
+        lines.append(
+            f"| {row['task']} | {row['variant']} | {sum(m != math.inf for m in mins)} of "
+            f"{len(runs)} | {'not reached' if med == math.inf else f'{med:.2f}'} | "
+            f"{median_of('best_cost'):.0f} | {median_of('presses_per_s'):.1f} | "
+            f"{dropped:.0f} % | {median_of('median_action_change'):.3g} | "
+            f"{median_of('median_alpha'):.2f} |"
+        )
+    lines.append("")
+    return lines
 
 
 def rewrite(doc: str, section: str) -> str:

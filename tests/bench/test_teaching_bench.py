@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from coachlab.bench.teaching import HUMAN, main, scaled, success, summarise
+from coachlab.bench.teaching import HUMAN, main, merge, scaled, success, summarise
 
 
 def test_teacher_timing_is_divided_by_the_speed():
@@ -48,3 +48,28 @@ def test_quick_run_teaches_a_live_session(tmp_path):
     minutes = [e["minute"] for e in session["episodes"]]
     assert minutes == sorted(minutes) and minutes[0] > 0
     assert (tmp_path / "t_cartpole.png").stat().st_size > 0
+
+
+def test_merge_keeps_the_other_cases_and_replaces_a_re_measured_one():
+    def session(agent, seed, minute):
+        return {"task": "cartpole", "agent": agent, "eta": 0.0, "seed": seed, "m": minute}
+
+    before = {"command": "a", "sessions": [session("coach", 0, 1.0), session("coach", 1, 2.0)]}
+    commands, sessions = merge(before, [session("coach", 1, 3.0)], "b")
+    assert commands == ["a", "b"]
+    assert [(s["seed"], s["m"]) for s in sessions] == [(0, 1.0), (1, 3.0)]
+    assert merge(None, [session("coach", 0, 1.0)], "c") == (["c"], [session("coach", 0, 1.0)])
+
+
+def test_profile_drives_the_session_on_a_virtual_clock():
+    from coachlab.bench.teaching_profile import run_virtual
+    from coachlab.teaching.session import SessionConfig
+
+    config = SessionConfig(task="cartpole", seed=0, max_steps=100)
+    a = run_virtual(config, HUMAN, 0.2, seed=0)
+    # 0.2 simulated minutes = 600 steps; every episode but the running one is logged.
+    assert sum(e["steps"] for e in a["episodes"]) <= 600 and len(a["episodes"]) >= 5
+    assert a["n_presses"] > 0 and a["median_action_change"] > 0
+    # At most 10 presses per simulated second.
+    assert a["presses_per_s"] <= HUMAN.max_rate
+    assert run_virtual(config, HUMAN, 0.2, seed=0) == a  # a virtual clock: deterministic

@@ -166,15 +166,15 @@ def test_live_teacher_advice_follows_eq_12_13():
         LiveTeacherConfig(eta=2)
 
 
-@pytest.mark.xfail(
-    reason="since the random-start benchmark (issue 10), 8 live episodes of a delayed teacher at "
-    "speed x2 do not improve the cost (seeds 0-5 measured: no trend; issue 14, open)",
-    strict=False,
-)
 def test_simulated_teacher_improves_a_live_policy(server):
+    # 20 episodes of at most 300 steps: with the normalised human model (the session default)
+    # the last three gained over 100 cost units on the first three in 8 of 8 seeds of a
+    # virtual-clock prototype; with the paper's step (normalised_model=False) in none of them
+    # by 50 (issue 14). The duration only guards against a hang.
     with CoachlabClient(server.url) as api:
         sid = api.create_session("cartpole", "coach", seed=1, max_steps=300).session_id
-    report = teach(server.ws_url, sid, TEACHER, episodes=8, speed=2, seed=0)
+    report = teach(server.ws_url, sid, TEACHER, episodes=20, duration_s=100, speed=2, seed=0)
+    assert len(report.costs) == 20, report.reason
     first, last = np.mean(report.costs[:3]), np.mean(report.costs[-3:])
     # Cart-pole cost is sum(|x| - 1): lower = balanced longer.
-    assert last < first - 10, f"no improvement: {report.costs}"
+    assert last < first - 50, f"no improvement: {report.costs}"
