@@ -372,9 +372,8 @@ def _template(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -> A
                     hr[newest[r], :] = f
                 if kind == GIVEN:
                     for m in range(given_h.shape[2]):
-                        if _correct(
-                            given_h[t, r, m], f, hr, newest[r], credit, fc, th, ps, e, beta, normalise
-                        ):
+                        h_m = given_h[t, r, m]
+                        if _correct(h_m, f, hr, newest[r], credit, fc, th, ps, e, beta, normalise):
                             n_feedback[r] += 1
                 elif kind != NO_TEACHER:
                     slot = t % (delay + 1)
