@@ -89,6 +89,19 @@ def render(data: dict[str, Any]) -> str:
         "",
         "## Beyond the paper: learning from people in minutes, and robust advice",
         "",
+        "What makes a person's few corrections count (issue 14; measured with the profile "
+        "below): (1) COACH's human model H now moves beta of the way to each correction at the "
+        "credited state (a normalised-LMS step, `CoachConfig.normalised_model`, on by default "
+        "in live sessions and available headless; the paper reproduction above keeps Alg. 3's "
+        "step). With Alg. 3's step H grows by beta |f_cred|^2 (h - H) per press, and "
+        "|f_cred|^2 is small for hundreds of normalised RBFs, so the learning rate alpha = |H| "
+        "stayed near 0.1 and a press barely moved the action (the profile's alpha and action "
+        "change columns). (2) A key whose meaning depends on the state (the pendulum's 'push "
+        "the weight right') is read in the state of the frame the person pressed about "
+        "(`SessionConfig.keys_at_seen_state`), not a reaction time later when the swing may "
+        "have turned. Both are session options stored with the session (sessions logged before "
+        "them replay without them).",
+        "",
     ]
     for live in data.get("live", {}).values():
         commands = live.get("commands", [live["command"]])
@@ -132,8 +145,9 @@ def render(data: dict[str, Any]) -> str:
             wanted = r["n_presses"] + r["n_dropped"]
             lines.append(
                 f"- {r['task']} {r['agent']} eta={r['eta']:g} seed {r['seed']}: "
-                f"{len(steps)} episodes, longest {max(steps, default=0)} steps, "
-                f"{per_min:.0f} presses per minute, "
+                f"{len(steps)} episodes, longest {max(steps, default=0)} steps, best cost "
+                f"{min((e['cost'] for e in r['episodes']), default=0.0):.0f}, "
+                f"{_minute(r['minutes_to_full'])}, {per_min:.0f} presses per minute, "
                 f"{100 * r['n_dropped'] / max(wanted, 1):.0f} % of the advice dropped"
             )
         lines.append("")
@@ -187,6 +201,10 @@ def render(data: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _minute(minute: float | None) -> str:
+    return "not reached" if minute is None else f"full length at minute {minute:.2f}"
+
+
 def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
     """The profile table (bench/teaching_profile.py) of why teaching is slow at human pace."""
     if profile is None:
@@ -221,7 +239,18 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
             f"{dropped:.0f} % | {median_of('median_action_change'):.3g} | "
             f"{median_of('median_alpha'):.2f} |"
         )
-    lines.append("")
+    lines += [
+        "",
+        "On the pendulum (natural swing period about 0.6 s) the reaction delay is what limits "
+        "it: the default 0.2-0.6 s credit window smears a correction over most of a swing; a "
+        "window fitted to the teacher's 300 +- 50 ms (what the per-person calibration of "
+        "issue 14 item 3 estimates) comes close to the delay-free teacher, and even the "
+        "delay-free teacher's pupil is still short of the teacher's own cost after 2 minutes "
+        "(12 episodes of 10 s). The virtual clock gives every step a frame (the live benchmark "
+        "at speed 4 gives one per 4 steps), so its teacher wants more advice and the rate "
+        "limit drops a larger share.",
+        "",
+    ]
     return lines
 
 
