@@ -171,7 +171,7 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
             ys = [e["steps"] for e in r["episodes"]]
             ax.plot(xs, ys, lw=0.8, label=f"{r['agent']} eta={r['eta']:g} seed {r['seed']}")
         ax.set_title(task)
-        ax.set_xlabel("minutes at human pace")
+        ax.set_xlabel("simulated minutes (wall minutes x speed), human-paced teacher")
         ax.set_ylabel("episode length [steps]")
         ax.legend(fontsize=6)
     fig.tight_layout()
