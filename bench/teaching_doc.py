@@ -138,6 +138,7 @@ def render(data: dict[str, Any]) -> str:
                 f"| {s['task']} | {s['agent']} | {s['eta']:g} | {s['n_seeds']} | "
                 f"{s['reached']} | {med} |"
             )
+        lines += ["", *target_lines(live)]
         lines += ["", "Per session (profile: presses sent, advice dropped by the rate limit):", ""]
         for r in live["sessions"]:
             steps = [e["steps"] for e in r["episodes"]]
@@ -201,6 +202,38 @@ def render(data: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _pendulum_period() -> float:
+    """Small-swing period of the pendulum task [s] (its parameters, sims/pendulum.py)."""
+    from coachlab.sims.pendulum import PendulumParams
+
+    p = PendulumParams()
+    return 2 * math.pi * math.sqrt(p.inertia / p.gravity_torque)
+
+
+#: Issue 14's targets: median minutes of the best agent per (task, eta).
+TARGETS = {("cartpole", 0.0): 3.0, ("cartpole", 0.2): 5.0, ("pendulum", 0.0): 2.0}
+
+
+def target_lines(live: dict[str, Any]) -> list[str]:
+    """Whether the best agent's median meets issue 14's target, per (task, eta) measured."""
+    out = []
+    for (task, eta), limit in TARGETS.items():
+        rows = [s for s in live["summary"] if s["task"] == task and s["eta"] == eta]
+        if not rows:
+            continue
+        best = min(
+            rows, key=lambda s: math.inf if s["median_minutes"] is None else s["median_minutes"]
+        )
+        med = best["median_minutes"]
+        verdict = "met" if med is not None and med <= limit else "missed"
+        got = "not reached" if med is None else f"{med:.2f} min ({best['agent']})"
+        out.append(
+            f"- Target {task}, eta = {eta:g}: best agent's median <= {limit:g} min: {verdict} "
+            f"({got}; {best['reached']} of {best['n_seeds']} seeds reached)."
+        )
+    return out
+
+
 def _minute(minute: float | None) -> str:
     return "not reached" if minute is None else f"full length at minute {minute:.2f}"
 
@@ -241,7 +274,8 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         )
     lines += [
         "",
-        "On the pendulum (natural swing period about 0.6 s) the reaction delay is what limits "
+        f"On the pendulum (small-swing period 2 pi sqrt(J / m g l) = {_pendulum_period():.2f} s) "
+        "the reaction delay is what limits "
         "it: the default 0.2-0.6 s credit window smears a correction over most of a swing; a "
         "window fitted to the teacher's 300 +- 50 ms (what the per-person calibration of "
         "issue 14 item 3 estimates) comes close to the delay-free teacher, and even the "

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coachlab.bench.teaching_doc import BEGIN, END, band, compare, render, rewrite
+from coachlab.bench.teaching_doc import BEGIN, END, band, compare, render, rewrite, target_lines
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -49,3 +49,18 @@ def test_reproduction_md_section_is_rendered_from_the_stored_results():
     data = json.loads((ROOT / "docs/results/teaching.json").read_text())
     doc = (ROOT / "docs/reproduction.md").read_text()
     assert render(data) in doc
+
+
+def test_targets_take_the_best_agents_median_against_issue_14():
+    summary = [
+        {"task": "cartpole", "eta": 0.0, "agent": "coach", "median_minutes": 3.5,
+         "reached": 4, "n_seeds": 5},
+        {"task": "cartpole", "eta": 0.0, "agent": "simultaneous", "median_minutes": 2.5,
+         "reached": 5, "n_seeds": 5},
+        {"task": "cartpole", "eta": 0.2, "agent": "coach", "median_minutes": None,
+         "reached": 1, "n_seeds": 5},
+    ]  # fmt: skip
+    zero, wrong = target_lines({"summary": summary})
+    # eta 0: simultaneous' 2.5 <= 3 (coach's 3.5 would miss); eta 0.2: not reached, 5 min target.
+    assert "<= 3 min: met (2.50 min (simultaneous); 5 of 5" in zero
+    assert "<= 5 min: missed (not reached; 1 of 5" in wrong
