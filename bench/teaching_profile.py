@@ -27,9 +27,17 @@ from typing import Any
 
 import numpy as np
 
-from coachlab.bench.teaching import HUMAN, success
+from coachlab.bench.teaching import HUMAN, scaled, success
 from coachlab.learners.policy import dot_features
-from coachlab.teaching.events import EpisodeEnded, Frame, KeyDown, KeyUp, PublishState, Tick
+from coachlab.teaching.events import (
+    Control,
+    EpisodeEnded,
+    Frame,
+    KeyDown,
+    KeyUp,
+    PublishState,
+    Tick,
+)
 from coachlab.teaching.live_teacher import KeyPress, LiveTeacher, LiveTeacherConfig
 from coachlab.teaching.session import SessionConfig, TeachingSession
 from coachlab.teaching.teachers import teacher_cost
@@ -42,6 +50,8 @@ class Variant:
     name: str
     session: dict[str, Any] = field(default_factory=dict)
     teacher: dict[str, Any] = field(default_factory=dict)
+    speed: float = 1.0
+    """Session speed; the teacher's timing is divided by it (as in the live benchmark)."""
 
 
 #: What is profiled: the paper's COACH step against the normalised human model at human pace;
@@ -62,6 +72,9 @@ VARIANTS: dict[str, tuple[Variant, ...]] = {
                 {"credit_low": 0.25, "credit_high": 0.35}),
         Variant("same, teacher without delay, immediate credit", {"immediate_credit": True},
                 {"delay_ms": 0.0, "jitter_ms": 0.0}),
+        Variant("session default at speed 4 (as the live benchmark)", speed=4.0),
+        Variant("same at speed 4, teacher without delay, immediate credit",
+                {"immediate_credit": True}, {"delay_ms": 0.0, "jitter_ms": 0.0}, 4.0),
     ),
 }  # fmt: skip
 
@@ -83,10 +96,21 @@ def message(frame: Frame) -> dict[str, Any]:
 
 
 def run_virtual(
-    config: SessionConfig, teacher: LiveTeacherConfig, minutes: float, *, seed: int
+    config: SessionConfig,
+    teacher: LiveTeacherConfig,
+    minutes: float,
+    *,
+    seed: int,
+    speed: float = 1.0,
 ) -> dict[str, Any]:
-    """Teach one session for ``minutes`` simulated minutes on the virtual clock."""
+    """Teach one session for ``minutes`` simulated minutes on the virtual clock.
+
+    At ``speed`` S each 50 Hz tick takes S steps and ``teacher`` is in wall-clock time (pass
+    :func:`coachlab.bench.teaching.scaled` for a human-paced teacher in simulated time).
+    """
     session = TeachingSession(config)
+    if speed != 1.0:
+        session.handle(Control("speed", speed))
     live = LiveTeacher(config.task, teacher, rng=np.random.default_rng(seed))
     dt = session.task.spec.dt
     grid, coach = session._grid, session._coach  # the profile reads the learner's internals
@@ -95,7 +119,7 @@ def run_virtual(
     changes: list[float] = []
     alphas: list[float] = []
     n_pushed = 0
-    for k in range(int(round(minutes * 60.0 / dt))):
+    for k in range(int(round(minutes * 60.0 / dt / speed))):
         now = k * dt
         while due and due[0][0] <= now:
             press = heapq.heappop(due)[2]
@@ -116,7 +140,8 @@ def run_virtual(
                     n_pushed += 1
                     heapq.heappush(due, (p.at, n_pushed, p))
             elif isinstance(e, EpisodeEnded):
-                episodes.append({"minute": (k + 1) * dt / 60.0, "steps": e.n_steps, "cost": e.cost})
+                minute = (k + 1) * dt * speed / 60.0
+                episodes.append({"minute": minute, "steps": e.n_steps, "cost": e.cost})
     n_presses = live.n_advice - live.n_dropped
     return {
         "episodes": episodes,
@@ -136,7 +161,8 @@ def profile(task: str, seeds: list[int], minutes: float) -> list[dict[str, Any]]
         runs = []
         for seed in seeds:
             config = SessionConfig(task=task, agent="coach", seed=seed, **variant.session)
-            r = run_virtual(config, replace(HUMAN, **variant.teacher), minutes, seed=seed)
+            timing = scaled(replace(HUMAN, **variant.teacher), variant.speed)
+            r = run_virtual(config, timing, minutes, seed=seed, speed=variant.speed)
             first = next(
                 (
                     e["minute"]
