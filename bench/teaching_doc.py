@@ -280,7 +280,13 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         "window fitted to the teacher's 300 +- 50 ms (what the per-person calibration of "
         "issue 14 item 3 estimates) comes close to the delay-free teacher, and even the "
         "delay-free teacher's pupil is still short of the teacher's own cost after 2 minutes "
-        "(12 episodes of 10 s). The virtual clock gives every step a frame (the live benchmark "
+        "(12 episodes of 10 s). At speed 4, the way the live benchmark runs (teacher timing "
+        "divided by 4), the delayed teacher's pupil learns nothing on the pendulum while the "
+        "delay-free one still does (the speed-4 rows): an interaction of the reaction delay and "
+        "the credit window with 4 steps per tick that is not understood yet, so the live "
+        "pendulum figures "
+        "above are pessimistic and the pendulum should be measured at speed 1 (2 wall minutes "
+        "per session). The virtual clock gives every step a frame (the live benchmark "
         "at speed 4 gives one per 4 steps), so its teacher wants more advice and the rate "
         "limit drops a larger share.",
         "",
