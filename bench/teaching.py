@@ -16,9 +16,12 @@ simulated minutes = wall minutes x S. What is not scaled: the server's own laten
 websocket round trip), which at S = 4 counts four times as much in simulated time as at S = 1, so
 a speed-4 run is slightly pessimistic for the teacher.
 
-``python -m coachlab.bench.teaching [--speed 4] [--minutes 5] [--seeds 5] [--quick]
+``python -m coachlab.bench.teaching [--speed 4] [--minutes 5] [--seeds 5] [--quick] [--merge]
 [--out docs/results/teaching.json]``; the results go under ``"live"`` -> the task list in the
-JSON, and ``python -m coachlab.bench.teaching_doc`` puts them into docs/reproduction.md.
+JSON, and ``python -m coachlab.bench.teaching_doc`` puts them into docs/reproduction.md. With
+``--merge`` the sessions of other (task, agent, eta, seed) cases already stored under the same
+task list are kept and the summary covers them all, so a benchmark can be measured in short
+runs (each command is recorded).
 """
 
 from __future__ import annotations
@@ -103,6 +106,7 @@ def run_case(
     )
     return {
         **case.__dict__,
+        "minutes": minutes,
         "episodes": episodes,
         "minutes_to_full": first,
         "n_presses": report.n_presses,
@@ -134,6 +138,24 @@ def summarise(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def merge(
+    before: dict[str, Any] | None, results: list[dict[str, Any]], command: str
+) -> tuple[list[str], list[dict[str, Any]]]:
+    """Commands and sessions of a stored benchmark entry plus a new run (``--merge``).
+
+    A stored session of a (task, agent, eta, seed) case the new run measured again is dropped.
+    """
+    if before is None:
+        return [command], results
+    new = {_case_key(r) for r in results}
+    kept = [r for r in before["sessions"] if _case_key(r) not in new]
+    return [*before.get("commands", [before["command"]]), command], kept + results
+
+
+def _case_key(r: dict[str, Any]) -> tuple[str, str, float, int]:
+    return (r["task"], r["agent"], r["eta"], r["seed"])
+
+
 def plot(results: list[dict[str, Any]], path: Path) -> None:
     """Episode length vs. simulated minutes, one panel per task."""
     import matplotlib
@@ -149,7 +171,7 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
             ys = [e["steps"] for e in r["episodes"]]
             ax.plot(xs, ys, lw=0.8, label=f"{r['agent']} eta={r['eta']:g} seed {r['seed']}")
         ax.set_title(task)
-        ax.set_xlabel("minutes at human pace")
+        ax.set_xlabel("simulated minutes (wall minutes x speed), human-paced teacher")
         ax.set_ylabel("episode length [steps]")
         ax.legend(fontsize=6)
     fig.tight_layout()
@@ -163,16 +185,21 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--speed", type=float, default=4.0, help="session speed 0.25-4 (4)")
     p.add_argument("--minutes", type=float, default=5.0, help="simulated minutes per session")
     p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--first-seed", type=int, default=0, help="seeds first-seed ... + seeds - 1")
     p.add_argument("--tasks", default="cartpole,pendulum")
     p.add_argument("--agents", default="coach,simultaneous")
     p.add_argument("--etas", default="0,0.2")
     p.add_argument("--quick", action="store_true", help="one short cart-pole session (tests)")
     p.add_argument("--out", type=Path, default=Path("docs/results/teaching.json"))
+    p.add_argument(
+        "--merge", action="store_true", help="keep the stored sessions of the other cases"
+    )
     args = p.parse_args(argv)
     if not 0.25 <= args.speed <= 4:
         p.error(f"--speed must be in 0.25...4, got {args.speed}")
     tasks, agents = args.tasks.split(","), args.agents.split(",")
-    etas, seeds = [float(e) for e in args.etas.split(",")], list(range(args.seeds))
+    etas = [float(e) for e in args.etas.split(",")]
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     if args.quick:
         tasks, agents, etas, seeds, args.minutes = ["cartpole"], ["coach"], [0.0], [0], 0.25
     cases = [Case(t, a, e, s) for t in tasks for a in agents for e in etas for s in seeds]
@@ -191,24 +218,39 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                     flush=True,
                 )
                 results.append(r)
-    out = {
-        "command": "python -m coachlab.bench.teaching "
+    command = (
+        "python -m coachlab.bench.teaching "
         f"--speed {args.speed:g} --minutes {args.minutes:g} --seeds {len(seeds)} "
-        f"--tasks {','.join(tasks)} --agents {','.join(agents)} "
-        f"--etas {','.join(f'{e:g}' for e in etas)}",
+        + (f"--first-seed {seeds[0]} " if seeds and seeds[0] else "")
+        + f"--tasks {','.join(tasks)} --agents {','.join(agents)} "
+        f"--etas {','.join(f'{e:g}' for e in etas)}" + (" --merge" if args.merge else "")
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    stored = json.loads(args.out.read_text()) if args.out.exists() else {}
+    key = ",".join(tasks)
+    before = stored.get("live", {}).get(key) if args.merge else None
+    if before is not None and (
+        before["speed"] != args.speed or before["teacher"] != HUMAN.__dict__
+    ):
+        p.error("--merge needs the stored sessions' speed and teacher")
+    commands, sessions = merge(before, results, command)
+    out = {
+        "command": command,
+        "commands": commands,
         "speed": args.speed,
         "minutes": args.minutes,
         "teacher": HUMAN.__dict__,
         "references": refs,
-        "summary": summarise(results),
-        "sessions": results,
+        # Measured on the random-start benchmark (every run since it landed; older stored
+        # entries lack the flag and the doc says they predate it).
+        "random_starts": True,
+        "summary": summarise(sessions),
+        "sessions": sessions,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    stored = json.loads(args.out.read_text()) if args.out.exists() else {}
     # One entry per task set (beside the headless results of bench/teaching_doc.py).
-    stored.setdefault("live", {})[",".join(tasks)] = out
+    stored.setdefault("live", {})[key] = out
     args.out.write_text(json.dumps(stored, indent=1))
-    plot(results, args.out.with_name(f"{args.out.stem}_{'_'.join(tasks)}.png"))
+    plot(sessions, args.out.with_name(f"{args.out.stem}_{'_'.join(tasks)}.png"))
     for row in out["summary"]:
         print(json.dumps(row))
     return out

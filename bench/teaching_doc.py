@@ -127,6 +127,19 @@ def render(data: dict[str, Any]) -> str:
         "",
         "## Beyond the paper: learning from people in minutes, and robust advice",
         "",
+        "What makes a person's few corrections count (issue 14; measured with the profile "
+        "below): (1) COACH's human model H now moves beta of the way to each correction at the "
+        "credited state (a normalised-LMS step, `CoachConfig.normalised_model`, on by default "
+        "in live sessions and available headless; the paper reproduction above keeps Alg. 3's "
+        "step). With Alg. 3's step H grows by beta |f_cred|^2 (h - H) per press, and "
+        "|f_cred|^2 is small for hundreds of normalised RBFs, so the learning rate alpha = |H| "
+        "stayed near 0.1 and a press barely moved the action (the profile's alpha and action "
+        "change columns). (2) A key whose meaning depends on the state (the pendulum's 'push "
+        "the weight right') is read in the state of the frame the person pressed about "
+        "(`SessionConfig.keys_at_seen_state`), not a reaction time later when the swing may "
+        "have turned. Both are session options stored with the session (sessions logged before "
+        "them replay without them).",
+        "",
     ]
     predates = _predating(data)
     if predates:
@@ -138,12 +151,30 @@ def render(data: dict[str, Any]) -> str:
             "",
         ]
     for live in data.get("live", {}).values():
+        commands = live.get("commands", [live["command"]])
         lines += [
             "### Live teaching benchmark (minutes at human pace)",
             "",
-            f"`{live['command']}` (session speed {live['speed']:g}; the teacher's delay, jitter, "
-            "hold and press rate divided by the speed, so it is human-paced in simulated time; "
-            "server latency is not scaled, see bench/teaching.py).",
+            "Measured on the random-start benchmark (every episode starts from the task's seeded "
+            "random start), through a real server, with "
+            + " and ".join(f"`{c}`" for c in commands)
+            + f". Session speed {live['speed']:g}: the session takes {live['speed']:g} steps per "
+            "50 Hz tick and the teacher's delay, jitter, hold and press rate are divided by the "
+            "speed, so in simulated time it is the human-paced teacher (at most "
+            f"{live['teacher']['max_rate']:g} presses/s, {live['teacher']['delay_ms']:g} +- "
+            f"{live['teacher']['jitter_ms']:g} ms reaction delay). **Minutes are simulated "
+            f"minutes** = wall minutes x {live['speed']:g}: what a person at speed 1 would spend "
+            "in wall minutes, except that the server's own latency (a tick, the websocket round "
+            f"trip) is not scaled and so counts {live['speed']:g} times in simulated time "
+            "(pessimistic for the teacher). A session's minute is stamped when its first "
+            "full-length episode *ends*: on the cart-pole a 5000-step episode alone lasts 100 s "
+            "= 1.67 minutes."
+            + "".join(
+                f" {task}: full length = an episode cost no worse than the teacher policy's "
+                f"own mean cost, {ref:.1f}."
+                for task, ref in live.get("references", {}).items()
+                if ref is not None
+            ),
             "",
             "| task | agent | eta | seeds | reached | median minutes to a full-length episode |",
             "|---|---|---|---|---|---|",
@@ -154,18 +185,21 @@ def render(data: dict[str, Any]) -> str:
                 f"| {s['task']} | {s['agent']} | {s['eta']:g} | {s['n_seeds']} | "
                 f"{s['reached']} | {med} |"
             )
+        lines += ["", *target_lines(live)]
         lines += ["", "Per session (profile: presses sent, advice dropped by the rate limit):", ""]
         for r in live["sessions"]:
             steps = [e["steps"] for e in r["episodes"]]
-            per_min = r["n_presses"] / live["minutes"]
+            per_min = r["n_presses"] / r.get("minutes", live["minutes"])
             wanted = r["n_presses"] + r["n_dropped"]
             lines.append(
                 f"- {r['task']} {r['agent']} eta={r['eta']:g} seed {r['seed']}: "
-                f"{len(steps)} episodes, longest {max(steps, default=0)} steps, "
-                f"{per_min:.0f} presses per minute, "
+                f"{len(steps)} episodes, longest {max(steps, default=0)} steps, best cost "
+                f"{min((e['cost'] for e in r['episodes']), default=0.0):.0f}, "
+                f"{_minute(r['minutes_to_full'])}, {per_min:.0f} presses per minute, "
                 f"{100 * r['n_dropped'] / max(wanted, 1):.0f} % of the advice dropped"
             )
         lines.append("")
+    lines += _profile_lines(data.get("profile"))
     heads = data.get("headless", {})
     if heads:
         lines += _headless_lines(heads)
@@ -210,7 +244,11 @@ def _headless_lines(heads: dict[str, Any]) -> list[str]:
         "its first rollouts (the trial, which never enters an update) and its first update "
         "(on the 7 samples of the first iteration after the trial), a trusted one not at all "
         "from Simultaneous. Not caught: a teacher who is consistently "
-        "wrong (coherent), or who turns unreliable after the trial.",
+        "wrong (coherent), or who turns unreliable after the trial. The coherence threshold was "
+        "calibrated under the cart-pole teacher shipped before the teachers were rebuilt (issue "
+        "10); under the rebuilt teacher most cart-pole runs fail the trial even at eta = 0 (the "
+        "silenced-run counts below), so there `robust` falls back to policy search and trails "
+        "Simultaneous: the threshold does not carry over from one teacher to another.",
         "",
         "With every run trusted `robust` is Simultaneous bit for bit "
         "(tests/learners/test_robust.py), and with every run distrusted it is PI^BB-CMA but for "
@@ -278,6 +316,98 @@ def _versus(eta: str, c: dict[str, Any], other: str) -> str:
         + ("" if first is None else f" (first at rollout {first + 1})")
         + "."
     )
+
+
+def _pendulum_period() -> float:
+    """Small-swing period of the pendulum task [s] (its parameters, sims/pendulum.py)."""
+    from coachlab.sims.pendulum import PendulumParams
+
+    p = PendulumParams()
+    return 2 * math.pi * math.sqrt(p.inertia / p.gravity_torque)
+
+
+#: Issue 14's targets: median minutes of the best agent per (task, eta).
+TARGETS = {("cartpole", 0.0): 3.0, ("cartpole", 0.2): 5.0, ("pendulum", 0.0): 2.0}
+
+
+def target_lines(live: dict[str, Any]) -> list[str]:
+    """Whether the best agent's median meets issue 14's target, per (task, eta) measured."""
+    out = []
+    for (task, eta), limit in TARGETS.items():
+        rows = [s for s in live["summary"] if s["task"] == task and s["eta"] == eta]
+        if not rows:
+            continue
+        best = min(
+            rows, key=lambda s: math.inf if s["median_minutes"] is None else s["median_minutes"]
+        )
+        med = best["median_minutes"]
+        verdict = "met" if med is not None and med <= limit else "missed"
+        got = "not reached" if med is None else f"{med:.2f} min ({best['agent']})"
+        out.append(
+            f"- Target {task}, eta = {eta:g}: best agent's median <= {limit:g} min: {verdict} "
+            f"({got}; {best['reached']} of {best['n_seeds']} seeds reached)."
+        )
+    return out
+
+
+def _minute(minute: float | None) -> str:
+    return "not reached" if minute is None else f"full length at minute {minute:.2f}"
+
+
+def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
+    """The profile table (bench/teaching_profile.py) of why teaching is slow at human pace."""
+    if profile is None:
+        return []
+    lines = [
+        "### Why it was slow at human pace (profile, virtual clock)",
+        "",
+        f"`{profile['command']}`: the same session and teacher (COACH, eta = 0, the human-paced "
+        "teacher) on a virtual 50 Hz clock, no server: simulated minutes, no latency. "
+        "'Action change' is the median change of the policy's action per applied press at the "
+        "state it arrived in, alpha = |H| COACH's learning rate there after the press "
+        "(medians over the session, then over seeds).",
+        "",
+        "| task | variant | reached | median minutes | best cost (median) | presses/s | "
+        "advice dropped | action change per press | alpha |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in profile["rows"]:
+        runs = row["runs"]
+        mins = [math.inf if r["minutes_to_full"] is None else r["minutes_to_full"] for r in runs]
+        med = float(np.median(mins))
+        wanted = sum(r["n_presses"] + r["n_dropped"] for r in runs)
+        dropped = 100 * sum(r["n_dropped"] for r in runs) / max(wanted, 1)
+
+        def median_of(name: str, runs: list[dict[str, Any]] = runs) -> float:
+            return float(np.median([r[name] for r in runs if r[name] is not None]))
+
+        lines.append(
+            f"| {row['task']} | {row['variant']} | {sum(m != math.inf for m in mins)} of "
+            f"{len(runs)} | {'not reached' if med == math.inf else f'{med:.2f}'} | "
+            f"{median_of('best_cost'):.0f} | {median_of('presses_per_s'):.1f} | "
+            f"{dropped:.0f} % | {median_of('median_action_change'):.3g} | "
+            f"{median_of('median_alpha'):.2f} |"
+        )
+    lines += [
+        "",
+        f"On the pendulum (small-swing period 2 pi sqrt(J / m g l) = {_pendulum_period():.2f} s) "
+        "the reaction delay is what limits "
+        "it: the default 0.2-0.6 s credit window smears a correction over most of a swing; a "
+        "window fitted to the teacher's 300 +- 50 ms (what the per-person calibration of "
+        "issue 14 item 3 estimates) comes close to the delay-free teacher, and even the "
+        "delay-free teacher's pupil is still short of the teacher's own cost after 2 minutes "
+        "(12 episodes of 10 s). At speed 4, the way the live benchmark runs (teacher timing "
+        "divided by 4), the delayed teacher's pupil learns nothing on the pendulum while the "
+        "delay-free one still does (the speed-4 rows): an interaction of the reaction delay and "
+        "the credit window with 4 steps per tick that is not understood yet, so the live "
+        "pendulum figures "
+        "above are pessimistic and the pendulum should be measured at speed 1 (2 wall minutes "
+        "per session). The virtual clock gives every step a frame (the live benchmark "
+        "at speed 4 gives one per 4 steps), so its teacher wants more advice and the rate "
+        "limit drops a larger share.",
+        "",
+    ]
+    return lines
 
 
 def rewrite(doc: str, section: str) -> str:
