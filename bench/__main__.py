@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from coachlab.bench.report import REPORT_JSON, SECTIONS, machine_info, save
+from coachlab.bench.report import REPORT_JSON, SECTIONS, load, machine_info, save
 
 
 def command_for(name: str, quick: bool) -> str:
@@ -87,14 +87,39 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     for name in names:
         print(f"== {name}", flush=True)
+        run = {
+            "command": command_for(name, args.quick),
+            "started_at": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
+            "load_start": os.getloadavg()[0],
+        }
         result = run_isolated(name, args.quick, args.timeout)
+        result["run"] = {**run, "load_end": os.getloadavg()[0]}
         report["sections"][name] = result
         print(f"   {result.get('error') or 'done'} ({result.get('seconds', 0):.0f} s)", flush=True)
     report["seconds"] = time.perf_counter() - start
     report["machine"]["load_end"] = os.getloadavg()[0]
+    if args.only:
+        report = merged(args.out / "report.json", report)
     save(report, args.out / "report.json", args.out / "report.md")
     print(f"wrote {args.out / 'report.json'} and {args.out / 'report.md'}")
     return 0
+
+
+def merged(stored_path: Path, partial: dict[str, Any]) -> dict[str, Any]:
+    """The stored report with ``partial``'s sections replaced (``partial`` if none fits).
+
+    A stored report of another mode (a quick run's sections never enter a full report) or none
+    at all leaves ``partial`` as the whole report. Sections keep :data:`SECTIONS`' order.
+    """
+    if not stored_path.exists():
+        return partial
+    stored = load(stored_path)
+    if stored.get("mode") != partial["mode"]:
+        return partial
+    sections = {**stored["sections"], **partial["sections"]}
+    stored["sections"] = sections
+    stored["order"] = [n for n in SECTIONS if n in sections]
+    return stored
 
 
 def _this_command(args: argparse.Namespace) -> str:

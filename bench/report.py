@@ -120,7 +120,15 @@ def render_section(name: str, sec: Mapping[str, Any], image_prefix: str = "") ->
         if sec.get("command"):
             lines += [f"Command: `{sec['command']}`", ""]
         return "\n".join(lines)
-    lines += [f"Command: `{sec['command']}`", "", f"Reference: {sec['reference']}", ""]
+    lines += [f"Command: `{sec['command']}`", ""]
+    run = sec.get("run")
+    if run is not None:
+        lines += [
+            f"Measured {run['started_at']} UTC, load average {run['load_start']:.2f} at the "
+            f"start and {run['load_end']:.2f} at the end.",
+            "",
+        ]
+    lines += [f"Reference: {sec['reference']}", ""]
     columns = sec["columns"]
     lines.append("| " + " | ".join(label for _, label in columns) + " |")
     lines.append("|" + "---|" * len(columns))
