@@ -1,10 +1,16 @@
-"""The realtime loop: live sessions, each ticking in its own asyncio task, and their viewers.
+"""The realtime loop: live sessions, ticked together by one :class:`Ticker`, and their viewers.
 
 A :class:`LiveSession` wraps one sans-I/O :class:`~coachlab.teaching.session.TeachingSession`.
-Its task ticks every dt (0.02 s) against absolute deadlines (``next += dt``; never
-``sleep(dt)``), so sleep overshoot does not accumulate as drift; after a long stall (more than
-``MAX_LAG``) it re-anchors instead of bursting to catch up. Key and control frames are turned
-into events as they arrive and handled at once (the correction acts in the next tick). Effects go
+One asyncio task per period (a :class:`Ticker`; every task of this repository has dt = 0.02 s)
+ticks all the sessions against absolute deadlines (``next += dt``; never ``sleep(dt)``), so
+sleep overshoot does not accumulate as drift; after a long stall (more than ``MAX_LAG``) it
+re-anchors instead of bursting to catch up. The sessions are spread over :data:`N_SLOTS` phases
+of the period, each phase ticking its sessions back to back (first every session's step, then
+their states are encoded and handed to the connections), so a session's tick waits behind at
+most its phase's others and the sends are spread evenly over the period. (A task per session,
+measured with 50 sessions: 2,500 timer wake-ups a second, each a task switch, and ticks that
+queued behind other sessions' sends; bench/live.py.) Key and control frames are turned into
+events as they arrive and handled at once (the correction acts in the next tick). Effects go
 to the log (a background writer: nothing here waits on the disk), to the 3-D view (a state hand-
 over) and to the connections: reliable messages (acks, episode ends, errors) through a bounded
 outbox, states through a one-slot mailbox that a slow client simply overwrites.
@@ -26,10 +32,11 @@ import logging
 import secrets
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import msgspec
 import numpy as np
 from fastapi import WebSocket
 
@@ -82,6 +89,14 @@ FRAME_GAP_MAX = 1.0
 MAX_OUTBOX = 1000
 #: Seconds a refused client is told to wait (``Retry-After``): sessions end in minutes.
 CAPACITY_RETRY_AFTER = 60
+#: Phases of the tick period the sessions are spread over (a new session joins the emptiest);
+#: 10 phases 2 ms apart: with 50 sessions a tick waits behind at most 4 others' steps.
+N_SLOTS = 10
+#: Decimals the state message keeps (micrometres, microradians: far below what a page shows).
+STATE_DECIMALS = 6
+
+_TICK = Tick()
+_json = msgspec.json.Encoder()  # the state message's encoder: ~5x json.dumps on these dicts
 
 
 class CapacityError(RuntimeError):
@@ -135,10 +150,84 @@ class Connection:
         self.wake.set()
 
 
-def _r(values: Iterable[float]) -> list[float]:
-    if isinstance(values, np.ndarray):  # Python floats in one C call, not a scalar per value
-        return [round(v, 6) for v in values.tolist()]
-    return [round(float(v), 6) for v in values]
+def _rounded(parts: list[Any]) -> list[float]:
+    """Every number of ``parts`` (arrays and sequences of floats) rounded, as one flat list.
+
+    One numpy call for all of a state message's numbers (``np.round``: the nearest multiple of
+    1e-6, printed in its shortest form by the encoder), instead of a ``round`` per value.
+    """
+    flat: list[float] = np.round(np.concatenate(parts), STATE_DECIMALS).tolist()
+    return flat
+
+
+class Ticker:
+    """One asyncio task that ticks every live session of one period (see the module docstring).
+
+    Args:
+        dt: The period [s] (the sessions' task's ``spec.dt``).
+        n_slots: Phases of the period the sessions are spread over.
+    """
+
+    def __init__(self, dt: float, n_slots: int = N_SLOTS) -> None:
+        self.dt = dt
+        self.slots: list[list[LiveSession]] = [[] for _ in range(n_slots)]
+        self._wake = asyncio.Event()
+        self._task: asyncio.Task[None] | None = None
+
+    def add(self, live: LiveSession) -> None:
+        """Tick ``live`` from now on, in the phase with the fewest sessions."""
+        slot = min(self.slots, key=len)
+        slot.append(live)
+        if self._task is None:
+            self._task = asyncio.get_running_loop().create_task(
+                self._run(), name=f"ticker-{self.dt:g}"
+            )
+        self.wake()
+
+    def remove(self, live: LiveSession) -> None:
+        """Stop ticking ``live``."""
+        for slot in self.slots:
+            if live in slot:
+                slot.remove(live)
+
+    def wake(self) -> None:
+        """A session may have started running: stop waiting for one."""
+        self._wake.set()
+
+    async def stop(self) -> None:
+        """Cancel the task."""
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+
+    async def _run(self) -> None:
+        # Deadlines on perf_counter: uvloop's loop.time() is cached per iteration in whole ms.
+        clock = time.perf_counter
+        phase = self.dt / len(self.slots)
+        base = clock()
+        while True:
+            if not any(live.is_running for slot in self.slots for live in slot):
+                self._wake.clear()
+                await self._wake.wait()
+                base = clock()
+            base += self.dt
+            for i, slot in enumerate(self.slots):
+                running = [live for live in slot if live.is_running]
+                if not running:
+                    continue
+                deadline = base + i * phase
+                delay = deadline - clock()
+                if delay > 0:
+                    await asyncio.sleep(delay)
+                ticked = [(live, live.step(clock() - deadline)) for live in running]
+                for live, effects in ticked:
+                    if effects is not None:
+                        live.after_step(effects)
+            now = clock()
+            if now - base > MAX_LAG:
+                base = now
 
 
 class LiveSession:
@@ -191,8 +280,7 @@ class LiveSession:
         self.key_latency: deque[float] = deque(maxlen=5_000)
         self.n_ticks = 0
         self._awaiting: list[float] = []
-        self._running = asyncio.Event()
-        self._task: asyncio.Task[None] | None = None
+        self._ticker: Ticker | None = None
         self._scene: Scene = self.session.task.scene()
         # Tasks without a 3-D scene that render themselves (gym: tasks) stream their frames.
         render = getattr(self.session.task, "render_frame", None)
@@ -219,58 +307,63 @@ class LiveSession:
 
     # ------------------------------------------------------------------ lifecycle
 
-    def start(self) -> None:
-        """Start the tick task on the running loop."""
-        self._task = asyncio.get_running_loop().create_task(self._run(), name=f"session-{self.id}")
+    def start(self, ticker: Ticker) -> None:
+        """Be ticked by ``ticker`` (the manager's for this task's period)."""
+        self._ticker = ticker
+        ticker.add(self)
 
     async def stop(self) -> None:
-        """Cancel the tick task and close the viewers (the log is closed by the manager)."""
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
+        """Stop ticking and close the viewers (the log is closed by the manager)."""
+        if self._ticker is not None:
+            self._ticker.remove(self)
+            self._ticker = None
         for conn in list(self.connections):
             conn.is_closed = True
             conn.wake.set()
 
-    async def _run(self) -> None:
-        # Deadlines on perf_counter: uvloop's loop.time() is cached per iteration in whole ms.
-        clock = time.perf_counter
-        dt = self.session.task.spec.dt
-        next_t = clock()
-        while True:
-            if not self._running.is_set():
-                await self._running.wait()
-                next_t = clock()
-            next_t += dt
-            delay = next_t - clock()
-            if delay > 0:
-                await asyncio.sleep(delay)
-            now = clock()
-            late = now - next_t
-            if late > MAX_LAG:
-                next_t = now
-            self.tick_lateness.append(late)
-            self.n_ticks += 1
-            try:
-                self.handle(Tick())
-            except Exception:  # noqa: BLE001 - a bug in one session must not take the loop down
-                log.exception("session %s: tick failed; pausing it", self.id)
-                self.session.is_paused = True
-                self._broadcast(ErrorMsg(code="internal", message="internal error; paused"))
-                self._update_running()
+    @property
+    def is_running(self) -> bool:
+        """Whether the session's clock runs (not paused, not finished)."""
+        return not (self.session.is_paused or self.session.is_finished)
+
+    def step(self, late: float) -> list[Effect] | None:
+        """One tick's session work, ``late`` seconds after its deadline; its effects.
+
+        Only the session's step: the :class:`Ticker` steps every session of a phase before it
+        carries out their effects (:meth:`after_step`), so no tick waits behind another
+        session's encoding and sending. None when the tick failed (the session is paused).
+        """
+        self.tick_lateness.append(late)
+        self.n_ticks += 1
+        try:
+            return self.session.handle(_TICK)
+        except Exception:  # noqa: BLE001 - a bug in one session must not take the loop down
+            self._tick_failed()
+            return None
+
+    def after_step(self, effects: list[Effect]) -> None:
+        """Carry out a tick's effects (log, 3-D view, states to the connections)."""
+        try:
+            self._after(_TICK, effects, None)
+        except Exception:  # noqa: BLE001 - as in step()
+            self._tick_failed()
+
+    def _tick_failed(self) -> None:
+        log.exception("session %s: tick failed; pausing it", self.id)
+        self.session.is_paused = True
+        self._broadcast(ErrorMsg(code="internal", message="internal error; paused"))
 
     def _update_running(self) -> None:
-        if self.session.is_paused or self.session.is_finished:
-            self._running.clear()
-        else:
-            self._running.set()
+        if self._ticker is not None and self.is_running:
+            self._ticker.wake()
 
     # ------------------------------------------------------------------ events and effects
 
     def handle(self, event: Event, origin: Connection | None = None) -> None:
         """Feed an event to the session and carry out its effects."""
-        effects = self.session.handle(event)
+        self._after(event, self.session.handle(event), origin)
+
+    def _after(self, event: Event, effects: list[Effect], origin: Connection | None) -> None:
         self._carry_out(effects, origin, event)
         for observer in self.observers:
             observer(event, effects)
@@ -390,21 +483,33 @@ class LiveSession:
         return json.dumps({"type": "frame", "frame_id": frame_id, "image": image})
 
     def state_json(self, frame: Frame) -> str:
-        """The ``state`` message of a frame (hot path: plain json, shape checked by a test)."""
+        """The ``state`` message of a frame (hot path: one rounding call, msgspec's encoder).
+
+        Numbers are rounded to :data:`STATE_DECIMALS` decimals; the shape is checked by a test.
+        """
         poses = self._scene.poses(self.session.state)
+        n_state, n_action = len(frame.state), len(frame.action)
+        values = _rounded(
+            [frame.state, frame.action, frame.h, (frame.cost_so_far,)]
+            + [part for pose in poses.values() for part in pose]
+        )
+        i = 2 * n_action + n_state + 1
+        pose_values: dict[str, dict[str, list[float]]] = {}
+        for name, (pos, q) in poses.items():
+            j = i + len(pos)
+            pose_values[name] = {"position": values[i:j], "wxyz": values[j : j + len(q)]}
+            i = j + len(q)
         msg = {
             "type": "state",
             "frame_id": frame.frame_id,
             "episode": frame.i_episode,
             "step": frame.step,
-            "state": _r(frame.state),
-            "poses": {
-                name: {"position": _r(pos), "wxyz": _r(q)} for name, (pos, q) in poses.items()
-            },
-            "action": _r(frame.action),
-            "h": _r(frame.h),
-            "cost_so_far": round(frame.cost_so_far, 6),
-            "held": list(frame.held),
+            "state": values[:n_state],
+            "poses": pose_values,
+            "action": values[n_state : n_state + n_action],
+            "h": values[n_state + n_action : n_state + 2 * n_action],
+            "cost_so_far": values[n_state + 2 * n_action],
+            "held": frame.held,
             "mode": frame.mode,
             "phase": "" if self.is_blinded else frame.phase,
             "paused": frame.is_paused,
@@ -413,7 +518,7 @@ class LiveSession:
             "selection": frame.selection,
             "n_corrections": frame.n_corrections,
         }
-        return json.dumps(msg, separators=(",", ":"))
+        return _json.encode(msg).decode()
 
     def hello(self) -> HelloMsg:
         """The ``hello`` message for a (re)connecting viewer."""
@@ -477,6 +582,7 @@ class SessionManager:
         self.writer = writer
         self.view = view
         self.sessions: dict[str, LiveSession] = {}
+        self.tickers: dict[float, Ticker] = {}
         self._janitor: asyncio.Task[None] | None = None
         self._confirmer: asyncio.Task[None] | None = None
         self._resume_lock = asyncio.Lock()
@@ -544,8 +650,16 @@ class SessionManager:
             )
         self.sessions[session_id] = live
         gc.freeze()  # the session's task, learner and buffers live as long as it: never walk them
-        live.start()
+        self._start(live)
         return live
+
+    def _start(self, live: LiveSession) -> None:
+        """Tick ``live`` with the other sessions of its period."""
+        dt = live.session.task.spec.dt
+        ticker = self.tickers.get(dt)
+        if ticker is None:
+            ticker = self.tickers[dt] = Ticker(dt)
+        live.start(ticker)
 
     def get(self, session_id: str) -> LiveSession | None:
         """A live session by id."""
@@ -594,7 +708,7 @@ class SessionManager:
                 )
             self.sessions[logged.session_id] = live
             gc.freeze()
-            live.start()
+            self._start(live)
             log.info("resumed session %s at episode %d", logged.session_id, session.i_episode)
             return live
 
@@ -620,6 +734,8 @@ class SessionManager:
                     await task
         for session_id in list(self.sessions):
             await self.close(session_id)
+        for ticker in self.tickers.values():
+            await ticker.stop()
 
     async def _sweep(self) -> None:
         while True:

@@ -101,6 +101,9 @@ def run(args: argparse.Namespace) -> int:
         port=settings.port,
         log_level=args.log_level,
         ws_max_size=max(65536, settings.max_message_bytes * 4),
+        # No permessage-deflate: compressing every 50 Hz state frame cost the tick loop as much
+        # as sending it (profile in docs/performance.md); the frames are < 1 kB.
+        ws_per_message_deflate=False,
         timeout_graceful_shutdown=5,
         proxy_headers=True,
         forwarded_allow_ips=settings.forwarded_allow_ips,
