@@ -212,12 +212,13 @@ def run_case(
         with ServerThread(settings) as srv:
             manager = srv.app.state.manager
             rss0 = _rss_mib()
-            ids = [
-                httpx.post(
-                    srv.url + "/api/sessions", json={"task": "cartpole", "seed": i}, timeout=30
-                ).json()["session_id"]
-                for i in range(n_sessions)
-            ]
+            with httpx.Client(base_url=srv.url, timeout=30) as http:  # one client: no TLS set-up
+                ids = [  # per session (it took a fifth of the start-up's CPU)
+                    http.post("/api/sessions", json={"task": "cartpole", "seed": i}).json()[
+                        "session_id"
+                    ]
+                    for i in range(n_sessions)
+                ]
             urls = [f"{srv.ws_url}/ws/teach/{sid}" for sid in ids]
             viser_urls = [
                 f"{srv.ws_url}/view/{sid}" if manager.get(sid).has_view else None for sid in ids
@@ -293,6 +294,7 @@ def run_case(
         "rss_mib": rss,
         "view_rss_mib": view_rss,
         "mem_per_session_mib": (rss - rss0 + view_rss) / n_sessions,
+        "load_avg": os.getloadavg()[0],
     }
 
 
@@ -405,7 +407,6 @@ def main(argv: list[str] | None = None) -> None:
     rows = []
     for n, viser in cases:
         row = run_case(n, args.seconds, viser=viser, view_rate_hz=args.view_rate)
-        row["load_avg"] = os.getloadavg()[0]
         rows.append(row)
         print(_row(row), flush=True)
     if args.json:

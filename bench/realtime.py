@@ -10,17 +10,12 @@ from __future__ import annotations
 
 from typing import Any
 
-from coachlab.bench.live import DT, run_case
+from coachlab.bench.live import DT, capacity, run_case
 from coachlab.bench.report import ratio, section
 
-#: (sessions, 3-D view on) measured in the full run.
-CASES: tuple[tuple[int, bool], ...] = (
-    (1, False),
-    (10, False),
-    (50, False),
-    (100, False),
-    (1, True),
-    (10, True),
+#: (sessions, 3-D view on) measured in the full run (issues 13 and 16).
+CASES: tuple[tuple[int, bool], ...] = tuple(
+    (n, view) for view in (False, True) for n in (1, 10, 50, 100)
 )
 QUICK_CASES: tuple[tuple[int, bool], ...] = ((1, False),)
 #: Seconds per case (live.py's default is 6).
@@ -56,7 +51,10 @@ def row(r: dict[str, Any]) -> dict[str, Any]:
         "key_p99_ticks": key_ticks_p99,
         "n_keys": r["n_keys"],
         "msgs_per_s": r["msgs_per_s"],
+        "view_frames_per_s": r["view_frames_per_s"],
         "cpu_per_session": 100 * r["cpu_per_session"],
+        "view_cpu_per_view": 100 * r["view_cpu"] / n if r["viser"] else float("nan"),
+        "mem_per_session_mib": r["mem_per_session_mib"],
         "targets": "; ".join(target),
     }
 
@@ -65,9 +63,18 @@ def run(quick: bool) -> dict[str, Any]:
     """Every case, one after the other."""
     seconds = QUICK_SECONDS if quick else SECONDS
     cases = QUICK_CASES if quick else CASES
-    rows = [row(run_case(n, seconds, viser=viser)) for n, viser in cases]
+    raw = [run_case(n, seconds, viser=viser) for n, viser in cases]
+    rows = [row(r) for r in raw]
+    try:
+        n_capacity, how = capacity(raw)
+        capacity_note = (
+            f"Capacity (`coachlab.bench.live.capacity` over these rows, the default of "
+            f"`COACHLAB_MAX_SESSIONS`): {n_capacity} live sessions with a 3-D view ({how})."
+        )
+    except ValueError as exc:
+        capacity_note = f"Capacity: not derived ({exc})."
     command = "python -m coachlab.bench --only realtime" + (" --quick" if quick else "")
-    return section(
+    result = section(
         "Real time: the 50 Hz live loop",
         command,
         f"an empty asyncio loop (same loop type) sleeping to 50 Hz deadlines in its own process "
@@ -87,13 +94,24 @@ def run(quick: bool) -> dict[str, Any]:
             ("key_p99_ticks", "p99 [ticks]"),
             ("n_keys", "keys"),
             ("msgs_per_s", "states/s per client"),
+            ("view_frames_per_s", "3-D frames/s per client"),
             ("cpu_per_session", "server CPU per session [%]"),
+            ("view_cpu_per_view", "view process CPU per view [%]"),
+            ("mem_per_session_mib", "memory per session [MiB]"),
             ("targets", "targets (issue 16)"),
         ],
         [*rows],
         [
             "Key -> policy: a key frame's arrival at the server to the tick that applied the "
             "correction (server clock), in 20 ms ticks.",
-            "3-D view: a viser client connected to every session's view reads every frame.",
+            "3-D view: a viser client connected to every session's view through the app's relay "
+            "(`/view/{session}`) reads every frame; the views run in the view process "
+            "(`server/view.py`). CPU: share of one core over the case's wall time (server: the "
+            "app process, ticks, sockets and relay; view process: all views, divided by their "
+            "number). Memory per session: the app's RSS growth since before the first session "
+            "plus the whole view process, over the sessions.",
+            capacity_note,
         ],
     )
+    result["raw"] = raw  # every measured figure of every case (capacity is derived from them)
+    return result

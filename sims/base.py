@@ -7,6 +7,7 @@ A task is a set of pure, vectorised functions over a leading run axis: ``reset``
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -328,10 +329,12 @@ def discrete_lqr(
 
 def axis_angle_wxyz(axis: FloatArray, angle: float) -> FloatArray:
     """Unit quaternion (w, x, y, z) for a rotation of ``angle`` [rad] about ``axis``."""
-    axis = np.asarray(axis, float)
-    axis = axis / np.linalg.norm(axis)
-    half = 0.5 * angle
-    return np.concatenate([[np.cos(half)], np.sin(half) * axis])
+    # Scalar arithmetic: this runs for every body of every live frame (50 Hz per session), where
+    # numpy's per-call overhead (norm, concatenate) cost more than the maths.
+    x, y, z = (float(a) for a in axis)
+    half = 0.5 * float(angle)
+    s = math.sin(half) / math.sqrt(x * x + y * y + z * z)
+    return np.array([math.cos(half), s * x, s * y, s * z])
 
 
 def quat_mul(q1: FloatArray, q2: FloatArray) -> FloatArray:
