@@ -96,6 +96,7 @@ N_SLOTS = 10
 STATE_DECIMALS = 6
 
 _TICK = Tick()
+_SCALE = 10.0**STATE_DECIMALS
 _json = msgspec.json.Encoder()  # the state message's encoder: ~5x json.dumps on these dicts
 
 
@@ -150,13 +151,14 @@ class Connection:
         self.wake.set()
 
 
-def _rounded(parts: list[Any]) -> list[float]:
-    """Every number of ``parts`` (arrays and sequences of floats) rounded, as one flat list.
+def _rounded(values: list[float]) -> list[float]:
+    """``values`` rounded to :data:`STATE_DECIMALS` decimals, in one numpy call for them all.
 
-    One numpy call for all of a state message's numbers (``np.round``: the nearest multiple of
-    1e-6, printed in its shortest form by the encoder), instead of a ``round`` per value.
+    ``rint(x * 10^d) / 10^d`` is what ``np.round`` computes, without its per-call overhead: the
+    nearest multiple of 1e-6, which the encoder prints in its shortest form. (A ``round`` per
+    value cost twice as much.)
     """
-    flat: list[float] = np.round(np.concatenate(parts), STATE_DECIMALS).tolist()
+    flat: list[float] = (np.rint(np.array(values) * _SCALE) / _SCALE).tolist()
     return flat
 
 
@@ -489,10 +491,11 @@ class LiveSession:
         """
         poses = self._scene.poses(self.session.state)
         n_state, n_action = len(frame.state), len(frame.action)
-        values = _rounded(
-            [frame.state, frame.action, frame.h, (frame.cost_so_far,)]
-            + [part for pose in poses.values() for part in pose]
-        )
+        flat = [*frame.state, *frame.action, *frame.h, frame.cost_so_far]
+        for pos, q in poses.values():
+            flat += pos.tolist()
+            flat += q.tolist()
+        values = _rounded(flat)
         i = 2 * n_action + n_state + 1
         pose_values: dict[str, dict[str, list[float]]] = {}
         for name, (pos, q) in poses.items():
