@@ -152,8 +152,13 @@ def _clients_main(
     """Client process: one websocket client per session; sends (counts, rtts) back.
 
     It runs at a lower CPU priority (nice 10): the clients stand in for browsers on other
-    machines, so on a two-core box they should not take the server's core away from it.
+    machines, so on a two-core box they should not take the server's core away from it. It
+    also starts a session of its own (``setsid``): with the kernel's scheduler autogroups (on
+    by default, ``/proc/sys/kernel/sched_autogroup_enabled``) CPU time is shared fairly between
+    sessions first and nice only counts inside one, so in the server's session the clients
+    took the server's share of a busy machine whatever their nice.
     """
+    os.setsid()
     os.nice(10)
 
     async def run() -> list[tuple[int, list[float], int]]:
@@ -211,6 +216,11 @@ def run_case(
         )
         with ServerThread(settings) as srv:
             manager = srv.app.state.manager
+            # Loading the compiled kernels holds the GIL for seconds (more on a busy machine):
+            # measured inside a case, it was the case's worst stall. Wait until it is done.
+            deadline = time.monotonic() + 300
+            while not srv.app.state.warming.done() and time.monotonic() < deadline:
+                time.sleep(0.1)
             rss0 = _rss_mib()
             with httpx.Client(base_url=srv.url, timeout=30) as http:  # one client: no TLS set-up
                 ids = [  # per session (it took a fifth of the start-up's CPU)
@@ -241,6 +251,7 @@ def run_case(
             hub = srv.app.state.view
             view_pid = getattr(getattr(hub, "_proc", None), "pid", None)
             vcpu0 = _proc_cpu(view_pid) if view_pid else 0.0
+            upd0 = hub.n_updates if view_pid else 0
             cpu0, wall0 = time.process_time(), time.perf_counter()
             wcpu0 = _proc_cpu(writer_pid) if writer_pid else 0.0
             ticks0 = [manager.get(sid).n_ticks for sid in ids]
@@ -259,6 +270,7 @@ def run_case(
             view_pid = getattr(getattr(hub, "_proc", None), "pid", None)
             view_rss = _rss_mib(view_pid) if view_pid else 0.0
             vcpu = (_proc_cpu(view_pid) - vcpu0) if view_pid else float("nan")
+            n_updates = (hub.n_updates - upd0) if view_pid else 0
             ref = np.array(ref_rx.recv())
             results = cli_rx.recv()
             clients.join(10)
@@ -288,6 +300,11 @@ def run_case(
         "msgs_per_s": float(counts.mean() / client_s),
         "view_frames_per_s": float(frames.mean() / client_s) if viser else float("nan"),
         "cpu_per_session": cpu / wall / n_sessions,
+        # CPU per unit of work: what a tick (a view frame) costs, whatever share of the
+        # machine the process was given (a starved process ticks less, and its share shrinks).
+        "cpu_us_per_tick": 1e6 * cpu / max(int(n_ticks.sum()), 1),
+        "view_cpu_us_per_frame": 1e6 * vcpu / n_updates if n_updates else float("nan"),
+        "view_frames": n_updates,
         "writer_cpu": wcpu / wall,
         "view_rate_hz": view_rate_hz,
         "view_cpu": vcpu / wall,
@@ -347,9 +364,11 @@ def capacity(rows: list[dict[str, Any]], budget: float = CORE_BUDGET) -> tuple[i
 
     The tick loop, the teach sockets and the view relay share the app process's one core (GIL),
     and the views' rendering has the view process's core: each may spend ``budget`` of it. The
-    per-session costs are the largest 3-D view case below 50 sessions that kept its ticks (at
-    most 5 % late); a case with more sessions is not used, its CPU shares being what a starved
-    process got rather than what it needed.
+    costs are taken per unit of work from the largest 3-D view case that kept its ticks (at most
+    5 % late): the app's CPU per session-tick (its ticks, their sockets and relayed frames) and
+    the view process's CPU per view frame, at 50 ticks and ``view_rate_hz`` frames a second per
+    session. (Per unit of work, not per wall second: a process starved on a busy machine ticks
+    less, so its CPU share says what it was given, its CPU per tick what it needs.)
 
     Returns:
         (sessions, how they were derived).
@@ -358,14 +377,14 @@ def capacity(rows: list[dict[str, Any]], budget: float = CORE_BUDGET) -> tuple[i
     if not ok:
         raise ValueError("no 3-D view case kept its ticks; measure with fewer sessions")
     r = max(ok, key=lambda row: row["sessions"])
-    app = budget / r["cpu_per_session"]
-    view = budget * r["sessions"] / r["view_cpu"]
+    app = budget / (r["cpu_us_per_tick"] * 1e-6 / DT)
+    view = budget / (r["view_cpu_us_per_frame"] * 1e-6 * r["view_rate_hz"])
     n = int(min(app, view))
     how = (
         f"{r['sessions']} sessions, views at {r['view_rate_hz']:g} Hz: app process "
-        f"{r['cpu_per_session']:.2%} of a core per session -> {app:.0f}; view process "
-        f"{r['view_cpu'] / r['sessions']:.2%} per view -> {view:.0f}; budget {budget:.0%} of "
-        f"a core each; load average {r['load_avg']:.1f}"
+        f"{r['cpu_us_per_tick']:.0f} µs of CPU per session-tick -> {app:.0f}; view process "
+        f"{r['view_cpu_us_per_frame']:.0f} µs per view frame -> {view:.0f}; budget "
+        f"{budget:.0%} of a core each; load average {r['load_avg']:.1f}"
     )
     return n, how
 

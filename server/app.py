@@ -271,6 +271,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:  # noqa: C901 - clo
         app.state.view, app.state.manager = view, manager
         app.state.experiments = experiments
         warming = asyncio.create_task(_warm_kernels())
+        app.state.warming = warming  # done: every compiled kernel is loaded (benchmarks wait)
         try:
             yield
         finally:

@@ -34,7 +34,7 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -67,6 +67,7 @@ class _View:
     handles: dict[str, Any]
     latest: FloatArray | None = None
     drawn: FloatArray | None = None
+    sent: dict[tuple[str, str], tuple[float, ...]] = field(default_factory=dict)
 
 
 class _Views:
@@ -137,13 +138,24 @@ class _Views:
                     self.close(session_id)
 
     def _update(self, view: _View, state: FloatArray) -> None:
+        """Send the bodies' new poses; only the values that changed since the last frame.
+
+        Each value set is a viser message (encoded, queued to the server's loop, sent): the
+        cart-pole's track never moves and its cart never turns, so skipping unchanged ones
+        halves a frame's messages (6 -> 3).
+        """
         poses = view.scene.poses(np.asarray(state))
+        sent = view.sent
         with view.server.atomic():
             for name, (position, wxyz) in poses.items():
                 handle = view.handles.get(name)
-                if handle is not None:
-                    handle.position = np.asarray(position, float)
-                    handle.wxyz = np.asarray(wxyz, float)
+                if handle is None:
+                    continue
+                for attr, value in (("position", position), ("wxyz", wxyz)):
+                    values = tuple(np.asarray(value, float).tolist())
+                    if sent.get((name, attr)) != values:
+                        setattr(handle, attr, np.asarray(values))
+                        sent[(name, attr)] = values
         view.drawn = state
         self.n_updates += 1
 
