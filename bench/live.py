@@ -152,13 +152,11 @@ def _clients_main(
     """Client process: one websocket client per session; sends (counts, rtts) back.
 
     It runs at a lower CPU priority (nice 10): the clients stand in for browsers on other
-    machines, so on a two-core box they should not take the server's core away from it. It
-    also starts a session of its own (``setsid``): with the kernel's scheduler autogroups (on
-    by default, ``/proc/sys/kernel/sched_autogroup_enabled``) CPU time is shared fairly between
-    sessions first and nice only counts inside one, so in the server's session the clients
-    took the server's share of a busy machine whatever their nice.
+    machines, so on a two-core box they should not take the server's core away from it. (It
+    stays in the server's session: with the kernel's scheduler autogroups, on here, nice only
+    counts inside a session; a session of its own made the clients compete with the server as
+    an equal, measured: more late ticks.)
     """
-    os.setsid()
     os.nice(10)
 
     async def run() -> list[tuple[int, list[float], int]]:
