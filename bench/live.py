@@ -353,6 +353,18 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def stored_rows(stored: list[dict[str, Any]] | dict[str, Any]) -> list[dict[str, Any]]:
+    """The :func:`run_case` rows of a ``--json`` file or of a bench report (its realtime section).
+
+    Raises:
+        KeyError: A report without the realtime section's rows.
+    """
+    if isinstance(stored, list):
+        return stored
+    rows: list[dict[str, Any]] = stored["sections"]["realtime"]["raw"]
+    return rows
+
+
 #: Share of a core the live loop may use at capacity (headroom for bursts, GC, page loads).
 CORE_BUDGET = 0.75
 
@@ -406,7 +418,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     args = parser.parse_args(argv)
     if args.capacity:
-        runs = [capacity(json.loads(Path(f).read_text())) for f in args.capacity]
+        runs = [capacity(stored_rows(json.loads(Path(f).read_text()))) for f in args.capacity]
         for f, (n, how) in zip(args.capacity, runs, strict=True):
             print(f"{f}: {n} live sessions with a 3-D view ({how})")
         print(f"capacity: {min(n for n, _ in runs)}")

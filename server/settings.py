@@ -73,8 +73,9 @@ class Settings(BaseSettings):
     """Stop a session's clock while nobody is connected to it."""
     max_sessions: int = Field(default=26, ge=1)
     """Most live sessions at once; the next gets 503 + Retry-After. Measured: what the app holds
-    at 50 Hz with 3-D views on the project's 2-core machine (``python -m coachlab.bench.live
-    --capacity bench/results/live_views_50hz*.json``, docs/deploy.md); re-measure per server."""
+    at 50 Hz with 3-D views on the project's 2-core machine, derived from the stored realtime
+    benchmark (``python -m coachlab.bench.live --capacity bench/report.json``; a test checks
+    this default against it; docs/deploy.md); re-measure per server."""
     idle_timeout: float = 3600.0
     """Close a live study session nobody was connected to for this long [s]."""
     max_message_bytes: int = Field(default=4096, ge=64)

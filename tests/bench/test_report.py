@@ -163,3 +163,31 @@ def test_a_section_re_run_alone_replaces_only_itself(tmp_path):
     quick = {**partial, "mode": "quick"}
     assert merged(path, quick) is quick
     assert merged(tmp_path / "none.json", partial) is partial
+
+
+def test_the_default_capacity_is_the_one_derived_from_the_stored_realtime_rows():
+    from coachlab.bench.live import capacity, stored_rows
+    from coachlab.server.settings import Settings
+
+    n, how = capacity(stored_rows(report.load()))
+    assert Settings.model_fields["max_sessions"].default == n, (
+        f"max_sessions must be the measured capacity {n} ({how}): python -m coachlab.bench.live "
+        "--capacity bench/report.json"
+    )
+    note = report.load()["sections"]["realtime"]["notes"][-1]
+    assert f"{n} live sessions with a 3-D view" in note
+
+
+def test_capacity_takes_the_cost_per_unit_of_work_of_the_largest_case_that_kept_its_ticks():
+    from coachlab.bench.live import capacity
+
+    def case(n: int, late: int, us_tick: float, us_frame: float) -> dict:
+        return {"sessions": n, "viser": True, "missed_late": late, "n_ticks": 1000,
+                "cpu_us_per_tick": us_tick, "view_cpu_us_per_frame": us_frame,
+                "view_rate_hz": 20.0, "load_avg": 1.0}  # fmt: skip
+
+    rows = [case(1, 0, 500.0, 100.0), case(10, 50, 150.0, 500.0), case(50, 51, 1.0, 1.0)]
+    # By hand, from the 10-session case (50 of 1000 late is within 5 %; 51 is not):
+    # app: 0.75 core / (150 us x 50 ticks/s) = 100; view: 0.75 / (500 us x 20 frames/s) = 75.
+    n, how = capacity(rows)
+    assert n == 75 and "10 sessions" in how
