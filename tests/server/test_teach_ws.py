@@ -44,6 +44,9 @@ def server(tmp_path_factory):
         viser=False,
         max_messages_per_second=200,
         flood_factor=3,
+        # The module's tests share this server and leave their sessions live: more than the
+        # free slots the default capacity (measured with 3-D views) leaves.
+        max_sessions=64,
     )
     srv = ServerThread(settings).start()
     yield srv
