@@ -39,7 +39,9 @@ def settings(tmp_path, **extra) -> Settings:
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    srv = ServerThread(settings(tmp_path_factory.mktemp("data"))).start()
+    # The module's tests share this server and leave their sessions live: more than the free
+    # slots the default capacity (measured with 3-D views) leaves.
+    srv = ServerThread(settings(tmp_path_factory.mktemp("data"), max_sessions=64)).start()
     yield srv
     srv.stop()
 

@@ -64,6 +64,7 @@ def world(tmp_path_factory):
         admin_token=ADMIN,
         free_sessions="on",
         auth_failures_per_minute=1_000_000,
+        max_sessions=64,  # every operation x credential starts sessions: more than the default
     )
     srv = ServerThread(settings).start()
     ids: dict[str, str] = {}
