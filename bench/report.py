@@ -148,7 +148,8 @@ def render_section(name: str, sec: Mapping[str, Any], image_prefix: str = "") ->
             lines += [f"Command: `{sec['command']}`", ""]
         return "\n".join(lines)
     lines += [f"Command: `{sec['command']}`", ""]
-    measured = sec.get("measured")
+    # "run": the stamp of sections measured by the realtime re-run before the two merged.
+    measured = sec.get("measured") or sec.get("run")
     if measured:
         lines += [
             f"Measured {measured['started_at']} UTC in {sec.get('seconds', math.nan):.0f} s, "
