@@ -265,34 +265,16 @@ def test_a_failing_section_is_reported_with_why():
     assert "no_such_section" in result["error"] or "ModuleNotFoundError" in result["error"]
 
 
-def test_a_section_re_run_alone_replaces_only_itself(tmp_path):
-    from coachlab.bench.__main__ import merged
-
-    old = {name: report.section(name, f"python -m coachlab.bench --only {name}", "r", COLUMNS,
-                                [{"name": "old", "value": 1.0, "ratio": 1.0}])
-           for name in ("simulation", "realtime", "storage")}  # fmt: skip
-    stored = make_report(old)
-    path = tmp_path / "report.json"
-    path.write_text(json.dumps(stored))
+def test_a_section_stamped_by_the_realtime_re_run_renders_its_time_and_load():
+    """The realtime section taken from the re-run before the two merge paths were one carries
+    its measurement stamp under ``run`` (the others under ``measured``): both render."""
     new_sec = report.section("realtime", "c", "r", COLUMNS, [{"name": "new", "value": 2.0,
                                                               "ratio": 2.0}])  # fmt: skip
     new_sec["run"] = {"command": "c", "started_at": "2026-02-02 02:02", "load_start": 0.125,
                       "load_end": 0.5}  # fmt: skip
-    partial = {**make_report({"realtime": new_sec}), "command": "python -m coachlab.bench "
-               "--only realtime", "started_at": "2026-02-02 02:02"}  # fmt: skip
-    out = merged(path, partial)
-    # The full run's header and the other sections stay; the re-run one is replaced.
-    assert out["command"] == "make bench" and out["started_at"] == "2026-01-01 00:00"
-    assert out["order"] == ["simulation", "realtime", "storage"]
-    assert out["sections"]["simulation"] == old["simulation"]
-    assert out["sections"]["storage"] == old["storage"]
-    assert out["sections"]["realtime"]["rows"][0]["name"] == "new"
-    text = report.render(out)
-    assert "Measured 2026-02-02 02:02 UTC, load average 0.12 at the start and 0.50" in text
-    # A quick partial run never enters a full report: it is written on its own.
-    quick = {**partial, "mode": "quick"}
-    assert merged(path, quick) is quick
-    assert merged(tmp_path / "none.json", partial) is partial
+    text = report.render(make_report({"realtime": new_sec}))
+    assert "Measured 2026-02-02 02:02 UTC" in text
+    assert "load average 0.12 at the start and 0.50 at the end" in text
 
 
 def test_the_default_capacity_is_the_one_derived_from_the_stored_realtime_rows():
