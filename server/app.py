@@ -183,6 +183,16 @@ class SessionCreate(BaseModel):
         default=False,
         description="Credit corrections to the current step (a simulated teacher with no delay).",
     )
+    normalised_model: StrictBool | None = Field(
+        default=None,
+        description="COACH's human model moves beta of the way to each correction (true, the "
+        "live default) or takes the paper's Alg. 3 step (false).",
+    )
+    keys_at_seen_state: StrictBool | None = Field(
+        default=None,
+        description="Read a state-dependent key in the state of the frame it was pressed about "
+        "(true, the default) or on arrival (false).",
+    )
     calibration_id: str | None = Field(
         default=None,
         max_length=32,
@@ -450,7 +460,7 @@ def _session_config(
     extra: dict[str, Any] = dict(calibration or {})
     if body.n_coach_episodes is not None:
         extra["n_coach_episodes"] = body.n_coach_episodes
-    for name in ("credit_low", "credit_high"):
+    for name in ("credit_low", "credit_high", "normalised_model", "keys_at_seen_state"):
         if getattr(body, name) is not None:
             extra[name] = getattr(body, name)
     if body.immediate_credit:

@@ -382,3 +382,16 @@ def test_session_credit_window_is_configurable_and_validated(server):
     assert r.status_code == 422 and "credit_low" in r.text
     r = httpx.post(f"{server.url}/api/sessions", json={"immediate_credit": True})
     assert r.status_code == 201
+
+
+def test_the_human_model_step_and_key_reading_are_chosen_per_session(server):
+    """A free session may take the paper's Alg. 3 step and read keys on arrival (the live
+    defaults are the normalised step and the seen frame's state, issue 14)."""
+    sessions = f"{server.url}/api/sessions"
+    r = httpx.post(sessions, json={"normalised_model": False, "keys_at_seen_state": False})
+    assert r.status_code == 201, r.text
+    config = httpx.get(f"{sessions}/{r.json()['session_id']}").json()["config"]
+    assert config["normalised_model"] is False and config["keys_at_seen_state"] is False
+    default = httpx.get(f"{sessions}/{httpx.post(sessions, json={}).json()['session_id']}")
+    assert default.json()["config"]["normalised_model"] is True
+    assert httpx.post(sessions, json={"normalised_model": "no"}).status_code == 422
