@@ -42,8 +42,9 @@ from coachlab.storage.models import (
     TeachingSessionRow,
 )
 
-#: Version of the export layout (file names, manifest keys).
-EXPORT_VERSION = 1
+#: Version of the export layout (file names, manifest keys). 2: the study export gained the
+#: delay calibrations (``calibrations``, ``calibration_trials``) and the summary's delay columns.
+EXPORT_VERSION = 2
 
 #: Participant columns exported as ``assignments`` (never the token hash).
 ASSIGNMENT_COLUMNS = (
