@@ -47,6 +47,7 @@ import numpy as np  # noqa: E402
 
 from coachlab.learners.features import RBFGrid  # noqa: E402
 from coachlab.learners.policy import act  # noqa: E402
+from coachlab.sims.base import Task  # noqa: E402
 from coachlab.sims.registry import make  # noqa: E402
 from coachlab.teaching.episodes import run_batch  # noqa: E402
 from coachlab.teaching.teachers import teacher_file  # noqa: E402
@@ -158,18 +159,35 @@ def physics_rate(name: str, backend: str, n_runs: int = 50, horizon: int = 2000,
         physics(task.algebra.coeffs, start.copy(), actions, 2)
         return _best(lambda: physics(task.algebra.coeffs, start.copy(), actions, horizon), repeats)
     batch_actions = np.repeat(actions[:, None, :], n_runs, axis=1)
-    steps = max(horizon // 10, 1)
+    return _best(
+        _alternating(task, task.step, start, batch_actions, max(horizon // 10, 1)), repeats
+    )
+
+
+def _alternating(
+    task: Task,
+    step: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    start: np.ndarray,
+    actions: np.ndarray,
+    n_steps: int,
+) -> Callable[[], float]:
+    """A timed loop for :func:`_best`: ``n_steps`` of ``step`` on all rows of ``start``.
+
+    The action alternates between ``actions[0]`` and ``actions[1]`` (each ``(n_runs,
+    n_action)``), a failed row restarts from its ``start`` state, and the loop returns the
+    row-steps it took.
+    """
 
     def run() -> float:
         s = start.copy()
-        for t in range(steps):
-            s = task.step(s, batch_actions[t % 2])
+        for t in range(n_steps):
+            s = step(s, actions[t % 2])
             dead = task.is_failed(s)
             if np.any(dead):
                 s[dead] = start[dead]
-        return float(n_runs * steps)
+        return float(start.shape[0] * n_steps)
 
-    return _best(run, repeats)
+    return run
 
 
 def pymunk_rate(name: str, n_runs: int = 10, n_steps: int = 50, n_substeps: int | None = None,
@@ -188,17 +206,7 @@ def pymunk_rate(name: str, n_runs: int = 10, n_steps: int = 50, n_substeps: int 
     actions = np.repeat(np.stack([low, high])[:, None, :], n_runs, axis=1)
     start = task.reset(n_runs, rng=np.random.default_rng(0))
     backend.step(start[:1], actions[0, :1])
-
-    def run() -> float:
-        s = start.copy()
-        for t in range(n_steps):
-            s = backend.step(s, actions[t % 2])
-            dead = task.is_failed(s)
-            if np.any(dead):
-                s[dead] = start[dead]
-        return float(n_runs * n_steps)
-
-    return _best(run, repeats)
+    return _best(_alternating(task, backend.step, start, actions, n_steps), repeats)
 
 
 def numpy_split(name: str, n_runs: int, n_steps: int = 200, repeats: int = 3) -> dict[str, float]:

@@ -295,14 +295,23 @@ def render_docs(report: Mapping[str, Any], doc: str) -> str:
     Raises:
         ValueError: When the document lacks the markers.
     """
-    try:
-        head, rest = doc.split(BEGIN, 1)
-        _, tail = rest.split(END, 1)
-    except ValueError:
-        raise ValueError(f"the document has no '{BEGIN}' ... '{END}' block") from None
     # Section headings sit one level below the doc's "## Latest `make bench` report".
     body = render(report, image_prefix="../bench/").replace("\n## ", "\n### ")
-    return f"{head}{BEGIN}\n{body}{END}{tail}"
+    return _replace_block(doc, BEGIN, END, body, "the document")
+
+
+def _replace_block(text: str, begin: str, end: str, body: str, what: str) -> str:
+    """``text`` with what stands between the markers ``begin`` and ``end`` replaced by ``body``.
+
+    Raises:
+        ValueError: When ``text`` (``what``, for the message) lacks the markers.
+    """
+    try:
+        head, rest = text.split(begin, 1)
+        _, tail = rest.split(end, 1)
+    except ValueError:
+        raise ValueError(f"{what} has no '{begin}' ... '{end}' block") from None
+    return f"{head}{begin}\n{body}{end}{tail}"
 
 
 def readme_summary(report: Mapping[str, Any]) -> str:
@@ -340,12 +349,7 @@ def render_readme(report: Mapping[str, Any], readme: str) -> str:
     Raises:
         ValueError: When the README lacks the markers.
     """
-    try:
-        head, rest = readme.split(README_BEGIN, 1)
-        _, tail = rest.split(README_END, 1)
-    except ValueError:
-        raise ValueError(f"the README has no '{README_BEGIN}' ... '{README_END}' block") from None
-    return f"{head}{README_BEGIN}\n{readme_summary(report)}{README_END}{tail}"
+    return _replace_block(readme, README_BEGIN, README_END, readme_summary(report), "the README")
 
 
 def load(path: Path = REPORT_JSON) -> dict[str, Any]:
