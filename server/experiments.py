@@ -85,12 +85,14 @@ def _service(request: Request) -> ExperimentService:
     return service
 
 
-async def _row(request: Request, experiment_id: str) -> ExperimentRow:
-    """The experiment's row, if the caller may see it (researchers: their own; 404 otherwise)."""
-    auth = auth_of(request)
-    account = await auth.require(request)
+#: The caller's account (the router's ``researcher`` dependency, solved once per request).
+Caller = Annotated[users.Account, Depends(researcher)]
+
+
+async def _row(request: Request, experiment_id: str, account: users.Account) -> ExperimentRow:
+    """The experiment's row, if ``account`` may see it (researchers: their own; 404 otherwise)."""
     row = await asyncio.to_thread(_service(request).store.get, experiment_id)
-    if row is None or not await auth.may_manage(account, experiment_id, "experiment"):
+    if row is None or not await auth_of(request).may_manage(account, experiment_id, "experiment"):
         raise HTTPException(404, f"no experiment {experiment_id!r}")
     return row
 
@@ -102,10 +104,12 @@ def _not_done(row: ExperimentRow) -> HTTPException:
     )
 
 
-async def _done(request: Request, experiment_id: str) -> tuple[ExperimentService, ExperimentRow]:
+async def _done(
+    request: Request, experiment_id: str, account: users.Account
+) -> tuple[ExperimentService, ExperimentRow]:
     """The service and a finished experiment's row (404 unknown, 409 not done)."""
     service = _service(request)
-    row = await _row(request, experiment_id)
+    row = await _row(request, experiment_id, account)
     if row.status != "done":
         raise _not_done(row)
     return service, row
@@ -128,7 +132,9 @@ teacher_router = APIRouter(tags=["sessions"])
     responses={429: {"model": ErrorOut, "description": "The experiment queue is full."}},
     summary="Queue an experiment",
 )
-async def create_experiment(body: ExperimentCreate, request: Request) -> ExperimentPublic:
+async def create_experiment(
+    body: ExperimentCreate, request: Request, account: Caller
+) -> ExperimentPublic:
     """Queue agents x etas x seeded runs; poll ``GET /api/experiments/{id}`` for progress.
 
     A spec pydantic cannot reject alone, or a budget (runs x rollouts over every agent and
@@ -162,10 +168,9 @@ async def create_experiment(body: ExperimentCreate, request: Request) -> Experim
         )
     except OverflowError as exc:
         raise HTTPException(429, str(exc)) from exc
-    account = await auth_of(request).require(request)
     await asyncio.to_thread(users.set_owner, service.store.engine, "experiment", experiment_id,
                             account)  # fmt: skip
-    return public(service, await _row(request, experiment_id))
+    return public(service, await _row(request, experiment_id, account))
 
 
 @router.get(
@@ -173,11 +178,10 @@ async def create_experiment(body: ExperimentCreate, request: Request) -> Experim
     summary="List experiments",
 )
 async def list_experiments(
-    request: Request, limit: Annotated[int, Query(ge=1, le=1000)] = 100
+    request: Request, account: Caller, limit: Annotated[int, Query(ge=1, le=1000)] = 100
 ) -> list[ExperimentPublic]:
     """The newest experiments first (a researcher's own; an admin's: everyone's)."""
     service = _service(request)
-    account = await auth_of(request).require(request)
     owner = None if account.is_admin else account.user_id
     rows = await asyncio.to_thread(service.store.recent, limit, owner)
     return [public(service, r) for r in rows]
@@ -188,10 +192,10 @@ async def list_experiments(
     responses=NOT_FOUND,
     summary="Status, progress and ETA",
 )
-async def get_experiment(experiment_id: str, request: Request) -> ExperimentPublic:
+async def get_experiment(experiment_id: str, request: Request, account: Caller) -> ExperimentPublic:
     """Status, progress (rollouts done / total) with an ETA, errors, links to results."""
     service = _service(request)
-    row = await _row(request, experiment_id)
+    row = await _row(request, experiment_id, account)
     plots = await asyncio.to_thread(service.store.plot_names, experiment_id)
     return public(service, row, plots)
 
@@ -205,13 +209,15 @@ async def get_experiment(experiment_id: str, request: Request) -> ExperimentPubl
     },
     summary="Cancel an experiment",
 )
-async def cancel_experiment(experiment_id: str, request: Request) -> ExperimentPublic:
+async def cancel_experiment(
+    experiment_id: str, request: Request, account: Caller
+) -> ExperimentPublic:
     """Cancel a queued or running experiment (its workers stop within about half a second)."""
     service = _service(request)
-    row = await _row(request, experiment_id)
+    row = await _row(request, experiment_id, account)
     if row.status not in ACTIVE or not await asyncio.to_thread(service.cancel, experiment_id):
         raise HTTPException(409, f"experiment {experiment_id} is {row.status}; not cancelled")
-    return public(service, await _row(request, experiment_id))
+    return public(service, await _row(request, experiment_id, account))
 
 
 @router.get(
@@ -230,10 +236,11 @@ async def cancel_experiment(experiment_id: str, request: Request) -> ExperimentP
 async def get_curves(
     experiment_id: str,
     request: Request,
+    account: Caller,
     format: Annotated[Literal["json", "csv"], Query(description="json or csv")] = "json",
 ) -> CurvesPublic:
     """Every (agent, eta, run, rollout) cost, mean-policy cost and feedback count."""
-    service, row = await _done(request, experiment_id)
+    service, row = await _done(request, experiment_id, account)
     text = await asyncio.to_thread(service.store.curves, experiment_id, format)
     if text is None:
         raise _not_done(row)
@@ -251,9 +258,9 @@ async def get_curves(
     responses={**NOT_FOUND, **NOT_DONE},
     summary="summary.json",
 )
-async def get_summary(experiment_id: str, request: Request) -> SummaryPublic:
+async def get_summary(experiment_id: str, request: Request, account: Caller) -> SummaryPublic:
     """Final costs, rollouts to the threshold and speed-ups vs pure PS, per eta."""
-    _, row = await _done(request, experiment_id)
+    _, row = await _done(request, experiment_id, account)
     if row.summary is None:
         raise _not_done(row)
     return SummaryPublic.model_validate(row.summary)
@@ -264,9 +271,9 @@ async def get_summary(experiment_id: str, request: Request) -> SummaryPublic:
     responses={**NOT_FOUND, **NOT_DONE},
     summary="Plot names",
 )
-async def list_plots(experiment_id: str, request: Request) -> PlotList:
+async def list_plots(experiment_id: str, request: Request, account: Caller) -> PlotList:
     """Names usable in ``/plots/{name}.png`` (one per eta, executed and mean-policy cost)."""
-    service, row = await _done(request, experiment_id)
+    service, row = await _done(request, experiment_id, account)
     return PlotList(plots=await asyncio.to_thread(service.store.plot_names, experiment_id))
 
 
@@ -280,9 +287,9 @@ async def list_plots(experiment_id: str, request: Request) -> PlotList:
     },
     summary="One plot as PNG",
 )
-async def get_plot(experiment_id: str, name: str, request: Request) -> Response:
+async def get_plot(experiment_id: str, name: str, request: Request, account: Caller) -> Response:
     """Mean ± std of cost per rollout for every agent at one eta."""
-    service, row = await _done(request, experiment_id)
+    service, row = await _done(request, experiment_id, account)
     png = await asyncio.to_thread(service.store.plot, experiment_id, name)
     if png is None:
         names = await asyncio.to_thread(service.store.plot_names, experiment_id)
