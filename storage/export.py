@@ -20,7 +20,7 @@ import zipfile
 from collections.abc import Callable, Iterator, Mapping
 from typing import IO, Any
 
-from sqlalchemy import Engine, Select, func, or_, select
+from sqlalchemy import ColumnElement, Engine, Select, func, or_, select
 from sqlalchemy.orm import Session
 
 from coachlab import __version__
@@ -443,7 +443,7 @@ def export_study(
         )
         ev_cols = _columns(StudyEventRow)
         out.table("events", ev_cols, ({c: getattr(e, c) for c in ev_cols} for e in events))
-        _calibration_tables(out, db, study_id, labels)
+        _calibration_tables(out, db, DelayCalibrationRow.study_id == study_id, labels)
         manifest: dict[str, Any] = {
             "kind": "study",
             "simulated_session_ids": simulated,
@@ -487,13 +487,20 @@ TRIAL_COLUMNS = (
 
 
 def _calibration_tables(
-    out: _ZipTables, db: Session, study_id: str, labels: Mapping[str, str]
+    out: _ZipTables, db: Session, which: ColumnElement[bool], labels: Mapping[str, str]
 ) -> None:
-    """``calibrations`` (one row each, without the trials) and ``calibration_trials``."""
+    """``calibrations`` (one row each, without the trials) and ``calibration_trials``.
+
+    Args:
+        out: The zip being written.
+        db: The open database session.
+        which: The calibrations to write (a condition on :class:`DelayCalibrationRow`).
+        labels: Participant id -> label.
+    """
     rows = list(
         db.scalars(
             select(DelayCalibrationRow)
-            .where(DelayCalibrationRow.study_id == study_id)
+            .where(which)
             .order_by(DelayCalibrationRow.created_at, DelayCalibrationRow.id)
         )
     )
@@ -664,7 +671,7 @@ def safe_name(name: str) -> str:
 
 
 def export_session(engine: Engine, session_id: str, target: IO[bytes]) -> dict[str, Any]:
-    """Write one session's zip (its row, episodes, feedback, controls, samples) to ``target``.
+    """Write one session's zip (its row, episodes, feedback, controls, samples, calibrations).
 
     Returns:
         The manifest.
@@ -681,6 +688,17 @@ def export_session(engine: Engine, session_id: str, target: IO[bytes]) -> dict[s
         cols = _columns(TeachingSessionRow)
         out.table("sessions", cols, iter([{c: getattr(row, c) for c in cols}]))
         simulated = _session_tables(out, db, [session_id])
+        # The session's own calibrations (a practice or free session ran them) and the one its
+        # credit was built from (it may belong to the participant's practice session).
+        used = (row.config or {}).get("calibration_id")
+        mine = DelayCalibrationRow.session_id == session_id
+        who = db.get(ParticipantRow, row.participant_id) if row.participant_id else None
+        _calibration_tables(
+            out,
+            db,
+            mine if used is None else or_(mine, DelayCalibrationRow.id == used),
+            {} if who is None else {who.id: who.label},
+        )
         manifest: dict[str, Any] = {
             "kind": "session",
             "simulated": bool(simulated),

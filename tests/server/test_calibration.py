@@ -257,6 +257,19 @@ def test_free_session_calibration_and_the_default(server):
     assert credit_of(server, made.json()["session_id"]) == pytest.approx(
         hand_weights(MEDIAN, 0.02), abs=1e-9
     )
+    # Both sessions' zips carry the calibration: the one that ran it, the one whose credit used it.
+    for sid in (plain, made.json()["session_id"]):
+        r = httpx.get(f"{server.url}/api/sessions/{sid}/export", headers=AUTH)
+        assert r.status_code == 200, r.text
+        zf = io.BytesIO(r.content)
+        assert verify(zf) == []
+        (row,) = _csv(zf, "calibrations.csv")
+        assert row["id"] == plan["calibration_id"] and row["session_id"] == plain
+        assert float(row["median_s"]) == pytest.approx(MEDIAN)
+        assert len(_csv(zf, "calibration_trials.csv")) == 7
+    other = httpx.post(server.url + "/api/sessions", json={}).json()["session_id"]
+    r = httpx.get(f"{server.url}/api/sessions/{other}/export", headers=AUTH)
+    assert _csv(io.BytesIO(r.content), "calibrations.csv") == []
     bad = httpx.post(server.url + "/api/sessions", json={"calibration_id": "nope"})
     assert bad.status_code == 422
 
