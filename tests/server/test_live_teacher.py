@@ -109,6 +109,27 @@ def test_cli_teacher_runs_episodes_and_reports(server):
     assert marks[0]["config"]["eta"] == 0.2
 
 
+def test_cli_teacher_creates_a_session_with_the_options(server):
+    out = run_cli(
+        "--url", server.ws_url, "--new", "cartpole", "--agent", "simultaneous",
+        "--no-normalised-model", "--no-keys-at-seen-state", "--session-seed", "7",
+        "--max-episodes", "2", "--speed", "4", "--delay-ms", "100", "--seed", "1", "--quiet",
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    sid = out.stderr.split("session ", 1)[1].split()[0]
+    with CoachlabClient(server.url) as api:
+        state = api.session(sid)
+    assert (state["agent"], state["seed"], state["task"]) == ("simultaneous", 7, "cartpole")
+    # Both default to on (server/app.py SessionCreate); the flags turned them off.
+    assert state["config"]["normalised_model"] is False
+    assert state["config"]["keys_at_seen_state"] is False
+    assert "2 episodes (finished)" in out.stderr or "2 episodes (episodes)" in out.stderr
+    out = run_cli("--url", server.ws_url, "--new", "nosuchtask")
+    assert out.returncode == 2 and "cannot create the session" in out.stderr
+    out = run_cli("--url", server.ws_url, "--new", "cartpole", "--session", "x")
+    assert out.returncode == 2 and "not allowed with" in out.stderr
+
+
 def test_unknown_closed_and_finished_sessions_exit_with_a_clear_message(server):
     out = run_cli("--url", server.ws_url, "--session", "doesnotexist")
     assert out.returncode == 3
