@@ -9,10 +9,12 @@ anywhere but the one HTTPS origin.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import subprocess
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
@@ -38,10 +40,7 @@ def caddy(tmp_path):
     exe = shutil.which("caddy")
     if exe is None:
         pytest.skip("caddy is not installed (apt-get install caddy; .ci/run does)")
-    settings = Settings(
-        port=0, data_dir=tmp_path, viser=True, root_path=ROOT, admin_token=ADMIN_TOKEN
-    )
-    srv = ServerThread(settings).start()
+    srv = ServerThread(proxied_settings(tmp_path)).start()
     https_port, http_port = free_port(), free_port()
     env = {
         **os.environ,
@@ -56,34 +55,55 @@ def caddy(tmp_path):
         "CADDY_HTTP_PORT": str(http_port),
         "CADDY_HTTPS_PORT": str(https_port),
     }
-    log = (tmp_path / "caddy.log").open("w")
-    proc = subprocess.Popen(
-        [exe, "run", "--config", str(CADDYFILE), "--adapter", "caddyfile"],
-        env=env, stdout=log, stderr=subprocess.STDOUT,
-    )  # fmt: skip
+    log = tmp_path / "caddy.log"
+    command = [exe, "run", "--config", str(CADDYFILE), "--adapter", "caddyfile"]
     base = f"https://127.0.0.1:{https_port}{ROOT}"
-    try:
-        deadline = time.monotonic() + 30
-        while True:
-            try:
-                if httpx.get(base + "/api/health", verify=False, timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(
-                    "caddy did not come up:\n" + (tmp_path / "caddy.log").read_text()
-                )
-            time.sleep(0.2)
+    with proxy_running(command, env, srv, base, log, timeout_s=30):
         yield srv, base
-    finally:
-        proc.terminate()
+
+
+def proxied_settings(tmp_path: Path) -> Settings:
+    """The app behind a proxy: under ``ROOT``, with 3-D views and a fixed admin token."""
+    return Settings(port=0, data_dir=tmp_path, viser=True, root_path=ROOT, admin_token=ADMIN_TOKEN)
+
+
+@contextlib.contextmanager
+def proxy_running(
+    command: list[str],
+    env: dict[str, str] | None,
+    srv: ServerThread,
+    base: str,
+    log: Path,
+    timeout_s: float,
+) -> Iterator[None]:
+    """Run a proxy until the app's health answers through ``base``; stop both on exit.
+
+    Raises:
+        RuntimeError: The proxy exited or did not answer within ``timeout_s`` (with its log).
+    """
+    with log.open("w") as out:
+        proc = subprocess.Popen(command, env=env, stdout=out, stderr=subprocess.STDOUT)
         try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        log.close()
-        srv.stop()
+            deadline = time.monotonic() + timeout_s
+            while True:
+                try:
+                    if httpx.get(base + "/api/health", verify=False, timeout=2).status_code == 200:
+                        break
+                except httpx.HTTPError:
+                    pass
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(
+                        f"{Path(command[0]).name} did not come up:\n{log.read_text()}"
+                    )
+                time.sleep(0.2)
+            yield
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+            srv.stop()
 
 
 def test_teach_page_through_caddy_https(browser, caddy):

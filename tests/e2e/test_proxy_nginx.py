@@ -7,15 +7,12 @@ from __future__ import annotations
 import re
 import shutil
 import subprocess
-import time
 from pathlib import Path
 
-import httpx
 import pytest
-from test_proxy_caddy import ADMIN_TOKEN, ROOT, check_teach_page_through_proxy
+from test_proxy_caddy import ROOT, check_teach_page_through_proxy, proxied_settings, proxy_running
 
 from coachlab.server.runner import ServerThread, free_port
-from coachlab.server.settings import Settings
 
 pytestmark = pytest.mark.browser
 
@@ -33,10 +30,7 @@ def nginx(tmp_path):
          "/CN=127.0.0.1", "-keyout", str(key), "-out", str(cert)],
         check=True, capture_output=True,
     )  # fmt: skip
-    settings = Settings(
-        port=0, data_dir=tmp_path, viser=True, root_path=ROOT, admin_token=ADMIN_TOKEN
-    )
-    srv = ServerThread(settings).start()
+    srv = ServerThread(proxied_settings(tmp_path)).start()
     port = free_port()
     site = CONF.read_text()
     for name, value in {"SERVER_NAME": "127.0.0.1", "HTTPS_LISTEN": f"127.0.0.1:{port}",
@@ -48,35 +42,14 @@ def nginx(tmp_path):
     (tmp_path / "site.conf").write_text(site)
     (tmp_path / "nginx.conf").write_text(
         f"daemon off;\nworker_processes 1;\npid {tmp_path}/nginx.pid;\n"
-        f"error_log {tmp_path}/error.log warn;\nevents {{}}\n"
+        "error_log stderr warn;\nevents {}\n"
         f"http {{\n access_log off;\n client_body_temp_path {tmp_path}/body;\n"
         f" proxy_temp_path {tmp_path}/proxy;\n include {tmp_path}/site.conf;\n}}\n"
     )
-    proc = subprocess.Popen([NGINX, "-p", str(tmp_path), "-c", str(tmp_path / "nginx.conf")],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)  # fmt: skip
     base = f"https://127.0.0.1:{port}{ROOT}"
-    try:
-        deadline = time.monotonic() + 20
-        while True:
-            try:
-                if httpx.get(base + "/api/health", verify=False, timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            log = tmp_path / "error.log"
-            if proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(
-                    "nginx did not come up: " + (log.read_text() if log.exists() else "")
-                )
-            time.sleep(0.2)
+    command = [NGINX, "-p", str(tmp_path), "-c", str(tmp_path / "nginx.conf")]
+    with proxy_running(command, None, srv, base, tmp_path / "nginx.log", timeout_s=20):
         yield srv, base
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        srv.stop()
 
 
 def test_teach_page_through_nginx_https(browser, nginx):
