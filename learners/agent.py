@@ -18,9 +18,8 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
 
-from coachlab.learners.robust import BoolArray, RobustConfig, displacement, trusts
+from coachlab.learners.robust import PS, TAUGHT, BoolArray, Race, RobustConfig, schedule
 from coachlab.learners.search import Gaussian, SearchConfig, ask, tell
 from coachlab.sims.base import FloatArray
 
@@ -43,24 +42,33 @@ class Plan:
         search: The search config of its PS updates (PS agents; Sequential's PS phase;
             Simultaneous); unused by COACH.
         n_coach: Sequential: COACH rollouts before policy search takes over.
-        robust: The robust hybrid's trial (:mod:`coachlab.learners.robust`).
+        robust: The robust hybrid's race (:mod:`coachlab.learners.robust`); its taught stream
+            updates with ``search``.
+        ps_search: The robust hybrid's pure policy-search stream's config (None: ``search``).
     """
 
     agent: str
     search: SearchConfig
     n_coach: int = 0
     robust: RobustConfig = RobustConfig()
+    ps_search: SearchConfig | None = None
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS:
             raise ValueError(f"unknown agent {self.agent!r}; known agents: {', '.join(AGENTS)}")
         if self.n_coach < 0:
             raise ValueError(f"n_coach must be >= 0, got {self.n_coach}")
-        if self.agent == "robust" and self.robust.n_trial > self.search.n_samples:
+        ps = self.ps_search
+        if ps is not None and ps.n_samples != self.search.n_samples:
             raise ValueError(
-                f"the robust trial ({self.robust.n_trial} rollouts) must fit in one iteration "
-                f"(M = {self.search.n_samples})"
+                f"both streams' iterations are one block: M = {ps.n_samples} and "
+                f"{self.search.n_samples} differ"
             )
+
+    @property
+    def race_search(self) -> SearchConfig:
+        """The robust hybrid's PS stream's config."""
+        return self.search if self.ps_search is None else self.ps_search
 
 
 @dataclass(frozen=True)
@@ -77,10 +85,9 @@ class AgentState:
         costs: ``(n_runs, m)`` their costs.
         n_rollouts: Rollouts so far.
         n_updates: Policy-search updates so far.
-        trusted: Robust hybrid after its trial: ``(n_runs,)`` whether each run trusts its
-            teacher (runs Alg. 4) or not (runs pure PS); None during the trial and elsewhere.
-        evidence: Robust hybrid: ``(n_runs, 2)`` the trial's summed displacement [full-size
-            corrections] and corrections so far, else None.
+        race: Robust hybrid: the PS stream and the race between the streams
+            (:class:`coachlab.learners.robust.Race`); ``dist`` and ``theta`` are the taught
+            stream's. None for the other agents.
     """
 
     phase: Phase
@@ -91,8 +98,7 @@ class AgentState:
     costs: FloatArray
     n_rollouts: int = 0
     n_updates: int = 0
-    trusted: BoolArray | None = None
-    evidence: FloatArray | None = None
+    race: Race | None = None
 
 
 def _empty(n_runs: int, n_params: int) -> tuple[FloatArray, FloatArray]:
@@ -118,10 +124,7 @@ def start(plan: Plan, theta0: FloatArray, rng: np.random.Generator) -> AgentStat
         dist = Gaussian.isotropic(theta0, search.sigma0, full=search.full_covariance)
         return AgentState("simultaneous", dist.mean.copy(), dist, None, done, costs)
     if plan.agent == "robust":
-        search = plan.search
-        dist = Gaussian.isotropic(theta0, search.sigma0, full=search.full_covariance)
-        evidence = np.zeros((theta0.shape[0], 2))
-        return AgentState("robust", theta0.copy(), dist, None, done, costs, evidence=evidence)
+        return _start_race(plan, theta0, rng)
     return _search_from(plan, theta0, rng)
 
 
@@ -133,12 +136,12 @@ def is_taught(state: AgentState) -> bool:
 def advised(state: AgentState) -> BoolArray:
     """Which runs take corrections in the next rollouts ``(n_runs,)``.
 
-    All runs while :func:`is_taught`, except the robust hybrid's runs that did not trust their
-    teacher after the trial (they run pure policy search).
+    All runs while :func:`is_taught`, except the robust hybrid's runs whose block is the pure
+    policy-search stream's.
     """
     n_runs = state.theta.shape[0]
-    if state.trusted is not None:
-        return state.trusted.copy()
+    if state.race is not None:
+        return state.race.taught.copy()
     return np.full(n_runs, is_taught(state))
 
 
@@ -162,7 +165,6 @@ def after(
     costs: FloatArray,
     *,
     rng: np.random.Generator,
-    n_feedback: ArrayLike | None = None,
 ) -> AgentState:
     """The state after rollouts ran (the first k of :func:`next_thetas`).
 
@@ -173,16 +175,14 @@ def after(
         theta_end: ``(n_runs, k, n_params)`` weights they ended with (COACH's theta').
         costs: ``(n_runs, k)`` their episode costs.
         rng: Source of new policy-search samples.
-        n_feedback: ``(n_runs, k)`` corrections (steps with advice) in each rollout; the robust
-            hybrid's trial needs them, the other agents ignore them.
-
-    Raises:
-        ValueError: The robust hybrid's trial without ``n_feedback``.
     """
     if state.phase == "robust":
-        if state.trusted is None and n_feedback is None:
-            raise ValueError("the robust hybrid's trial needs n_feedback (corrections per rollout)")
-        return _after_robust(plan, state, theta_start, theta_end, costs, n_feedback, rng=rng)
+        for j in range(costs.shape[1]):  # its next weights depend on every rollout's end
+            one = slice(j, j + 1)
+            state = _after_robust(
+                plan, state, theta_start[:, one], theta_end[:, one], costs[:, one], rng=rng
+            )
+        return state
     k = costs.shape[1]
     n_rollouts = state.n_rollouts + k
     if state.phase == "coach":
@@ -228,111 +228,105 @@ def after(
     return replace(state, theta=theta, done=done, costs=all_costs, n_rollouts=n_rollouts)
 
 
+def _start_race(plan: Plan, theta0: FloatArray, rng: np.random.Generator) -> AgentState:
+    """Both streams at the start weights; the first block is the taught stream's."""
+    search, ps_search = plan.search, plan.race_search
+    n_runs = theta0.shape[0]
+    dist = Gaussian.isotropic(theta0, search.sigma0, full=search.full_covariance)
+    ps = Gaussian.isotropic(theta0, ps_search.sigma0, full=ps_search.full_covariance)
+    last = np.full((n_runs, 2, search.n_samples), np.nan)
+    idle, count = np.zeros((n_runs, 2), int), np.zeros((n_runs, 2), int)
+    first = np.full((n_runs, search.n_samples), np.nan)
+    taught = schedule(plan.robust, last, idle, count, first)
+    race = Race(taught, ps, ask(ps, search.n_samples, rng=rng), last, idle, count, first)
+    done, costs = _empty(*theta0.shape)
+    theta = np.where(taught[:, None], dist.mean, race.ps_samples[:, 0, :])
+    return AgentState("robust", theta, dist, None, done, costs, race=race)
+
+
 def _after_robust(
     plan: Plan,
     state: AgentState,
     theta_start: FloatArray,
     theta_end: FloatArray,
     costs: FloatArray,
-    n_feedback: ArrayLike | None,
     *,
     rng: np.random.Generator,
 ) -> AgentState:
-    """The robust hybrid's step (learners/robust.py): Alg. 4 per trusted run, PS per other run.
+    """The robust hybrid's step after one rollout per run (learners/robust.py).
 
-    During the trial every run follows Alg. 4. When it ends, the runs that do not trust their
-    teacher sample the rest of the first iteration from its distribution, still
-    N(theta_0, sigma0^2 I) (the trial fits in one iteration, and Alg. 4 changes the distribution
-    only in the update). Their trial rollouts never enter an update (the first one is on the
-    iteration's other M - n_trial samples), and from then on they hand nothing on: every rollout
-    is a fresh sample of the iteration's distribution and the update uses the sampled weights -
-    pure policy search, on PS's own schedule of updates. Random numbers are drawn as Alg. 4
-    draws them (a fresh sample per rollout, none after an update) unless a run needs a sample
-    there, so with every run trusted the hybrid is Simultaneous bit for bit.
+    A run whose block is the taught stream's follows Alg. 4 (lines 6 and 8: theta' handed on, or a
+    fresh sample of N(theta_k, Sigma_k)); one whose block is P's runs the PS stream's samples in
+    order and keeps them (never a theta'). When the block is full each run updates its block's
+    stream on the block's (weights, cost) pairs, and :func:`coachlab.learners.robust.schedule`
+    picks the stream of its next block. Random numbers are drawn the same way for every run
+    whatever its stream (a fresh sample per rollout, the PS stream's M samples per block), so a
+    run's stream never shifts another run's random numbers.
     """
-    assert state.dist is not None and state.evidence is not None
+    race, dist = state.race, state.dist
+    assert race is not None and dist is not None
     search = plan.search
-    n_runs = costs.shape[0]
     n_rollouts = state.n_rollouts + costs.shape[1]
-    trusted, evidence, dist = state.trusted, state.evidence, state.dist
-    # A run that does not trust its teacher keeps the weights it sampled, never a theta'.
-    ps_rows = np.zeros(n_runs, bool) if trusted is None else ~trusted
-    kept_end = np.where(ps_rows[:, None, None], theta_start, theta_end)
+    taught = race.taught
+    kept_end = np.where(taught[:, None, None], theta_end, theta_start)
     done = np.concatenate([state.done, kept_end], axis=1)
     all_costs = np.concatenate([state.costs, costs], axis=1)
-    n_skip = np.zeros(n_runs, int)  # entries of this iteration a run's update leaves out
-    if trusted is None:
-        assert n_feedback is not None
-        moved = displacement(theta_start, theta_end, plan.robust.error)
-        n_corrections = np.sum(np.asarray(n_feedback, dtype=np.float64), axis=1)
-        evidence = evidence + np.stack([moved, n_corrections], axis=1)
-        if n_rollouts >= plan.robust.n_trial:
-            trusted = trusts(plan.robust, evidence[:, 0], evidence[:, 1])
-            ps_rows = ~trusted
-    if trusted is not None and state.n_updates == 0:
-        n_skip = np.where(~trusted, plan.robust.n_trial, 0)
-    if all_costs.shape[1] == search.n_samples:
-        dist = _robust_update(search, dist, done, all_costs, n_skip)
-        empty_done, empty_costs = _empty(*dist.mean.shape)
-        theta = dist.mean.copy()
-        if np.any(ps_rows):
-            theta = np.where(ps_rows[:, None], ask(dist, 1, rng=rng)[:, 0, :], theta)
-        return AgentState(
-            "robust",
-            theta,
-            dist,
-            None,
-            empty_done,
-            empty_costs,
-            n_rollouts,
-            state.n_updates + 1,
-            trusted=trusted,
-            evidence=evidence,
-        )
-    # Alg. 4 lines 6 and 8 for a trusted run (or one on trial); a fresh sample for a PS run.
-    end = theta_end[:, -1, :]
-    handed_on = np.any(end != theta_start[:, -1, :], axis=1) & ~ps_rows
-    fresh = ask(dist, 1, rng=rng)[:, 0, :]
-    theta = np.where(handed_on[:, None], end, fresh)
-    return replace(
-        state,
-        theta=theta,
-        dist=dist,
-        done=done,
-        costs=all_costs,
-        n_rollouts=n_rollouts,
-        trusted=trusted,
-        evidence=evidence,
+    m = all_costs.shape[1]
+    if m < search.n_samples:
+        end = theta_end[:, -1, :]
+        handed_on = np.any(end != theta_start[:, -1, :], axis=1)
+        fresh = ask(dist, 1, rng=rng)[:, 0, :]
+        chained = np.where(handed_on[:, None], end, fresh)
+        theta = np.where(taught[:, None], chained, race.ps_samples[:, m, :])
+        return replace(state, theta=theta, done=done, costs=all_costs, n_rollouts=n_rollouts)
+    new_t = tell(search, dist, done, all_costs)
+    new_p = tell(plan.race_search, race.ps, done, all_costs)
+    dist = _rows_of(taught, new_t, dist)
+    ps = _rows_of(taught, race.ps, new_p)
+    last = race.last.copy()
+    last[taught, TAUGHT] = all_costs[taught]
+    last[~taught, PS] = all_costs[~taught]
+    ran = np.stack([taught, ~taught], axis=1)
+    idle = np.where(ran, 0, race.idle + 1)
+    count = race.count + ran
+    first = np.where((taught & (count[:, TAUGHT] == 1))[:, None], all_costs, race.first)
+    nxt = schedule(plan.robust, last, idle, count, first)
+    samples = ask(ps, search.n_samples, rng=rng)
+    theta = np.where(nxt[:, None], dist.mean, samples[:, 0, :])
+    empty_done, empty_costs = _empty(*dist.mean.shape)
+    return AgentState(
+        "robust",
+        theta,
+        dist,
+        None,
+        empty_done,
+        empty_costs,
+        n_rollouts,
+        state.n_updates + 1,
+        race=Race(nxt, ps, samples, last, idle, count, first),
     )
 
 
-def _robust_update(
-    search: SearchConfig,
-    dist: Gaussian,
-    done: FloatArray,
-    costs: FloatArray,
-    n_skip: NDArray[np.int_],
-) -> Gaussian:
-    """PS update per run on the iteration's entries from ``n_skip`` on (all of them: tell).
-
-    A run whose entries were all skipped keeps its distribution (a trial as long as M).
-    """
-    new = tell(search, dist, done, costs)
-    mean, cov = new.mean.copy(), new.cov.copy()
-    for skip in np.unique(n_skip[n_skip > 0]):
-        rows = n_skip == skip
-        if skip >= costs.shape[1]:
-            mean[rows], cov[rows] = dist.mean[rows], dist.cov[rows]
-            continue
-        sub = Gaussian(dist.mean[rows], dist.cov[rows])
-        part = tell(search, sub, done[rows, skip:], costs[rows, skip:])
-        mean[rows], cov[rows] = part.mean, part.cov
-    return Gaussian(mean, cov)
+def _rows_of(rows: BoolArray, where_true: Gaussian, where_false: Gaussian) -> Gaussian:
+    """Per run, the distribution of ``where_true`` where ``rows`` else that of ``where_false``."""
+    cov_rows = rows.reshape(-1, *([1] * (where_true.cov.ndim - 1)))
+    return Gaussian(
+        np.where(rows[:, None], where_true.mean, where_false.mean),
+        np.where(cov_rows, where_true.cov, where_false.cov),
+    )
 
 
 def mean_policy(state: AgentState) -> FloatArray:
     """The current policy without exploration ``(n_runs, n_params)``.
 
-    The search mean in policy search and Simultaneous, the (corrected) weights in COACH.
+    The search mean in policy search and Simultaneous, the (corrected) weights in COACH; for the
+    robust hybrid the mean of the stream whose latest block cost less (the taught one before P
+    ran).
     """
+    race = state.race
+    if race is not None and state.dist is not None:
+        both = (~np.isnan(race.last).any(axis=2)).all(axis=1)  # before P's first block: T
+        mean = np.where(both[:, None], np.nan_to_num(race.last).mean(axis=2), 0.0)
+        taught = ~both | (mean[:, TAUGHT] <= mean[:, PS])
+        return np.where(taught[:, None], state.dist.mean, race.ps.mean)
     return state.dist.mean if state.dist is not None else state.theta

@@ -1,36 +1,48 @@
-"""The robust hybrid: Simultaneous COACH+PS for a teacher who earns trust, pure PS otherwise.
+"""The robust hybrid: a taught stream and a pure policy-search stream race on one rollout budget.
 
 Beyond the paper. Why wrong advice hurts Simultaneous COACH+PS (paper Alg. 4; measured on
 cart-pole, eta = 0.4, epsilon x 0.95): every corrected theta' is handed on to the next rollout and
 the PS update averages those theta', so the search mean *is* COACH's random walk under 40 % flipped
 advice (E[h] = 0.2 sign), and the covariance, adapted (eq. 6) to the spread of the chained theta',
-is tiny - the samples that would let policy search recover are never drawn. No gate on the cost
-fixes that in time: a corrected theta' of a rollout at -60 is no worse than the search's own
-early samples (-40 to -90 for 60 rollouts), and after 30 rollouts the search is already behind.
+is tiny - the samples that would let policy search recover are never drawn. A rule that reads
+the teacher's reliability from his corrections (the previous ``robust``: a coherence threshold)
+needs a threshold, and one fitted to one teacher did not carry over to the rebuilt ones.
 
-The teacher's reliability shows much sooner in the corrections themselves. Each correction moves
-the weights by alpha e f_cred, with alpha = |H| <= 1 and f_cred summing to 1, so by at most e (L1,
-summed over action dimensions). Their *coherence*
+So each run keeps two learners and lets the cost decide, the signal policy search measures
+anyway:
 
-    kappa = sum_r ||theta'_r - theta_r||_1 / (e sum_r n_r)     (r over the trial rollouts)
+- the *taught* stream T is Simultaneous COACH+PS (Alg. 4: its distribution, its chained theta');
+- the *PS* stream P is pure PI^BB-CMA from the start weights (the same search config, sigma0
+  exploration), which no teacher ever touches.
 
-is the net distance the corrections moved the weights per unit of their largest possible path.
-A self-consistent teacher's corrections add up and COACH's confidence alpha grows; a teacher who
-contradicts himself cancels his own corrections and alpha stays small (|E[h]| = |1 - 2 eta|).
-Measured over the first 3 rollouts (20 runs each, seed 1, the paper's epsilon0 = 0.6): cart-pole
-kappa in [0.082, 0.145] at eta = 0, [0.032, 0.111] at 0.2, [0.006, 0.039] at 0.4; pendulum
-[0.162, 0.197], [0.039, 0.119], [0.004, 0.036].
+The rollouts come in blocks of one search iteration (M rollouts): each block of a run belongs to
+one stream, which runs its M rollouts and makes its update; the other stream waits, unchanged.
+Every rollout of either stream counts in the one budget, and the executed cost of a rollout is
+what its stream paid. Two blocks are compared by the difference of their mean costs against
+``z`` standard errors (Welch: sqrt(s_a^2/M + s_b^2/M), s the blocks' sample standard
+deviations). :func:`schedule` decides every run's next block after every block:
 
-So the robust hybrid runs Alg. 4 for ``n_trial`` rollouts per run, then decides once per run
-(:func:`trusts`): a run whose teacher gave at least ``min_corrections`` corrections with
-coherence >= ``min_coherence`` carries on as Simultaneous; any other run drops the teacher and
-every theta' and runs pure PI^BB-CMA (the same search config, sigma0 exploration) from the start
-weights: its trial rollouts never enter an update, so from there on it *is* policy search,
-delayed by ``n_trial`` rollouts. Trust must be earned: without enough corrections a run is not
-trusted. The decision is taken once: a teacher who turns unreliable later is not caught (near
-convergence a good teacher's advice loses coherence too, as the learner's action approaches the
-teacher's and the sign of their difference flips). The rule lives in
-:func:`coachlab.learners.agent.after`.
+1. The first ``n_first`` blocks are taught (the paper's epsilon is highest then, and a taught
+   stream needs a few iterations to show anything).
+2. After that the teacher has to *earn* each block: T runs while it is improving - its latest
+   block beats its own first block beyond the margin - and P is not ahead of it beyond the
+   margin. Otherwise P runs (its first block, and from then on while T is not improving: an
+   open race goes to policy search, which needs no teacher).
+3. Where P's latest block is ahead of T's beyond the margin, T runs once it has waited
+   ``ceil(d / s_T)`` blocks of P, d the gap of the means and s_T the spread of T's latest block:
+   the iterations it would need to close the gap if one moved its mean by one spread of its own
+   costs. T gets its chances back while it is close, rarely once it is far behind.
+
+The decision is re-taken after every block, from the costs alone: nothing is fitted to a teacher
+or a task (``z`` is a significance level, the patience is in the laggard's own cost unit). A
+stream that does not run does not change, so its latest block stays a fair sample of what it
+would give now. A teacher who is wrong (eta = 0.4: the taught stream stalls near its start) or
+consistently wrong (eta = 1: it gets worse) stops earning blocks after ``n_first``, and the run
+goes on as PI^BB-CMA delayed by those blocks, its exploration intact (P's covariance never saw
+a corrected theta'); a good teacher keeps T improving and P never runs. Not caught: a teacher
+whose pupil improves for a while and then does worse than policy search would have without ever
+falling back to its start. The rule lives in :func:`coachlab.learners.agent.after`, which the
+headless runner and every rollout backend (numpy or compiled) share.
 """
 
 from __future__ import annotations
@@ -40,68 +52,115 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from coachlab.learners.search import Gaussian
 from coachlab.sims.base import FloatArray
 
 BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.int_]
+
+#: Index of the taught stream (Alg. 4) and of the pure policy-search stream in per-stream arrays.
+TAUGHT, PS = 0, 1
 
 
 @dataclass(frozen=True)
 class RobustConfig:
-    """Robust-hybrid parameters: the trial that decides whether a run trusts its teacher."""
+    """Robust-hybrid parameters: how the race between the two streams is decided."""
 
-    n_trial: int = 3
-    """Rollouts of Alg. 4 per run before the decision (<= the search's M; the measured coherence
-    separates eta = 0 from 0.4 on cart-pole and the pendulum after 3)."""
-    min_coherence: float = 0.045
-    """Smallest trial coherence kappa that earns trust (between the measured cart-pole maxima at
-    eta = 0.4, 0.039, and minima at eta = 0, 0.082; module docstring)."""
-    min_corrections: int = 20
-    """Fewest corrections in the trial that can earn trust (at epsilon0 = 0.6 a cart-pole trial
-    gets about 100)."""
-    error: float = 1.0
-    """COACH's correction magnitude e summed over action dimensions [action units] (the runner
-    sets it from :meth:`coachlab.learners.coach.CoachConfig.errors`)."""
+    z: float = 1.5
+    """Significance margin in standard errors of a difference of two blocks' mean costs (Welch):
+    one-sided 93 % (cart-pole, 50 runs, shipped teacher: 2.0 dropped more good teachers at
+    eta = 0 - 8 instead of 2 rollouts behind Simultaneous beyond the bands - and was no better
+    at eta = 0.4)."""
+    n_first: int = 3
+    """Taught blocks before the PS stream's first: the teacher gets the rollouts where the
+    paper's epsilon (0.6 x 0.95 per rollout) is highest (0.13 after 3 blocks of M = 10)."""
 
     def __post_init__(self) -> None:
-        if self.n_trial < 1:
-            raise ValueError(f"n_trial must be >= 1, got {self.n_trial}")
-        if not 0 <= self.min_coherence <= 1:
-            raise ValueError(f"min_coherence must be in [0, 1], got {self.min_coherence}")
-        if self.min_corrections < 1:
-            raise ValueError(f"min_corrections must be >= 1, got {self.min_corrections}")
-        if self.error <= 0:
-            raise ValueError(f"error must be > 0, got {self.error}")
+        if self.z < 0:
+            raise ValueError(f"z must be >= 0, got {self.z}")
+        if self.n_first < 1:
+            raise ValueError(f"n_first must be >= 1, got {self.n_first}")
 
 
-def displacement(theta_start: FloatArray, theta_end: FloatArray, error: float) -> FloatArray:
-    """How far each rollout's corrections moved the weights, in corrections of full size.
+@dataclass(frozen=True)
+class Race:
+    """Where each run's race stands (immutable; arrays over the leading run axis).
+
+    Attributes:
+        taught: ``(n_runs,)`` whether the current block is the taught stream's.
+        ps: The PS stream's search distribution.
+        ps_samples: ``(n_runs, M, n_params)`` the PS stream's samples for the current block (used
+            by the runs whose block is P's).
+        last: ``(n_runs, 2, M)`` each stream's latest block of executed costs (:data:`TAUGHT`,
+            :data:`PS`); NaN before the stream's first block.
+        idle: ``(n_runs, 2)`` blocks since each stream last ran.
+        count: ``(n_runs, 2)`` blocks each stream has run.
+        first: ``(n_runs, M)`` the taught stream's first block of costs (NaN before it): the
+            level it started from.
+    """
+
+    taught: BoolArray
+    ps: Gaussian
+    ps_samples: FloatArray
+    last: FloatArray
+    idle: IntArray
+    count: IntArray
+    first: FloatArray
+
+
+def patience(config: RobustConfig, last: FloatArray) -> tuple[IntArray, IntArray]:
+    """The leader of each run and how many leader blocks the laggard waits between its own.
 
     Args:
-        theta_start: ``(n_runs, k, n_params)`` weights the rollouts started with.
-        theta_end: ``(n_runs, k, n_params)`` weights they ended with (COACH's theta').
-        error: e summed over action dimensions [action units].
+        config: The significance margin.
+        last: ``(n_runs, 2, M)`` each stream's latest block of costs (lower is better), both
+            streams with data.
 
     Returns:
-        ``(n_runs,)`` sum over the k rollouts of ||theta' - theta||_1 / e.
+        ``leader`` ``(n_runs,)``: :data:`TAUGHT` or :data:`PS` where that stream's mean cost is
+        lower beyond the margin, -1 where the race is open; and ``wait`` ``(n_runs,)`` >= 1 (1
+        where open): ``ceil(d / s_lag)``, the gap in the laggard's own sample spreads.
     """
-    moved: FloatArray = np.abs(np.asarray(theta_end) - np.asarray(theta_start)).sum(axis=(1, 2))
-    return moved / error
+    last = np.asarray(last, dtype=np.float64)
+    m = last.shape[2]
+    mean = last.mean(axis=2)
+    std = last.std(axis=2, ddof=1)
+    taught_lower = mean[:, TAUGHT] < mean[:, PS]
+    gap = np.abs(mean[:, TAUGHT] - mean[:, PS])
+    se = np.sqrt((std[:, TAUGHT] ** 2 + std[:, PS] ** 2) / m)
+    is_open = gap <= config.z * se
+    leader = np.where(is_open, -1, np.where(taught_lower, TAUGHT, PS))
+    lag_std = np.where(taught_lower, std[:, PS], std[:, TAUGHT])
+    # A laggard whose costs did not vary at all can never be expected to close the gap.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        blocks = np.where(lag_std > 0, np.ceil(gap / lag_std), np.inf)
+    wait = np.where(is_open, 1.0, np.clip(blocks, 1.0, np.iinfo(np.int32).max))
+    return leader.astype(np.int_), wait.astype(np.int_)
 
 
-def trusts(config: RobustConfig, moved: FloatArray, n_corrections: FloatArray) -> BoolArray:
-    """Which runs trust their teacher after the trial ``(n_runs,)``.
+def schedule(
+    config: RobustConfig, last: FloatArray, idle: IntArray, count: IntArray, first: FloatArray
+) -> BoolArray:
+    """Whether each run's next block is the taught stream's ``(n_runs,)``.
+
+    The first ``n_first`` blocks are taught. From then on the taught stream runs while it is
+    *improving* (its latest block ahead of its own first beyond the margin) and P is not ahead of
+    it beyond the margin; where P is ahead, the taught stream runs once it has waited
+    :func:`patience` blocks of P; otherwise P runs. The teacher has to earn his rollouts.
 
     Args:
-        config: The thresholds.
-        moved: ``(n_runs,)`` the trial's summed :func:`displacement`.
-        n_corrections: ``(n_runs,)`` the trial's corrections (steps with advice).
-
-    Returns:
-        True where ``n_corrections >= min_corrections`` and the coherence
-        ``moved / n_corrections >= min_coherence``.
+        config: The race's parameters.
+        last: ``(n_runs, 2, M)`` each stream's latest block of costs (NaN before its first).
+        idle: ``(n_runs, 2)`` blocks since each stream last ran.
+        count: ``(n_runs, 2)`` blocks each stream has run.
+        first: ``(n_runs, M)`` the taught stream's first block of costs (NaN before it).
     """
-    n = np.asarray(n_corrections, dtype=np.float64)
-    enough = n >= config.min_corrections
-    kappa = np.asarray(moved, dtype=np.float64) / np.maximum(n, 1.0)
-    out: BoolArray = enough & (kappa >= config.min_coherence)
+    early = count[:, TAUGHT] < config.n_first
+    no_ps = count[:, PS] == 0
+    own = np.stack([last[:, TAUGHT], first], axis=1)
+    progress, _ = patience(config, np.where(early[:, None, None], 0.0, own))
+    leader, wait = patience(config, np.where((early | no_ps)[:, None, None], 0.0, last))
+    behind = ~no_ps & (leader == PS)
+    later = np.where(behind, idle[:, TAUGHT] >= wait, progress == TAUGHT)
+    out: BoolArray = early | later
     return out

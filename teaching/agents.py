@@ -8,7 +8,7 @@ so a block gives identical results wherever and in whatever order it is run.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -54,8 +54,8 @@ class AgentConfig:
     simultaneous: SimultaneousConfig = field(default_factory=SimultaneousConfig)
     """Simultaneous hybrid (its low variance floor)."""
     robust: RobustConfig = field(default_factory=RobustConfig)
-    """Robust hybrid: the trial that decides whether a run trusts its teacher (learners/robust.py;
-    its ``error`` is set from ``coach`` by :func:`run_agent`)."""
+    """Robust hybrid: the race between its taught and its policy-search stream
+    (learners/robust.py)."""
     advice_rollouts: int | None = None
     """Teacher advises only in the first this-many rollouts (Fig. 12: 5); None = always."""
 
@@ -111,7 +111,10 @@ def plan_for(agent: str, config: AgentConfig) -> Plan:
     if agent == "simultaneous":
         return Plan(agent, config.simultaneous.search(config.search))
     if agent == "robust":
-        return Plan(agent, config.search, robust=config.robust)
+        taught = config.simultaneous.search(config.search)
+        return Plan(
+            agent, taught, robust=config.robust, ps_search=search_for("pibb-cma", config.search)
+        )
     return Plan(agent, config.search)
 
 
@@ -163,9 +166,6 @@ def run_agent(
     n_features, n_action = grid.n_features, task.spec.n_action
     shape = (n_features, n_action)
     low, high = task.spec.action_bounds
-    if agent == "robust":
-        error = float(np.sum(config.coach.errors(low, high)))
-        plan = replace(plan, robust=replace(plan.robust, error=error))
     out = Curves.empty(n_runs, n_rollouts)
     state = start(plan, np.zeros((n_runs, n_features * n_action)), rng)
     coach = Coach(config.coach, np.zeros((n_runs, *shape)), low, high)
@@ -190,8 +190,7 @@ def run_agent(
         if taught:
             out.n_feedback[:, i] = batch.n_feedback
         n_updates = state.n_updates
-        feedback = batch.n_feedback.reshape(n_runs, n_runs_k) if taught else None
-        state = after(plan, state, thetas, ends, costs, rng=rng, n_feedback=feedback)
+        state = after(plan, state, thetas, ends, costs, rng=rng)
         last = i + take - 1
         if state.n_updates > n_updates:
             mean = mean_policy(state).reshape(n_runs, *shape)

@@ -1,146 +1,181 @@
-"""The robust hybrid's trust test and its agent rule, checked against values worked out by hand."""
+"""The robust hybrid's race: its decision rule and agent rule, against values worked out by hand."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from coachlab.learners.agent import Plan, advised, after, is_taught, next_thetas, start
-from coachlab.learners.robust import RobustConfig, displacement, trusts
+from coachlab.learners.agent import Plan, advised, after, is_taught, mean_policy, next_thetas, start
+from coachlab.learners.robust import PS, TAUGHT, RobustConfig, patience, schedule
 from coachlab.learners.search import Gaussian, SearchConfig, tell
 
-
-def test_displacement_is_the_l1_distance_in_full_size_corrections():
-    start_w = np.zeros((2, 2, 3))
-    end_w = np.array(
-        [
-            [[1.0, -2.0, 0.0], [0.5, 0.0, 0.0]],  # |1| + |-2| + |0.5| = 3.5
-            [[0.0, 0.0, 0.0], [-4.0, 4.0, 2.0]],  # 10
-        ]
-    )
-    # Divided by e = 2: 1.75 and 5.
-    assert displacement(start_w, end_w, 2.0).tolist() == pytest.approx([1.75, 5.0])
+# Blocks of M = 4 costs. Each has sample standard deviation sqrt(8/3) = 1.633 (deviations
+# 0, +-2, 0 or +-2, 0, +-2, 0 about the mean), so the standard error of a difference of two
+# block means is sqrt((8/3 + 8/3) / 4) = 1.155 and z = 2 puts the margin at 2.309.
+T_GOOD = [-10.0, -12.0, -8.0, -10.0]  # mean -10
+P_BAD = [-2.0, -4.0, -6.0, -4.0]  # mean -4: 6 behind, 6 / 1.633 = 3.67 -> waits 4 blocks
+P_CLOSE = [-8.0, -10.0, -12.0, -10.0]  # mean -10: a tie
+P_NEAR = [-7.0, -9.0, -11.0, -9.0]  # mean -9: 1 behind, within the margin: open race
 
 
-def test_trust_needs_enough_corrections_and_enough_coherence():
-    config = RobustConfig(min_coherence=0.05, min_corrections=20, error=1.0)
-    moved = np.array([2.0, 0.9, 1.0, 3.0, 0.0])
-    n = np.array([40.0, 20.0, 20.0, 19.0, 0.0])
-    # kappa = 2/40 = 0.05 (tie earns trust); 0.9/20 = 0.045 < 0.05; 1/20 = 0.05 with exactly
-    # the minimum count; 3/19 is coherent but 19 < 20 corrections; no corrections: no trust.
-    assert trusts(config, moved, n).tolist() == [True, False, True, False, False]
+def _last(t: list[float], p: list[float]) -> np.ndarray:
+    return np.array([[t, p]])
 
 
-def test_config_and_plan_reject_impossible_trials():
-    with pytest.raises(ValueError, match="n_trial"):
-        RobustConfig(n_trial=0)
-    with pytest.raises(ValueError, match="error"):
-        RobustConfig(error=0.0)
-    with pytest.raises(ValueError, match="fit in one iteration"):
-        Plan("robust", SearchConfig(n_samples=2, n_elite=1), robust=RobustConfig(n_trial=3))
+def test_a_stream_far_behind_waits_its_gap_in_its_own_spreads():
+    leader, wait = patience(RobustConfig(z=2.0), _last(T_GOOD, P_BAD))
+    assert leader.tolist() == [TAUGHT] and wait.tolist() == [4]
+    # The same race the other way round: the taught stream is the laggard.
+    leader, wait = patience(RobustConfig(z=2.0), _last(P_BAD, T_GOOD))
+    assert leader.tolist() == [PS] and wait.tolist() == [4]
 
 
-def _plan() -> Plan:
-    search = SearchConfig(n_samples=3, n_elite=1, sigma0=2.0)
-    robust = RobustConfig(n_trial=2, min_coherence=0.25, min_corrections=4, error=1.0)
-    return Plan("robust", search, robust=robust)
+def test_within_the_margin_the_race_is_open():
+    for p in (P_CLOSE, P_NEAR):
+        leader, wait = patience(RobustConfig(z=2.0), _last(T_GOOD, p))
+        assert leader.tolist() == [-1] and wait.tolist() == [1]
+    # Without a margin 1 behind is behind; in spreads of 1.633 it rounds up to one block.
+    leader, wait = patience(RobustConfig(z=0.0), _last(T_GOOD, P_NEAR))
+    assert leader.tolist() == [TAUGHT] and wait.tolist() == [1]
+    # A margin wider than the gap of 6 (z = 6: 6.93) keeps the race open.
+    leader, _ = patience(RobustConfig(z=6.0), _last(T_GOOD, P_BAD))
+    assert leader.tolist() == [-1]
 
 
-def test_trial_decides_per_run_and_a_distrusted_run_goes_on_as_pure_policy_search():
-    plan = _plan()
-    rng = np.random.default_rng(0)
-    origin = np.zeros((2, 2))
-    state = start(plan, origin, rng)
-    assert is_taught(state) and advised(state).tolist() == [True, True]
-    # Trial rollout 1: run 0 moved 1.0 with 2 corrections, run 1 moved 0.2 with 2 corrections.
-    t1 = next_thetas(state)
-    np.testing.assert_array_equal(t1[:, 0], origin)  # Alg. 4 line 2: the mean first
-    e1 = t1 + np.array([[[1.0, 0.0]], [[0.1, -0.1]]])
-    s1 = after(
-        plan, state, t1, e1, np.array([[-5.0], [-5.0]]), rng=rng, n_feedback=np.full((2, 1), 2)
-    )
-    assert s1.trusted is None  # still on trial
-    np.testing.assert_array_equal(next_thetas(s1)[:, 0], e1[:, 0])  # both corrected: handed on
-    # Trial rollout 2: run 0 moved 0.5 in 3 corrections; run 1 moved 0.3 in 3.
-    t2 = next_thetas(s1)
-    e2 = t2 + np.array([[[0.0, 0.5]], [[0.3, 0.0]]])
-    s2 = after(plan, s1, t2, e2, np.array([[-7.0], [-1.0]]), rng=rng, n_feedback=np.full((2, 1), 3))
-    # Run 0: kappa = (1.0 + 0.5) / 5 = 0.3 >= 0.25: trusted. Run 1: (0.2 + 0.3) / 5 = 0.1: not.
-    assert s2.trusted is not None and s2.trusted.tolist() == [True, False]
-    assert advised(s2).tolist() == [True, False]
-    assert s2.evidence is not None
-    np.testing.assert_allclose(s2.evidence, [[1.5, 5.0], [0.5, 5.0]])
-    # Run 0 carries on with theta'; run 1 samples N(origin, sigma0^2 I), the first iteration's
-    # distribution.
-    assert s2.dist is not None
-    np.testing.assert_array_equal(next_thetas(s2)[0, 0], e2[0, 0])
-    np.testing.assert_array_equal(s2.dist.mean[1], origin[1])
-    np.testing.assert_array_equal(s2.dist.cov[1], [4.0, 4.0])
-    assert not np.allclose(next_thetas(s2)[1, 0], e2[1, 0])
-    # Rollout 3 ends the iteration. Run 1's teacher is silent now (no advice: end = start).
-    t3 = next_thetas(s2)
-    e3 = t3 + np.array([[[0.25, 0.0]], [[0.0, 0.0]]])
-    s3 = after(plan, s2, t3, e3, np.array([[-9.0], [-2.0]]), rng=rng, n_feedback=np.zeros((2, 1)))
-    assert s3.n_updates == 1
-    search = plan.search
-    # Run 0: Alg. 4's update on its three (theta', cost) pairs, next rollout at the new mean.
-    done0 = np.concatenate([e1[:1], e2[:1], e3[:1]], axis=1)
-    dist0 = Gaussian.isotropic(origin[:1], 2.0)
-    want0 = tell(search, dist0, done0, np.array([[-5.0, -7.0, -9.0]]))
-    assert s3.dist is not None
-    np.testing.assert_allclose(s3.dist.mean[0], want0.mean[0])
-    np.testing.assert_allclose(s3.dist.cov[0], want0.cov[0])
-    np.testing.assert_array_equal(next_thetas(s3)[0, 0], s3.dist.mean[0])
-    # Run 1: its trial rollouts are left out, so the update is on its one PS sample alone
-    # (weight 1): the mean moves onto it, eq. 6's new covariance is 0, low-passed with rate 0.5:
-    # 0.5 * 4 = 2 per weight (the floor (0.01 * 2)^2 is far below).
-    np.testing.assert_allclose(s3.dist.mean[1], t3[1, 0])
-    np.testing.assert_allclose(s3.dist.cov[1], [2.0, 2.0])
-    # ... and its next rollout is a sample of the new distribution, not the mean.
-    assert not np.allclose(next_thetas(s3)[1, 0], s3.dist.mean[1])
+def test_a_laggard_whose_costs_never_varied_is_not_run_again():
+    _, wait = patience(RobustConfig(), _last(T_GOOD, [-4.0, -4.0, -4.0, -4.0]))
+    assert wait[0] > 10**6
 
 
-def test_a_distrusted_run_never_hands_on_theta_prime():
-    plan = _plan()
-    rng = np.random.default_rng(1)
-    state = start(plan, np.zeros((1, 2)), rng)
-    for _ in range(2):  # two incoherent trial rollouts: 0.1 moved per 2 corrections
-        t = next_thetas(state)
-        state = after(
-            plan, state, t, t + 0.05, np.array([[-1.0]]), rng=rng, n_feedback=np.full((1, 1), 2)
+NAN = [np.nan] * 4
+START = [-2.0, -4.0, -6.0, -4.0]  # the taught stream's first block, mean -4 (as P_BAD)
+
+
+def _schedule(cfg, t_last, p_last, idle, count, first=START):
+    return schedule(
+        cfg, _last(t_last, p_last), np.array([idle]), np.array([count]), np.array([first])
+    ).tolist()
+
+
+def test_the_teacher_gets_the_first_blocks_then_has_to_keep_improving():
+    cfg = RobustConfig(z=2.0, n_first=2)
+    assert _schedule(cfg, NAN, NAN, [0, 0], [0, 0], NAN) == [True]
+    assert _schedule(cfg, START, NAN, [0, 1], [1, 0]) == [True]  # 1 of 2 first blocks
+    # After them, P has not run: T improved from mean -4 to -10 (6 > 2.31): T runs on ...
+    assert _schedule(cfg, T_GOOD, NAN, [0, 2], [2, 0]) == [True]
+    # ... and did not (mean -4.5 vs -4, within the margin): P's first block.
+    assert _schedule(cfg, [-3.0, -5.0, -7.0, -3.0], NAN, [0, 2], [2, 0]) == [False]
+    # Improving and ahead of P, or level with P: T. Not improving: P, even when ahead of P.
+    assert _schedule(cfg, T_GOOD, P_BAD, [0, 1], [3, 1]) == [True]
+    assert _schedule(cfg, T_GOOD, P_CLOSE, [0, 1], [3, 1]) == [True]
+    assert _schedule(cfg, START, [-1.0, -3.0, -5.0, -3.0], [0, 1], [3, 1]) == [False]
+
+
+def test_a_taught_stream_behind_ps_waits_its_gap():
+    cfg = RobustConfig(z=2.0, n_first=1)
+    # P at -10 is 6 ahead of T at -4 (4 of T's spreads): T waits 4 blocks of P, however much
+    # T had improved on its start (-4 is 16 ahead of a start at -20).
+    start20 = [-18.0, -20.0, -22.0, -20.0]
+    for waited, taught_next in [(1, False), (3, False), (4, True), (6, True)]:
+        got = _schedule(cfg, P_BAD, T_GOOD, [waited, 0], [2, 5], start20)
+        assert got == [taught_next], waited
+    # Runs decide independently.
+    last = np.concatenate([_last(T_GOOD, P_BAD), _last(P_BAD, T_GOOD)])
+    got = schedule(cfg, last, np.array([[0, 1], [1, 0]]), np.array([[3, 1], [3, 1]]),
+                   np.array([START, START]))  # fmt: skip
+    assert got.tolist() == [True, False]
+
+
+def test_config_rejects_impossible_races_and_plan_mismatched_blocks():
+    with pytest.raises(ValueError, match="z"):
+        RobustConfig(z=-1.0)
+    with pytest.raises(ValueError, match="n_first"):
+        RobustConfig(n_first=0)
+    with pytest.raises(ValueError, match="one block"):
+        Plan(
+            "robust",
+            SearchConfig(n_samples=2, n_elite=1),
+            ps_search=SearchConfig(n_samples=3, n_elite=1),
         )
-    assert state.trusted is not None and state.trusted.tolist() == [False]
+
+
+def _run_block(plan, state, rng, costs, shift):
+    """One block (M rollouts) with the given costs; corrections add ``shift`` to taught rows."""
+    started = []
+    for c in costs:
+        t = next_thetas(state)
+        started.append(t)
+        end = t + np.where(advised(state)[:, None, None], shift, 0.0)
+        state = after(plan, state, t, end, np.array([[c]] * t.shape[0]), rng=rng)
+    return state, started
+
+
+def test_taught_block_then_ps_block_then_the_teacher_must_have_improved():
+    search = SearchConfig(n_samples=2, n_elite=1, sigma0=2.0)
+    plan = Plan("robust", search, robust=RobustConfig(z=2.0, n_first=1))
+    rng = np.random.default_rng(0)
+    origin = np.zeros((1, 2))
+    state = start(plan, origin, rng)
+    assert is_taught(state) and advised(state).tolist() == [True]
+    np.testing.assert_array_equal(next_thetas(state)[:, 0], origin)  # Alg. 4 line 2: the mean
+    shift = np.array([[[0.5, 0.0]]])
+    # Block 1, taught: a corrected rollout hands theta' on (Alg. 4 line 6).
     t = next_thetas(state)
-    # Even if a caller corrected it anyway, the PS run keeps its sample and the update uses it
-    # (alone: the trial's entries are left out).
-    s = after(plan, state, t, t + 1.0, np.array([[-3.0]]), rng=rng, n_feedback=np.ones((1, 1)))
-    assert s.dist is not None
-    np.testing.assert_allclose(s.dist.mean[0], t[0, 0])
+    s1 = after(plan, state, t, t + shift, np.array([[-5.0]]), rng=rng)
+    np.testing.assert_array_equal(next_thetas(s1)[0, 0], [0.5, 0.0])
+    t = next_thetas(s1)
+    s2 = after(plan, s1, t, t + shift, np.array([[-7.0]]), rng=rng)
+    # The update is Alg. 4's on (theta', cost): (0.5, 0) at -5 and (1.0, 0) at -7.
+    done = np.array([[[0.5, 0.0], [1.0, 0.0]]])
+    want = tell(search, Gaussian.isotropic(origin, 2.0), done, np.array([[-5.0, -7.0]]))
+    assert s2.dist is not None and s2.race is not None
+    np.testing.assert_allclose(s2.dist.mean, want.mean)
+    np.testing.assert_allclose(s2.dist.cov, want.cov)
+    # Block 2 is P's (one taught block, which cannot beat itself): no advice, the samples of
+    # N(origin, sigma0^2 I), kept by the update whatever a caller did to them.
+    assert advised(s2).tolist() == [False]
+    np.testing.assert_array_equal(s2.race.ps.mean, origin)
+    samples = s2.race.ps_samples
+    np.testing.assert_array_equal(next_thetas(s2)[:, 0], samples[:, 0])
+    s3 = after(plan, s2, next_thetas(s2), next_thetas(s2) + 9.0, np.array([[-1.0]]), rng=rng)
+    np.testing.assert_array_equal(next_thetas(s3)[:, 0], samples[:, 1])  # no theta' handed on
+    s4 = after(plan, s3, next_thetas(s3), next_thetas(s3), np.array([[-2.0]]), rng=rng)
+    want_p = tell(search, Gaussian.isotropic(origin, 2.0), samples, np.array([[-1.0, -2.0]]))
+    assert s4.race is not None and s4.dist is not None
+    np.testing.assert_allclose(s4.race.ps.mean, want_p.mean)
+    np.testing.assert_allclose(s4.race.ps.cov, want_p.cov)
+    np.testing.assert_array_equal(s4.dist.mean, s2.dist.mean)  # T waited, unchanged
+    # T (mean -6) is ahead of P (-1.5) but has not improved on its first block: P runs on,
+    # from its updated distribution; the mean policy is T's, whose latest block cost less.
+    assert advised(s4).tolist() == [False]
+    np.testing.assert_array_equal(next_thetas(s4)[:, 0], s4.race.ps_samples[:, 0])
+    np.testing.assert_array_equal(mean_policy(s4), s4.dist.mean)
+    assert s4.n_updates == 2 and s4.n_rollouts == 4
 
 
-def test_with_every_run_trusted_it_is_simultaneous_bit_for_bit():
-    search = SearchConfig(n_samples=3, n_elite=1, sigma0=2.0)
-    robust = Plan("robust", search, robust=RobustConfig(n_trial=2, min_coherence=0.0, error=1.0))
-    simultaneous = Plan("simultaneous", search)
-    theta0 = np.zeros((2, 2))
-    rng_r, rng_s = np.random.default_rng(5), np.random.default_rng(5)
-    r, s = start(robust, theta0, rng_r), start(simultaneous, theta0, rng_s)
-    shift = np.array([[[0.5, 0.0]], [[0.0, 0.0]]])  # run 0 corrected, run 1 not (a fresh sample)
-    for i in range(7):  # two updates and a bit, the trial inside the first iteration
-        t_r, t_s = next_thetas(r), next_thetas(s)
-        np.testing.assert_array_equal(t_r, t_s)
-        costs = np.array([[-1.0 - i], [-2.0 + i]])
-        fb = np.full((2, 1), 30)
-        r = after(robust, r, t_r, t_r + shift, costs, rng=rng_r, n_feedback=fb)
-        s = after(simultaneous, s, t_s, t_s + shift, costs, rng=rng_s)
-    assert r.trusted is not None and r.trusted.all()
-    assert r.dist is not None and s.dist is not None
-    np.testing.assert_array_equal(r.dist.cov, s.dist.cov)
+def test_an_improving_teacher_keeps_the_budget_and_ps_never_runs():
+    search = SearchConfig(n_samples=2, n_elite=1, sigma0=2.0)
+    plan = Plan("robust", search, robust=RobustConfig(z=2.0, n_first=2))
+    rng = np.random.default_rng(3)
+    state = start(plan, np.zeros((1, 2)), rng)
+    shift = np.array([[[0.5, 0.0]]])
+    # Block means -1.5, then -9.5, -19.5, ...: each 8 or more beyond the first (se 0.707).
+    for i in range(5):
+        assert advised(state).tolist() == [True], i
+        state, _ = _run_block(plan, state, rng, [-1.0 - 9 * i, -2.0 - 9 * i], shift)
+    assert state.race is not None and state.race.count.tolist() == [[5, 0]]
 
 
-def test_the_trial_needs_the_correction_counts():
-    plan = _plan()
-    state = start(plan, np.zeros((1, 2)), np.random.default_rng(0))
-    t = next_thetas(state)
-    with pytest.raises(ValueError, match="n_feedback"):
-        after(plan, state, t, t, np.array([[-1.0]]), rng=np.random.default_rng(0))
+def test_a_taught_stream_that_gets_worse_hands_over_to_ps():
+    search = SearchConfig(n_samples=2, n_elite=1, sigma0=2.0)
+    plan = Plan("robust", search, robust=RobustConfig(z=2.0, n_first=2))
+    rng = np.random.default_rng(3)
+    state = start(plan, np.zeros((1, 2)), rng)
+    shift = np.array([[[0.5, 0.0]]])
+    state, _ = _run_block(plan, state, rng, [-9.0, -10.0], shift)  # taught: mean -9.5
+    state, _ = _run_block(plan, state, rng, [-1.0, -2.0], shift)  # taught: worse, -1.5
+    for _ in range(3):  # P from now on: T (-1.5) is behind P (-9.5) by 8, 12 of its spreads
+        assert advised(state).tolist() == [False]
+        state, _ = _run_block(plan, state, rng, [-9.0, -10.0], shift)
+    assert state.race is not None and state.race.count.tolist() == [[2, 3]]
+    np.testing.assert_array_equal(mean_policy(state), state.race.ps.mean)
