@@ -57,32 +57,43 @@ def test_sequential_hands_over_to_search_and_keeps_what_coach_taught():
     assert policy[:, -1].mean() < -1000
 
 
-def test_robust_silences_an_untrusted_teacher_after_its_trial_and_keeps_a_trusted_one():
-    from coachlab.learners.robust import RobustConfig
-
-    n_trial = RobustConfig().n_trial
-    never = _run("robust", 15, robust=RobustConfig(min_coherence=1.0))  # coherence <= 1 always
-    assert np.all(never.n_feedback[:, :n_trial] > 0), "advised during the trial"
-    assert np.all(never.n_feedback[:, n_trial:] == 0), "no advice once distrusted"
-    always = _run("robust", 15, robust=RobustConfig(min_coherence=0.0, min_corrections=1))
-    assert np.all(always.n_feedback[:, n_trial : n_trial + 3] > 0)
+def _taught_blocks(curves, m=10):
+    """Per run and block of M rollouts: whether any rollout of it was corrected."""
+    n_runs = curves.n_feedback.shape[0]
+    return curves.n_feedback.reshape(n_runs, -1, m).sum(axis=2) > 0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the trust threshold (min_coherence 0.045) was calibrated under the teacher shipped "
-    "before the rebuild (issue 10); under the rebuilt one the eta = 0 trial distrusts 6 of these "
-    "8 runs (issue 14, open)",
-)
-def test_robust_trusts_the_consistent_teacher_of_the_calibration():
-    # eta = 0 on cart-pole: the measured trial coherence is >= 0.082 (learners/robust.py), the
-    # threshold 0.045: every run keeps its teacher and learns as Simultaneous does.
-    curves = _run("robust", 60)
-    assert np.all(curves.n_feedback[:, 3:13].sum(axis=1) > 0)
-    assert curves.cost[:, -5:].mean() < -2500
+def test_robust_keeps_a_good_teacher_and_learns():
+    # eta = 0: the taught stream improves on its start in most runs, so after the three taught
+    # blocks (RobustConfig.n_first) most runs stay taught, and the hybrid learns to balance for
+    # long (a large improvement on the zero policy's ~-55, as for Simultaneous above).
+    curves = _run("robust", 80)
+    taught = _taught_blocks(curves)
+    assert taught[:, :3].all()
+    assert taught[:, 3].sum() >= 5, taught.astype(int)
+    assert curves.cost[:, -10:].mean() < -1000
 
 
-def test_robust_distrusts_the_teacher_who_errs_40_percent_of_the_time():
-    # eta = 0.4: measured trial coherence <= 0.039 (learners/robust.py; e = 10 N from COACH).
-    curves = _run("robust", 8, eta=0.4)
-    assert np.all(curves.n_feedback[:, 3:] == 0)
+@pytest.mark.parametrize("eta", [0.4, 1.0])
+def test_robust_drops_a_wrong_teacher_for_policy_search(eta):
+    # eta = 0.4 (the taught stream stalls) and a consistently wrong teacher (eta = 1: it gets
+    # worse): after the three taught blocks most runs run policy search, without advice.
+    curves = _run("robust", 40, eta=eta)
+    taught = _taught_blocks(curves)
+    assert taught[:, :3].all()
+    assert taught[:, 3].sum() <= 2, taught.astype(int)
+
+
+def test_robust_gives_the_same_bits_with_the_numpy_and_the_compiled_kernel(monkeypatch):
+    # The race lives in the agent protocol, which both rollout backends share; over both
+    # streams (eta = 0.4: taught blocks, then policy search) the curves agree to the bit.
+    pytest.importorskip("numba")
+    from coachlab.teaching.episodes import BACKEND_ENV
+
+    out = {}
+    for backend in ("numpy", "numba"):
+        monkeypatch.setenv(BACKEND_ENV, backend)
+        out[backend] = _run("robust", 50, eta=0.4)
+    for name in ("cost", "policy_cost", "n_feedback"):
+        np.testing.assert_array_equal(getattr(out["numba"], name), getattr(out["numpy"], name))
+    assert not _taught_blocks(out["numpy"])[:, 4].all()  # policy search ran too
