@@ -165,8 +165,6 @@ def teacher_spread(
         a CI over teachers and one over teachers and runs (:func:`_over_teachers`).
     """
     from coachlab.teaching import teachers as t
-    from coachlab.teaching.experiments.blocks import blocks, run_block
-    from coachlab.teaching.experiments.executors import WorkerPool
     from coachlab.teaching.experiments.presets import resolve
     from coachlab.teaching.experiments.report import (
         bootstrap_ci,
@@ -176,28 +174,10 @@ def teacher_spread(
     )
 
     spec = resolve("fig5", {"runs": runs, "rollouts": rollouts, "seed": seed})
-    task = make("cartpole")
     threshold = THRESHOLDS["cartpole"]
     files = t.teacher_files("cartpole")
-    todo: list[tuple[str, Any, Any]] = []  # (teacher file or "", block, policy)
-    for block in blocks(spec):
-        if block.agent == "pibb-cma":
-            todo.append(("", block, None))
-    for path in files:
-        policy = t.rbf_teacher(np.asarray(json.loads(path.read_text())["theta"]), task)
-        todo += [(path.name, b, policy) for b in blocks(spec) if b.agent in agents]
-    if jobs > 1:
-        with WorkerPool(jobs) as pool:
-            futures = [pool.submit(run_block, spec, b, None, p) for _, b, p in todo]
-            parts = [f.result() for f in futures]
-    else:
-        parts = [run_block(spec, b, None, p) for _, b, p in todo]
-    cost: dict[tuple[str, str], list[Any]] = {}
-    for (name, block, _), curves in zip(todo, parts, strict=True):
-        cost.setdefault((name, block.agent), []).append((block.first_run, curves.cost))
-    merged = {
-        k: np.concatenate([c for _, c in sorted(v, key=lambda p: p[0])]) for k, v in cost.items()
-    }
+    spread = spread_curves(spec, agents, jobs)
+    merged = {(name, agent): c for (name, agent, _), c in spread.items()}
     ref = merged[("", "pibb-cma")]
     out: dict[str, Any] = {
         "task": "cartpole",
@@ -236,6 +216,45 @@ def teacher_spread(
         for agent in agents
     }
     return out
+
+
+def spread_curves(spec: Any, agents: tuple[str, ...], jobs: int = 1) -> dict[Any, Any]:
+    """Executed costs of ``agents`` under every shipped cart-pole teacher, and of PI^BB-CMA.
+
+    Args:
+        spec: The cart-pole experiment (its etas, runs, rollouts and seed); PI^BB-CMA runs once
+            (no teacher) when ``spec`` lists it.
+        agents: Advised agents of ``spec`` to run under each teacher file.
+        jobs: Worker processes.
+
+    Returns:
+        ``(teacher file name, agent, eta)`` -> ``(runs, rollouts)`` costs; the teacher name is
+        "" for PI^BB-CMA.
+    """
+    from coachlab.teaching import teachers as t
+    from coachlab.teaching.experiments.blocks import blocks, run_block
+    from coachlab.teaching.experiments.executors import WorkerPool
+
+    task = make("cartpole")
+    todo: list[tuple[str, Any, Any]] = []  # (teacher file or "", block, policy)
+    for block in blocks(spec):
+        if block.agent == "pibb-cma":
+            todo.append(("", block, None))
+    for path in t.teacher_files("cartpole"):
+        policy = t.rbf_teacher(np.asarray(json.loads(path.read_text())["theta"]), task)
+        todo += [(path.name, b, policy) for b in blocks(spec) if b.agent in agents]
+    if jobs > 1:
+        with WorkerPool(jobs) as pool:
+            futures = [pool.submit(run_block, spec, b, None, p) for _, b, p in todo]
+            parts = [f.result() for f in futures]
+    else:
+        parts = [run_block(spec, b, None, p) for _, b, p in todo]
+    cost: dict[tuple[str, str, float], list[Any]] = {}
+    for (name, block, _), curves in zip(todo, parts, strict=True):
+        cost.setdefault((name, block.agent, block.eta), []).append((block.first_run, curves.cost))
+    return {
+        k: np.concatenate([c for _, c in sorted(v, key=lambda p: p[0])]) for k, v in cost.items()
+    }
 
 
 def _over_teachers(
