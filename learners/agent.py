@@ -325,8 +325,8 @@ def mean_policy(state: AgentState) -> FloatArray:
     """
     race = state.race
     if race is not None and state.dist is not None:
-        both = (~np.isnan(race.last).any(axis=2)).all(axis=1)  # before P's first block: T
-        mean = np.where(both[:, None], np.nan_to_num(race.last).mean(axis=2), 0.0)
+        both = np.all(race.count > 0, axis=1)  # before P's first block: T
+        mean = np.nan_to_num(race.last).mean(axis=2)
         taught = ~both | (mean[:, TAUGHT] <= mean[:, PS])
         return np.where(taught[:, None], state.dist.mean, race.ps.mean)
     return state.dist.mean if state.dist is not None else state.theta

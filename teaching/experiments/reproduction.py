@@ -177,7 +177,7 @@ def teacher_spread(
     threshold = THRESHOLDS["cartpole"]
     files = t.teacher_files("cartpole")
     spread = spread_curves(spec, agents, jobs)
-    merged = {(name, agent): c for (name, agent, _), c in spread.items()}
+    merged = {(name, agent): c for (name, agent, _), (c, _) in spread.items()}
     ref = merged[("", "pibb-cma")]
     out: dict[str, Any] = {
         "task": "cartpole",
@@ -228,8 +228,8 @@ def spread_curves(spec: Any, agents: tuple[str, ...], jobs: int = 1) -> dict[Any
         jobs: Worker processes.
 
     Returns:
-        ``(teacher file name, agent, eta)`` -> ``(runs, rollouts)`` costs; the teacher name is
-        "" for PI^BB-CMA.
+        ``(teacher file name, agent, eta)`` -> ``(runs, rollouts)`` executed costs and
+        corrections per rollout; the teacher name is "" for PI^BB-CMA.
     """
     from coachlab.teaching import teachers as t
     from coachlab.teaching.experiments.blocks import blocks, run_block
@@ -249,12 +249,17 @@ def spread_curves(spec: Any, agents: tuple[str, ...], jobs: int = 1) -> dict[Any
             parts = [f.result() for f in futures]
     else:
         parts = [run_block(spec, b, None, p) for _, b, p in todo]
-    cost: dict[tuple[str, str, float], list[Any]] = {}
+    got: dict[tuple[str, str, float], list[Any]] = {}
     for (name, block, _), curves in zip(todo, parts, strict=True):
-        cost.setdefault((name, block.agent, block.eta), []).append((block.first_run, curves.cost))
-    return {
-        k: np.concatenate([c for _, c in sorted(v, key=lambda p: p[0])]) for k, v in cost.items()
-    }
+        got.setdefault((name, block.agent, block.eta), []).append((block.first_run, curves))
+    out = {}
+    for k, v in got.items():
+        ordered = [c for _, c in sorted(v, key=lambda p: p[0])]
+        out[k] = (
+            np.concatenate([c.cost for c in ordered]),
+            np.concatenate([c.n_feedback for c in ordered]),
+        )
+    return out
 
 
 def _over_teachers(

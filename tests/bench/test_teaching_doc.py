@@ -14,10 +14,11 @@ from coachlab.bench.teaching_doc import (
     END,
     band,
     compare,
-    distrusted,
+    kept,
     null_summary,
     render,
     rewrite,
+    spread_summary,
     target_lines,
 )
 
@@ -48,17 +49,37 @@ def test_compare_counts_worse_and_significantly_worse_rollouts():
     assert band(robust)[1][1] == pytest.approx(half)
 
 
-def test_distrusted_counts_runs_without_a_correction_after_the_trial():
+def test_kept_counts_runs_corrected_in_the_block_after_the_taught_ones():
     n_feedback = np.array(
         [
-            [30.0, 20.0, 0.0, 0.0, 0.0],  # silent after 2 trial rollouts
-            [30.0, 20.0, 5.0, 0.0, 1.0],  # a correction at the last rollout: trusted
-            [0.0, 0.0, 0.0, 0.0, 0.0],  # silent all along
+            [30.0, 20.0, 0.0, 0.0, 0.0, 0.0],  # block 2 (rollouts 2-3) silent: policy search
+            [30.0, 20.0, 0.0, 1.0, 0.0, 0.0],  # one correction in block 2: taught
+            [0.0, 0.0, 5.0, 5.0, 0.0, 0.0],
         ]
     )
-    assert distrusted(n_feedback, 2) == 2
-    assert distrusted(n_feedback, 3) == 2  # row 1 corrected at rollout 5 still
-    assert distrusted(n_feedback, 4) == 2
+    assert kept(n_feedback, 1, 2) == 2
+    assert kept(n_feedback, 2, 2) == 0  # block 3 (rollouts 4-5) silent everywhere
+    assert kept(n_feedback, 0, 2) == 2
+
+
+def test_spread_summary_compares_robust_per_teacher_and_eta():
+    ps = np.full((2, 3), -10.0)
+    good = np.array([[-20.0, -30.0, -40.0], [-20.0, -30.0, -40.0]])
+    costs = {
+        ("", "pibb-cma", 0.0): ps,
+        ("a.json", "simultaneous", 0.0): good,
+        ("a.json", "robust", 0.0): np.array([[-20.0, -9.0, -40.0], [-20.0, -9.0, -40.0]]),
+    }
+    feedback = {("a.json", 0.0): np.array([[1.0, 0.0, 1.0], [0.0, 0.0, 0.0]])}
+    out = spread_summary(costs, feedback, {"a.json": -4900.0}, 1, 1)
+    e = out["a.json"]["etas"]["0"]
+    assert out["a.json"]["own_cost"] == -4900.0
+    # Rollout 1: robust -9 vs PS -10 and Simultaneous -30, no spread: worse beyond both.
+    assert e["vs_ps"]["worse_significant"] == 1 and e["vs_ps"]["first_worse_significant"] == 1
+    assert e["vs_simultaneous"]["worse_significant"] == 1
+    assert e["final"] == {"robust": [-40.0, 0.0], "simultaneous": [-40.0, 0.0],
+                          "pibb-cma": [-10.0, 0.0]}  # fmt: skip
+    assert e["kept"] == 0  # block 1 (rollout 1) has no correction in either run
 
 
 def test_null_summary_compares_each_agent_with_its_other_seed_once_for_ps():
