@@ -24,14 +24,15 @@ deviations). :func:`schedule` decides every run's next block after every block:
 
 1. The first ``n_first`` blocks are taught (the paper's epsilon is highest then, and a taught
    stream needs a few iterations to show anything).
-2. After that the teacher has to *earn* each block: T runs while it is improving - its latest
-   block beats its own first block beyond the margin - and P is not ahead of it beyond the
-   margin. Otherwise P runs (its first block, and from then on while T is not improving: an
-   open race goes to policy search, which needs no teacher).
-3. Where P's latest block is ahead of T's beyond the margin, T runs once it has waited
-   ``ceil(d / s_T)`` blocks of P, d the gap of the means and s_T the spread of T's latest block:
-   the iterations it would need to close the gap if one moved its mean by one spread of its own
-   costs. T gets its chances back while it is close, rarely once it is far behind.
+2. Where one stream's latest block is ahead of the other's beyond the margin by d, the laggard
+   waits ``ceil(d / s_lag)`` blocks of the leader between two of its own, s_lag the spread of
+   the laggard's latest block: the iterations it would need to close the gap if one moved its
+   mean by one spread of its own costs. A laggard close behind gets its chances back soon, one
+   far behind (the pendulum's policy search behind a good teacher's pupil) practically never.
+3. Otherwise - the race level, or policy search less than one of its spreads behind, or not
+   run yet - the teacher has to *earn* the block: T runs while it is improving, its latest
+   block ahead of its own first beyond the margin; else P runs (an open race goes to policy
+   search, which needs no teacher).
 
 The decision is re-taken after every block, from the costs alone: nothing is fitted to a teacher
 or a task (``z`` is a significance level, the patience is in the laggard's own cost unit). A
@@ -39,10 +40,11 @@ stream that does not run does not change, so its latest block stays a fair sampl
 would give now. A teacher who is wrong (eta = 0.4: the taught stream stalls near its start) or
 consistently wrong (eta = 1: it gets worse) stops earning blocks after ``n_first``, and the run
 goes on as PI^BB-CMA delayed by those blocks, its exploration intact (P's covariance never saw
-a corrected theta'); a good teacher keeps T improving and P never runs. Not caught: a teacher
-whose pupil improves for a while and then does worse than policy search would have without ever
-falling back to its start. The rule lives in :func:`coachlab.learners.agent.after`, which the
-headless runner and every rollout backend (numpy or compiled) share.
+a corrected theta'); a good teacher keeps T improving or far ahead, and P rarely runs. Not
+caught in time: a teacher whose pupil does better than policy search's first iterations without
+improving (a consistently wrong teacher whose policy fails late), who keeps rollouts until
+policy search's probes overtake it. The rule lives in :func:`coachlab.learners.agent.after`,
+which the headless runner and every rollout backend (numpy or compiled) share.
 """
 
 from __future__ import annotations
@@ -141,12 +143,7 @@ def patience(config: RobustConfig, last: FloatArray) -> tuple[IntArray, IntArray
 def schedule(
     config: RobustConfig, last: FloatArray, idle: IntArray, count: IntArray, first: FloatArray
 ) -> BoolArray:
-    """Whether each run's next block is the taught stream's ``(n_runs,)``.
-
-    The first ``n_first`` blocks are taught. From then on the taught stream runs while it is
-    *improving* (its latest block ahead of its own first beyond the margin) and P is not ahead of
-    it beyond the margin; where P is ahead, the taught stream runs once it has waited
-    :func:`patience` blocks of P; otherwise P runs. The teacher has to earn his rollouts.
+    """Whether each run's next block is the taught stream's ``(n_runs,)`` (module docstring).
 
     Args:
         config: The race's parameters.
@@ -161,6 +158,8 @@ def schedule(
     progress, _ = patience(config, np.where(early[:, None, None], 0.0, own))
     leader, wait = patience(config, np.where((early | no_ps)[:, None, None], 0.0, last))
     behind = ~no_ps & (leader == PS)
-    later = np.where(behind, idle[:, TAUGHT] >= wait, progress == TAUGHT)
+    far_ahead = ~no_ps & (leader == TAUGHT) & (wait >= 2)
+    level = np.where(far_ahead, idle[:, PS] < wait, progress == TAUGHT)
+    later = np.where(behind, idle[:, TAUGHT] >= wait, level)
     out: BoolArray = early | later
     return out

@@ -65,10 +65,22 @@ def test_the_teacher_gets_the_first_blocks_then_has_to_keep_improving():
     assert _schedule(cfg, T_GOOD, NAN, [0, 2], [2, 0]) == [True]
     # ... and did not (mean -4.5 vs -4, within the margin): P's first block.
     assert _schedule(cfg, [-3.0, -5.0, -7.0, -3.0], NAN, [0, 2], [2, 0]) == [False]
-    # Improving and ahead of P, or level with P: T. Not improving: P, even when ahead of P.
-    assert _schedule(cfg, T_GOOD, P_BAD, [0, 1], [3, 1]) == [True]
+    # Improving and level with P: T. Level and not improving: P.
     assert _schedule(cfg, T_GOOD, P_CLOSE, [0, 1], [3, 1]) == [True]
-    assert _schedule(cfg, START, [-1.0, -3.0, -5.0, -3.0], [0, 1], [3, 1]) == [False]
+    assert _schedule(cfg, START, [-3.0, -5.0, -7.0, -5.0], [0, 1], [3, 1]) == [False]
+    # Not improving and ahead of P beyond the margin (z = 0.5: 0.58) but by less than one of
+    # P's spreads (mean -4 vs -3: 1 < 1.633, P would catch up in one block): P.
+    assert _schedule(RobustConfig(z=0.5, n_first=2), START, [-1.0, -3.0, -5.0, -3.0],
+                     [1, 0], [3, 1]) == [False]  # fmt: skip
+
+
+def test_a_stream_far_ahead_runs_and_the_laggard_waits_its_gap():
+    cfg = RobustConfig(z=2.0, n_first=1)
+    # T at -10 is 6 (4 spreads) ahead of P at -4, not improving on a first block as good: T
+    # runs until P has waited 4 blocks.
+    for waited, taught_next in [(0, True), (3, True), (4, False), (6, False)]:
+        got = _schedule(cfg, T_GOOD, P_BAD, [0, waited], [5, 1], T_GOOD)
+        assert got == [taught_next], waited
 
 
 def test_a_taught_stream_behind_ps_waits_its_gap():
@@ -110,7 +122,7 @@ def _run_block(plan, state, rng, costs, shift):
     return state, started
 
 
-def test_taught_block_then_ps_block_then_the_teacher_must_have_improved():
+def test_taught_block_then_ps_block_then_the_stream_far_ahead_runs():
     search = SearchConfig(n_samples=2, n_elite=1, sigma0=2.0)
     plan = Plan("robust", search, robust=RobustConfig(z=2.0, n_first=1))
     rng = np.random.default_rng(0)
@@ -145,10 +157,11 @@ def test_taught_block_then_ps_block_then_the_teacher_must_have_improved():
     np.testing.assert_allclose(s4.race.ps.mean, want_p.mean)
     np.testing.assert_allclose(s4.race.ps.cov, want_p.cov)
     np.testing.assert_array_equal(s4.dist.mean, s2.dist.mean)  # T waited, unchanged
-    # T (mean -6) is ahead of P (-1.5) but has not improved on its first block: P runs on,
-    # from its updated distribution; the mean policy is T's, whose latest block cost less.
-    assert advised(s4).tolist() == [False]
-    np.testing.assert_array_equal(next_thetas(s4)[:, 0], s4.race.ps_samples[:, 0])
+    # T's block: mean -6, spread sqrt(2); P's: mean -1.5, spread 0.707. T is ahead by 4.5,
+    # beyond z se = 2 sqrt((2 + 0.5) / 2) = 2.24, and P would need ceil(4.5 / 0.707) = 7 blocks
+    # to catch up: T runs (although it cannot have improved on its one block), from its mean.
+    assert advised(s4).tolist() == [True]
+    np.testing.assert_array_equal(next_thetas(s4)[:, 0], s4.dist.mean)
     np.testing.assert_array_equal(mean_policy(s4), s4.dist.mean)
     assert s4.n_updates == 2 and s4.n_rollouts == 4
 
