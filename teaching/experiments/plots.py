@@ -31,7 +31,7 @@ LABELS = {
     "coach": "COACH",
     "sequential": "Sequential COACH+PS",
     "simultaneous": "Simultaneous COACH+PS",
-    "robust": "Robust COACH+PS (trust trial)",
+    "robust": "Robust COACH+PS (race with PS)",
 }
 
 
