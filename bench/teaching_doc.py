@@ -342,6 +342,24 @@ def _spread_lines(spread: dict[str, Any]) -> list[str]:
                 f"| {e['kept']} of {spread['runs']} |"
             )
     lines.append("")
+    etas = sorted({eta for t in spread["teachers"].values() for eta in t["etas"]}, key=float)
+    for eta in etas:
+        per = [t["etas"][eta] for t in spread["teachers"].values() if eta in t["etas"]]
+        ps = [e["vs_ps"]["worse_significant"] for e in per]
+        sim = [e["vs_simultaneous"]["worse_significant"] for e in per]
+        finals = [
+            (e["final"]["robust"][0], e["final"]["simultaneous"][0], e["final"]["pibb-cma"][0])
+            for e in per
+        ]
+        best = sum(r < min(a, b) for r, a, b in finals)
+        worse = sum(r < max(a, b) for r, a, b in finals)
+        lines.append(
+            f"- eta={eta}, {len(per)} teachers: `robust` beyond the bands behind PI^BB-CMA at "
+            f"{min(ps)}-{max(ps)} rollouts per teacher, behind Simultaneous at "
+            f"{min(sim)}-{max(sim)}; its final mean (lower is better) is below both of theirs "
+            f"under {best} teachers and below the worse of the two under {worse}."
+        )
+    lines.append("")
     return lines
 
 

@@ -137,3 +137,32 @@ def test_targets_take_the_best_agents_median_against_issue_14():
     # eta 0: simultaneous' 2.5 <= 3 (coach's 3.5 would miss); eta 0.2: not reached, 5 min target.
     assert "<= 3 min: met (2.50 min (simultaneous); 5 of 5" in zero
     assert "<= 5 min: missed (not reached; 1 of 5" in wrong
+
+
+def test_spread_lines_summarise_over_teachers_by_hand():
+    from coachlab.bench.teaching_doc import _spread_lines
+
+    def entry(final, ps, sim):
+        return {"final": final, "vs_ps": {"worse_significant": ps},
+                "vs_simultaneous": {"worse_significant": sim}, "kept": 1}  # fmt: skip
+
+    spread = {
+        "command": "c",
+        "runs": 2,
+        "rollouts": 3,
+        "teachers": {
+            # robust -5 below Simultaneous -4 and PS -3: below both.
+            "a": {"own_cost": -1.0, "etas": {"0": entry(
+                {"robust": [-5, 1], "simultaneous": [-4, 1], "pibb-cma": [-3, 1]}, 2, 0)}},
+            # robust -3.5 between Simultaneous -4 and PS -3: below the worse only.
+            "b": {"own_cost": -2.0, "etas": {"0": entry(
+                {"robust": [-3.5, 1], "simultaneous": [-4, 1], "pibb-cma": [-3, 1]}, 0, 7)}},
+        },
+    }  # fmt: skip
+    text = "\n".join(_spread_lines(spread))
+    assert "| a (-1) | 0 | -5 +- 1 | -4 +- 1 | -3 +- 1 | 2 | 0 | 1 of 2 |" in text
+    assert (
+        "- eta=0, 2 teachers: `robust` beyond the bands behind PI^BB-CMA at 0-2 rollouts per "
+        "teacher, behind Simultaneous at 0-7; its final mean (lower is better) is below both of "
+        "theirs under 1 teachers and below the worse of the two under 2."
+    ) in text
