@@ -69,13 +69,16 @@ class RobustConfig:
     """Robust-hybrid parameters: how the race between the two streams is decided."""
 
     z: float = 1.5
-    """Significance margin in standard errors of a difference of two blocks' mean costs (Welch):
-    one-sided 93 % (cart-pole, 50 runs, shipped teacher: 2.0 dropped more good teachers at
-    eta = 0 - 8 instead of 2 rollouts behind Simultaneous beyond the bands - and was no better
-    at eta = 0.4)."""
+    """Significance margin in standard errors of a difference of two blocks' mean costs (Welch),
+    one-sided 93 %. Measured on cart-pole (50 runs, the shipped teacher, before the far-ahead
+    step of :func:`schedule`): z = 2 left `robust` beyond the bands behind Simultaneous at 8
+    rollouts at eta = 0, z = 1.5 at 2; behind PI^BB-CMA at eta = 0.4 both at 5."""
     n_first: int = 3
     """Taught blocks before the PS stream's first: the teacher gets the rollouts where the
-    paper's epsilon (0.6 x 0.95 per rollout) is highest (0.13 after 3 blocks of M = 10)."""
+    paper's epsilon (0.6 x 0.95 per rollout) is highest (0.13 after 3 blocks of M = 10).
+    Measured as for ``z``, with :func:`schedule` as it is: 2 left `robust` beyond the bands
+    behind Simultaneous at 34 rollouts at eta = 0 (3: none) and behind PI^BB-CMA at 1 at
+    eta = 0.4 (3: 4)."""
 
     def __post_init__(self) -> None:
         if self.z < 0:
