@@ -14,10 +14,11 @@ from coachlab.bench.teaching_doc import (
     END,
     band,
     compare,
-    distrusted,
+    kept,
     null_summary,
     render,
     rewrite,
+    spread_summary,
     target_lines,
 )
 
@@ -48,17 +49,37 @@ def test_compare_counts_worse_and_significantly_worse_rollouts():
     assert band(robust)[1][1] == pytest.approx(half)
 
 
-def test_distrusted_counts_runs_without_a_correction_after_the_trial():
+def test_kept_counts_runs_corrected_in_the_block_after_the_taught_ones():
     n_feedback = np.array(
         [
-            [30.0, 20.0, 0.0, 0.0, 0.0],  # silent after 2 trial rollouts
-            [30.0, 20.0, 5.0, 0.0, 1.0],  # a correction at the last rollout: trusted
-            [0.0, 0.0, 0.0, 0.0, 0.0],  # silent all along
+            [30.0, 20.0, 0.0, 0.0, 0.0, 0.0],  # block 2 (rollouts 2-3) silent: policy search
+            [30.0, 20.0, 0.0, 1.0, 0.0, 0.0],  # one correction in block 2: taught
+            [0.0, 0.0, 5.0, 5.0, 0.0, 0.0],
         ]
     )
-    assert distrusted(n_feedback, 2) == 2
-    assert distrusted(n_feedback, 3) == 2  # row 1 corrected at rollout 5 still
-    assert distrusted(n_feedback, 4) == 2
+    assert kept(n_feedback, 1, 2) == 2
+    assert kept(n_feedback, 2, 2) == 0  # block 3 (rollouts 4-5) silent everywhere
+    assert kept(n_feedback, 0, 2) == 2
+
+
+def test_spread_summary_compares_robust_per_teacher_and_eta():
+    ps = np.full((2, 3), -10.0)
+    good = np.array([[-20.0, -30.0, -40.0], [-20.0, -30.0, -40.0]])
+    costs = {
+        ("", "pibb-cma", 0.0): ps,
+        ("a.json", "simultaneous", 0.0): good,
+        ("a.json", "robust", 0.0): np.array([[-20.0, -9.0, -40.0], [-20.0, -9.0, -40.0]]),
+    }
+    feedback = {("a.json", 0.0): np.array([[1.0, 0.0, 1.0], [0.0, 0.0, 0.0]])}
+    out = spread_summary(costs, feedback, {"a.json": -4900.0}, 1, 1)
+    e = out["a.json"]["etas"]["0"]
+    assert out["a.json"]["own_cost"] == -4900.0
+    # Rollout 1: robust -9 vs PS -10 and Simultaneous -30, no spread: worse beyond both.
+    assert e["vs_ps"]["worse_significant"] == 1 and e["vs_ps"]["first_worse_significant"] == 1
+    assert e["vs_simultaneous"]["worse_significant"] == 1
+    assert e["final"] == {"robust": [-40.0, 0.0], "simultaneous": [-40.0, 0.0],
+                          "pibb-cma": [-10.0, 0.0]}  # fmt: skip
+    assert e["kept"] == 0  # block 1 (rollout 1) has no correction in either run
 
 
 def test_null_summary_compares_each_agent_with_its_other_seed_once_for_ps():
@@ -116,3 +137,32 @@ def test_targets_take_the_best_agents_median_against_issue_14():
     # eta 0: simultaneous' 2.5 <= 3 (coach's 3.5 would miss); eta 0.2: not reached, 5 min target.
     assert "<= 3 min: met (2.50 min (simultaneous); 5 of 5" in zero
     assert "<= 5 min: missed (not reached; 1 of 5" in wrong
+
+
+def test_spread_lines_summarise_over_teachers_by_hand():
+    from coachlab.bench.teaching_doc import _spread_lines
+
+    def entry(final, ps, sim):
+        return {"final": final, "vs_ps": {"worse_significant": ps},
+                "vs_simultaneous": {"worse_significant": sim}, "kept": 1}  # fmt: skip
+
+    spread = {
+        "command": "c",
+        "runs": 2,
+        "rollouts": 3,
+        "teachers": {
+            # robust -5 below Simultaneous -4 and PS -3: below both.
+            "a": {"own_cost": -1.0, "etas": {"0": entry(
+                {"robust": [-5, 1], "simultaneous": [-4, 1], "pibb-cma": [-3, 1]}, 2, 0)}},
+            # robust -3.5 between Simultaneous -4 and PS -3: below the worse only.
+            "b": {"own_cost": -2.0, "etas": {"0": entry(
+                {"robust": [-3.5, 1], "simultaneous": [-4, 1], "pibb-cma": [-3, 1]}, 0, 7)}},
+        },
+    }  # fmt: skip
+    text = "\n".join(_spread_lines(spread))
+    assert "| a (-1) | 0 | -5 +- 1 | -4 +- 1 | -3 +- 1 | 2 | 0 | 1 of 2 |" in text
+    assert (
+        "- eta=0, 2 teachers: `robust` beyond the bands behind PI^BB-CMA at 0-2 rollouts per "
+        "teacher, behind Simultaneous at 0-7; its final mean (lower is better) is below both of "
+        "theirs under 1 teachers and below the worse of the two under 2."
+    ) in text
