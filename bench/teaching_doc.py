@@ -265,6 +265,12 @@ def _headless_lines(heads: dict[str, Any], spread: dict[str, Any] | None = None)
         "beats policy search's first iterations without improving (a consistently wrong teacher "
         "whose policy fails late) keeps rollouts until policy search's probes overtake it.",
         "",
+        "Live sessions and study conditions offer it too (`agent: robust`, the same plan and "
+        "rule through the agent protocol): in the policy-search stream's blocks the teach page "
+        "shows the phase `ps` and a key is acknowledged but not applied (`ps_phase`, `inactive` "
+        "in a blinded study), as in Sequential's PS phase "
+        "(tests/teaching/test_session.py::test_robust_drops_a_harmful_teacher_and_then_ignores_his_keys).",
+        "",
     ]
     for task, head in sorted(heads.items()):
         lines += [

@@ -162,7 +162,7 @@ class SessionCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     task: str = "cartpole"
-    agent: Literal["coach", "sequential", "simultaneous"] = "coach"
+    agent: Literal["coach", "sequential", "simultaneous", "robust"] = "coach"
     mode: Literal["teach", "teleop"] = "teach"
     seed: Annotated[JsonInt, Field(ge=0, le=MAX_CLIENT_INT)] | None = Field(
         default=None,

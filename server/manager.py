@@ -397,7 +397,7 @@ class LiveSession:
                             seen_frame_id=effect.seen_frame_id,
                             h=list(effect.h),
                             applied=effect.is_applied,
-                            # "ps_phase" would name the condition (only Sequential has one);
+                            # "ps_phase" would name the condition (Sequential and robust have it);
                             # the log keeps the true reason.
                             reason="inactive"
                             if self.is_blinded and effect.reason == "ps_phase"

@@ -193,7 +193,7 @@ class TeachingDef(_Strict):
 
     task: str = "cartpole"
     """Task registry name (cartpole, pendulum, wedge, arm)."""
-    agent: Literal["coach", "sequential", "simultaneous"] = "coach"
+    agent: Literal["coach", "sequential", "simultaneous", "robust"] = "coach"
     """Learner: COACH, Sequential COACH+PS or Simultaneous COACH+PS."""
     mode: Literal["teach", "teleop"] = "teach"
     """teach (keys are corrections) or teleop (keys drive the actuator, paper Table 2)."""

@@ -31,13 +31,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coachlab.learners.agent import AgentState, Plan, after, next_thetas, start
+from coachlab.learners.agent import AgentState, advised, after, next_thetas, start
 from coachlab.learners.coach import Coach, CoachConfig
 from coachlab.learners.features import RBFGrid
-from coachlab.learners.hybrid import SequentialConfig, SimultaneousConfig
+from coachlab.learners.hybrid import SequentialConfig
 from coachlab.learners.policy import act
 from coachlab.learners.search import SearchConfig
 from coachlab.sims.base import FloatArray, Task
+from coachlab.teaching.agents import AgentConfig, plan_for
 from coachlab.teaching.defaults import PS_SIGMA0
 from coachlab.teaching.episodes import Rollout, RowStepper, finish
 from coachlab.teaching.events import (
@@ -153,14 +154,11 @@ class TeachingSession:
             n_samples=config.n_samples,
             n_elite=max(1, min(5, config.n_samples // 2)),
         )
-        # The agent protocol (coachlab.learners.agent) the headless runner uses too.
-        if config.agent == "sequential":
-            phase_search = SequentialConfig(config.n_coach_episodes).search(self._search)
-            self._plan = Plan("sequential", phase_search, config.n_coach_episodes)
-        elif config.agent == "simultaneous":
-            self._plan = Plan("simultaneous", SimultaneousConfig().search(self._search))
-        else:
-            self._plan = Plan("coach", self._search)
+        # The agent protocol (coachlab.learners.agent) and plans the headless runner uses too.
+        self._plan = plan_for(
+            config.agent,
+            AgentConfig(search=self._search, sequential=SequentialConfig(config.n_coach_episodes)),
+        )
         self._agent: AgentState = start(self._plan, np.zeros((1, n_features * n_action)), self._rng)
         self.mode: Mode = config.mode
         self.costs: list[float] = []
@@ -186,7 +184,14 @@ class TeachingSession:
 
     @property
     def phase(self) -> str:
-        """coach, ps (sequential after its COACH phase) or simultaneous."""
+        """coach, ps (corrections are ignored) or simultaneous.
+
+        ps: Sequential after its COACH phase, and the robust hybrid in its policy-search
+        stream's blocks (``learners/robust.py``); simultaneous: Alg. 4, and the robust hybrid in
+        its taught stream's blocks.
+        """
+        if self.config.agent == "robust":
+            return "simultaneous" if bool(advised(self._agent)[0]) else "ps"
         if self.config.agent == "simultaneous":
             return "simultaneous"
         if self._agent.phase == "ps":

@@ -13,8 +13,8 @@ from coachlab.sims.base import Task
 from coachlab.sims.registry import make
 from coachlab.teaching.events import Mode
 
-Agent = Literal["coach", "sequential", "simultaneous"]
-AGENTS: tuple[Agent, ...] = ("coach", "sequential", "simultaneous")
+Agent = Literal["coach", "sequential", "simultaneous", "robust"]
+AGENTS: tuple[Agent, ...] = ("coach", "sequential", "simultaneous", "robust")
 MODES: tuple[Mode, ...] = ("teach", "teleop")
 
 
