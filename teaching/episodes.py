@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from coachlab.learners.coach import Coach
+from coachlab.learners.coach import Coach, CoachConfig
 from coachlab.learners.features import RBFGrid
 from coachlab.learners.policy import act
 from coachlab.learners.teacher import advice
@@ -165,12 +165,20 @@ def advance(
 
 
 def warm_kernel(task: Task) -> bool:
-    """Compile the task's kernel now (a few seconds, once per process); False without numba."""
+    """Compile the task's kernels now (a few seconds, once per process); False without numba.
+
+    Both loops: the one of rows that only act, and the row loop with a COACH learner, which is
+    the one a live session's :class:`RowStepper` steps (and :func:`is_warm` asks about; warming
+    only the acting loop left every live session on numpy, at twice the CPU per tick).
+    """
     if driver_for(task) is None:
         return False
     grid = RBFGrid.for_task(task.spec)
     weights = np.zeros((1, grid.n_features, task.spec.n_action))
-    run_batch(task, grid, weights, rng=np.random.default_rng(0), max_steps=1, backend="numba")
+    rng = np.random.default_rng(0)
+    run_batch(task, grid, weights, rng=rng, max_steps=1, backend="numba")
+    coach = Coach(CoachConfig(), weights, *task.spec.action_bounds)
+    run_batch(task, grid, weights, rng=rng, coach=coach, max_steps=1, backend="numba")
     return True
 
 

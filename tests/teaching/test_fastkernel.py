@@ -187,3 +187,30 @@ def test_rows_that_only_act_run_four_at_a_time_with_the_same_bits(name, n_rows):
     np.testing.assert_array_equal(a.costs, b.costs)
     if name == "cartpole" and n_rows == 11:
         assert len(set(a.n_steps.tolist())) > 2, "rows must end at different steps"
+
+
+_WARM = """
+from coachlab.sims.registry import make, task_names
+from coachlab.teaching.compiled import is_warm
+from coachlab.teaching.episodes import warm_kernel
+
+for name in task_names():
+    task = make(name)
+    if warm_kernel(task):
+        assert is_warm(task), name
+print("warm")
+"""
+
+
+def test_warm_kernel_leaves_the_live_sessions_row_loop_compiled():
+    """What the server's warming does must make :func:`is_warm` true, or every live session
+    keeps stepping with numpy (it did: only the acting loop was compiled)."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("numba")
+    out = subprocess.run(
+        [sys.executable, "-c", _WARM], capture_output=True, text=True, timeout=600, check=False
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "warm"
