@@ -14,14 +14,15 @@ connects) it reports:
 - missed ticks: ticks that started more than one period late, and ticks short of wall / dt;
 - key-to-policy latency: a key frame's arrival to the tick that applied the correction (target:
   within one tick), and the client's round trip key -> a state showing the correction;
-- state messages per second per client (target 50);
+- state messages per second per client, from its first state to its last (target 50);
 - CPU per session: server process CPU / wall / sessions (the clients are not in it), and the
   log writer process's CPU;
 - memory: the server process's resident set (RSS) after the sessions started and their clients
   connected (``rssMiB``), the view process's (``viewMiB``), and per session (``mem/s``): the
   server's growth since before the first session plus the whole view process, over sessions;
 - the view process's CPU (``viewpr``, a fraction of one core: all views together);
-- 3-D view frames per second each viser client received (``view/s``).
+- 3-D view frames per second each viser client received, from its first frame to its last
+  (``view/s``: the mean over the clients; the stored rows also keep the slowest client's).
 
 ``python -m coachlab.bench.live [seconds]`` (default 6 s per case).
 """
@@ -29,6 +30,7 @@ connects) it reports:
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -83,73 +85,91 @@ def _reference_main(seconds: float, out: Connection) -> None:
     loop.close()
 
 
+def _until(stop_at: float) -> Any:
+    """A timeout context ending at ``stop_at`` (``time.perf_counter``).
+
+    One timer per loop, not one per message (``wait_for`` per message made a task each).
+    """
+    loop = asyncio.get_running_loop()
+    return asyncio.timeout_at(loop.time() + stop_at - time.perf_counter())
+
+
+def _rate(first: float | None, last: float, n: int) -> float:
+    """Messages per second from the first to the last of ``n`` messages (0 for fewer than 2)."""
+    return (n - 1) / (last - first) if first is not None and n > 1 and last > first else 0.0
+
+
 async def _client(
     url: str, stop_at: float, key_every: float, viser_url: str | None
-) -> tuple[int, list[float], int]:
+) -> tuple[float, list[float], float]:
+    """One participant: reads every state, presses a key every ``key_every`` seconds.
+
+    Returns:
+        (states per second, key -> corrected state round trips [s], 3-D frames per second).
+    """
     from websockets.asyncio.client import connect  # noqa: PLC0415
 
-    n_states = 0
+    n_states, first, last = 0, None, 0.0
     rtts: list[float] = []
-    viser_task: asyncio.Future[int] | None = None
+    viser_task: asyncio.Future[float] | None = None
     if viser_url is not None:
         viser_task = asyncio.ensure_future(_viser_client(viser_url, stop_at))
     async with connect(url, max_size=2**20) as ws:
         key = "ArrowRight"
         sent_at: float | None = None
         next_key = time.perf_counter() + key_every * (0.5 + np.random.random())
-        while (now := time.perf_counter()) < stop_at:
-            if sent_at is None and now >= next_key:
-                await ws.send(json.dumps({"type": "key", "key": key, "action": "down"}))
-                await ws.send(json.dumps({"type": "key", "key": key, "action": "up"}))
-                sent_at = time.perf_counter()
-                key = "ArrowLeft" if key == "ArrowRight" else "ArrowRight"
-            try:
-                text = await asyncio.wait_for(ws.recv(), timeout=0.2)
-            except TimeoutError:
-                continue
-            if text.startswith('{"type":"state"'):
-                n_states += 1
-                if sent_at is not None and '"h":[0.0]' not in text:
-                    rtts.append(time.perf_counter() - sent_at)
-                    sent_at = None
-                    next_key = time.perf_counter() + key_every
-    n_frames = 0 if viser_task is None else await viser_task
-    return n_states, rtts, n_frames
+        with contextlib.suppress(TimeoutError):
+            async with _until(stop_at):
+                while True:
+                    now = time.perf_counter()
+                    if sent_at is None and now >= next_key:
+                        await ws.send(json.dumps({"type": "key", "key": key, "action": "down"}))
+                        await ws.send(json.dumps({"type": "key", "key": key, "action": "up"}))
+                        sent_at = time.perf_counter()
+                        key = "ArrowLeft" if key == "ArrowRight" else "ArrowRight"
+                    text = await ws.recv(decode=True)
+                    if text.startswith('{"type":"state"'):
+                        last = time.perf_counter()
+                        first = last if first is None else first
+                        n_states += 1
+                        if sent_at is not None and '"h":[0.0]' not in text:
+                            rtts.append(last - sent_at)
+                            sent_at = None
+                            next_key = last + key_every
+    frames_per_s = 0.0 if viser_task is None else await viser_task
+    return _rate(first, last, n_states), rtts, frames_per_s
 
 
-def camera_message() -> bytes:
-    """The camera report a browser's viser client sends first (viser counts a client from it)."""
-    import msgspec.msgpack  # noqa: PLC0415 - viser's own wire format
-    from viser._messages import ViewerCameraMessage  # noqa: PLC0415
+async def _viser_client(url: str, stop_at: float) -> float:
+    """Stand in for a browser's 3-D view: reports a camera, then reads every frame.
 
-    camera = ViewerCameraMessage(
-        wxyz=(1.0, 0.0, 0.0, 0.0), position=(3.0, 0.0, 1.0), fov=1.0, near=0.01, far=100.0,
-        image_height=480, image_width=640, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0),
-    )  # fmt: skip
-    return msgspec.msgpack.encode(camera.as_serializable_dict())
-
-
-async def _viser_client(url: str, stop_at: float) -> int:
-    """Stand in for a browser's 3-D view: reports a camera, then reads every frame; counts them."""
+    Returns:
+        Frames per second received, from the first frame to the last.
+    """
     import viser  # noqa: PLC0415
     from websockets.asyncio.client import connect  # noqa: PLC0415
+    from websockets.typing import Subprotocol  # noqa: PLC0415
 
-    n_frames = 0
-    async with connect(url, max_size=2**24, subprotocols=[f"viser-v{viser.__version__}"]) as ws:
+    from coachlab.server.view import camera_message  # noqa: PLC0415
+
+    n_frames, first, last = 0, None, 0.0
+    protocol = [Subprotocol(f"viser-v{viser.__version__}")]
+    async with connect(url, max_size=2**24, subprotocols=protocol) as ws:
         await ws.send(camera_message())
-        while time.perf_counter() < stop_at:
-            try:
-                await asyncio.wait_for(ws.recv(), timeout=0.2)
-            except TimeoutError:
-                continue
-            n_frames += 1
-    return n_frames
+        with contextlib.suppress(TimeoutError):
+            async with _until(stop_at):
+                while True:
+                    await ws.recv()
+                    last = time.perf_counter()
+                    first = last if first is None else first
+                    n_frames += 1
+    return _rate(first, last, n_frames)
 
 
 def _clients_main(
     urls: list[str], viser_urls: list[str | None], seconds: float, out: Connection
 ) -> None:
-    """Client process: one websocket client per session; sends (counts, rtts) back.
+    """Client process: one websocket client per session; sends (rates, rtts, rates) back.
 
     It runs at a lower CPU priority (nice 10): the clients stand in for browsers on other
     machines, so on a two-core box they should not take the server's core away from it. (It
@@ -159,7 +179,7 @@ def _clients_main(
     """
     os.nice(10)
 
-    async def run() -> list[tuple[int, list[float], int]]:
+    async def run() -> list[tuple[float, list[float], float]]:
         stop_at = time.perf_counter() + seconds
         return list(
             await asyncio.gather(
@@ -273,10 +293,9 @@ def run_case(
             results = cli_rx.recv()
             clients.join(10)
             reference.join(10)
-    counts = np.array([c for c, _, _ in results], float)
+    rates = np.array([c for c, _, _ in results], float)
     rtts = np.array([r for _, rs, _ in results for r in rs])
-    frames = np.array([f for _, _, f in results], float)
-    client_s = warmup + seconds + 0.5
+    frame_rates = np.array([f for _, _, f in results], float)
     expected = wall / DT
     return {
         "sessions": n_sessions,
@@ -295,8 +314,9 @@ def run_case(
         "key_max_ms": float(key_lat.max() * 1e3) if key_lat.size else float("nan"),
         "n_keys": int(key_lat.size),
         "rtt_p50_ms": _pct(rtts, 50),
-        "msgs_per_s": float(counts.mean() / client_s),
-        "view_frames_per_s": float(frames.mean() / client_s) if viser else float("nan"),
+        "msgs_per_s": float(rates.mean()),
+        "view_frames_per_s": float(frame_rates.mean()) if viser else float("nan"),
+        "view_frames_per_s_min": float(frame_rates.min()) if viser else float("nan"),
         "cpu_per_session": cpu / wall / n_sessions,
         # CPU per unit of work: what a tick (a view frame) costs, whatever share of the
         # machine the process was given (a starved process ticks less, and its share shrinks).

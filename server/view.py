@@ -34,6 +34,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -61,50 +62,127 @@ CLOSE_NO_VIEW = 4404
 
 
 @dataclass
-class _View:
-    server: Any
-    scene: Scene
+class _Watcher:
+    """One browser's view of a session: its client-scoped bodies and what it was last sent."""
+
+    client: Any
     handles: dict[str, Any]
-    latest: FloatArray | None = None
-    drawn: FloatArray | None = None
     sent: dict[tuple[str, str], tuple[float, ...]] = field(default_factory=dict)
 
 
+@dataclass
+class _View:
+    scene: Scene
+    latest: FloatArray | None = None
+    drawn: FloatArray | None = None
+    watchers: dict[int, _Watcher] = field(default_factory=dict)
+
+
 class _Views:
-    """The view process's side: the viser servers and the thread that updates them."""
+    """The view process's side: ONE viser server, a scene per connected client.
+
+    Every session's browsers connect to the same loopback viser server (through the app's
+    relay); each client is claimed for its session when it connects (:meth:`expect`, then
+    :meth:`claimed`: the relay connects one client at a time) and gets that session's bodies
+    in its own client-scoped scene, so a client only ever receives its own session's poses.
+    The pose updates run on viser's own event loop (one thread for every view: a viser server
+    per session was a thread and an event loop each, and their GIL hand-offs cost more than the
+    frames, measured by bench/live.py).
+    """
 
     def __init__(self, rate_hz: float) -> None:
+        import viser  # noqa: PLC0415 - heavy, only in the view process
+
         self.period = 1.0 / rate_hz
         self.views: dict[str, _View] = {}
         self.lock = threading.Lock()
-        self.stopping = threading.Event()
         self.n_updates = 0
+        self._pending: str | None = None  # the session the next connecting client is for
+        self._claimed = threading.Condition(self.lock)
+        self._claims: dict[str, int] = {}  # session -> client id claimed since expect()
+        self._session_of: dict[int, str] = {}
+        self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        _configure(self.server)
+        self.server.on_client_connect(self._connected)
+        self.server.on_client_disconnect(self._disconnected)
+        self.loop: asyncio.AbstractEventLoop = self.server.get_event_loop()
+        self._updater = asyncio.run_coroutine_threadsafe(self._run(), self.loop)
+
+    @property
+    def port(self) -> int:
+        """The viser server's loopback port."""
+        return int(self.server.get_port())
 
     def open(self, session_id: str, config: SessionConfig) -> int:
-        """Start a loopback viser server drawing the session's scene; returns its port."""
-        import viser  # noqa: PLC0415 - heavy, only in the view process
-
+        """Take a session: its browsers get its task's scene; returns the server's port."""
         scene = build_task(config).scene()
-        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-        handles = _draw(server, scene)
         with self.lock:
-            self.views[session_id] = _View(server, scene, handles)
-        return int(server.get_port())
+            self.views[session_id] = _View(scene)
+        return self.port
 
     def close(self, session_id: str) -> None:
-        """Stop a session's viser server."""
+        """Forget a session (the app closes its browsers' relayed websockets)."""
         with self.lock:
             view = self.views.pop(session_id, None)
         if view is not None:
-            try:
-                view.server.stop()
-            except Exception:  # noqa: BLE001
-                log.exception("stopping viser for %s", session_id)
+            for watcher in list(view.watchers.values()):
+                self._session_of.pop(watcher.client.client_id, None)
+
+    def expect(self, session_id: str) -> None:
+        """The next client to connect belongs to ``session_id`` (the relay connects it now)."""
+        with self.lock:
+            if session_id not in self.views:
+                raise KeyError(f"no view for session {session_id}")
+            self._pending = session_id
+            self._claims.pop(session_id, None)
+
+    def claimed(self, session_id: str, timeout: float = 5.0) -> int:
+        """Wait until the client :meth:`expect` announced has connected; its client id.
+
+        Raises:
+            TimeoutError: No client connected in time (the claim is withdrawn).
+        """
+        with self._claimed:
+            if not self._claimed.wait_for(lambda: session_id in self._claims, timeout):
+                if self._pending == session_id:
+                    self._pending = None
+                raise TimeoutError(f"no viser client connected for session {session_id}")
+            return self._claims.pop(session_id)
+
+    async def _connected(self, client: Any) -> None:
+        """Give a new client its session's scene (viser's connect callback, on its loop)."""
+        with self.lock:
+            session_id, self._pending = self._pending, None
+            view = self.views.get(session_id) if session_id is not None else None
+        if session_id is None or view is None:
+            log.warning("a viser client connected without a session; it sees an empty scene")
+            return
+        try:
+            client.camera.position = view.scene.camera_position
+            client.camera.look_at = view.scene.camera_look_at
+            state = view.drawn if view.drawn is not None else view.latest
+            poses = view.scene.poses(np.asarray(state)) if state is not None else {}
+            watcher = _Watcher(client, _draw(client.scene, view.scene, poses))
+        except Exception:  # noqa: BLE001 - this client sees an empty scene; the rest go on
+            log.exception("drawing the 3-D view of %s failed", session_id)
+            return
+        with self._claimed:
+            view.watchers[client.client_id] = watcher
+            self._session_of[client.client_id] = session_id
+            self._claims[session_id] = client.client_id
+            self._claimed.notify_all()
+
+    async def _disconnected(self, client: Any) -> None:
+        with self.lock:
+            session_id = self._session_of.pop(client.client_id, None)
+            view = self.views.get(session_id) if session_id is not None else None
+            if view is not None:
+                view.watchers.pop(client.client_id, None)
 
     def n_clients(self, session_id: str) -> int:
-        """Browsers connected to a view (viser counts one from its first camera report)."""
+        """Browsers connected to a session's view (claimed for it)."""
         view = self.views.get(session_id)
-        return 0 if view is None else len(view.server.get_clients())
+        return 0 if view is None else len(view.watchers)
 
     def take(self, states: dict[str, FloatArray]) -> None:
         """New latest states (a batch from the app)."""
@@ -113,76 +191,124 @@ class _Views:
             if view is not None:
                 view.latest = state
 
-    def run(self) -> None:
-        """Send each watched view its newest state, at most every ``period``."""
-        next_t = time.monotonic()
-        while not self.stopping.is_set():
+    async def _run(self) -> None:
+        """Send each watched view its newest state, at most every ``period`` (viser's loop)."""
+        clock = time.monotonic
+        next_t = clock()
+        while True:
             next_t += self.period
-            delay = next_t - time.monotonic()
+            delay = next_t - clock()
             if delay > 0:
-                self.stopping.wait(delay)
+                await asyncio.sleep(delay)
             else:
-                next_t = time.monotonic()
-            with self.lock:
-                views = list(self.views.items())
-            for session_id, view in views:
-                state = view.latest
-                if state is None or state is view.drawn:
-                    continue
-                try:
-                    if not view.server.get_clients():
-                        continue
-                    self._update(view, state)
-                except Exception:  # noqa: BLE001 - drop this session's view, keep the rest
-                    log.exception("3-D view update failed for %s; closing it", session_id)
-                    self.close(session_id)
+                next_t = clock()
+            self.update()
 
-    def _update(self, view: _View, state: FloatArray) -> None:
-        """Send the bodies' new poses; only the values that changed since the last frame.
+    def update(self) -> None:
+        """One frame: every watched view whose state changed, to each of its clients."""
+        with self.lock:
+            views = [(sid, v) for sid, v in self.views.items() if v.watchers]
+        for session_id, view in views:
+            state = view.latest
+            if state is None or state is view.drawn:
+                continue
+            try:
+                values = _pose_values(view.scene.poses(np.asarray(state)))
+                for watcher in list(view.watchers.values()):
+                    _send_poses(watcher, values)
+            except Exception:  # noqa: BLE001 - drop this session's view, keep the rest
+                log.exception("3-D view update failed for %s; closing it", session_id)
+                self.close(session_id)
+                continue
+            view.drawn = state
+            self.n_updates += 1
 
-        Each value set is a viser message (encoded, queued to the server's loop, sent): the
-        cart-pole's track never moves and its cart never turns, so skipping unchanged ones
-        halves a frame's messages (6 -> 3).
-        """
-        poses = view.scene.poses(np.asarray(state))
-        sent = view.sent
-        with view.server.atomic():
-            for name, (position, wxyz) in poses.items():
-                handle = view.handles.get(name)
-                if handle is None:
-                    continue
-                for attr, value in (("position", position), ("wxyz", wxyz)):
-                    values = tuple(np.asarray(value, float).tolist())
-                    if sent.get((name, attr)) != values:
-                        setattr(handle, attr, np.asarray(values))
-                        sent[(name, attr)] = values
-        view.drawn = state
-        self.n_updates += 1
+    def stop(self) -> None:
+        """Stop the updater and the viser server."""
+        self._updater.cancel()
+        try:
+            self.server.stop()
+        except Exception:  # noqa: BLE001
+            log.exception("stopping viser")
 
 
-def _draw(server: Any, scene: Scene) -> dict[str, Any]:
+#: A frame's pose values: ``(body, "position" | "wxyz") -> values`` (world frame) [m, -].
+PoseValues = dict[tuple[str, str], tuple[float, ...]]
+
+
+def _pose_values(poses: dict[str, tuple[FloatArray, FloatArray]]) -> PoseValues:
+    """The bodies' poses as plain tuples, computed once per session and frame."""
+    values: PoseValues = {}
+    for name, (position, wxyz) in poses.items():
+        values[(name, "position")] = tuple(np.asarray(position, float).tolist())
+        values[(name, "wxyz")] = tuple(np.asarray(wxyz, float).tolist())
+    return values
+
+
+def _send_poses(watcher: _Watcher, values: PoseValues) -> None:
+    """Send one client the bodies' new poses; only the values that changed since its last frame.
+
+    Each value is one of viser's own pose messages (``SetPositionMessage``,
+    ``SetOrientationMessage``), queued on the client's scene like its handles' setters do but
+    without their per-value cast and ``np.allclose`` (measured: half the view process's CPU;
+    this function already skips unchanged values), all in one websocket frame per client and
+    period (:meth:`ClientHandle.atomic`). The cart-pole's track never moves and its cart never
+    turns, so skipping unchanged values halves a frame's messages (6 -> 3). A viser without the
+    queue (another version) gets the public setters instead.
+    """
+    from viser import _messages  # noqa: PLC0415 - the view process has viser loaded
+
+    sent = watcher.sent
+    queue = getattr(watcher.client.scene, "_queue_scene_message", None)
+    with watcher.client.atomic():
+        for key, value in values.items():
+            handle = watcher.handles.get(key[0])
+            if handle is None or sent.get(key) == value:
+                continue
+            if queue is None:
+                setattr(handle, key[1], np.asarray(value))
+            elif key[1] == "position":
+                queue(_messages.SetPositionMessage(handle.name, value))  # type: ignore[arg-type]
+            else:
+                queue(_messages.SetOrientationMessage(handle.name, value))  # type: ignore[arg-type]
+            sent[key] = value
+
+
+def _configure(server: Any) -> None:
+    """What every view shares: theme, up direction, the ground grid (broadcast to all)."""
     try:  # keep the iframe uncluttered: the teach page has its own controls
         server.gui.configure_theme(control_width="small", show_logo=False, show_share_button=False)
     except (AttributeError, TypeError, ValueError):
         log.debug("this viser version cannot configure its theme")
     server.scene.set_up_direction("+z")
-    server.initial_camera.position = scene.camera_position
-    server.initial_camera.look_at = scene.camera_look_at
     server.scene.add_grid("/ground", width=10.0, height=10.0, position=(0.0, 0.0, -0.001))
+
+
+def _draw(
+    scene_api: Any, scene: Scene, poses: dict[str, tuple[FloatArray, FloatArray]]
+) -> dict[str, Any]:
+    """Add ``scene``'s bodies to one client's scene (``ClientHandle.scene``), at ``poses``."""
     handles: dict[str, Any] = {}
     for body in scene.bodies:
         name = "/bodies" + body.name.replace("/", "_")  # world poses: no parenting
+        position, wxyz = poses.get(body.name, ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)))
+        pose = {
+            "position": tuple(np.asarray(position, float)),
+            "wxyz": tuple(np.asarray(wxyz, float)),
+        }
         if body.shape == "box":
             x, y, z = body.size
-            handles[body.name] = server.scene.add_box(name, color=body.color, dimensions=(x, y, z))
+            handles[body.name] = scene_api.add_box(
+                name, color=body.color, dimensions=(x, y, z), **pose
+            )
         elif body.shape == "cylinder":
             radius, height = body.size[0], body.size[1]
-            handles[body.name] = server.scene.add_cylinder(
-                name, radius=radius, height=height, color=body.color
+            handles[body.name] = scene_api.add_cylinder(
+                name, radius=radius, height=height, color=body.color, **pose
             )
         else:
-            handles[body.name] = server.scene.add_icosphere(
-                name, radius=body.size[0], color=body.color
+            handles[body.name] = scene_api.add_icosphere(
+                name, radius=body.size[0], color=body.color, **pose
             )
     return handles
 
@@ -202,45 +328,42 @@ def _view_main(ctrl_fd: int, state_fd: int, rate_hz: float) -> None:
                 views.take(states.recv())
 
     threading.Thread(target=receive_states, name="states", daemon=True).start()
-    updater = threading.Thread(target=views.run, name="updater", daemon=True)
-    updater.start()
+    handlers: dict[str, Callable[..., Any]] = {
+        "open": views.open,
+        "close": views.close,
+        "clients": views.n_clients,
+        "expect": views.expect,
+        "claimed": views.claimed,
+        "port": lambda: views.port,
+        "updates": lambda: views.n_updates,
+    }
     try:
         while True:
             try:
                 request = ctrl.recv()
             except (EOFError, OSError):
                 break
-            kind, args = request[0], request[1:]
+            handler = handlers.get(request[0])
+            if handler is None:
+                break  # "stop"
             try:
-                if kind == "open":
-                    answer: Any = views.open(*args)
-                elif kind == "close":
-                    answer = views.close(*args)
-                elif kind == "clients":
-                    answer = views.n_clients(*args)
-                elif kind == "updates":
-                    answer = views.n_updates
-                else:
-                    break  # "stop"
-                ctrl.send(("ok", answer))
+                ctrl.send(("ok", handler(*request[1:])))
             except Exception as exc:  # noqa: BLE001 - report it; the process carries on
                 ctrl.send(("error", f"{type(exc).__name__}: {exc}"))
     finally:
-        views.stopping.set()
-        updater.join(2.0)
-        for session_id in list(views.views):
-            views.close(session_id)
+        views.stop()
 
 
 class ViewHub:
     """The app's handle on the 3-D views, which live in a process of their own.
 
-    viser's work (turning states into poses, encoding and sending its frames: ~0.4 ms of CPU per
-    frame, measured by bench/live.py) would otherwise hold the GIL against the tick loop, so a
-    child process (``python -m coachlab.server.view``) owns the viser servers and their updater,
-    and the app only sends it, at most ``rate_hz`` times a second, one batch of the latest
-    states of the sessions with a view. The app keeps what its routes need (each view's loopback
-    port and whether it shows the developer panel) and relays the browsers' websockets.
+    viser's work (turning states into poses, encoding and sending its frames) would otherwise
+    hold the GIL against the tick loop, so a child process (``python -m coachlab.server.view``)
+    owns the one viser server and its updater, and the app only sends it, at most ``rate_hz``
+    times a second, one batch of the latest states of the sessions with a view. The app keeps
+    what its routes need (the sessions with a view, whether each shows the developer panel,
+    the server's loopback port), relays the browsers' websockets (:meth:`connect` claims each
+    new one for its session) and closes a session's relays with the session.
 
     Args:
         enabled: Run 3-D views at all.
@@ -262,8 +385,11 @@ class ViewHub:
         self.rate_hz = rate_hz
         self.period = 1.0 / rate_hz
         self.show_panel = show_panel
-        self._ports: dict[str, int] = {}
-        self._panels: dict[str, bool] = {}
+        self._port: int | None = None
+        self._panels: dict[str, bool] = {}  # the sessions with a view -> shows the panel
+        self._relays: dict[str, set[asyncio.Event]] = {}  # set: the session closed
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._claim_lock: asyncio.Lock | None = None  # one relay connects (and claims) at a time
         self._latest: dict[str, FloatArray] = {}
         self._lock = threading.Lock()  # one request at a time on the control pipe
         self._stop = threading.Event()
@@ -283,7 +409,7 @@ class ViewHub:
                str(state_r), str(self.rate_hz)]  # fmt: skip
         try:
             # Not in asyncio debug mode (the test suite sets it): viser queues its messages
-            # from the updater thread with call_soon, which debug mode refuses off the loop.
+            # from other threads with call_soon, which debug mode refuses off the loop.
             env = {k: v for k, v in os.environ.items() if k != "PYTHONASYNCIODEBUG"}
             self._proc = subprocess.Popen(
                 cmd, pass_fds=(ctrl_child.fileno(), state_r), stdin=subprocess.DEVNULL, env=env
@@ -332,27 +458,26 @@ class ViewHub:
         """
         if not self.enabled or self._proc is None:
             return False
-        if session_id in self._ports:
+        if session_id in self._panels:
             return True
-        if len(self._ports) >= self.max_views:
+        if len(self._panels) >= self.max_views:
             return False
         try:
-            port = int(self._request("open", session_id, config))
+            self._port = int(self._request("open", session_id, config))
         except RuntimeError as exc:  # the view is optional: never break the app
             self.error = str(exc)
             log.warning("3-D view unavailable for session %s: %s", session_id, exc)
             return False
         self._panels[session_id] = self.show_panel if show_panel is None else show_panel
-        self._ports[session_id] = port
         return True
 
     def has_view(self, session_id: str) -> bool:
         """Whether the session has a 3-D view."""
-        return session_id in self._ports
+        return session_id in self._panels
 
     def port(self, session_id: str) -> int | None:
-        """The session's internal (loopback) viser port, or None."""
-        return self._ports.get(session_id)
+        """The internal (loopback) viser port serving the session's view, or None."""
+        return self._port if session_id in self._panels else None
 
     def shows_panel(self, session_id: str) -> bool:
         """Whether the session's view shows viser's developer panel."""
@@ -360,33 +485,94 @@ class ViewHub:
 
     def n_clients(self, session_id: str) -> int:
         """Browsers connected to the session's view (asks the view process)."""
-        return int(self._request("clients", session_id)) if session_id in self._ports else 0
+        return int(self._request("clients", session_id)) if session_id in self._panels else 0
 
     @property
     def n_updates(self) -> int:
         """Frames the view process has sent to watched views so far."""
         return int(self._request("updates")) if self._proc is not None else 0
 
+    async def connect(self, session_id: str, subprotocol: str) -> Any:
+        """Open the upstream websocket of one browser's view of ``session_id`` (a relay's).
+
+        The view process has one viser server for every session, so each new client is claimed
+        for its session: under a lock (one connect at a time), the view process is told which
+        session the next client is for, the relay connects and reports a camera (viser counts a
+        client from its first camera report; the browser's own reports follow), and the view
+        process confirms it drew that session's scene for the new client.
+
+        Returns:
+            The connection (``websockets`` client), or None (no view, or the process failed).
+        """
+        from websockets.asyncio.client import connect  # noqa: PLC0415
+        from websockets.exceptions import InvalidHandshake  # noqa: PLC0415
+
+        port = self.port(session_id)
+        if port is None:
+            return None
+        if self._claim_lock is None:
+            self._claim_lock = asyncio.Lock()
+        async with self._claim_lock:
+            try:
+                await asyncio.to_thread(self._request, "expect", session_id)
+                upstream = await connect(
+                    f"ws://127.0.0.1:{port}",
+                    subprotocols=[subprotocol],  # type: ignore[list-item]
+                    compression=None,
+                    max_size=None,
+                    open_timeout=5,
+                )
+            except (RuntimeError, OSError, InvalidHandshake, TimeoutError) as exc:
+                log.warning("3-D view of %s: cannot connect: %s", session_id, exc)
+                return None
+            try:
+                await upstream.send(camera_message())
+                await asyncio.to_thread(self._request, "claimed", session_id)
+            except Exception as exc:  # noqa: BLE001 - the view is optional
+                log.warning("3-D view of %s: the client was not claimed: %s", session_id, exc)
+                await upstream.close()
+                return None
+        return upstream
+
+    def add_relay(self, session_id: str) -> asyncio.Event:
+        """Register a relay of ``session_id``; the event is set when the session closes."""
+        self._loop = asyncio.get_running_loop()
+        closed = asyncio.Event()
+        self._relays.setdefault(session_id, set()).add(closed)
+        return closed
+
+    def remove_relay(self, session_id: str, closed: asyncio.Event) -> None:
+        """Unregister a relay that ended."""
+        relays = self._relays.get(session_id)
+        if relays is not None:
+            relays.discard(closed)
+            if not relays:
+                del self._relays[session_id]
+
     def push(self, session_id: str, state: FloatArray) -> None:
         """Hand over a session's latest state (a dict assignment; safe from any thread)."""
-        if session_id in self._ports:
+        if session_id in self._panels:
             self._latest[session_id] = state
 
     def close(self, session_id: str) -> None:
-        """Stop a session's view."""
-        if self._ports.pop(session_id, None) is None:
+        """Stop a session's view and close its browsers' relayed websockets (any thread)."""
+        if self._panels.pop(session_id, None) is None:
             return
-        self._panels.pop(session_id, None)
         self._latest.pop(session_id, None)
+        relays = self._relays.pop(session_id, set())
+        if relays and self._loop is not None:
+            for closed in relays:
+                with contextlib.suppress(RuntimeError):  # the loop is closed: nothing to end
+                    self._loop.call_soon_threadsafe(closed.set)
         with contextlib.suppress(RuntimeError):
             self._request("close", session_id)
 
     def stop(self) -> None:
-        """Stop the sender thread and the view process (which stops every viser server)."""
+        """Stop the sender thread and the view process (which stops the viser server)."""
         self._stop.set()
         if self._sender is not None:
             self._sender.join(2.0)
-        for session_id in list(self._ports):
+        for session_id in list(self._panels):
             self.close(session_id)
         if self._proc is not None:
             with contextlib.suppress(RuntimeError):
@@ -418,6 +604,18 @@ class ViewHub:
                 self.error = f"the view process is gone: {exc}"
                 log.warning("%s; 3-D views stop updating", self.error)
                 return
+
+
+def camera_message() -> bytes:
+    """A camera report as a browser's viser client sends it (viser counts a client from one)."""
+    import msgspec.msgpack  # noqa: PLC0415 - viser's own wire format
+    from viser._messages import ViewerCameraMessage  # noqa: PLC0415
+
+    camera = ViewerCameraMessage(
+        wxyz=(1.0, 0.0, 0.0, 0.0), position=(3.0, 0.0, 1.0), fov=1.0, near=0.01, far=100.0,
+        image_height=480, image_width=640, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0),
+    )  # fmt: skip
+    return msgspec.msgpack.encode(camera.as_serializable_dict())
 
 
 # --------------------------------------------------------------------------- forwarding
@@ -461,34 +659,34 @@ def install_view_routes(app: FastAPI) -> None:
     @router.websocket("/view/{session_id}")
     async def view_socket(ws: WebSocket, session_id: str) -> None:
         hub: ViewHub = app.state.view
-        port = hub.port(session_id)
         protocols = [p for p in ws.scope.get("subprotocols", []) if p.startswith("viser-v")]
-        if port is None or not protocols or not await may_see(ws, session_id):
+        upstream = None
+        if hub.has_view(session_id) and protocols and await may_see(ws, session_id):
+            upstream = await hub.connect(session_id, protocols[0])
+        if upstream is None:
             await ws.accept()
             await ws.close(CLOSE_NO_VIEW, "no 3-D view for this session")
             return
-        await relay(ws, f"ws://127.0.0.1:{port}", protocols[0])
+        closed = hub.add_relay(session_id)
+        try:
+            await relay(ws, upstream, protocols[0], closed)
+        finally:
+            hub.remove_relay(session_id, closed)
 
     app.include_router(router)
 
 
-async def relay(ws: WebSocket, upstream_url: str, subprotocol: str) -> None:
-    """Pass frames both ways between a browser's websocket and a loopback viser server."""
-    from websockets.asyncio.client import connect  # noqa: PLC0415
-    from websockets.exceptions import ConnectionClosed, InvalidHandshake  # noqa: PLC0415
+async def relay(ws: WebSocket, upstream: Any, subprotocol: str, closed: asyncio.Event) -> None:
+    """Pass frames both ways between a browser's websocket and its viser connection.
 
-    try:
-        upstream = await connect(
-            upstream_url,
-            subprotocols=[subprotocol],  # type: ignore[list-item]
-            compression=None,
-            max_size=None,
-            open_timeout=5,
-        )
-    except (OSError, InvalidHandshake, TimeoutError):
-        await ws.accept()
-        await ws.close(CLOSE_NO_VIEW, "the 3-D view is not running")
-        return
+    Args:
+        ws: The browser's websocket (not accepted yet).
+        upstream: The open ``websockets`` connection to the view process's viser server.
+        subprotocol: viser's subprotocol (accepted with the browser's socket).
+        closed: Set when the session closes: both sockets are closed then.
+    """
+    from websockets.exceptions import ConnectionClosed  # noqa: PLC0415
+
     await ws.accept(subprotocol=subprotocol)
 
     async def down() -> None:  # viser -> browser (scene updates, binary msgpack)
@@ -506,7 +704,7 @@ async def relay(ws: WebSocket, upstream_url: str, subprotocol: str) -> None:
             data = message.get("bytes")
             await upstream.send(data if data is not None else message.get("text", ""))
 
-    tasks = [asyncio.ensure_future(down()), asyncio.ensure_future(up())]
+    tasks = [asyncio.ensure_future(f) for f in (down(), up(), closed.wait())]
     try:
         await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
     finally:
@@ -517,7 +715,10 @@ async def relay(ws: WebSocket, upstream_url: str, subprotocol: str) -> None:
                 await task
         await upstream.close()
         with contextlib.suppress(Exception):
-            await ws.close()
+            if closed.is_set():
+                await ws.close(CLOSE_NO_VIEW, "the session closed")
+            else:
+                await ws.close()
 
 
 if __name__ == "__main__":
