@@ -52,11 +52,13 @@ def row(r: dict[str, Any]) -> dict[str, Any]:
         "n_keys": r["n_keys"],
         "msgs_per_s": r["msgs_per_s"],
         "view_frames_per_s": r["view_frames_per_s"],
+        "view_frames_per_s_min": r.get("view_frames_per_s_min", float("nan")),
         "cpu_per_session": 100 * r["cpu_per_session"],
         "cpu_us_per_tick": r["cpu_us_per_tick"],
         "view_cpu_us_per_frame": r["view_cpu_us_per_frame"],
         "view_cpu_per_view": 100 * r["view_cpu"] / n if r["viser"] else float("nan"),
         "mem_per_session_mib": r["mem_per_session_mib"],
+        "view_rss_mib": r["view_rss_mib"] if r["viser"] else float("nan"),
         "targets": "; ".join(target),
     }
 
@@ -97,11 +99,13 @@ def run(quick: bool) -> dict[str, Any]:
             ("n_keys", "keys"),
             ("msgs_per_s", "states/s per client"),
             ("view_frames_per_s", "3-D frames/s per client"),
+            ("view_frames_per_s_min", "slowest client's 3-D frames/s"),
             ("cpu_per_session", "server CPU per session [%]"),
             ("cpu_us_per_tick", "server CPU per session-tick [µs]"),
             ("view_cpu_per_view", "view process CPU per view [%]"),
             ("view_cpu_us_per_frame", "view process CPU per 3-D frame [µs]"),
             ("mem_per_session_mib", "memory per session [MiB]"),
+            ("view_rss_mib", "view process RSS [MiB]"),
             ("targets", "targets (issue 16)"),
         ],
         [*rows],
@@ -109,11 +113,12 @@ def run(quick: bool) -> dict[str, Any]:
             "Key -> policy: a key frame's arrival at the server to the tick that applied the "
             "correction (server clock), in 20 ms ticks.",
             "3-D view: a viser client connected to every session's view through the app's relay "
-            "(`/view/{session}`) reads every frame; the views run in the view process "
-            "(`server/view.py`). CPU: share of one core over the case's wall time (server: the "
-            "app process, ticks, sockets and relay; view process: all views, divided by their "
-            "number). Memory per session: the app's RSS growth since before the first session "
-            "plus the whole view process, over the sessions.",
+            "(`/view/{session}`) reads every frame; every view is a client-scoped scene of the "
+            "one viser server in the view process (`server/view.py`). Rates per client are "
+            "counted from its first message to its last. CPU: share of one core over the case's "
+            "wall time (server: the app process, ticks, sockets and relay; view process: all "
+            "views, divided by their number). Memory per session: the app's RSS growth since "
+            "before the first session plus the whole view process, over the sessions.",
             capacity_note,
         ],
     )

@@ -1,23 +1,26 @@
-"""The 3-D view: a loopback viser server per live session, reached only through the app.
+"""The 3-D view: one loopback viser server for every live session, reached only through the app.
 
 viser (imported lazily: it costs ~0.2 s) runs its own thread and event loop on its own port and
-cannot be mounted inside FastAPI. Each session's viser server therefore listens on an ephemeral
-port of 127.0.0.1 only, and the app forwards to it (one origin: no port but the app's is ever
-exposed, so a reverse proxy with one HTTPS address serves everything):
+cannot be mounted inside FastAPI. One viser server, in a child *view process*, therefore listens
+on an ephemeral port of 127.0.0.1 only, and the app forwards to it (one origin: no port but the
+app's is ever exposed, so a reverse proxy with one HTTPS address serves everything):
 
 - ``GET {root}/view/{session}/`` is viser's client page (the very file viser itself would serve,
   read once from its package), with a style sheet that hides viser's developer panel ("Connected
   ws://...", Save Canvas, Reset View, Dev Settings, the scene tree) and its notifications unless
   the session shows it (:attr:`ViewHub.show_panel`);
 - the websocket ``{root}/view/{session}`` (the client connects to its page's URL) is relayed
-  frame by frame to the session's viser server, with viser's subprotocol.
+  frame by frame to the viser server, with viser's subprotocol. viser does not know which page a
+  client came from, so the relay connects one client at a time and the view process claims each
+  new client for its session (:meth:`ViewHub.connect`); the client gets that session's bodies in
+  its own client-scoped scene (``ClientHandle.scene``), so it never sees another session's.
 
 The realtime loop only hands each session's latest state to :meth:`ViewHub.push` (a dict
-assignment); a separate updater thread turns states into poses and sends them to viser at up to
-``rate_hz``, and only for sessions someone is watching, so the view never costs the tick loop
-more than that assignment plus the relay of the frames. Any failure (viser missing, a crash
-while drawing) disables the view for that session and the page falls back to its 2-D canvas; it
-never breaks the app.
+assignment); a sender thread passes them to the view process at most ``rate_hz`` times a second,
+which turns them into poses and sends them to the clients watching, so the view never costs the
+tick loop more than that assignment plus the relay of the frames. Any failure (viser missing, a
+crash while drawing) disables the view for that session and the page falls back to its 2-D
+canvas; it never breaks the app.
 """
 
 from __future__ import annotations
@@ -90,10 +93,9 @@ class _Views:
     frames, measured by bench/live.py).
     """
 
-    def __init__(self, rate_hz: float) -> None:
+    def __init__(self) -> None:
         import viser  # noqa: PLC0415 - heavy, only in the view process
 
-        self.period = 1.0 / rate_hz
         self.views: dict[str, _View] = {}
         self.lock = threading.Lock()
         self.n_updates = 0
@@ -106,7 +108,6 @@ class _Views:
         self.server.on_client_connect(self._connected)
         self.server.on_client_disconnect(self._disconnected)
         self.loop: asyncio.AbstractEventLoop = self.server.get_event_loop()
-        self._updater = asyncio.run_coroutine_threadsafe(self._run(), self.loop)
 
     @property
     def port(self) -> int:
@@ -185,24 +186,19 @@ class _Views:
         return 0 if view is None else len(view.watchers)
 
     def take(self, states: dict[str, FloatArray]) -> None:
-        """New latest states (a batch from the app)."""
+        """New latest states (a batch from the app): drawn at once, on viser's loop.
+
+        The app sends at most ``rate_hz`` batches a second, so a batch's arrival is the frame
+        clock (a timer of this process's own beat against the app's: measured, 46-48 of 50
+        frames a second reached the clients, whose views skipped a period's state when it
+        arrived just after their timer and missed the next).
+        """
         for session_id, state in states.items():
             view = self.views.get(session_id)
             if view is not None:
                 view.latest = state
-
-    async def _run(self) -> None:
-        """Send each watched view its newest state, at most every ``period`` (viser's loop)."""
-        clock = time.monotonic
-        next_t = clock()
-        while True:
-            next_t += self.period
-            delay = next_t - clock()
-            if delay > 0:
-                await asyncio.sleep(delay)
-            else:
-                next_t = clock()
-            self.update()
+        with contextlib.suppress(RuntimeError):  # the loop is closed: the process is stopping
+            self.loop.call_soon_threadsafe(self.update)
 
     def update(self) -> None:
         """One frame: every watched view whose state changed, to each of its clients."""
@@ -224,8 +220,7 @@ class _Views:
             self.n_updates += 1
 
     def stop(self) -> None:
-        """Stop the updater and the viser server."""
-        self._updater.cancel()
+        """Stop the viser server."""
         try:
             self.server.stop()
         except Exception:  # noqa: BLE001
@@ -252,9 +247,9 @@ def _send_poses(watcher: _Watcher, values: PoseValues) -> None:
     ``SetOrientationMessage``), queued on the client's scene like its handles' setters do but
     without their per-value cast and ``np.allclose`` (measured: half the view process's CPU;
     this function already skips unchanged values), all in one websocket frame per client and
-    period (:meth:`ClientHandle.atomic`). The cart-pole's track never moves and its cart never
-    turns, so skipping unchanged values halves a frame's messages (6 -> 3). A viser without the
-    queue (another version) gets the public setters instead.
+    period (:meth:`ClientHandle.atomic`, then :meth:`ClientHandle.flush`). The cart-pole's
+    track never moves and its cart never turns, so skipping unchanged values halves a frame's
+    messages (6 -> 3). A viser without the queue (another version) gets the public setters.
     """
     from viser import _messages  # noqa: PLC0415 - the view process has viser loaded
 
@@ -272,6 +267,10 @@ def _send_poses(watcher: _Watcher, values: PoseValues) -> None:
             else:
                 queue(_messages.SetOrientationMessage(handle.name, value))  # type: ignore[arg-type]
             sent[key] = value
+    # Out now: viser otherwise batches a client's messages for another 1/60 s after they arrive
+    # (its window), so at 50 Hz two frames often fell into one window and the older was dropped
+    # (measured: ~45 of 50 frames/s, the slowest client 36).
+    watcher.client.flush()
 
 
 def _configure(server: Any) -> None:
@@ -313,14 +312,14 @@ def _draw(
     return handles
 
 
-def _view_main(ctrl_fd: int, state_fd: int, rate_hz: float) -> None:
+def _view_main(ctrl_fd: int, state_fd: int) -> None:
     """View process: answer the app's requests; take its state batches; update the views."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the app decides when to stop (pipe EOF)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     logging.basicConfig(level=logging.WARNING, format="coachlab-view: %(message)s")
     ctrl = Connection(ctrl_fd)
     states = Connection(state_fd, writable=False)
-    views = _Views(rate_hz)
+    views = _Views()
 
     def receive_states() -> None:
         with contextlib.suppress(EOFError, OSError):
@@ -405,8 +404,7 @@ class ViewHub:
             return
         ctrl_parent, ctrl_child = socket.socketpair()
         state_r, state_w = os.pipe()
-        cmd = [sys.executable, "-m", "coachlab.server.view", str(ctrl_child.fileno()),
-               str(state_r), str(self.rate_hz)]  # fmt: skip
+        cmd = [sys.executable, "-m", "coachlab.server.view", str(ctrl_child.fileno()), str(state_r)]
         try:
             # Not in asyncio debug mode (the test suite sets it): viser queues its messages
             # from other threads with call_soon, which debug mode refuses off the loop.
@@ -722,4 +720,4 @@ async def relay(ws: WebSocket, upstream: Any, subprotocol: str, closed: asyncio.
 
 
 if __name__ == "__main__":
-    _view_main(int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]))
+    _view_main(int(sys.argv[1]), int(sys.argv[2]))
