@@ -62,6 +62,10 @@ HIDE_PANEL_CSS = (
 )
 #: Close code when a view's session or viser server is gone (4404 like the teach socket's).
 CLOSE_NO_VIEW = 4404
+#: A state batch's views are drawn in this many groups, GROUP_GAP [s] apart (within the
+#: shortest frame period, 1/60 s: settings.view_rate_hz <= 60).
+N_GROUPS = 5
+GROUP_GAP = 0.002
 
 
 @dataclass
@@ -198,12 +202,26 @@ class _Views:
             if view is not None:
                 view.latest = state
         with contextlib.suppress(RuntimeError):  # the loop is closed: the process is stopping
-            self.loop.call_soon_threadsafe(self.update)
+            self.loop.call_soon_threadsafe(self._spread)
 
-    def update(self) -> None:
-        """One frame: every watched view whose state changed, to each of its clients."""
+    def _spread(self) -> None:
+        """Draw the batch's views in :data:`N_GROUPS` groups :data:`GROUP_GAP` apart.
+
+        Each group's frames reach the app's relay together, and relaying them holds the app's
+        event loop: spread, a tick waits behind one group's frames instead of all of them.
+        """
         with self.lock:
-            views = [(sid, v) for sid, v in self.views.items() if v.watchers]
+            watched = [(sid, v) for sid, v in self.views.items() if v.watchers]
+        for i in range(N_GROUPS):
+            group = watched[i::N_GROUPS]
+            if group:
+                self.loop.call_later(i * GROUP_GAP, self.update, group)
+
+    def update(self, views: list[tuple[str, _View]] | None = None) -> None:
+        """One frame: the watched views whose state changed (default all), to each client."""
+        if views is None:
+            with self.lock:
+                views = [(sid, v) for sid, v in self.views.items() if v.watchers]
         for session_id, view in views:
             state = view.latest
             if state is None or state is view.drawn:
