@@ -74,7 +74,7 @@ class Settings(BaseSettings):
     """Proxies whose X-Forwarded-For/-Proto headers are trusted (comma-separated IPs, or *)."""
     pause_when_disconnected: bool = True
     """Stop a session's clock while nobody is connected to it."""
-    max_sessions: int = Field(default=69, ge=1)
+    max_sessions: int = Field(default=64, ge=1)
     """Most live sessions at once; the next gets 503 + Retry-After. Measured: what the app holds
     at 50 Hz with 3-D views on the project's 2-core machine, derived from the stored realtime
     benchmark (``python -m coachlab.bench.live --capacity bench/report.json``; a test checks
