@@ -20,7 +20,7 @@ alpha, stays near 0.1 under a person's few presses per second (measured live, is
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -91,6 +91,23 @@ class Coach:
         self.history = np.zeros((n_runs, config.credit.n_taps, n_features))
         self.newest = -1
         self.n_corrections = np.zeros(n_runs, dtype=np.int64)
+
+    def set_credit(self, credit: CreditAssigner) -> None:
+        """Credit later corrections with ``credit`` (a live session's speed changed).
+
+        The history becomes a new ring of ``credit.n_taps`` steps holding the most recent
+        steps of the old one (the older taps of a longer ring start at zero, as at an episode
+        start), so a correction right after the change is credited to the steps it saw.
+        """
+        n_old, n_new = self.config.credit.n_taps, credit.n_taps
+        history = np.zeros((self.history.shape[0], n_new, self.history.shape[2]))
+        n_kept = min(n_old, n_new)
+        for k in range(n_kept):
+            history[:, n_kept - 1 - k, :] = self.history[:, (self.newest - k) % n_old, :]
+        self.config = replace(self.config, credit=credit)
+        self.credit_weights = np.asarray(credit.weights, dtype=np.float64)
+        self.history = history  # a new array: a compiled stepper re-reads its arguments
+        self.newest = n_kept - 1
 
     def reset_history(self, rows: np.ndarray | None = None) -> None:
         """Forget the feature history (at an episode start), for all rows or a boolean mask."""

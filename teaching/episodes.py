@@ -282,7 +282,8 @@ class RowStepper:
     def _prepare(self, compiled: Any, rollout: Rollout) -> list[Any]:
         """The loop's arguments for ``rollout``: built once, then only the rollout's swapped in."""
         args, coach = self._args, self.coach
-        if args is not None and self._rollout is rollout:
+        # A new history ring (Coach.set_credit) brings new credit weights: rebuild then too.
+        if args is not None and self._rollout is rollout and args[HIST] is coach.history:
             return args
         if (
             args is None

@@ -1,8 +1,8 @@
 """Replaying a logged teaching session: the same config (seed) and inputs give the same episodes.
 
 Given the seed, a :class:`~coachlab.teaching.session.TeachingSession` is a deterministic function
-of the order of its inputs and the step each arrived at; pause and speed only change wall-clock
-timing, so a replay reproduces the episodes bit for bit.
+of the order of its inputs and the step each arrived at (speed changes are inputs too: they move
+a calibrated delay's credit window), so a replay reproduces the episodes bit for bit.
 """
 
 from __future__ import annotations
@@ -56,8 +56,8 @@ def replay(
 ) -> ReplayResult:
     """Re-run a session from its config (seed) and logged inputs until ``n_episodes`` ended.
 
-    Each input is handled after exactly as many steps as when it arrived live; pause and speed
-    only change wall-clock timing, so the episodes come out bit-for-bit the same.
+    Each input is handled after exactly as many steps as when it arrived live (speed changes
+    included), so the episodes come out bit-for-bit the same.
 
     Args:
         config: The logged session config.

@@ -94,12 +94,24 @@ class SessionConfig:
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
 
-    def credit(self, dt: float) -> CreditAssigner:
-        """The credit assigner these settings give at control step ``dt`` [s]."""
+    def credit(self, dt: float, speed: float = 1.0) -> CreditAssigner:
+        """The credit assigner these settings give at control step ``dt`` and session ``speed``.
+
+        A calibrated delay is a person's reaction time in wall-clock seconds; at speed S the
+        session takes S simulated steps per wall-clock step, so a delay of d wall seconds spans
+        S d simulated seconds and the credit is for N(S median, S spread) over simulated steps
+        (e.g. 0.3 s at speed 4 centres it 60 steps back, not 15). The uniform window
+        ``credit_low``-``credit_high`` is the paper's window over control steps and is not
+        scaled (the teaching benchmark's simulated teacher is scaled to simulated time instead).
+
+        Args:
+            dt: Control step [s of simulated time].
+            speed: Simulated seconds per wall-clock second (the session's speed control).
+        """
         if self.immediate_credit:
             return CreditAssigner.immediate()
         if self.delay_median is not None and self.delay_spread is not None:
-            return credit_for_delay(self.delay_median, self.delay_spread, dt)
+            return credit_for_delay(speed * self.delay_median, speed * self.delay_spread, dt)
         return CreditAssigner.uniform(self.credit_low, self.credit_high, dt)
 
     def to_dict(self) -> dict[str, Any]:

@@ -95,3 +95,24 @@ def test_normalised_model_ignores_a_correction_without_credited_features():
     coach.observe(np.array([[1.0, 0.0]]))  # the credited step (one back) is still empty
     coach.correct(np.array([[1.0]]))
     assert np.all(coach.psi == 0.0) and np.all(coach.theta == 0.0)
+
+
+def test_set_credit_keeps_the_latest_steps_of_the_history():
+    eye = np.eye(4)
+    coach = Coach(
+        CoachConfig(credit=CreditAssigner((0.0, 0.5, 0.5))),
+        np.zeros((1, 4, 1)),
+        np.array([-1.0]),
+        np.array([1.0]),
+    )
+    for f in eye[:3]:  # steps with features e0, e1, e2 (e2 is the current step)
+        coach.observe(f[None])
+    # Shorter ring: all credit one step back -> e1.
+    coach.set_credit(CreditAssigner((0.0, 1.0)))
+    np.testing.assert_array_equal(coach.credited(np.array([0])), eye[1][None])
+    # Longer ring (only e1, e2 survived the 2-tap ring): two steps back is a fresh zero slot.
+    coach.set_credit(CreditAssigner((0.0, 0.0, 1.0, 0.0, 0.0)))
+    np.testing.assert_array_equal(coach.credited(np.array([0])), np.zeros((1, 4)))
+    coach.observe(eye[3][None])  # now e1, e2, e3: two steps back is e1
+    np.testing.assert_array_equal(coach.credited(np.array([0])), eye[1][None])
+    assert coach.history.shape == (1, 5, 4) and coach.credit_weights.tolist()[2] == 1.0

@@ -80,3 +80,25 @@ def test_session_config_uses_the_calibrated_delay_only_when_given():
         SessionConfig(delay_median=0.3, delay_spread=0.04, immediate_credit=True)
     with pytest.raises(ValueError):
         SessionConfig(delay_median=-0.1, delay_spread=0.04)
+
+
+def test_calibrated_window_scales_with_the_session_speed():
+    # 0.3 s +- 0.01 s of wall time at speed 4 is N(1.2, 0.04) s of simulated time; at dt 0.02
+    # its taps run 0 ... round((1.2 + 3 * 0.04) / 0.02) = 66, and the peak tap 60 holds
+    # (Phi(0.25) - Phi(-0.25)) / Phi(3.25) = 0.19741 / 0.99942 = 0.19753 (normal table).
+    config = SessionConfig(delay_median=0.3, delay_spread=0.01)
+    fast = config.credit(0.02, speed=4.0)
+    assert fast.n_taps == 67
+    assert int(np.argmax(fast.weights)) == 60
+    assert fast.weights[60] == pytest.approx(0.19753, abs=2e-5)
+    assert fast.weights[59] == pytest.approx(fast.weights[61], abs=1e-9)
+    # At speed 0.25: N(0.075, 0.0025) s, sd floored at one step (0.02 s); taps 0 ... round(6.75)
+    # = 7; tap 4 covers [0.07, 0.09] s = [-0.25, +0.75] sd: Phi(0.75) - Phi(-0.25) = 0.77337 -
+    # 0.40129 = 0.37208, over the mass on [0, 0.15] s, Phi(3.75) - Phi(-3.75) = 0.99982.
+    slow = config.credit(0.02, speed=0.25)
+    assert slow.n_taps == 8
+    assert int(np.argmax(slow.weights)) == 4
+    assert slow.weights[4] == pytest.approx(0.37215, abs=2e-5)
+    # Speed 1 is the calibrated window itself; the paper's uniform window is not scaled.
+    assert config.credit(0.02, speed=1.0) == config.credit(0.02)
+    assert SessionConfig().credit(0.02, speed=4.0).n_taps == 31  # steps 10 ... 30

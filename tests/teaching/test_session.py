@@ -348,3 +348,44 @@ def test_a_state_dependent_key_is_read_in_the_state_the_person_saw():
     # Configs stored before the field existed replay with the arrival state (and paper step).
     old = SessionConfig.from_dict({"task": "pendulum"})
     assert not old.keys_at_seen_state and not old.normalised_model
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_speed_moves_a_calibrated_window_and_replays(backend):
+    if backend == "numba":
+        pytest.importorskip("numba")
+    config = SessionConfig(seed=2, delay_median=0.3, delay_spread=0.01)
+    s = TeachingSession(config, backend=backend)
+    # N(0.3, 0.02 floor) s: taps 0 ... round(0.36 / 0.02) = 18, peak at 15 steps back.
+    assert s._coach.config.credit.n_taps == 19
+    inputs = []
+
+    def feed(event):
+        inputs.append(LoggedInput(len(inputs), s.frame_id, event))
+        return s.handle(event)
+
+    ticks(s, 30)
+    feed(KeyDown("ArrowRight"))
+    feed(KeyUp("ArrowRight"))
+    ticks(s, 5)
+    feed(Control("speed", 4.0))
+    # 0.3 s of wall time at speed 4: N(1.2, 0.04) s, taps 0 ... 66, peak 60 steps back.
+    credit = s._coach.config.credit
+    assert credit.n_taps == 67 and int(np.argmax(credit.weights)) == 60
+    for _ in range(40):
+        ticks(s, 1)
+        if s.step % 3 == 0:
+            feed(KeyDown("ArrowLeft"))
+            feed(KeyUp("ArrowLeft"))
+    feed(Control("end_episode"))
+    uncalibrated = TeachingSession(SessionConfig(seed=2), backend=backend)
+    uncalibrated.handle(Control("speed", 4.0))
+    assert uncalibrated._coach.config.credit.n_taps == 31  # the paper's window, not scaled
+    # Replayed with the other kernel: the same weights bit for bit (the speed is an input).
+    other = "numpy" if backend == "numba" else "numba"
+    again = TeachingSession(config, backend=other)
+    for item in inputs:
+        again.advance_to(item.frame_id)
+        again.handle(item.event)
+    np.testing.assert_array_equal(again.theta, s.theta)
+    assert again.costs == s.costs and len(s.costs) >= 1
