@@ -16,12 +16,30 @@ simulated minutes = wall minutes x S. What is not scaled: the server's own laten
 websocket round trip), which at S = 4 counts four times as much in simulated time as at S = 1, so
 a speed-4 run is slightly pessimistic for the teacher.
 
-``python -m coachlab.bench.teaching [--speed 4] [--minutes 5] [--seeds 5] [--quick] [--merge]
-[--out docs/results/teaching.json]``; the results go under ``"live"`` -> the task list in the
-JSON, and ``python -m coachlab.bench.teaching_doc`` puts them into docs/reproduction.md. With
-``--merge`` the sessions of other (task, agent, eta, seed) cases already stored under the same
-task list are kept and the summary covers them all, so a benchmark can be measured in short
-runs (each command is recorded).
+On the pendulum that unscaled part is not slight: a key reaches the session at the first tick
+after it is due, and a frame shows the state at the end of its tick, so the delay from the state
+the teacher judged to the step its correction is credited from is a whole number of ticks, one
+less than the ticks it waited: 12 or 16 steps at speed 4 (mean ~13) against 12-17 at speed 1,
+while the swing's half period is ~14 steps (issue 14's profile; see bench/teaching_profile.py).
+Measure the pendulum at speed 1.
+
+Credit (``--credits``): ``default`` is the session's uniform 0.2-0.6 s window; ``calibrated``
+first runs the practice calibration a participant would (a reaction-time test through the
+server's ``/api/sessions/{id}/calibration`` on a practice session: ``DEFAULT_TRIALS`` trials,
+each delay drawn from the teacher's own reaction law,
+:func:`coachlab.teaching.live_teacher.reaction_delay`, in wall-clock time) and teaches with the
+session created from that calibration. The server's estimator rejects delays under 100 ms as
+anticipations, so the scaled teacher of speed 4 (75 ms) cannot be calibrated: at speed S > 1 the
+calibrated credit needs a teacher that is no faster than a person.
+
+``python -m coachlab.bench.teaching [--speed 4] [--minutes 5] [--seeds 5] [--credits default]
+[--parallel 1] [--quick] [--merge] [--out docs/results/teaching.json]``; the results go under
+``"live"`` -> the task list (with ``@speed S`` for a speed other than 4) in the JSON, and
+``python -m coachlab.bench.teaching_doc`` puts them into docs/reproduction.md. With ``--merge``
+the sessions of other (task, agent, eta, credit, seed) cases already stored under the same key
+are kept and the summary covers them all, so a benchmark can be measured in short runs (each
+command is recorded). ``--parallel N`` teaches N sessions at once (one teacher thread each, all
+in one server; the server holds 17 live sessions).
 """
 
 from __future__ import annotations
@@ -31,15 +49,19 @@ import json
 import statistics
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from coachlab.client import CoachlabClient, teach
 from coachlab.server.runner import ServerThread
 from coachlab.server.settings import Settings
 from coachlab.sims.registry import make
-from coachlab.teaching.live_teacher import LiveTeacherConfig
+from coachlab.storage.calibrations import DEFAULT_TRIALS
+from coachlab.teaching.live_teacher import LiveTeacherConfig, reaction_delay
 from coachlab.teaching.teachers import teacher_cost
 
 #: The human-paced teacher (issue 14; ``coachlab teacher`` defaults, decay 1.0 as measured there).
@@ -56,6 +78,47 @@ class Case:
     agent: str
     eta: float
     seed: int
+    credit: str = "default"
+    """default (the session's uniform window) or calibrated (after a practice calibration)."""
+
+
+CREDITS = ("default", "calibrated")
+#: Stream of the practice calibration's random numbers (apart from the teaching's).
+CALIBRATION_STREAM = 1
+
+
+def calibration_delays(config: LiveTeacherConfig, seed: int) -> list[float]:
+    """The delays [s] the teacher shows in a practice calibration of ``DEFAULT_TRIALS`` trials."""
+    rng = np.random.default_rng((seed, CALIBRATION_STREAM))
+    return [float(d) for d in reaction_delay(config, rng, DEFAULT_TRIALS)]
+
+
+def calibrate(api: CoachlabClient, config: LiveTeacherConfig, seed: int) -> dict[str, Any]:
+    """Run the practice calibration through the server; its stored estimate.
+
+    A practice session (never connected, so paused) gets a calibration schedule; each trial's
+    stamps are what the page would measure for a press ``calibration_delays`` after the
+    stimulus was drawn.
+
+    Raises:
+        RuntimeError: If the server found the calibration unusable (e.g. anticipations).
+    """
+    practice = api.create_session("cartpole", "coach", seed=seed).session_id
+    schedule = api.start_calibration(practice)
+    trials, start = [], 1000.0
+    for i, (fp, delay) in enumerate(
+        zip(schedule["foreperiods_ms"], calibration_delays(config, seed), strict=True)
+    ):
+        shown = start + fp
+        trials.append(
+            {"i_trial": i, "start_time": start, "shown_time": shown,
+             "press_time": shown + 1000.0 * delay, "shown_frame": None, "press_frame": None}
+        )  # fmt: skip
+        start = shown + 2000.0
+    done = api.upload_calibration(practice, schedule["calibration_id"], trials)
+    if done["status"] != "done":
+        raise RuntimeError(f"the teacher's calibration is unusable: {done}")
+    return done
 
 
 def scaled(config: LiveTeacherConfig, speed: float) -> LiveTeacherConfig:
@@ -81,8 +144,14 @@ def run_case(
     server: ServerThread, case: Case, minutes: float, speed: float, reference: float | None
 ) -> dict[str, Any]:
     """Teach one session for ``minutes`` simulated minutes; episodes with their minute stamps."""
+    config = scaled(replace(HUMAN, eta=case.eta), speed)
+    calibration: dict[str, Any] | None = None
+    options: dict[str, Any] = {"seed": case.seed}
     with CoachlabClient(server.url) as api:
-        sid = api.create_session(case.task, case.agent, seed=case.seed).session_id
+        if case.credit == "calibrated":
+            calibration = calibrate(api, config, case.seed)
+            options["calibration_id"] = calibration["calibration_id"]
+        sid = api.create_session(case.task, case.agent, **options).session_id
     episodes: list[dict[str, Any]] = []
     t0 = time.perf_counter()
 
@@ -90,7 +159,6 @@ def run_case(
         minute = (time.perf_counter() - t0) * speed / 60.0
         episodes.append({"minute": minute, "steps": int(msg["steps"]), "cost": float(msg["cost"])})
 
-    config = scaled(replace(HUMAN, eta=case.eta), speed)
     report = teach(
         server.ws_url,
         sid,
@@ -100,6 +168,8 @@ def run_case(
         seed=case.seed,
         on_episode=on_episode,
     )
+    with CoachlabClient(server.url) as api:
+        used = api.session(sid)["config"]  # what the session's credit was built from
     first = next(
         (e["minute"] for e in episodes if success(case.task, e["steps"], e["cost"], reference)),
         None,
@@ -111,28 +181,38 @@ def run_case(
         "minutes_to_full": first,
         "n_presses": report.n_presses,
         "n_dropped": report.n_dropped,
+        "calibration": None
+        if calibration is None
+        else {k: calibration[k] for k in ("median_s", "spread_s", "n_used")},
+        "session_delay": [used["delay_median"], used["delay_spread"]],
     }
 
 
 def summarise(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Median minutes to a full-length episode per (task, agent, eta); unreached counts as inf."""
-    groups: dict[tuple[str, str, float], list[float]] = {}
+    """Median minutes to a full-length episode per (task, agent, eta, credit).
+
+    Unreached counts as inf; the range is over the seeds that reached it.
+    """
+    groups: dict[tuple[str, str, float, str], list[float]] = {}
     for r in results:
         m = r["minutes_to_full"]
-        groups.setdefault((r["task"], r["agent"], r["eta"]), []).append(
+        groups.setdefault((r["task"], r["agent"], r["eta"], r.get("credit", "default")), []).append(
             float("inf") if m is None else m
         )
     out = []
-    for (task, agent, eta), mins in sorted(groups.items()):
+    for (task, agent, eta, credit), mins in sorted(groups.items()):
         med = statistics.median(mins)
+        reached = [m for m in mins if m != float("inf")]
         out.append(
             {
                 "task": task,
                 "agent": agent,
                 "eta": eta,
+                "credit": credit,
                 "n_seeds": len(mins),
-                "reached": sum(m != float("inf") for m in mins),
+                "reached": len(reached),
                 "median_minutes": None if med == float("inf") else med,
+                "range_minutes": [min(reached), max(reached)] if reached else None,
             }
         )
     return out
@@ -152,8 +232,8 @@ def merge(
     return [*before.get("commands", [before["command"]]), command], kept + results
 
 
-def _case_key(r: dict[str, Any]) -> tuple[str, str, float, int]:
-    return (r["task"], r["agent"], r["eta"], r["seed"])
+def _case_key(r: dict[str, Any]) -> tuple[str, str, float, str, int]:
+    return (r["task"], r["agent"], r["eta"], r.get("credit", "default"), r["seed"])
 
 
 def plot(results: list[dict[str, Any]], path: Path) -> None:
@@ -169,7 +249,9 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
         for r in (r for r in results if r["task"] == task):
             xs = [e["minute"] for e in r["episodes"]]
             ys = [e["steps"] for e in r["episodes"]]
-            ax.plot(xs, ys, lw=0.8, label=f"{r['agent']} eta={r['eta']:g} seed {r['seed']}")
+            credit = r.get("credit", "default")
+            label = f"{r['agent']} eta={r['eta']:g} {credit} seed {r['seed']}"
+            ax.plot(xs, ys, lw=0.8, label=label)
         ax.set_title(task)
         ax.set_xlabel("simulated minutes (wall minutes x speed), human-paced teacher")
         ax.set_ylabel("episode length [steps]")
@@ -189,6 +271,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--tasks", default="cartpole,pendulum")
     p.add_argument("--agents", default="coach,simultaneous")
     p.add_argument("--etas", default="0,0.2")
+    p.add_argument("--credits", default="default", help="default and/or calibrated")
+    p.add_argument("--parallel", type=int, default=1, help="sessions taught at once (<= 16)")
     p.add_argument("--quick", action="store_true", help="one short cart-pole session (tests)")
     p.add_argument("--out", type=Path, default=Path("docs/results/teaching.json"))
     p.add_argument(
@@ -199,35 +283,52 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         p.error(f"--speed must be in 0.25...4, got {args.speed}")
     tasks, agents = args.tasks.split(","), args.agents.split(",")
     etas = [float(e) for e in args.etas.split(",")]
+    credits = args.credits.split(",")
+    if not set(credits) <= set(CREDITS) or not 1 <= args.parallel <= 16:
+        p.error(f"--credits takes {', '.join(CREDITS)}; --parallel 1 ... 16")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     if args.quick:
         tasks, agents, etas, seeds, args.minutes = ["cartpole"], ["coach"], [0.0], [0], 0.25
-    cases = [Case(t, a, e, s) for t in tasks for a in agents for e in etas for s in seeds]
+        credits = ["default"]
+    cases = [
+        Case(t, a, e, s, c)
+        for t in tasks for a in agents for e in etas for c in credits for s in seeds
+    ]  # fmt: skip
     refs = {t: (teacher_cost(t) if t == "pendulum" else None) for t in tasks}
     with tempfile.TemporaryDirectory() as tmp:
-        settings = Settings(port=0, data_dir=Path(tmp), viser=False, sample_every=25)
+        settings = Settings(
+            port=0, data_dir=Path(tmp), viser=False, sample_every=25,
+            reserved_study_sessions=0, max_free_sessions_per_client=17,
+        )  # fmt: skip
         with ServerThread(settings) as server:
-            results = []
-            for case in cases:
+
+            def one(case: Case) -> dict[str, Any]:
                 r = run_case(server, case, args.minutes, args.speed, refs[case.task])
                 print(
-                    f"{case.task} {case.agent} eta={case.eta:g} seed={case.seed}: "
-                    f"{len(r['episodes'])} episodes, longest "
-                    f"{max((e['steps'] for e in r['episodes']), default=0)} steps, "
+                    f"{case.task} {case.agent} eta={case.eta:g} {case.credit} "
+                    f"seed={case.seed}: {len(r['episodes'])} episodes, longest "
+                    f"{max((e['steps'] for e in r['episodes']), default=0)} steps, best cost "
+                    f"{min((e['cost'] for e in r['episodes']), default=0.0):.0f}, "
                     f"minutes to full: {r['minutes_to_full']}",
                     flush=True,
                 )
-                results.append(r)
+                return r
+
+            with ThreadPoolExecutor(args.parallel) as pool:
+                results = list(pool.map(one, cases))
     command = (
         "python -m coachlab.bench.teaching "
         f"--speed {args.speed:g} --minutes {args.minutes:g} --seeds {len(seeds)} "
         + (f"--first-seed {seeds[0]} " if seeds and seeds[0] else "")
         + f"--tasks {','.join(tasks)} --agents {','.join(agents)} "
-        f"--etas {','.join(f'{e:g}' for e in etas)}" + (" --merge" if args.merge else "")
+        f"--etas {','.join(f'{e:g}' for e in etas)}"
+        + (f" --credits {','.join(credits)}" if credits != ["default"] else "")
+        + (f" --parallel {args.parallel}" if args.parallel > 1 else "")
+        + (" --merge" if args.merge else "")
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     stored = json.loads(args.out.read_text()) if args.out.exists() else {}
-    key = ",".join(tasks)
+    key = ",".join(tasks) + ("" if args.speed == 4.0 else f"@speed {args.speed:g}")
     before = stored.get("live", {}).get(key) if args.merge else None
     if before is not None and (
         before["speed"] != args.speed or before["teacher"] != HUMAN.__dict__
@@ -250,7 +351,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     # One entry per task set (beside the headless results of bench/teaching_doc.py).
     stored.setdefault("live", {})[key] = out
     args.out.write_text(json.dumps(stored, indent=1))
-    plot(sessions, args.out.with_name(f"{args.out.stem}_{'_'.join(tasks)}.png"))
+    suffix = "" if args.speed == 4.0 else f"_speed{args.speed:g}"
+    plot(sessions, args.out.with_name(f"{args.out.stem}_{'_'.join(tasks)}{suffix}.png"))
     for row in out["summary"]:
         print(json.dumps(row))
     return out

@@ -164,9 +164,12 @@ def render(data: dict[str, Any]) -> str:
             f"{live['teacher']['max_rate']:g} presses/s, {live['teacher']['delay_ms']:g} +- "
             f"{live['teacher']['jitter_ms']:g} ms reaction delay). **Minutes are simulated "
             f"minutes** = wall minutes x {live['speed']:g}: what a person at speed 1 would spend "
-            "in wall minutes, except that the server's own latency (a tick, the websocket round "
-            f"trip) is not scaled and so counts {live['speed']:g} times in simulated time "
-            "(pessimistic for the teacher). A session's minute is stamped when its first "
+            "in wall minutes, except that the server's own timing (a key waits for the next "
+            "tick; the websocket round trip) is not scaled, so at a speed S > 1 the steps "
+            "between the state the teacher judged and the step its correction is credited from "
+            "come in multiples of S (the profile's delay column; on the pendulum this alone "
+            "stops learning at speed 4, see the profile). A session's minute is stamped when its "
+            "first "
             "full-length episode *ends*: on the cart-pole a 5000-step episode alone lasts 100 s "
             "= 1.67 minutes."
             + "".join(
@@ -176,14 +179,22 @@ def render(data: dict[str, Any]) -> str:
                 if ref is not None
             ),
             "",
-            "| task | agent | eta | seeds | reached | median minutes to a full-length episode |",
-            "|---|---|---|---|---|---|",
+            "Credit: default = the session's uniform 0.2-0.6 s window; calibrated = the "
+            "normal window of the teacher's practice calibration through the server (12 "
+            "reaction-time trials drawn from its own delay law, the robust estimate of "
+            "learners/delay.py), as a participant's after the study's practice.",
+            "",
+            "| task | agent | eta | credit | seeds | reached | median minutes to a full-length "
+            "episode | range (seeds that reached it) |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for s in live["summary"]:
             med = "not reached" if s["median_minutes"] is None else f"{s['median_minutes']:.2f}"
+            span = s.get("range_minutes")
+            rng = "-" if span is None else f"{span[0]:.2f}-{span[1]:.2f}"
             lines.append(
-                f"| {s['task']} | {s['agent']} | {s['eta']:g} | {s['n_seeds']} | "
-                f"{s['reached']} | {med} |"
+                f"| {s['task']} | {s['agent']} | {s['eta']:g} | {s.get('credit', 'default')} | "
+                f"{s['n_seeds']} | {s['reached']} | {med} | {rng} |"
             )
         lines += ["", *target_lines(live)]
         lines += ["", "Per session (profile: presses sent, advice dropped by the rate limit):", ""]
@@ -191,8 +202,12 @@ def render(data: dict[str, Any]) -> str:
             steps = [e["steps"] for e in r["episodes"]]
             per_min = r["n_presses"] / r.get("minutes", live["minutes"])
             wanted = r["n_presses"] + r["n_dropped"]
+            cal = r.get("calibration")
+            credit = r.get("credit", "default") + (
+                "" if cal is None else f" ({cal['median_s']:.3f} +- {cal['spread_s']:.3f} s)"
+            )
             lines.append(
-                f"- {r['task']} {r['agent']} eta={r['eta']:g} seed {r['seed']}: "
+                f"- {r['task']} {r['agent']} eta={r['eta']:g} {credit} seed {r['seed']}: "
                 f"{len(steps)} episodes, longest {max(steps, default=0)} steps, best cost "
                 f"{min((e['cost'] for e in r['episodes']), default=0.0):.0f}, "
                 f"{_minute(r['minutes_to_full'])}, {per_min:.0f} presses per minute, "
@@ -342,7 +357,8 @@ def target_lines(live: dict[str, Any]) -> list[str]:
         )
         med = best["median_minutes"]
         verdict = "met" if med is not None and med <= limit else "missed"
-        got = "not reached" if med is None else f"{med:.2f} min ({best['agent']})"
+        who = best["agent"] + ("" if "credit" not in best else f", {best['credit']} credit")
+        got = "not reached" if med is None else f"{med:.2f} min ({who})"
         out.append(
             f"- Target {task}, eta = {eta:g}: best agent's median <= {limit:g} min: {verdict} "
             f"({got}; {best['reached']} of {best['n_seeds']} seeds reached)."
@@ -367,9 +383,14 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         "state it arrived in, alpha = |H| COACH's learning rate there after the press "
         "(medians over the session, then over seeds).",
         "",
+        "'Delay' is the mean number of steps from the frame a press was about (its key "
+        "message's frame id) to the step its correction is credited back from, over the "
+        "applied presses; at speed 1 the teacher judges the state of the frame before it (where "
+        "the shown action was taken), one step more.",
+        "",
         "| task | variant | reached | median minutes | best cost (median) | presses/s | "
-        "advice dropped | action change per press | alpha |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "advice dropped | action change per press | alpha | delay [steps] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in profile["rows"]:
         runs = row["runs"]
@@ -386,28 +407,51 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
             f"{len(runs)} | {'not reached' if med == math.inf else f'{med:.2f}'} | "
             f"{median_of('best_cost'):.0f} | {median_of('presses_per_s'):.1f} | "
             f"{dropped:.0f} % | {median_of('median_action_change'):.3g} | "
-            f"{median_of('median_alpha'):.2f} |"
+            f"{median_of('median_alpha'):.2f} | {_mean_delay(runs)} |"
         )
+    period = _pendulum_period()
     lines += [
         "",
-        f"On the pendulum (small-swing period 2 pi sqrt(J / m g l) = {_pendulum_period():.2f} s) "
-        "the reaction delay is what limits "
-        "it: the default 0.2-0.6 s credit window smears a correction over most of a swing; a "
-        "window fitted to the teacher's 300 +- 50 ms (what the per-person calibration of "
-        "issue 14 item 3 estimates) comes close to the delay-free teacher, and even the "
-        "delay-free teacher's pupil is still short of the teacher's own cost after 2 minutes "
-        "(12 episodes of 10 s). At speed 4, the way the live benchmark runs (teacher timing "
-        "divided by 4), the delayed teacher's pupil learns nothing on the pendulum while the "
-        "delay-free one still does (the speed-4 rows): an interaction of the reaction delay and "
-        "the credit window with 4 steps per tick that is not understood yet, so the live "
-        "pendulum figures "
-        "above are pessimistic and the pendulum should be measured at speed 1 (2 wall minutes "
-        "per session). The virtual clock gives every step a frame (the live benchmark "
-        "at speed 4 gives one per 4 steps), so its teacher wants more advice and the rate "
-        "limit drops a larger share.",
+        f"On the pendulum (small-swing period 2 pi sqrt(J / m g l) = {period:.2f} s = "
+        f"{period / 0.02:.0f} steps) the reaction delay is what limits it. Energy pumping "
+        "reverses every half swing, so a correction must be credited within a few steps of the "
+        "state it judged. The default window credits steps 10-30 before arrival: 21 steps, "
+        "most of a swing, centred 20 steps back, while the teacher's corrections arrive about "
+        "15 steps after the state they judge (delay column), so most of each correction "
+        "cancels. At speed 4 the teacher's scaled 75 ms reaction is rounded to whole ticks of "
+        "4 steps (a key acts at the first tick after it is due; a frame shows the end of its "
+        "tick) and the teacher judges the frame's own state, not the state the shown action "
+        "was taken in: the delay falls to 12 or 16 steps, the default window's centre is then "
+        "about a quarter swing off, the credited corrections no longer pump and the pupil "
+        "learns nothing (speed-4 rows). A delay-free teacher with the default window fails the "
+        "same way at both speeds (20 steps off), and the calibrated window brings speed 4 "
+        "most of the way back. So the benchmark's speed 4 is not a stand-in for a person at "
+        "speed 1 on the pendulum (the teacher's scaling is exact only to a tick, 1/7 of a "
+        "swing at speed 4), and a person at speed 4 would react 60 steps, two swings, late: "
+        "the live pendulum is measured at speed 1. The calibrated credit (the practice "
+        "calibration's normal window) recovers nearly all that the delay costs; what remains "
+        "is COACH's own limit: even the delay-free teacher with immediate credit leaves its "
+        "pupil short of the teacher's own cost after 2 minutes (12 episodes of 10 s). Its "
+        "pupil swings up as fast as the teacher but holds the top less tightly, and the cost "
+        "-(theta/pi)^4 charges about 4 |theta - pi| / pi per step for the offset; a smaller "
+        "or larger e and a smaller beta do not close it (the last rows). The virtual clock "
+        "gives every step a frame (the live benchmark at speed S gives one per S steps), so "
+        "its teacher wants more advice and the rate limit drops a larger share.",
         "",
     ]
     return lines
+
+
+def _mean_delay(runs: list[dict[str, Any]]) -> str:
+    """Mean credited delay over the runs' applied presses [steps] ('-' where not stored)."""
+    counts: dict[int, int] = {}
+    for r in runs:
+        for d, n in r.get("delay_steps", {}).items():
+            counts[int(d)] = counts.get(int(d), 0) + n
+    total = sum(counts.values())
+    if not total:
+        return "-"
+    return f"{sum(d * n for d, n in counts.items()) / total:.1f}"
 
 
 def rewrite(doc: str, section: str) -> str:

@@ -27,11 +27,13 @@ from typing import Any
 
 import numpy as np
 
-from coachlab.bench.teaching import HUMAN, scaled, success
+from coachlab.bench.teaching import HUMAN, calibration_delays, scaled, success
+from coachlab.learners.delay import estimate_delay
 from coachlab.learners.policy import dot_features
 from coachlab.teaching.events import (
     Control,
     EpisodeEnded,
+    FeedbackLogged,
     Frame,
     KeyDown,
     KeyUp,
@@ -52,6 +54,9 @@ class Variant:
     teacher: dict[str, Any] = field(default_factory=dict)
     speed: float = 1.0
     """Session speed; the teacher's timing is divided by it (as in the live benchmark)."""
+    calibrated: bool = False
+    """Credit from the teacher's practice calibration (``bench.teaching.calibration_delays``
+    through the server's estimator), its wall-clock delay being the human's / speed."""
 
 
 #: What is profiled: the paper's COACH step against the normalised human model at human pace;
@@ -75,6 +80,14 @@ VARIANTS: dict[str, tuple[Variant, ...]] = {
         Variant("session default at speed 4 (as the live benchmark)", speed=4.0),
         Variant("same at speed 4, teacher without delay, immediate credit",
                 {"immediate_credit": True}, {"delay_ms": 0.0, "jitter_ms": 0.0}, 4.0),
+        Variant("session default, calibrated credit (the teacher's practice calibration)",
+                calibrated=True),
+        Variant("same at speed 4 (estimate / 4 as the scaled teacher's wall delay, x 4 by the "
+                "session)", speed=4.0, calibrated=True),
+        Variant("calibrated, e = 1 V (half the default)", {"error_magnitude": (1.0,)},
+                calibrated=True),
+        Variant("calibrated, e = 3 V", {"error_magnitude": (3.0,)}, calibrated=True),
+        Variant("calibrated, beta = 0.1", {"beta": 0.1}, calibrated=True),
     ),
 }  # fmt: skip
 
@@ -119,12 +132,17 @@ def run_virtual(
     changes: list[float] = []
     alphas: list[float] = []
     n_pushed = 0
+    delays: dict[int, int] = {}
     for k in range(int(round(minutes * 60.0 / dt / speed))):
         now = k * dt
         while due and due[0][0] <= now:
             press = heapq.heappop(due)[2]
             kind = KeyDown if press.action == "down" else KeyUp
-            session.handle(kind(press.key, frame_id=press.seen_frame_id))
+            for e in session.handle(kind(press.key, frame_id=press.seen_frame_id)):
+                if isinstance(e, FeedbackLogged) and e.is_applied and e.kind == "down":
+                    # Steps from the judged state to the step the credit counts back from.
+                    d = e.frame_id - press.seen_frame_id
+                    delays[d] = delays.get(d, 0) + 1
         n_before = len(session._pending)
         theta = session.theta if n_before else None
         obs = session.task.observe(session.state[None])
@@ -150,6 +168,7 @@ def run_virtual(
         "presses_per_s": n_presses / (minutes * 60.0),
         "median_action_change": statistics.median(changes) if changes else None,
         "median_alpha": statistics.median(alphas) if alphas else None,
+        "delay_steps": {str(d): n for d, n in sorted(delays.items())},
     }
 
 
@@ -160,8 +179,14 @@ def profile(task: str, seeds: list[int], minutes: float) -> list[dict[str, Any]]
     for variant in VARIANTS[task]:
         runs = []
         for seed in seeds:
-            config = SessionConfig(task=task, agent="coach", seed=seed, **variant.session)
-            timing = scaled(replace(HUMAN, **variant.teacher), variant.speed)
+            human = replace(HUMAN, **variant.teacher)
+            overrides = dict(variant.session)
+            if variant.calibrated:
+                est = estimate_delay(np.array(calibration_delays(human, seed)))
+                overrides["delay_median"] = est.median_s / variant.speed
+                overrides["delay_spread"] = est.spread_s / variant.speed
+            config = SessionConfig(task=task, agent="coach", seed=seed, **overrides)
+            timing = scaled(human, variant.speed)
             r = run_virtual(config, timing, minutes, seed=seed, speed=variant.speed)
             first = next(
                 (

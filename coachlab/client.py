@@ -313,6 +313,21 @@ class CoachlabClient:
         data: dict[str, Any] = self._request("POST", path, json=body).json()
         return data
 
+    def start_calibration(self, session_id: str) -> dict[str, Any]:
+        """Start a reaction-delay calibration of a free session: its trial schedule."""
+        path = f"/api/sessions/{session_id}/calibration"
+        data: dict[str, Any] = self._request("POST", path, json={}).json()
+        return data
+
+    def upload_calibration(
+        self, session_id: str, calibration_id: str, trials: list[dict[str, Any]]
+    ) -> dict[str, Any]:
+        """Upload a calibration's trial stamps; the server's estimate (status done or failed)."""
+        path = f"/api/sessions/{session_id}/calibration"
+        body = {"calibration_id": calibration_id, "trials": trials}
+        data: dict[str, Any] = self._request("PUT", path, json=body).json()
+        return data
+
     def simulated_teachers(self, session_id: str) -> list[dict[str, Any]]:
         """The simulated teachers recorded for a session (404: taught by a person)."""
         path = f"/api/sessions/{session_id}/simulated-teacher"

@@ -72,6 +72,22 @@ class LiveTeacherConfig:
         return float(self.epsilon0 * self.epsilon_decay**i_episode)
 
 
+def reaction_delay(
+    config: LiveTeacherConfig, rng: np.random.Generator, size: int | None = None
+) -> Any:
+    """The teacher's reaction delay [s]: ``delay_ms`` plus a uniform +- ``jitter_ms`` jitter.
+
+    The one law of its timing: the delay of each press, and of each trial of a reaction-time
+    calibration (the teaching benchmark's practice calibration).
+
+    Args:
+        config: The teacher.
+        rng: Random source (one uniform draw per delay).
+        size: None for one delay (a float), else this many ``(size,)``.
+    """
+    return (config.delay_ms + rng.uniform(-config.jitter_ms, config.jitter_ms, size)) * 1e-3
+
+
 @dataclass(frozen=True)
 class KeyPress:
     """A key message to send at ``at`` (the caller's clock) [s].
@@ -167,8 +183,7 @@ class LiveTeacher:
         self.n_mistakes += int(np.count_nonzero(h != truthful))
         if not np.any(h):
             return []
-        jitter = self._rng.uniform(-self.config.jitter_ms, self.config.jitter_ms)
-        at = now + (self.config.delay_ms + jitter) * 1e-3
+        at = now + reaction_delay(self.config, self._rng)
         if at < self._next_free:
             self.n_dropped += 1
             return []

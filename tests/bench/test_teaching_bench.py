@@ -73,3 +73,46 @@ def test_profile_drives_the_session_on_a_virtual_clock():
     # At most 10 presses per simulated second.
     assert a["presses_per_s"] <= HUMAN.max_rate
     assert run_virtual(config, HUMAN, 0.2, seed=0) == a  # a virtual clock: deterministic
+
+
+def test_summary_per_credit_with_the_range_of_the_seeds_that_reached():
+    rows = [
+        {"task": "pendulum", "agent": "coach", "eta": 0.0, "credit": c, "minutes_to_full": m}
+        for c, m in [("calibrated", 1.5), ("calibrated", 0.9), ("calibrated", None),
+                     ("default", None)]
+    ]  # fmt: skip
+    cal, default = summarise(rows)
+    # Sorted 0.9, 1.5, inf: median 1.5, range over the two that reached.
+    assert (cal["credit"], cal["reached"], cal["median_minutes"]) == ("calibrated", 2, 1.5)
+    assert cal["range_minutes"] == [0.9, 1.5]
+    assert default["credit"] == "default" and default["range_minutes"] is None
+    # Stored sessions from before the credit field count as the default window.
+    (old,) = summarise([{"task": "cartpole", "agent": "coach", "eta": 0.0, "minutes_to_full": 1}])
+    assert old["credit"] == "default"
+
+
+def test_practice_calibration_draws_the_teachers_own_delays():
+    from coachlab.bench.teaching import calibration_delays
+    from coachlab.storage.calibrations import DEFAULT_TRIALS
+
+    delays = calibration_delays(HUMAN, seed=3)
+    # 300 +- 50 ms uniform: every trial in [0.25, 0.35] s, one per trial of the practice.
+    assert len(delays) == DEFAULT_TRIALS == 12
+    assert all(0.25 <= d <= 0.35 for d in delays)
+    assert calibration_delays(HUMAN, seed=3) == delays != calibration_delays(HUMAN, seed=4)
+    fast = calibration_delays(scaled(HUMAN, 4.0), seed=3)
+    assert fast == pytest.approx([d / 4 for d in delays])  # the same draws at the scaled law
+
+
+def test_calibrated_case_teaches_with_the_servers_estimate(tmp_path):
+    out = main(
+        ["--speed", "1", "--minutes", "0.05", "--seeds", "1", "--tasks", "pendulum",
+         "--agents", "coach", "--etas", "0", "--credits", "calibrated",
+         "--out", str(tmp_path / "t.json")]
+    )  # fmt: skip
+    (session,) = out["sessions"]
+    cal = session["calibration"]
+    # The server's robust estimate of 12 delays in [0.25, 0.35] s, and the session uses it.
+    assert cal["n_used"] == 12 and 0.25 <= cal["median_s"] <= 0.35
+    assert session["session_delay"] == [cal["median_s"], cal["spread_s"]]
+    assert "pendulum@speed 1" in json.loads((tmp_path / "t.json").read_text())["live"]

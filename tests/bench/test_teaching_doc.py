@@ -116,3 +116,12 @@ def test_targets_take_the_best_agents_median_against_issue_14():
     # eta 0: simultaneous' 2.5 <= 3 (coach's 3.5 would miss); eta 0.2: not reached, 5 min target.
     assert "<= 3 min: met (2.50 min (simultaneous); 5 of 5" in zero
     assert "<= 5 min: missed (not reached; 1 of 5" in wrong
+
+
+def test_profile_delay_column_is_the_mean_over_all_presses():
+    from coachlab.bench.teaching_doc import _mean_delay
+
+    # 3 presses at 12 steps and 1 at 16 in one run, 2 at 15 in another: (36 + 16 + 30) / 6.
+    runs = [{"delay_steps": {"12": 3, "16": 1}}, {"delay_steps": {"15": 2}}]
+    assert _mean_delay(runs) == f"{82 / 6:.1f}" == "13.7"
+    assert _mean_delay([{}]) == "-"
