@@ -41,11 +41,12 @@ class SessionConfig:
     immediate_credit: bool = False
     """Credit corrections to the current step (for simulated teachers without delay)."""
     delay_median: float | None = None
-    """A calibrated reaction delay's median [s]; with ``delay_spread`` the credit is a normal
-    over past steps (:func:`coachlab.learners.delay.credit_for_delay`) instead of the uniform
+    """A calibrated reaction delay's median [s of wall-clock time]; with ``delay_spread`` the
+    credit is a normal over past steps (:func:`coachlab.learners.delay.credit_for_delay`),
+    scaled by the session's speed (:meth:`credit`), instead of the uniform
     ``credit_low``-``credit_high`` window. None: not calibrated."""
     delay_spread: float | None = None
-    """The calibrated delay's robust standard deviation (scaled MAD) [s]."""
+    """The calibrated delay's robust standard deviation (scaled MAD) [s of wall-clock time]."""
     calibration_id: str | None = None
     """The delay calibration ``delay_median`` and ``delay_spread`` come from (provenance)."""
     normalised_model: bool = True
