@@ -57,6 +57,9 @@ class Variant:
     calibrated: bool = False
     """Credit from the teacher's practice calibration (``bench.teaching.calibration_delays``
     through the server's estimator), its wall-clock delay being the human's / speed."""
+    judged_frame: bool = False
+    """Key messages carry the frame the teacher reacted to instead of the frame shown at the
+    press (what a browser and ``coachlab teacher`` send): an intent no browser knows."""
 
 
 #: What is profiled: the paper's COACH step against the normalised human model at human pace;
@@ -72,16 +75,18 @@ VARIANTS: dict[str, tuple[Variant, ...]] = {
         Variant("paper step, keys read on arrival",
                 {"normalised_model": False, "keys_at_seen_state": False}),
         Variant("normalised human model, keys read on arrival", {"keys_at_seen_state": False}),
-        Variant("normalised, keys read in the seen state (session default)"),
+        Variant("normalised, keys read in the frame shown at the press (session default)"),
+        Variant("same, keys read in the frame the teacher judged (no browser knows it)",
+                judged_frame=True),
         Variant("same, credit window 0.25-0.35 s (the teacher's delay +- jitter)",
-                {"credit_low": 0.25, "credit_high": 0.35}),
+                {"credit_low": 0.25, "credit_high": 0.35}, judged_frame=True),
         Variant("same, teacher without delay, immediate credit", {"immediate_credit": True},
                 {"delay_ms": 0.0, "jitter_ms": 0.0}),
         Variant("session default at speed 4 (as the live benchmark)", speed=4.0),
         Variant("same at speed 4, teacher without delay, immediate credit",
                 {"immediate_credit": True}, {"delay_ms": 0.0, "jitter_ms": 0.0}, 4.0),
-        Variant("session default, calibrated credit (the teacher's practice calibration)",
-                calibrated=True),
+        Variant("session default, calibrated credit (the teacher's practice calibration); "
+                "keys read in the shown frame less the calibrated delay", calibrated=True),
         Variant("same at speed 4 (estimate / 4 as the scaled teacher's wall delay, x 4 by the "
                 "session)", speed=4.0, calibrated=True),
         Variant("calibrated, e = 1 V (half the default)", {"error_magnitude": (1.0,)},
@@ -115,11 +120,14 @@ def run_virtual(
     *,
     seed: int,
     speed: float = 1.0,
+    judged_frame: bool = False,
 ) -> dict[str, Any]:
     """Teach one session for ``minutes`` simulated minutes on the virtual clock.
 
     At ``speed`` S each 50 Hz tick takes S steps and ``teacher`` is in wall-clock time (pass
-    :func:`coachlab.bench.teaching.scaled` for a human-paced teacher in simulated time).
+    :func:`coachlab.bench.teaching.scaled` for a human-paced teacher in simulated time). A key
+    message carries the latest frame the teacher had been sent, as from a browser (or, with
+    ``judged_frame``, the frame the teacher reacted to).
     """
     session = TeachingSession(config)
     if speed != 1.0:
@@ -133,12 +141,14 @@ def run_virtual(
     alphas: list[float] = []
     n_pushed = 0
     delays: dict[int, int] = {}
+    shown = session.frame_id
     for k in range(int(round(minutes * 60.0 / dt / speed))):
         now = k * dt
         while due and due[0][0] <= now:
             press = heapq.heappop(due)[2]
             kind = KeyDown if press.action == "down" else KeyUp
-            for e in session.handle(kind(press.key, frame_id=press.seen_frame_id)):
+            frame_id = press.seen_frame_id if judged_frame else shown
+            for e in session.handle(kind(press.key, frame_id=frame_id)):
                 if isinstance(e, FeedbackLogged) and e.is_applied and e.kind == "down":
                     # Steps from the judged state to the step the credit counts back from.
                     d = e.frame_id - press.seen_frame_id
@@ -154,6 +164,7 @@ def run_virtual(
             alphas.append(float(np.max(np.abs(dot_features(f, coach.psi)[0].clip(-1, 1)))))
         for e in effects:
             if isinstance(e, PublishState):
+                shown = e.frame.frame_id
                 for p in live.on_state(message(e.frame), now):
                     n_pushed += 1
                     heapq.heappush(due, (p.at, n_pushed, p))
@@ -187,7 +198,14 @@ def profile(task: str, seeds: list[int], minutes: float) -> list[dict[str, Any]]
                 overrides["delay_spread"] = est.spread_s / variant.speed
             config = SessionConfig(task=task, agent="coach", seed=seed, **overrides)
             timing = scaled(human, variant.speed)
-            r = run_virtual(config, timing, minutes, seed=seed, speed=variant.speed)
+            r = run_virtual(
+                config,
+                timing,
+                minutes,
+                seed=seed,
+                speed=variant.speed,
+                judged_frame=variant.judged_frame,
+            )
             first = next(
                 (
                     e["minute"]

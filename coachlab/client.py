@@ -496,16 +496,22 @@ def _loop(
     duration_s: float | None,
     on_episode: Callable[[dict[str, Any]], None] | None,
 ) -> None:
-    """Receive frames, schedule presses, send them when due (one thread, no asyncio)."""
+    """Receive frames, schedule presses, send them when due (one thread, no asyncio).
+
+    A key message carries the id of the latest frame received when it is sent, as a browser's
+    does (``web/static/teach.js``: the frame on screen at the press), not the frame the teacher
+    reacted to, which no browser knows.
+    """
     due: list[tuple[float, int, Any]] = []
     held: dict[str, Any] = {}
     counter = 0
+    shown: int | None = None
     start = time.monotonic()
     while True:
         now = time.monotonic()
         while due and due[0][0] <= now:
             _, _, press = heapq.heappop(due)
-            _send_key(ws, press)
+            _send_key(ws, press, shown)
             if press.action == "down":
                 held[press.key] = press
                 report.n_presses += 1
@@ -525,6 +531,7 @@ def _loop(
             if msg.get("finished"):
                 report.reason = "finished"
                 break
+            shown = int(msg["frame_id"])
             for press in teacher.on_state(msg, time.monotonic()):
                 counter += 1
                 heapq.heappush(due, (press.at, counter, press))
@@ -539,10 +546,10 @@ def _loop(
             report.n_applied += bool(msg.get("applied")) and msg.get("action") == "down"
     # Release whatever is still held, as a person lifting their fingers.
     for press in held.values():
-        _send_key(ws, replace(press, action="up"))
+        _send_key(ws, replace(press, action="up"), shown)
 
 
-def _send_key(ws: Any, press: Any) -> None:
+def _send_key(ws: Any, press: Any, shown: int | None) -> None:
     ws.send(
         json.dumps(
             {
@@ -550,7 +557,7 @@ def _send_key(ws: Any, press: Any) -> None:
                 "key": press.key,
                 "action": press.action,
                 "client_time": time.monotonic() * 1e3,
-                "frame_id": press.seen_frame_id,
+                "frame_id": shown,
             }
         )
     )

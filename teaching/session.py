@@ -19,8 +19,9 @@ paper's Table 2 comparison. Time only passes through :class:`~coachlab.teaching.
 events; a correction that arrives between ticks is applied in the next step, to the credited
 features of the last 0.2-0.6 s (the default uniform human-delay window; a calibrated delay is in
 wall-clock time, so its window follows the speed control). A key whose meaning
-depends on the state (the pendulum's effector-space keys) is read in the state of the frame the
-person pressed about (``keys_at_seen_state``). Given the seed, the
+depends on the state (the pendulum's effector-space keys) is read in the state the person
+pressed about (``keys_at_seen_state``): the frame on screen at the press, less the calibrated
+reaction delay when there is one. Given the seed, the
 session is a deterministic function of the order of its inputs and the step each arrived at, which
 :mod:`coachlab.teaching.replay` uses to re-run a logged session (its names are re-exported here,
 as are the configuration's from :mod:`coachlab.teaching.session_config`).
@@ -181,6 +182,7 @@ class TeachingSession:
         self._seen = np.zeros((SEEN_STEPS, spec.n_state))
         self._first_frame = 0
         self._stepper = RowStepper(self.task, self._grid, self._coach, backend)
+        self._lag = self._key_lag(self.speed)
         self._episode = self._new_episode(self._coach.theta[0])
 
     # ------------------------------------------------------------------ public API
@@ -275,15 +277,32 @@ class TeachingSession:
         self._seen[self.frame_id % SEEN_STEPS] = episode.state
         return episode
 
+    def _key_lag(self, speed: float) -> int:
+        """Steps from the frame shown at a press back to the state the person reacted to.
+
+        A key message carries the frame on screen when the key went down; the person decided
+        a reaction time before. With a calibrated delay (wall-clock seconds, so x ``speed``
+        in steps) that state is known; without one the shown frame is the best guess (0).
+        """
+        if self.config.delay_median is None:
+            return 0
+        return int(round(speed * self.config.delay_median / self.task.spec.dt))
+
     def _seen_state(self, frame_id: int | None) -> FloatArray:
-        """The state of frame ``frame_id`` of the running episode, else the current state."""
+        """The state the person pressed about, from the key's shown frame ``frame_id``.
+
+        That frame of the running episode less the calibrated reaction delay (not before the
+        episode's first frame); the current state when the frame is not of the running
+        episode, is older than the ring, or ``keys_at_seen_state`` is off.
+        """
         if (
             self.config.keys_at_seen_state
             and frame_id is not None
             and self._first_frame <= frame_id <= self.frame_id
-            and self.frame_id - frame_id < SEEN_STEPS
         ):
-            return self._seen[frame_id % SEEN_STEPS]
+            reacted = max(self._first_frame, frame_id - self._lag)
+            if self.frame_id - reacted < SEEN_STEPS:
+                return self._seen[reacted % SEEN_STEPS]
         return self._episode.state
 
     def _cost(self, is_failed: bool) -> float:
@@ -502,6 +521,7 @@ class TeachingSession:
                 # A calibrated delay is in wall-clock time: its window in steps scales with speed.
                 self._coach.set_credit(self.config.credit(self.task.spec.dt, float(value)))
             self.speed = float(value)
+            self._lag = self._key_lag(self.speed)
         elif action == "mode":
             if value not in MODES:
                 return [ErrorRaised("bad_value", f"mode must be one of {', '.join(MODES)}")]

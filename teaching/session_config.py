@@ -55,8 +55,9 @@ class SessionConfig:
     leaves the learning rate near 0.1 (issue 14). False: the paper's Alg. 3 step."""
     keys_at_seen_state: bool = True
     """A key whose meaning depends on the state (the pendulum's "push the weight right") is read
-    in the state of the frame the person pressed about (the key message's ``frame_id``), not in
-    the state when it arrives a reaction time later. False: the arrival state."""
+    in the state the person pressed about: the frame on screen at the press (the key message's
+    ``frame_id``), less the calibrated reaction delay when the session has one, not in the state
+    when it arrives. False: the arrival state."""
     n_coach_episodes: int = 30
     """Sequential: COACH episodes before policy search (paper: 30 for real users)."""
     search_method: Method = "pibb-cma"

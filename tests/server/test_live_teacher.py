@@ -72,8 +72,10 @@ def test_simulated_teacher_drives_a_live_session_and_is_logged(server):
             assert len(downs) >= report.n_presses - 2
             assert all(f.is_applied and f.seen_frame_id is not None for f in downs)
             assert all(f.client_time is not None and f.server_time for f in downs)
-            # The teacher judged a frame, then pressed ~150 ms later: arrival is after the frame.
-            assert np.median([f.frame_id - f.seen_frame_id for f in downs]) >= 5
+            # A key carries the frame shown when it was sent (as a browser's), never a later
+            # one; not the frame judged 150 ms (15 steps at speed 2) before the press.
+            lags = [f.frame_id - f.seen_frame_id for f in downs]
+            assert min(lags) >= 0 and np.median(lags) < 15
             n_episodes = len(
                 db.scalars(select(EpisodeRow).where(EpisodeRow.session_id == sid)).all()
             )

@@ -389,3 +389,37 @@ def test_speed_moves_a_calibrated_window_and_replays(backend):
         again.handle(item.event)
     np.testing.assert_array_equal(again.theta, s.theta)
     assert again.costs == s.costs and len(s.costs) >= 1
+
+
+def test_a_pendulum_key_is_read_in_the_shown_frame_less_the_calibrated_delay():
+    # A 0.1 s calibrated delay is 5 steps at speed 1 and 10 at speed 2 (dt = 0.02 s). The
+    # effector rule (DESIGN.md): right -> h = sign(cos theta), up -> h = sign(sin theta).
+    def session(**calibration):
+        s = TeachingSession(SessionConfig(task="pendulum", seed=0, **calibration))
+        ticks(s, 30)
+        # Shown frame 30: low right (cos +, sin +); 25: high right (cos -, sin +);
+        # 20: high left (cos -, sin -). The current state hangs low (cos +).
+        for frame, theta in ((30, 0.1), (25, 0.9 * np.pi), (20, -0.9 * np.pi)):
+            s._seen[frame % 128] = (theta, 0.0)
+        return s
+
+    assert _h(session(), "ArrowRight", 30) == (1.0,)  # uncalibrated: the shown frame itself
+    calibrated = session(delay_median=0.1, delay_spread=0.01)
+    # Frame 25: right is -1 (cos < 0), up is +1 (sin > 0).
+    assert (_h(calibrated, "ArrowRight", 30), _h(calibrated, "ArrowUp", 30)) == ((-1.0,), (1.0,))
+    calibrated.handle(Control("speed", 2.0))
+    # Frame 20: right -1 and up -1 (neither frame 25, 30 nor the current state).
+    assert (_h(calibrated, "ArrowRight", 30), _h(calibrated, "ArrowUp", 30)) == ((-1.0,), (-1.0,))
+    early = TeachingSession(
+        SessionConfig(task="pendulum", seed=0, delay_median=0.1, delay_spread=0.01)
+    )
+    ticks(early, 3)
+    early._seen[0] = (0.9 * np.pi, 0.0)  # the episode's first frame
+    early._seen[3] = (0.1, 0.0)
+    assert _h(early, "ArrowRight", 3) == (-1.0,)  # 3 - 5 < 0: not before the first frame
+
+
+def _h(s, key, frame_id):
+    [logged] = s.handle(KeyDown(key, frame_id=frame_id))
+    s.handle(KeyUp(key))
+    return logged.h
