@@ -135,10 +135,14 @@ def render(data: dict[str, Any]) -> str:
         "|f_cred|^2 is small for hundreds of normalised RBFs, so the learning rate alpha = |H| "
         "stayed near 0.1 and a press barely moved the action (the profile's alpha and action "
         "change columns). (2) A key whose meaning depends on the state (the pendulum's 'push "
-        "the weight right') is read in the state of the frame the person pressed about "
-        "(`SessionConfig.keys_at_seen_state`), not a reaction time later when the swing may "
-        "have turned. Both are session options stored with the session (sessions logged before "
-        "them replay without them).",
+        "the weight right') is read in the state the person pressed about "
+        "(`SessionConfig.keys_at_seen_state`), not when it arrives: a key message carries the "
+        "frame on screen at the press (a browser knows no other), and a session with a "
+        "calibrated delay goes back that delay from it to the state the person reacted to. "
+        "Both are session options stored with the session (sessions logged before them replay "
+        "without them). (3) A calibrated reaction delay is wall-clock time: at speed S its "
+        "credit window and its step back for keys are S times as many steps "
+        "(`SessionConfig.credit`).",
         "",
     ]
     predates = _predating(data)
@@ -182,19 +186,29 @@ def render(data: dict[str, Any]) -> str:
             "Credit: default = the session's uniform 0.2-0.6 s window; calibrated = the "
             "normal window of the teacher's practice calibration through the server (12 "
             "reaction-time trials drawn from its own delay law, the robust estimate of "
-            "learners/delay.py), as a participant's after the study's practice.",
+            "learners/delay.py), as a participant's after the study's practice. The teacher's "
+            "key messages carry the frame shown at the press, as a browser's"
+            + (
+                "; not in this entry, measured before the credit option: its key messages "
+                "carried the frame the teacher had judged, which no browser knows."
+                if any("credit" not in r for r in live["sessions"])
+                else "."
+            ),
             "",
             "| task | agent | eta | credit | seeds | reached | median minutes to a full-length "
-            "episode | range (seeds that reached it) |",
-            "|---|---|---|---|---|---|---|---|",
+            "episode | range (seeds that reached it) | best episode cost (median over seeds) |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
+        best = best_costs(live["sessions"])
         for s in live["summary"]:
             med = "not reached" if s["median_minutes"] is None else f"{s['median_minutes']:.2f}"
             span = s.get("range_minutes")
             rng = "-" if span is None else f"{span[0]:.2f}-{span[1]:.2f}"
+            credit = s.get("credit", "default")
             lines.append(
-                f"| {s['task']} | {s['agent']} | {s['eta']:g} | {s.get('credit', 'default')} | "
-                f"{s['n_seeds']} | {s['reached']} | {med} | {rng} |"
+                f"| {s['task']} | {s['agent']} | {s['eta']:g} | {credit} | "
+                f"{s['n_seeds']} | {s['reached']} | {med} | {rng} | "
+                f"{best[(s['task'], s['agent'], s['eta'], credit)]:.0f} |"
             )
         lines += ["", *target_lines(live)]
         lines += ["", "Per session (profile: presses sent, advice dropped by the rate limit):", ""]
@@ -220,6 +234,15 @@ def render(data: dict[str, Any]) -> str:
         lines += _headless_lines(heads)
     lines.append(END)
     return "\n".join(lines) + "\n"
+
+
+def best_costs(sessions: list[dict[str, Any]]) -> dict[tuple[str, str, float, str], float]:
+    """Median over seeds of each session's best episode cost, per (task, agent, eta, credit)."""
+    groups: dict[tuple[str, str, float, str], list[float]] = {}
+    for r in sessions:
+        key = (r["task"], r["agent"], r["eta"], r.get("credit", "default"))
+        groups.setdefault(key, []).append(min((e["cost"] for e in r["episodes"]), default=0.0))
+    return {k: float(np.median(v)) for k, v in groups.items()}
 
 
 def _predating(data: dict[str, Any]) -> list[str]:
@@ -383,10 +406,12 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         "state it arrived in, alpha = |H| COACH's learning rate there after the press "
         "(medians over the session, then over seeds).",
         "",
-        "'Delay' is the mean number of steps from the frame a press was about (its key "
-        "message's frame id) to the step its correction is credited back from, over the "
-        "applied presses; at speed 1 the teacher judges the state of the frame before it (where "
-        "the shown action was taken), one step more.",
+        "'Delay' is the mean number of steps from the frame the teacher judged to the step "
+        "its correction is credited back from, over the applied presses; at speed 1 the "
+        "teacher judges the state of the frame before it (where the shown action was taken), "
+        "one step more. The teacher's key messages carry the frame shown at the press, as a "
+        "browser's do, except in the rows that say they are read in the judged frame (the "
+        "simulated teacher's messages before issue 14's second pass; no browser can).",
         "",
         "| task | variant | reached | median minutes | best cost (median) | presses/s | "
         "advice dropped | action change per press | alpha | delay [steps] |",
@@ -428,8 +453,13 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         "most of the way back. So the benchmark's speed 4 is not a stand-in for a person at "
         "speed 1 on the pendulum (the teacher's scaling is exact only to a tick, 1/7 of a "
         "swing at speed 4), and a person at speed 4 would react 60 steps, two swings, late: "
-        "the live pendulum is measured at speed 1. The calibrated credit (the practice "
-        "calibration's normal window) recovers nearly all that the delay costs; what remains "
+        "the live pendulum is measured at speed 1. The delay also decides what a key means: "
+        "read in the frame shown at the press, a reaction time after the state judged, "
+        "'push right' is read about a state the swing has left, as badly as on arrival (the "
+        "rows read on arrival, in the shown frame and in the judged frame). The calibration "
+        "repairs both: its normal window credits the judged steps and the session reads the "
+        "key that delay before the shown frame, which recovers nearly all that the delay "
+        "costs (the calibrated row against the delay-free teacher's); what remains "
         "is COACH's own limit: even the delay-free teacher with immediate credit leaves its "
         "pupil short of the teacher's own cost after 2 minutes (12 episodes of 10 s). Its "
         "pupil swings up as fast as the teacher but holds the top less tightly, and the cost "

@@ -125,3 +125,35 @@ def test_profile_delay_column_is_the_mean_over_all_presses():
     runs = [{"delay_steps": {"12": 3, "16": 1}}, {"delay_steps": {"15": 2}}]
     assert _mean_delay(runs) == f"{82 / 6:.1f}" == "13.7"
     assert _mean_delay([{}]) == "-"
+
+
+def test_live_entries_before_the_credit_option_say_their_keys_carried_the_judged_frame():
+    teacher = {"max_rate": 10, "delay_ms": 300, "jitter_ms": 50}
+    run = {"task": "pendulum", "agent": "coach", "eta": 0.0, "seed": 0, "minutes_to_full": None,
+           "episodes": [{"steps": 500, "cost": -3.0, "minute": 0.2}], "n_presses": 5,
+           "n_dropped": 1}  # fmt: skip
+
+    def live(session):
+        return {"live": {"p": {"command": "c", "speed": 1.0, "minutes": 1.0, "summary": [],
+                               "teacher": teacher, "sessions": [session],
+                               "random_starts": True}}}  # fmt: skip
+
+    old = render(live(run))
+    assert "measured before the credit option" in old and "coach eta=0 default seed 0" in old
+    new = render(live({**run, "credit": "calibrated",
+                       "calibration": {"median_s": 0.3, "spread_s": 0.04, "n_used": 12}}))  # fmt: skip
+    assert "measured before the credit option" not in new
+    assert "coach eta=0 calibrated (0.300 +- 0.040 s) seed 0" in new
+
+
+def test_best_costs_take_the_median_of_each_sessions_best_episode():
+    from coachlab.bench.teaching_doc import best_costs
+
+    def run(seed, costs, credit="calibrated"):
+        return {"task": "pendulum", "agent": "coach", "eta": 0.0, "seed": seed,
+                "credit": credit, "episodes": [{"cost": c} for c in costs]}  # fmt: skip
+
+    # Bests -5, -9, -7 -> median -7; the default-credit session is its own group.
+    out = best_costs([run(0, [-1, -5]), run(1, [-9, -2]), run(2, [-7]), run(0, [-3], "default")])
+    assert out == {("pendulum", "coach", 0.0, "calibrated"): -7.0,
+                   ("pendulum", "coach", 0.0, "default"): -3.0}  # fmt: skip
