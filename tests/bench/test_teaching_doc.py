@@ -140,8 +140,8 @@ def test_live_entries_before_the_credit_option_say_their_keys_carried_the_judged
 
     old = render(live(run))
     assert "measured before the credit option" in old and "coach eta=0 default seed 0" in old
-    new = render(live({**run, "credit": "calibrated",
-                       "calibration": {"median_s": 0.3, "spread_s": 0.04, "n_used": 12}}))  # fmt: skip
+    calibration = {"median_s": 0.3, "spread_s": 0.04, "n_used": 12}
+    new = render(live({**run, "credit": "calibrated", "calibration": calibration}))
     assert "measured before the credit option" not in new
     assert "coach eta=0 calibrated (0.300 +- 0.040 s) seed 0" in new
 
