@@ -313,6 +313,21 @@ class CoachlabClient:
         data: dict[str, Any] = self._request("POST", path, json=body).json()
         return data
 
+    def start_calibration(self, session_id: str) -> dict[str, Any]:
+        """Start a reaction-delay calibration of a free session: its trial schedule."""
+        path = f"/api/sessions/{session_id}/calibration"
+        data: dict[str, Any] = self._request("POST", path, json={}).json()
+        return data
+
+    def upload_calibration(
+        self, session_id: str, calibration_id: str, trials: list[dict[str, Any]]
+    ) -> dict[str, Any]:
+        """Upload a calibration's trial stamps; the server's estimate (status done or failed)."""
+        path = f"/api/sessions/{session_id}/calibration"
+        body = {"calibration_id": calibration_id, "trials": trials}
+        data: dict[str, Any] = self._request("PUT", path, json=body).json()
+        return data
+
     def simulated_teachers(self, session_id: str) -> list[dict[str, Any]]:
         """The simulated teachers recorded for a session (404: taught by a person)."""
         path = f"/api/sessions/{session_id}/simulated-teacher"
@@ -481,16 +496,22 @@ def _loop(
     duration_s: float | None,
     on_episode: Callable[[dict[str, Any]], None] | None,
 ) -> None:
-    """Receive frames, schedule presses, send them when due (one thread, no asyncio)."""
+    """Receive frames, schedule presses, send them when due (one thread, no asyncio).
+
+    A key message carries the id of the latest frame received when it is sent, as a browser's
+    does (``web/static/teach.js``: the frame on screen at the press), not the frame the teacher
+    reacted to, which no browser knows.
+    """
     due: list[tuple[float, int, Any]] = []
     held: dict[str, Any] = {}
     counter = 0
+    shown: int | None = None
     start = time.monotonic()
     while True:
         now = time.monotonic()
         while due and due[0][0] <= now:
             _, _, press = heapq.heappop(due)
-            _send_key(ws, press)
+            _send_key(ws, press, shown)
             if press.action == "down":
                 held[press.key] = press
                 report.n_presses += 1
@@ -510,6 +531,7 @@ def _loop(
             if msg.get("finished"):
                 report.reason = "finished"
                 break
+            shown = int(msg["frame_id"])
             for press in teacher.on_state(msg, time.monotonic()):
                 counter += 1
                 heapq.heappush(due, (press.at, counter, press))
@@ -524,10 +546,10 @@ def _loop(
             report.n_applied += bool(msg.get("applied")) and msg.get("action") == "down"
     # Release whatever is still held, as a person lifting their fingers.
     for press in held.values():
-        _send_key(ws, replace(press, action="up"))
+        _send_key(ws, replace(press, action="up"), shown)
 
 
-def _send_key(ws: Any, press: Any) -> None:
+def _send_key(ws: Any, press: Any, shown: int | None) -> None:
     ws.send(
         json.dumps(
             {
@@ -535,7 +557,7 @@ def _send_key(ws: Any, press: Any) -> None:
                 "key": press.key,
                 "action": press.action,
                 "client_time": time.monotonic() * 1e3,
-                "frame_id": press.seen_frame_id,
+                "frame_id": shown,
             }
         )
     )

@@ -41,11 +41,12 @@ class SessionConfig:
     immediate_credit: bool = False
     """Credit corrections to the current step (for simulated teachers without delay)."""
     delay_median: float | None = None
-    """A calibrated reaction delay's median [s]; with ``delay_spread`` the credit is a normal
-    over past steps (:func:`coachlab.learners.delay.credit_for_delay`) instead of the uniform
+    """A calibrated reaction delay's median [s of wall-clock time]; with ``delay_spread`` the
+    credit is a normal over past steps (:func:`coachlab.learners.delay.credit_for_delay`),
+    scaled by the session's speed (:meth:`credit`), instead of the uniform
     ``credit_low``-``credit_high`` window. None: not calibrated."""
     delay_spread: float | None = None
-    """The calibrated delay's robust standard deviation (scaled MAD) [s]."""
+    """The calibrated delay's robust standard deviation (scaled MAD) [s of wall-clock time]."""
     calibration_id: str | None = None
     """The delay calibration ``delay_median`` and ``delay_spread`` come from (provenance)."""
     normalised_model: bool = True
@@ -54,8 +55,9 @@ class SessionConfig:
     leaves the learning rate near 0.1 (issue 14). False: the paper's Alg. 3 step."""
     keys_at_seen_state: bool = True
     """A key whose meaning depends on the state (the pendulum's "push the weight right") is read
-    in the state of the frame the person pressed about (the key message's ``frame_id``), not in
-    the state when it arrives a reaction time later. False: the arrival state."""
+    in the state the person pressed about: the frame on screen at the press (the key message's
+    ``frame_id``), less the calibrated reaction delay when the session has one, not in the state
+    when it arrives. False: the arrival state."""
     n_coach_episodes: int = 30
     """Sequential: COACH episodes before policy search (paper: 30 for real users)."""
     search_method: Method = "pibb-cma"
@@ -94,12 +96,24 @@ class SessionConfig:
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
 
-    def credit(self, dt: float) -> CreditAssigner:
-        """The credit assigner these settings give at control step ``dt`` [s]."""
+    def credit(self, dt: float, speed: float = 1.0) -> CreditAssigner:
+        """The credit assigner these settings give at control step ``dt`` and session ``speed``.
+
+        A calibrated delay is a person's reaction time in wall-clock seconds; at speed S the
+        session takes S simulated steps per wall-clock step, so a delay of d wall seconds spans
+        S d simulated seconds and the credit is for N(S median, S spread) over simulated steps
+        (e.g. 0.3 s at speed 4 centres it 60 steps back, not 15). The uniform window
+        ``credit_low``-``credit_high`` is the paper's window over control steps and is not
+        scaled (the teaching benchmark's simulated teacher is scaled to simulated time instead).
+
+        Args:
+            dt: Control step [s of simulated time].
+            speed: Simulated seconds per wall-clock second (the session's speed control).
+        """
         if self.immediate_credit:
             return CreditAssigner.immediate()
         if self.delay_median is not None and self.delay_spread is not None:
-            return credit_for_delay(self.delay_median, self.delay_spread, dt)
+            return credit_for_delay(speed * self.delay_median, speed * self.delay_spread, dt)
         return CreditAssigner.uniform(self.credit_low, self.credit_high, dt)
 
     def to_dict(self) -> dict[str, Any]:

@@ -382,3 +382,78 @@ def test_a_state_dependent_key_is_read_in_the_state_the_person_saw():
     # Configs stored before the field existed replay with the arrival state (and paper step).
     old = SessionConfig.from_dict({"task": "pendulum"})
     assert not old.keys_at_seen_state and not old.normalised_model
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_speed_moves_a_calibrated_window_and_replays(backend):
+    if backend == "numba":
+        pytest.importorskip("numba")
+    config = SessionConfig(seed=2, delay_median=0.3, delay_spread=0.01)
+    s = TeachingSession(config, backend=backend)
+    # N(0.3, 0.02 floor) s: taps 0 ... round(0.36 / 0.02) = 18, peak at 15 steps back.
+    assert s._coach.config.credit.n_taps == 19
+    inputs = []
+
+    def feed(event):
+        inputs.append(LoggedInput(len(inputs), s.frame_id, event))
+        return s.handle(event)
+
+    ticks(s, 30)
+    feed(KeyDown("ArrowRight"))
+    feed(KeyUp("ArrowRight"))
+    ticks(s, 5)
+    feed(Control("speed", 4.0))
+    # 0.3 s of wall time at speed 4: N(1.2, 0.04) s, taps 0 ... 66, peak 60 steps back.
+    credit = s._coach.config.credit
+    assert credit.n_taps == 67 and int(np.argmax(credit.weights)) == 60
+    for _ in range(40):
+        ticks(s, 1)
+        if s.step % 3 == 0:
+            feed(KeyDown("ArrowLeft"))
+            feed(KeyUp("ArrowLeft"))
+    feed(Control("end_episode"))
+    uncalibrated = TeachingSession(SessionConfig(seed=2), backend=backend)
+    uncalibrated.handle(Control("speed", 4.0))
+    assert uncalibrated._coach.config.credit.n_taps == 31  # the paper's window, not scaled
+    # Replayed with the other kernel: the same weights bit for bit (the speed is an input).
+    other = "numpy" if backend == "numba" else "numba"
+    again = TeachingSession(config, backend=other)
+    for item in inputs:
+        again.advance_to(item.frame_id)
+        again.handle(item.event)
+    np.testing.assert_array_equal(again.theta, s.theta)
+    assert again.costs == s.costs and len(s.costs) >= 1
+
+
+def test_a_pendulum_key_is_read_in_the_shown_frame_less_the_calibrated_delay():
+    # A 0.1 s calibrated delay is 5 steps at speed 1 and 10 at speed 2 (dt = 0.02 s). The
+    # effector rule (DESIGN.md): right -> h = sign(cos theta), up -> h = sign(sin theta).
+    def session(**calibration):
+        s = TeachingSession(SessionConfig(task="pendulum", seed=0, **calibration))
+        ticks(s, 30)
+        # Shown frame 30: low right (cos +, sin +); 25: high right (cos -, sin +);
+        # 20: high left (cos -, sin -). The current state hangs low (cos +).
+        for frame, theta in ((30, 0.1), (25, 0.9 * np.pi), (20, -0.9 * np.pi)):
+            s._seen[frame % 128] = (theta, 0.0)
+        return s
+
+    assert _h(session(), "ArrowRight", 30) == (1.0,)  # uncalibrated: the shown frame itself
+    calibrated = session(delay_median=0.1, delay_spread=0.01)
+    # Frame 25: right is -1 (cos < 0), up is +1 (sin > 0).
+    assert (_h(calibrated, "ArrowRight", 30), _h(calibrated, "ArrowUp", 30)) == ((-1.0,), (1.0,))
+    calibrated.handle(Control("speed", 2.0))
+    # Frame 20: right -1 and up -1 (neither frame 25, 30 nor the current state).
+    assert (_h(calibrated, "ArrowRight", 30), _h(calibrated, "ArrowUp", 30)) == ((-1.0,), (-1.0,))
+    early = TeachingSession(
+        SessionConfig(task="pendulum", seed=0, delay_median=0.1, delay_spread=0.01)
+    )
+    ticks(early, 3)
+    early._seen[0] = (0.9 * np.pi, 0.0)  # the episode's first frame
+    early._seen[3] = (0.1, 0.0)
+    assert _h(early, "ArrowRight", 3) == (-1.0,)  # 3 - 5 < 0: not before the first frame
+
+
+def _h(s, key, frame_id):
+    [logged] = s.handle(KeyDown(key, frame_id=frame_id))
+    s.handle(KeyUp(key))
+    return logged.h
