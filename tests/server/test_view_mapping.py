@@ -13,6 +13,8 @@ from __future__ import annotations
 import asyncio
 import json
 import time
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -75,17 +77,30 @@ def _session(srv: ServerThread, task: str) -> str:
 
 
 def _view(srv: ServerThread, sid: str) -> ClientConnection:
-    ws = connect(f"{srv.ws_url}/view/{sid}", subprotocols=VISER, max_size=2**24)
+    # max_queue=None: a test client that stops reading would otherwise stop reading the socket
+    # too (websockets backpressure) and wait its 10 s close timeout for the close frame.
+    ws = connect(f"{srv.ws_url}/view/{sid}", subprotocols=VISER, max_size=2**24, max_queue=None)
     ws.send(camera_message())  # as a browser's viser client does
     return ws
 
 
-@pytest.fixture()
-def server(tmp_path):
+def _serve(data_dir: Path) -> Iterator[ServerThread]:
     # Sessions run without a teach socket (by default they pause until a page connects).
-    settings = Settings(port=0, data_dir=tmp_path, viser=True, pause_when_disconnected=False)
+    settings = Settings(port=0, data_dir=data_dir, viser=True, pause_when_disconnected=False)
     with ServerThread(settings) as srv:
         yield srv
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    """One app for the tests that leave it whole (each test makes sessions of its own)."""
+    yield from _serve(tmp_path_factory.mktemp("data"))
+
+
+@pytest.fixture()
+def own_server(tmp_path):
+    """An app of the test's own (it kills the view process)."""
+    yield from _serve(tmp_path)
 
 
 def _run_on_app_loop(srv: ServerThread, coro: Any) -> Any:
@@ -145,7 +160,8 @@ def test_a_client_connecting_to_viser_directly_gets_no_sessions_bodies(server):
         assert server.app.state.view.n_clients(sid) == 1
 
 
-def test_a_dead_view_process_closes_the_view_sockets_and_the_sessions_go_on(server):
+def test_a_dead_view_process_closes_the_view_sockets_and_the_sessions_go_on(own_server):
+    server = own_server
     sid = _session(server, "cartpole")
     with _view(server, sid) as view, connect(f"{server.ws_url}/ws/teach/{sid}") as teach:
         _read(view, 0.3)
