@@ -217,11 +217,8 @@ class _Views:
             if group:
                 self.loop.call_later(i * GROUP_GAP, self.update, group)
 
-    def update(self, views: list[tuple[str, _View]] | None = None) -> None:
-        """One frame: the watched views whose state changed (default all), to each client."""
-        if views is None:
-            with self.lock:
-                views = [(sid, v) for sid, v in self.views.items() if v.watchers]
+    def update(self, views: list[tuple[str, _View]]) -> None:
+        """One frame of ``views`` (one group of :meth:`_spread`): those whose state changed."""
         for session_id, view in views:
             state = view.latest
             if state is None or state is view.drawn:
