@@ -39,7 +39,7 @@ calibrated credit needs a teacher that is no faster than a person.
 the sessions of other (task, agent, eta, credit, seed) cases already stored under the same key
 are kept and the summary covers them all, so a benchmark can be measured in short runs (each
 command is recorded). ``--parallel N`` teaches N sessions at once (one teacher thread each, all
-in one server; the server holds 17 live sessions).
+in one server, within its ``max_sessions``).
 """
 
 from __future__ import annotations
