@@ -10,7 +10,10 @@ from collections.abc import Sequence
 from coachlab import __version__
 from coachlab.errors import UsageError
 
-__all__ = ["UsageError", "build_parser", "main"]
+__all__ = ["UsageError", "add_db_option", "build_parser", "database_url", "main"]
+
+#: Help of every sub-command's ``--db`` (one wording, one resolution: :func:`database_url`).
+DB_HELP = "SQLAlchemy URL or SQLite file (default: COACHLAB_DATABASE_URL, else ./data/coachlab.db)"
 
 #: Sub-command name -> module defining ``add_parser(subparsers)`` and ``run(args) -> int``.
 COMMANDS: dict[str, str] = {
@@ -25,6 +28,31 @@ COMMANDS: dict[str, str] = {
     "teachers": "coachlab.commands.teachers",
     "report": "coachlab.commands.report",
 }
+
+
+def add_db_option(parser: argparse.ArgumentParser, *, default: object = None) -> None:
+    """Add the ``--db`` option every database command shares (read it with :func:`database_url`).
+
+    Args:
+        parser: The (sub-)parser to add it to.
+        default: ``None``, or ``argparse.SUPPRESS`` for a sub-parser whose ``--db`` must not
+            overwrite one given before the action.
+    """
+    parser.add_argument("--db", default=default, help=DB_HELP)
+
+
+def database_url(db: str | None) -> str:
+    """The database a command works on: ``--db`` (a URL, or an SQLite file), else the server's.
+
+    The server's is ``COACHLAB_DATABASE_URL``, else ``./data/coachlab.db`` in the data folder
+    (:class:`coachlab.server.settings.Settings`), the same as ``coachlab serve`` uses.
+    """
+    from coachlab.server.settings import Settings  # noqa: PLC0415 - the CLI starts lazily
+    from coachlab.storage.db import sqlite_url  # noqa: PLC0415
+
+    if db is not None:
+        return db if "://" in db else sqlite_url(db)
+    return Settings().resolved_database_url()
 
 
 def build_parser() -> argparse.ArgumentParser:

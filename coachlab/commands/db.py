@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from coachlab.cli import UsageError
+from coachlab.cli import UsageError, add_db_option, database_url
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -31,7 +31,7 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         description="Show and upgrade the database's schema revision (Alembic), dump and "
         "restore its rows. See docs/deploy.md.",
     )
-    p.add_argument("--db", default=None, help="SQLAlchemy URL or SQLite file (./data/coachlab.db)")
+    add_db_option(p)
     actions = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     w = actions.add_parser("wait", help="wait until the database accepts connections")
     w.add_argument("--timeout", type=float, default=60.0, help="give up after this long [s]")
@@ -47,15 +47,6 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.set_defaults(func=run)
 
 
-def _url(args: argparse.Namespace) -> str:
-    from coachlab.server.settings import Settings  # noqa: PLC0415
-    from coachlab.storage.db import sqlite_url  # noqa: PLC0415
-
-    if args.db is not None:
-        return args.db if "://" in args.db else sqlite_url(args.db)
-    return Settings().resolved_database_url()
-
-
 def run(args: argparse.Namespace) -> int:  # noqa: C901 - one branch per action
     """Carry out one action; returns the exit code."""
     from coachlab.storage import backup  # noqa: PLC0415
@@ -67,7 +58,7 @@ def run(args: argparse.Namespace) -> int:  # noqa: C901 - one branch per action
         upgrade,
     )
 
-    engine = make_engine(_url(args))
+    engine = make_engine(database_url(args.db))
     shown = engine.url.render_as_string(hide_password=True)
     try:
         if args.action == "wait":

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from coachlab.cli import UsageError
+from coachlab.cli import UsageError, add_db_option, database_url
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -17,11 +17,7 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         "key and control events, and compare the episode costs with the logged ones.",
     )
     p.add_argument("session_id", help="id of the logged session")
-    p.add_argument(
-        "--db",
-        default=None,
-        help="SQLAlchemy URL or SQLite file (default: COACHLAB_DATABASE_URL or ./data/coachlab.db)",
-    )
+    add_db_option(p)
     p.add_argument(
         "--rtol", type=float, default=1e-9, help="relative tolerance on each cost (1e-9)"
     )
@@ -30,12 +26,11 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
 
 def run(args: argparse.Namespace) -> int:
     """Replay and print one line per episode; exit 0 if every cost matches, else 1."""
-    from coachlab.server.settings import Settings  # noqa: PLC0415
     from coachlab.storage.db import open_engine  # noqa: PLC0415
     from coachlab.storage.recorder import load_session  # noqa: PLC0415
     from coachlab.teaching.session import replay  # noqa: PLC0415
 
-    url = args.db or Settings().resolved_database_url()
+    url = database_url(args.db)
     engine = open_engine(url)
     try:
         logged = load_session(engine, args.session_id)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from coachlab.cli import UsageError
+from coachlab.cli import UsageError, add_db_option, database_url
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -18,11 +18,7 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     )
     p.add_argument("--host", default=None, help="interface (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=None, help="HTTP port (default 8000)")
-    p.add_argument(
-        "--db",
-        default=None,
-        help="SQLAlchemy URL or SQLite file path (default: ./data/coachlab.db)",
-    )
+    add_db_option(p)
     p.add_argument("--data-dir", type=Path, default=None, help="data folder (default ./data)")
     p.add_argument("--no-viser", action="store_true", help="no 3-D view (2-D canvas only)")
     p.add_argument(
@@ -61,7 +57,6 @@ def run(args: argparse.Namespace) -> int:
 
     from coachlab.server.app import create_app  # noqa: PLC0415
     from coachlab.server.settings import Settings  # noqa: PLC0415
-    from coachlab.storage.db import sqlite_url  # noqa: PLC0415
 
     overrides: dict[str, object] = {}
     if args.host is not None:
@@ -73,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     if args.data_dir is not None:
         overrides["data_dir"] = args.data_dir
     if args.db is not None:
-        overrides["database_url"] = args.db if "://" in args.db else sqlite_url(args.db)
+        overrides["database_url"] = database_url(args.db)
     if args.root_path is not None:
         overrides["root_path"] = args.root_path
     if args.no_viser:

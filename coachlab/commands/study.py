@@ -7,13 +7,12 @@ or ``--db`` / ``COACHLAB_DATABASE_URL``), so a study can be prepared before the 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-from coachlab.cli import UsageError
+from coachlab.cli import UsageError, add_db_option, database_url
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -24,12 +23,11 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         description="Create user studies from YAML/JSON files, invite participants (one link "
         "each) and export the data. See docs/studies.md for the file format.",
     )
-    db_help = "SQLAlchemy URL or SQLite file (./data/coachlab.db)"
-    p.add_argument("--db", default=None, help=db_help)
+    add_db_option(p)
     # --db also after the action (``study create x.yaml --db ...``); SUPPRESS keeps the one
     # given before the action when it is not repeated after it.
     db = argparse.ArgumentParser(add_help=False)
-    db.add_argument("--db", default=argparse.SUPPRESS, help=db_help)
+    add_db_option(db, default=argparse.SUPPRESS)
     actions = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     v = actions.add_parser("validate", help="check a study file without storing it", parents=[db])
     v.add_argument("file", type=Path)
@@ -53,11 +51,9 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
 
 
 def _engine(args: argparse.Namespace) -> Any:
-    from coachlab.server.settings import Settings  # noqa: PLC0415
     from coachlab.storage.db import open_engine  # noqa: PLC0415
 
-    url = args.db or os.environ.get("COACHLAB_DATABASE_URL") or Settings().resolved_database_url()
-    return open_engine(url)
+    return open_engine(database_url(args.db))
 
 
 def _load(path: Path) -> Any:

@@ -11,7 +11,7 @@ import getpass
 import sys
 import time
 
-from coachlab.cli import UsageError
+from coachlab.cli import UsageError, add_db_option, database_url
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -22,7 +22,7 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         description="Researcher accounts: an admin sees every study, a researcher only their "
         "own. Passwords are stored as argon2id hashes, API tokens as sha256.",
     )
-    p.add_argument("--db", default=None, help="SQLAlchemy URL or SQLite file (./data/coachlab.db)")
+    add_db_option(p)
     actions = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     a = actions.add_parser("add", help="create an account (asks for the password)")
     a.add_argument("username")
@@ -50,10 +50,10 @@ def _password(from_stdin: bool) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Carry out the chosen action."""
-    from coachlab.commands.study import _engine  # noqa: PLC0415 - one way to open the database
     from coachlab.storage import users  # noqa: PLC0415
+    from coachlab.storage.db import open_engine  # noqa: PLC0415
 
-    engine = _engine(args)
+    engine = open_engine(database_url(args.db))
     try:
         if args.action == "add":
             account = users.add_user(
