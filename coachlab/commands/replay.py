@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 
+from coachlab import __version__
 from coachlab.cli import UsageError, add_db_option, database_url
 
 
@@ -45,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
     n_bad = 0
     print(
         f"session {logged.session_id}: {logged.config.task} / {logged.config.agent}, seed "
-        f"{logged.config.seed}, {len(logged.inputs)} inputs, {len(logged.episodes)} episodes"
+        f"{logged.config.seed}, {len(logged.inputs)} inputs, {len(logged.episodes)} episodes, "
+        f"recorded with coachlab {logged.meta.get('code_version')}"
     )
     print(f"{'episode':>7} {'logged':>14} {'replayed':>14}  ok")
     for (i_episode, cost, _), again in zip(logged.episodes, result.costs, strict=False):
@@ -57,4 +59,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"replay ended {missing} episodes early")
         n_bad += missing
     print("reproduced" if n_bad == 0 else f"{n_bad} episodes differ")
+    recorded = logged.meta.get("code_version")
+    if n_bad and recorded != __version__:
+        print(
+            f"the session was recorded with coachlab {recorded} and replayed with {__version__}: "
+            "CHANGELOG.md lists the changes that alter what a seed and the same inputs give; "
+            f"replay it with the version that recorded it (pip install coachlab=={recorded})"
+        )
     return 0 if n_bad == 0 else 1

@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from coachlab import __version__
 from coachlab.server.protocol import (
     PROTOCOL_VERSION,
     StateMsg,
@@ -325,6 +326,24 @@ def test_episode_logging_to_sqlite_and_replay_cli(tmp_path):
     )
     assert out.returncode == 0, out.stdout + out.stderr
     assert "reproduced" in out.stdout
+    assert f"recorded with coachlab {__version__}" in out.stdout
+
+    # A session another version recorded, whose costs this one does not give: said so, exit 1.
+    with Session(engine) as s, s.begin():
+        s.get(TeachingSessionRow, sid).code_version = "0.0.9"  # type: ignore[union-attr]
+        first = s.scalars(select(EpisodeRow).where(EpisodeRow.session_id == sid)).first()
+        first.cost += 1.0  # type: ignore[union-attr]
+    engine.dispose()
+    out = subprocess.run(
+        [sys.executable, "-m", "coachlab.cli", "replay", sid, "--db", str(db)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert "1 episodes differ" in out.stdout
+    assert f"recorded with coachlab 0.0.9 and replayed with {__version__}" in out.stdout
+    assert "pip install coachlab==0.0.9" in out.stdout
 
 
 def test_free_sessions_setting(tmp_path):
