@@ -14,8 +14,11 @@ from coachlab.bench.teaching_doc import (
     END,
     band,
     compare,
+    familywise_critical,
     kept,
+    max_t,
     null_summary,
+    order_quantile,
     render,
     rewrite,
     spread_summary,
@@ -39,14 +42,77 @@ def test_compare_counts_worse_and_significantly_worse_rollouts():
     out = compare(robust, ps)
     # Rollout 0 better; rollout 1 mean -10 = PS (not worse); rollout 2 mean 0 > -10 with zero
     # spread on both: worse beyond the bands, first at index 2.
-    assert out == {
+    assert {k: out[k] for k in ("n_rollouts", "worse_mean", "worse_significant")} == {
         "n_rollouts": 3,
         "worse_mean": 1,
         "worse_significant": 1,
-        "first_worse_significant": 2,
     }
+    assert out["first_worse_significant"] == 2
     half = 1.96 * math.sqrt(2.0) / math.sqrt(2.0)
     assert band(robust)[1][1] == pytest.approx(half)
+
+
+def test_max_t_is_the_largest_studentised_bootstrap_deviation_over_rollouts():
+    # a: 3 runs x 2 rollouts, b: 2 runs. Rollout 0: a = 0, 3, 0 (mean 1, var 3), b = 1, 1
+    # (mean 1, var 0): d = 0, se = sqrt(3 / 3 + 0) = 1. Rollout 1: a = 0, 6, 0 (mean 2, var 12),
+    # b = 0, 2 (mean 1, var 2): d = 1, se = sqrt(12 / 3 + 2 / 2) = sqrt(5).
+    a = np.array([[0.0, 0.0], [3.0, 6.0], [0.0, 0.0]])
+    b = np.array([[1.0, 0.0], [1.0, 2.0]])
+    idx_a = np.array([[1, 1, 1], [0, 0, 2], [0, 1, 2]])
+    idx_b = np.array([[0, 0], [1, 1], [1, 0]])
+    got = max_t(a, b, idx_a, idx_b)
+    # Resample 1: a* = 3, 6 and b* = 1, 0: d* = 2, 6; |2 - 0| / 1 = 2, |6 - 1| / sqrt(5) = 2.236.
+    # Resample 2: a* = 0, 0 and b* = 1, 2: d* = -1, -2; 1 and 3 / sqrt(5) = 1.342.
+    # Resample 3: the data themselves (b's runs swapped): d* = d, t = 0 at both rollouts.
+    assert got.tolist() == pytest.approx([math.sqrt(5.0), 3 / math.sqrt(5.0), 0.0])
+
+
+def test_a_rollout_where_neither_agent_varies_counts_as_t_zero():
+    a = np.array([[5.0, 0.0], [5.0, 2.0]])
+    b = np.array([[4.0, 1.0], [4.0, 1.0]])
+    # Rollout 0 constant in both (d = 1, se = 0): every resample has d* = 1. Rollout 1: a = 0, 2
+    # (var 2), b constant: se = 1; resample (1, 1) gives d* = 2 - 1 = 1, d = 0: t = 1.
+    got = max_t(a, b, np.array([[1, 1]]), np.array([[0, 1]]))
+    assert got.tolist() == [1.0]
+
+
+def test_order_quantile_takes_the_ceil_level_n_th_smallest():
+    values = np.array([2.5, 0.0, 1.0, 4.0])
+    assert order_quantile(values, 0.75) == 2.5  # ceil(3) = 3rd smallest of 0, 1, 2.5, 4
+    assert order_quantile(values, 0.76) == 4.0  # ceil(3.04) = 4th
+    assert order_quantile(values, 0.0) == 0.0
+
+
+def test_familywise_band_of_identical_rollouts_is_the_pointwise_bootstrap_band():
+    # When every rollout holds the same column, the max over rollouts is that one column's |t|:
+    # the critical value is the pointwise bootstrap-t quantile, computed here by a plain loop
+    # over the same resamples (the generator's seed), and independent columns widen it.
+    rng = np.random.default_rng(7)
+    col_a, col_b = rng.normal(0.0, 1.0, 12), rng.normal(0.5, 2.0, 9)
+    a, b = np.repeat(col_a[:, None], 5, axis=1), np.repeat(col_b[:, None], 5, axis=1)
+    draw = np.random.default_rng(0)
+    idx_a = draw.integers(0, 12, size=(2000, 12))
+    idx_b = draw.integers(0, 9, size=(2000, 9))
+    d = col_a.mean() - col_b.mean()
+    se = math.sqrt(col_a.var(ddof=1) / 12 + col_b.var(ddof=1) / 9)
+    ts = sorted(
+        abs(col_a[i].mean() - col_b[j].mean() - d) / se for i, j in zip(idx_a, idx_b, strict=True)
+    )
+    assert familywise_critical(a, b, n_boot=2000, seed=0) == pytest.approx(ts[1899])
+    wide = familywise_critical(rng.normal(size=(12, 50)), rng.normal(size=(9, 50)))
+    assert wide > ts[1899] + 0.5
+
+
+def test_compare_flags_family_wise_only_beyond_the_simultaneous_band():
+    # Two runs each, rollouts 0-2: a = (0, 2), (0, 2), (10, 12); b = (0, 0) throughout. d = 1,
+    # 1, 11 and se = sqrt(2 / 2) = 1 everywhere. Bootstrap resamples of two runs give a* means
+    # 0, 1 or 2 (+10 at rollout 2), so every resample's max |t| is 0 or 1, and 1 in half of
+    # them: c = 1. Rollouts 0 and 1 (d - c se = 0) are not beyond the band, rollout 2 (10) is.
+    a = np.array([[0.0, 0.0, 10.0], [2.0, 2.0, 12.0]])
+    b = np.zeros((2, 3))
+    out = compare(a, b)
+    assert out["familywise_critical"] == 1.0
+    assert out["worse_familywise"] == 1 and out["first_worse_familywise"] == 2
 
 
 def test_kept_counts_runs_corrected_in_the_block_after_the_taught_ones():
