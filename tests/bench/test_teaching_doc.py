@@ -104,15 +104,17 @@ def test_familywise_band_of_identical_rollouts_is_the_pointwise_bootstrap_band()
 
 
 def test_compare_flags_family_wise_only_beyond_the_simultaneous_band():
-    # Two runs each, rollouts 0-2: a = (0, 2), (0, 2), (10, 12); b = (0, 0) throughout. d = 1,
-    # 1, 11 and se = sqrt(2 / 2) = 1 everywhere. Bootstrap resamples of two runs give a* means
-    # 0, 1 or 2 (+10 at rollout 2), so every resample's max |t| is 0 or 1, and 1 in half of
-    # them: c = 1. Rollouts 0 and 1 (d - c se = 0) are not beyond the band, rollout 2 (10) is.
-    a = np.array([[0.0, 0.0, 10.0], [2.0, 2.0, 12.0]])
+    # Two runs each, rollouts 0-2: a = (0, 2), (0.5, 2.5), (10, 12); b = 0 throughout. d = 1,
+    # 1.5, 11 and se = sqrt(2 / 2) = 1 everywhere. Bootstrap resamples of two runs give a* means
+    # of the lower run, the mean or the upper run, so every resample's max |t| is 0 or 1, and 1
+    # in half of them: c = 1. Rollout 0 (d - c se = 0) is not beyond the band, rollouts 1 (0.5)
+    # and 2 (10) are; the per-rollout test (d > 1.96 + 0: b has no spread) flags only rollout 2.
+    a = np.array([[0.0, 0.5, 10.0], [2.0, 2.5, 12.0]])
     b = np.zeros((2, 3))
     out = compare(a, b)
     assert out["familywise_critical"] == 1.0
-    assert out["worse_familywise"] == 1 and out["first_worse_familywise"] == 2
+    assert out["worse_familywise"] == 2 and out["first_worse_familywise"] == 1
+    assert out["worse_significant"] == 1 and out["first_worse_significant"] == 2
 
 
 def test_kept_counts_runs_corrected_in_the_block_after_the_taught_ones():
