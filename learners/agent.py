@@ -19,7 +19,15 @@ from typing import Literal
 
 import numpy as np
 
-from coachlab.learners.robust import PS, TAUGHT, BoolArray, Race, RobustConfig, schedule
+from coachlab.learners.robust import (
+    PS,
+    TAUGHT,
+    BoolArray,
+    Race,
+    RobustConfig,
+    schedule,
+    with_block,
+)
 from coachlab.learners.search import Gaussian, SearchConfig, ask, tell
 from coachlab.sims.base import FloatArray
 
@@ -236,9 +244,9 @@ def _start_race(plan: Plan, theta0: FloatArray, rng: np.random.Generator) -> Age
     ps = Gaussian.isotropic(theta0, ps_search.sigma0, full=ps_search.full_covariance)
     last = np.full((n_runs, 2, search.n_samples), np.nan)
     idle, count = np.zeros((n_runs, 2), int), np.zeros((n_runs, 2), int)
-    first = np.full((n_runs, search.n_samples), np.nan)
-    taught = schedule(plan.robust, last, idle, count, first)
-    race = Race(taught, ps, ask(ps, search.n_samples, rng=rng), last, idle, count, first)
+    trend = np.zeros((n_runs, 6))
+    taught = schedule(plan.robust, last, idle, count, trend)
+    race = Race(taught, ps, ask(ps, search.n_samples, rng=rng), last, idle, count, trend)
     done, costs = _empty(*theta0.shape)
     theta = np.where(taught[:, None], dist.mean, race.ps_samples[:, 0, :])
     return AgentState("robust", theta, dist, None, done, costs, race=race)
@@ -289,8 +297,8 @@ def _after_robust(
     ran = np.stack([taught, ~taught], axis=1)
     idle = np.where(ran, 0, race.idle + 1)
     count = race.count + ran
-    first = np.where((taught & (count[:, TAUGHT] == 1))[:, None], all_costs, race.first)
-    nxt = schedule(plan.robust, last, idle, count, first)
+    trend = np.where(taught[:, None], with_block(race.trend, all_costs), race.trend)
+    nxt = schedule(plan.robust, last, idle, count, trend)
     samples = ask(ps, search.n_samples, rng=rng)
     theta = np.where(nxt[:, None], dist.mean, samples[:, 0, :])
     empty_done, empty_costs = _empty(*dist.mean.shape)
@@ -303,7 +311,7 @@ def _after_robust(
         empty_costs,
         n_rollouts,
         state.n_updates + 1,
-        race=Race(nxt, ps, samples, last, idle, count, first),
+        race=Race(nxt, ps, samples, last, idle, count, trend),
     )
 
 

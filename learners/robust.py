@@ -30,9 +30,13 @@ deviations). :func:`schedule` decides every run's next block after every block:
    mean by one spread of its own costs. A laggard close behind gets its chances back soon, one
    far behind (the pendulum's policy search behind a good teacher's pupil) practically never.
 3. Otherwise - the race level, or policy search less than one of its spreads behind, or not
-   run yet - the teacher has to *earn* the block: T runs while it is improving, its latest
-   block ahead of its own first beyond the margin; else P runs (an open race goes to policy
-   search, which needs no teacher).
+   run yet - the teacher has to *earn* the block: T runs while it is improving, the
+   least-squares slope of its executed costs on its rollout index, over all of its rollouts so
+   far, below zero beyond ``z`` of its standard errors; else P runs (an open race goes to
+   policy search, which needs no teacher). The trend test uses every rollout of T, not only the
+   latest and the first block's means: on cart-pole at eta = 0 (50 runs of Simultaneous, the
+   shipped teacher) it finds T improving after 3 blocks in 33 runs (the latest-vs-first Welch
+   test: 32) and after 2 blocks in 21 (13), at eta = 0.4 in 7 (9) and 3 (5).
 
 The decision is re-taken after every block, from the costs alone: nothing is fitted to a teacher
 or a task (``z`` is a significance level, the patience is in the laggard's own cost unit). A
@@ -45,6 +49,17 @@ caught in time: a teacher whose pupil does better than policy search's first ite
 improving (a consistently wrong teacher whose policy fails late), who keeps rollouts until
 policy search's probes overtake it. The rule lives in :func:`coachlab.learners.agent.after`,
 which the headless runner and every rollout backend (numpy or compiled) share.
+
+What limits it (measured on cart-pole, 50 runs, docs/reproduction.md): at eta = 0.4 the PS
+stream starts ``n_first`` blocks late, where PI^BB-CMA takes off, and no test on the costs can
+shorten that: at eta = 0 half the taught runs have not yet improved after 2 blocks (the trend
+test finds 21 of 50), so they look like eta = 0.4 runs, and with ``n_first`` = 2 `robust` fell
+behind Simultaneous at eta = 0. Tried and dropped: letting P's update reuse T's executed
+rollouts (its mean over both blocks, its covariance over its own samples only): early on T's
+pupil costs less than P's wide samples, so T's theta' took the weight and pulled P back to the
+start (behind PI^BB-CMA at 7 rollouts at eta = 0.4 instead of 4); and refusing T the blocks it
+wins by being far ahead of P's first iterations unless it also improves (5 instead of 4: the
+runs that went back to T were not what made the gap).
 """
 
 from __future__ import annotations
@@ -76,9 +91,9 @@ class RobustConfig:
     n_first: int = 3
     """Taught blocks before the PS stream's first: the teacher gets the rollouts where the
     paper's epsilon (0.6 x 0.95 per rollout) is highest (0.13 after 3 blocks of M = 10).
-    Measured as for ``z``, with :func:`schedule` as it is: 2 left `robust` beyond the bands
-    behind Simultaneous at 34 rollouts at eta = 0 (3: none) and behind PI^BB-CMA at 1 at
-    eta = 0.4 (3: 4)."""
+    Measured as for ``z`` (with the trend test of :func:`schedule`): 2 left `robust` beyond
+    the bands behind Simultaneous at 26 rollouts at eta = 0, 4 of them beyond the family-wise
+    band (3: none) and behind PI^BB-CMA at 1 at eta = 0.4 (3: 4, none family-wise)."""
 
     def __post_init__(self) -> None:
         if self.z < 0:
@@ -100,8 +115,8 @@ class Race:
             :data:`PS`); NaN before the stream's first block.
         idle: ``(n_runs, 2)`` blocks since each stream last ran.
         count: ``(n_runs, 2)`` blocks each stream has run.
-        first: ``(n_runs, M)`` the taught stream's first block of costs (NaN before it): the
-            level it started from.
+        trend: ``(n_runs, 6)`` the taught stream's trend sums over its rollouts so far
+            (:func:`with_block`).
     """
 
     taught: BoolArray
@@ -110,7 +125,7 @@ class Race:
     last: FloatArray
     idle: IntArray
     count: IntArray
-    first: FloatArray
+    trend: FloatArray
 
 
 def patience(config: RobustConfig, last: FloatArray) -> tuple[IntArray, IntArray]:
@@ -143,8 +158,49 @@ def patience(config: RobustConfig, last: FloatArray) -> tuple[IntArray, IntArray
     return leader.astype(np.int_), wait.astype(np.int_)
 
 
+def with_block(sums: FloatArray, costs: FloatArray) -> FloatArray:
+    """A stream's trend sums ``(n_runs, 6)`` after its next block of costs ``(n_runs, M)``.
+
+    The sums over the stream's rollouts so far, x its rollout index (0, 1, ...) and y the
+    executed cost: (n, sum x, sum x^2, sum y, sum x y, sum y^2), all a least-squares line needs.
+    """
+    x = sums[:, :1] + np.arange(costs.shape[1])[None, :]
+    add = np.stack(
+        [
+            np.full(costs.shape[0], float(costs.shape[1])),
+            x.sum(axis=1),
+            (x * x).sum(axis=1),
+            costs.sum(axis=1),
+            (x * costs).sum(axis=1),
+            (costs * costs).sum(axis=1),
+        ],
+        axis=1,
+    )
+    out: FloatArray = sums + add
+    return out
+
+
+def improving(config: RobustConfig, sums: FloatArray) -> BoolArray:
+    """Whether a stream's costs fall beyond the margin ``(n_runs,)``, from its trend sums.
+
+    Ordinary least squares of cost on rollout index over the stream's rollouts so far: slope
+    b = Cxy / Cxx (C the centred sums), standard error sqrt(s^2 / Cxx) with the residual
+    variance s^2 = (Cyy - b Cxy) / (n - 2); improving where -b > z se. Fewer than 3 rollouts,
+    or costs that never varied: not improving.
+    """
+    n, sx, sxx, sy, sxy, syy = (sums[:, i] for i in range(6))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cxx = sxx - sx * sx / n
+        cxy = sxy - sx * sy / n
+        slope = cxy / cxx
+        resid = np.maximum(syy - sy * sy / n - slope * cxy, 0.0) / (n - 2)
+        se = np.sqrt(resid / cxx)
+        out: BoolArray = (n >= 3) & (-slope > config.z * se)
+    return out
+
+
 def schedule(
-    config: RobustConfig, last: FloatArray, idle: IntArray, count: IntArray, first: FloatArray
+    config: RobustConfig, last: FloatArray, idle: IntArray, count: IntArray, trend: FloatArray
 ) -> BoolArray:
     """Whether each run's next block is the taught stream's ``(n_runs,)`` (module docstring).
 
@@ -153,16 +209,14 @@ def schedule(
         last: ``(n_runs, 2, M)`` each stream's latest block of costs (NaN before its first).
         idle: ``(n_runs, 2)`` blocks since each stream last ran.
         count: ``(n_runs, 2)`` blocks each stream has run.
-        first: ``(n_runs, M)`` the taught stream's first block of costs (NaN before it).
+        trend: ``(n_runs, 6)`` the taught stream's trend sums (:func:`with_block`).
     """
     early = count[:, TAUGHT] < config.n_first
     no_ps = count[:, PS] == 0
-    own = np.stack([last[:, TAUGHT], first], axis=1)
-    progress, _ = patience(config, np.where(early[:, None, None], 0.0, own))
     leader, wait = patience(config, np.where((early | no_ps)[:, None, None], 0.0, last))
     behind = ~no_ps & (leader == PS)
     far_ahead = ~no_ps & (leader == TAUGHT) & (wait >= 2)
-    level = np.where(far_ahead, idle[:, PS] < wait, progress == TAUGHT)
+    level = np.where(far_ahead, idle[:, PS] < wait, improving(config, trend))
     later = np.where(behind, idle[:, TAUGHT] >= wait, level)
     out: BoolArray = early | later
     return out

@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from coachlab.learners.agent import Plan, advised, after, is_taught, mean_policy, next_thetas, start
-from coachlab.learners.robust import PS, TAUGHT, RobustConfig, patience, schedule
+from coachlab.learners.robust import (
+    PS,
+    TAUGHT,
+    RobustConfig,
+    improving,
+    patience,
+    schedule,
+    with_block,
+)
 from coachlab.learners.search import Gaussian, SearchConfig, tell
 
 # Blocks of M = 4 costs. Each has sample standard deviation sqrt(8/3) = 1.633 (deviations
@@ -47,54 +55,94 @@ def test_a_laggard_whose_costs_never_varied_is_not_run_again():
     assert wait[0] > 10**6
 
 
+def test_trend_sums_add_each_block_at_the_streams_next_rollout_indices():
+    # Blocks [4, 0] then [2, 0] at x = 0, 1 and 2, 3: n 4, sum x 6, sum x^2 0 + 1 + 4 + 9 = 14,
+    # sum y 6, sum x y 0 + 0 + 2 * 2 + 0 = 4, sum y^2 16 + 4 = 20; a second run stays apart.
+    sums = with_block(np.zeros((2, 6)), np.array([[4.0, 0.0], [1.0, 1.0]]))
+    sums = with_block(sums, np.array([[2.0, 0.0], [1.0, 1.0]]))
+    assert sums[0].tolist() == [4.0, 6.0, 14.0, 6.0, 4.0, 20.0]
+    assert sums[1].tolist() == [4.0, 6.0, 14.0, 4.0, 6.0, 4.0]
+
+
+def _sums(costs: list[float]) -> list[float]:
+    """Trend sums written out for the tests: n, sum x, sum x^2, sum y, sum x y, sum y^2."""
+    xs = range(len(costs))
+    return [
+        float(len(costs)),
+        float(sum(xs)),
+        float(sum(x * x for x in xs)),
+        sum(costs),
+        sum(x * y for x, y in zip(xs, costs, strict=True)),
+        sum(y * y for y in costs),
+    ]
+
+
+def test_improving_is_a_least_squares_slope_below_zero_beyond_z_standard_errors():
+    # y = 4, 0, 2, 0 at x = 0..3: Cxx = 5, Cxy = -5, slope -1; Cyy = 11, residual sum of squares
+    # 11 - 5 = 6, s^2 = 6 / 2 = 3, se = sqrt(3 / 5) = 0.775: t = 1.29.
+    sums = np.array([_sums([4.0, 0.0, 2.0, 0.0])])
+    assert improving(RobustConfig(z=1.0), sums).tolist() == [True]
+    assert improving(RobustConfig(z=1.5), sums).tolist() == [False]
+    # Exactly on a falling line (se 0) it improves; rising, flat or under 3 rollouts it does not.
+    rows = np.array([_sums([3.0, 2.0, 1.0]), _sums([1.0, 2.0, 3.0]), _sums([5.0, 5.0, 5.0]),
+                     _sums([9.0, 1.0]), [0.0] * 6])  # fmt: skip
+    assert improving(RobustConfig(z=2.0), rows).tolist() == [True, False, False, False, False]
+
+
 NAN = [np.nan] * 4
 START = [-2.0, -4.0, -6.0, -4.0]  # the taught stream's first block, mean -4 (as P_BAD)
+# Trend sums of the taught stream's rollouts. START then T_GOOD: Cxx = 42, Cxy = -50, slope
+# -1.19; Cyy = 88, s^2 = (88 - 59.5) / 6 = 4.75, se = 0.336: t = 3.5, improving at z = 2.
+FALLING = _sums(START + T_GOOD)
+# START then mean -4.5: Cxy = -9, slope -0.214; Cyy = 19.5, s^2 = 2.93, se = 0.264: t = 0.81.
+FLAT = _sums(START + [-3.0, -5.0, -7.0, -3.0])
 
 
-def _schedule(cfg, t_last, p_last, idle, count, first=START):
+def _schedule(cfg, t_last, p_last, idle, count, trend):
     return schedule(
-        cfg, _last(t_last, p_last), np.array([idle]), np.array([count]), np.array([first])
+        cfg, _last(t_last, p_last), np.array([idle]), np.array([count]), np.array([trend])
     ).tolist()
 
 
 def test_the_teacher_gets_the_first_blocks_then_has_to_keep_improving():
     cfg = RobustConfig(z=2.0, n_first=2)
-    assert _schedule(cfg, NAN, NAN, [0, 0], [0, 0], NAN) == [True]
-    assert _schedule(cfg, START, NAN, [0, 1], [1, 0]) == [True]  # 1 of 2 first blocks
-    # After them, P has not run: T improved from mean -4 to -10 (6 > 2.31): T runs on ...
-    assert _schedule(cfg, T_GOOD, NAN, [0, 2], [2, 0]) == [True]
-    # ... and did not (mean -4.5 vs -4, within the margin): P's first block.
-    assert _schedule(cfg, [-3.0, -5.0, -7.0, -3.0], NAN, [0, 2], [2, 0]) == [False]
+    assert _schedule(cfg, NAN, NAN, [0, 0], [0, 0], [0.0] * 6) == [True]
+    assert _schedule(cfg, START, NAN, [0, 1], [1, 0], _sums(START)) == [True]  # 1 of 2 first
+    # After them, P has not run: T's costs fell (t = 3.5 > 2): T runs on ...
+    assert _schedule(cfg, T_GOOD, NAN, [0, 2], [2, 0], FALLING) == [True]
+    # ... and did not (t = 0.81): P's first block.
+    assert _schedule(cfg, [-3.0, -5.0, -7.0, -3.0], NAN, [0, 2], [2, 0], FLAT) == [False]
     # Improving and level with P: T. Level and not improving: P.
-    assert _schedule(cfg, T_GOOD, P_CLOSE, [0, 1], [3, 1]) == [True]
-    assert _schedule(cfg, START, [-3.0, -5.0, -7.0, -5.0], [0, 1], [3, 1]) == [False]
+    assert _schedule(cfg, T_GOOD, P_CLOSE, [0, 1], [3, 1], FALLING) == [True]
+    assert _schedule(cfg, START, [-3.0, -5.0, -7.0, -5.0], [0, 1], [3, 1], FLAT) == [False]
     # Not improving and ahead of P beyond the margin (z = 0.5: 0.58) but by less than one of
-    # P's spreads (mean -4 vs -3: 1 < 1.633, P would catch up in one block): P.
+    # P's spreads (mean -4 vs -3: 1 < 1.633, P would catch up in one block): P. (FLAT's t = 0.81
+    # is beyond z = 0.5, so here the costs rise: Cxy = +8, slope +0.19.)
+    rising = _sums(START + [-4.0, -4.0, -2.0, -2.0])
     assert _schedule(RobustConfig(z=0.5, n_first=2), START, [-1.0, -3.0, -5.0, -3.0],
-                     [1, 0], [3, 1]) == [False]  # fmt: skip
+                     [1, 0], [3, 1], rising) == [False]  # fmt: skip
 
 
 def test_a_stream_far_ahead_runs_and_the_laggard_waits_its_gap():
     cfg = RobustConfig(z=2.0, n_first=1)
-    # T at -10 is 6 (4 spreads) ahead of P at -4, not improving on a first block as good: T
+    # T at -10 is 6 (4 spreads) ahead of P at -4, not improving (T_GOOD alone: slope +0.4): T
     # runs until P has waited 4 blocks.
     for waited, taught_next in [(0, True), (3, True), (4, False), (6, False)]:
-        got = _schedule(cfg, T_GOOD, P_BAD, [0, waited], [5, 1], T_GOOD)
+        got = _schedule(cfg, T_GOOD, P_BAD, [0, waited], [5, 1], _sums(T_GOOD))
         assert got == [taught_next], waited
 
 
 def test_a_taught_stream_behind_ps_waits_its_gap():
     cfg = RobustConfig(z=2.0, n_first=1)
-    # P at -10 is 6 ahead of T at -4 (4 of T's spreads): T waits 4 blocks of P, however much
-    # T had improved on its start (-4 is 16 ahead of a start at -20).
-    start20 = [-18.0, -20.0, -22.0, -20.0]
+    # P at -10 is 6 ahead of T at -4 (4 of T's spreads): T waits 4 blocks of P, however
+    # clearly its costs were falling.
     for waited, taught_next in [(1, False), (3, False), (4, True), (6, True)]:
-        got = _schedule(cfg, P_BAD, T_GOOD, [waited, 0], [2, 5], start20)
+        got = _schedule(cfg, P_BAD, T_GOOD, [waited, 0], [2, 5], FALLING)
         assert got == [taught_next], waited
     # Runs decide independently.
     last = np.concatenate([_last(T_GOOD, P_BAD), _last(P_BAD, T_GOOD)])
     got = schedule(cfg, last, np.array([[0, 1], [1, 0]]), np.array([[3, 1], [3, 1]]),
-                   np.array([START, START]))  # fmt: skip
+                   np.array([FLAT, FLAT]))  # fmt: skip
     assert got.tolist() == [True, False]
 
 
@@ -143,7 +191,7 @@ def test_taught_block_then_ps_block_then_the_stream_far_ahead_runs():
     assert s2.dist is not None and s2.race is not None
     np.testing.assert_allclose(s2.dist.mean, want.mean)
     np.testing.assert_allclose(s2.dist.cov, want.cov)
-    # Block 2 is P's (one taught block, which cannot beat itself): no advice, the samples of
+    # Block 2 is P's (T's two rollouts are too few for a trend): no advice, the samples of
     # N(origin, sigma0^2 I), kept by the update whatever a caller did to them.
     assert advised(s2).tolist() == [False]
     np.testing.assert_array_equal(s2.race.ps.mean, origin)
@@ -172,7 +220,8 @@ def test_an_improving_teacher_keeps_the_budget_and_ps_never_runs():
     rng = np.random.default_rng(3)
     state = start(plan, np.zeros((1, 2)), rng)
     shift = np.array([[[0.5, 0.0]]])
-    # Block means -1.5, then -9.5, -19.5, ...: each 8 or more beyond the first (se 0.707).
+    # Costs -1, -2, -10, -11, -19, ...: after two blocks slope -3.8, se 0.99 (Cxy = -19, Cxx = 5,
+    # s^2 = (82 - 72.2) / 2): t = 3.8 > 2, and steeper after more.
     for i in range(5):
         assert advised(state).tolist() == [True], i
         state, _ = _run_block(plan, state, rng, [-1.0 - 9 * i, -2.0 - 9 * i], shift)
@@ -186,7 +235,7 @@ def test_a_taught_stream_that_gets_worse_hands_over_to_ps():
     state = start(plan, np.zeros((1, 2)), rng)
     shift = np.array([[[0.5, 0.0]]])
     state, _ = _run_block(plan, state, rng, [-9.0, -10.0], shift)  # taught: mean -9.5
-    state, _ = _run_block(plan, state, rng, [-1.0, -2.0], shift)  # taught: worse, -1.5
+    state, _ = _run_block(plan, state, rng, [-1.0, -2.0], shift)  # taught: worse, rising
     for _ in range(3):  # P from now on: T (-1.5) is behind P (-9.5) by 8, 12 of its spreads
         assert advised(state).tolist() == [False]
         state, _ = _run_block(plan, state, rng, [-9.0, -10.0], shift)
