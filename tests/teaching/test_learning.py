@@ -64,7 +64,7 @@ def _taught_blocks(curves, m=10):
 
 
 def test_robust_keeps_a_good_teacher_and_learns():
-    # eta = 0: the taught stream improves on its start in most runs, so after the three taught
+    # eta = 0: the taught stream's costs fall in most runs (trend test), so after the three taught
     # blocks (RobustConfig.n_first) most runs stay taught, and the hybrid learns to balance for
     # long (a large improvement on the zero policy's ~-55, as for Simultaneous above).
     curves = _run("robust", 80)

@@ -236,9 +236,10 @@ def test_robust_drops_a_harmful_teacher_and_then_ignores_his_keys():
     """A teacher pushing right at every tick topples the cart-pole sooner and sooner.
 
     The robust hybrid (learners/robust.py) teaches its first ``n_first`` = 3 blocks of M = 10
-    rollouts; its taught stream is then not improving on its own first block, and policy search
-    has not run, so the 4th block is the PS stream's: its rollouts start from the untaught start
-    weights' distribution and take no correction (``ps_phase``, like Sequential's PS phase).
+    rollouts; its taught stream's costs are then not falling (the trend test over its 30
+    rollouts), and policy search has not run, so the 4th block is the PS stream's: its
+    rollouts start from the untaught start weights' distribution and take no correction
+    (``ps_phase``, like Sequential's PS phase).
     """
     config = SessionConfig(agent="robust", seed=2, max_steps=200, n_samples=10)
     s = TeachingSession(config)
