@@ -513,11 +513,18 @@ def _spread_lines(spread: dict[str, Any]) -> list[str]:
         ]
         best = sum(r < min(a, b) for r, a, b in finals)
         worse = sum(r < max(a, b) for r, a, b in finals)
+        family = ""
+        if all("worse_familywise" in e["vs_ps"] for e in per):
+            fps = [e["vs_ps"]["worse_familywise"] for e in per]
+            fsim = [e["vs_simultaneous"]["worse_familywise"] for e in per]
+            family = (
+                f" (beyond the family-wise band: {min(fps)}-{max(fps)} and {min(fsim)}-{max(fsim)})"
+            )
         lines.append(
             f"- eta={eta}, {len(per)} teachers: `robust` beyond the bands behind PI^BB-CMA at "
             f"{min(ps)}-{max(ps)} rollouts per teacher, behind Simultaneous at "
-            f"{min(sim)}-{max(sim)}; its final mean (lower is better) is below both of theirs "
-            f"under {best} teachers and below the worse of the two under {worse}."
+            f"{min(sim)}-{max(sim)}{family}; its final mean (lower is better) is below both of "
+            f"theirs under {best} teachers and below the worse of the two under {worse}."
         )
     lines.append("")
     return lines

@@ -275,3 +275,10 @@ def test_spread_lines_summarise_over_teachers_by_hand():
         "teacher, behind Simultaneous at 0-7; its final mean (lower is better) is below both of "
         "theirs under 1 teachers and below the worse of the two under 2."
     ) in text
+    # With the family-wise counts stored: 1 and 0 behind PS, 3 and 5 behind Simultaneous.
+    for t, ps, sim in (("a", 1, 3), ("b", 0, 5)):
+        e = spread["teachers"][t]["etas"]["0"]
+        e["vs_ps"]["worse_familywise"], e["vs_simultaneous"]["worse_familywise"] = ps, sim
+    text = "\n".join(_spread_lines(spread))
+    assert "| a (-1) | 0 | -5 +- 1 | -4 +- 1 | -3 +- 1 | 2 (1) | 0 (3) | 1 of 2 |" in text
+    assert "behind Simultaneous at 0-7 (beyond the family-wise band: 0-1 and 3-5);" in text
