@@ -22,8 +22,12 @@ what its stream paid. Two blocks are compared by the difference of their mean co
 ``z`` standard errors (Welch: sqrt(s_a^2/M + s_b^2/M), s the blocks' sample standard
 deviations). :func:`schedule` decides every run's next block after every block:
 
-1. The first ``n_first`` blocks are taught (the paper's epsilon is highest then, and a taught
-   stream needs a few iterations to show anything).
+1. The first ``n_sure`` blocks are taught (the paper's epsilon is highest then, and a taught
+   stream needs a few iterations to show anything), and up to ``n_first`` while the taught
+   stream's costs point down at all (least-squares slope below 0, as in 3 without a margin).
+   So a teacher whose pupil is flat hands over after ``n_sure`` blocks in about half the runs
+   (a flat slope is negative by chance in the other half), and a good teacher's slow starter
+   gets one more block if its costs have begun to fall.
 2. Where one stream's latest block is ahead of the other's beyond the margin by d, the laggard
    waits ``ceil(d / s_lag)`` blocks of the leader between two of its own, s_lag the spread of
    the laggard's latest block: the iterations it would need to close the gap if one moved its
@@ -42,7 +46,8 @@ The decision is re-taken after every block, from the costs alone: nothing is fit
 or a task (``z`` is a significance level, the patience is in the laggard's own cost unit). A
 stream that does not run does not change, so its latest block stays a fair sample of what it
 would give now. A teacher who is wrong (eta = 0.4: the taught stream stalls near its start) or
-consistently wrong (eta = 1: it gets worse) stops earning blocks after ``n_first``, and the run
+consistently wrong (eta = 1: it gets worse) stops earning blocks after ``n_sure`` or
+``n_first``, and the run
 goes on as PI^BB-CMA delayed by those blocks, its exploration intact (P's covariance never saw
 a corrected theta'); a good teacher keeps T improving or far ahead, and P rarely runs. Not
 caught in time: a teacher whose pupil does better than policy search's first iterations without
@@ -51,10 +56,11 @@ policy search's probes overtake it. The rule lives in :func:`coachlab.learners.a
 which the headless runner and every rollout backend (numpy or compiled) share.
 
 What limits it (measured on cart-pole, 50 runs, docs/reproduction.md): at eta = 0.4 the PS
-stream starts ``n_first`` blocks late, where PI^BB-CMA takes off, and no test on the costs can
-shorten that: at eta = 0 half the taught runs have not yet improved after 2 blocks (the trend
-test finds 21 of 50), so they look like eta = 0.4 runs, and with ``n_first`` = 2 `robust` fell
-behind Simultaneous at eta = 0. Tried and dropped: letting P's update reuse T's executed
+stream starts 2 or 3 blocks late, where PI^BB-CMA takes off, and no test on the costs can
+shorten that much: at eta = 0 half the taught runs have not yet improved beyond the margin
+after 2 blocks (the trend test finds 21 of 50), so they look like eta = 0.4 runs, and with
+only 2 taught blocks `robust` fell behind Simultaneous at eta = 0 (``n_sure``). Tried and
+dropped: letting P's update reuse T's executed
 rollouts (its mean over both blocks, its covariance over its own samples only): early on T's
 pupil costs less than P's wide samples, so T's theta' took the weight and pulled P back to the
 start (behind PI^BB-CMA at 7 rollouts at eta = 0.4 instead of 4); and refusing T the blocks it
@@ -89,17 +95,24 @@ class RobustConfig:
     step of :func:`schedule`): z = 2 left `robust` beyond the bands behind Simultaneous at 8
     rollouts at eta = 0, z = 1.5 at 2; behind PI^BB-CMA at eta = 0.4 both at 5."""
     n_first: int = 3
-    """Taught blocks before the PS stream's first: the teacher gets the rollouts where the
-    paper's epsilon (0.6 x 0.95 per rollout) is highest (0.13 after 3 blocks of M = 10).
-    Measured as for ``z`` (with the trend test of :func:`schedule`): 2 left `robust` beyond
-    the bands behind Simultaneous at 26 rollouts at eta = 0, 4 of them beyond the family-wise
-    band (3: none) and behind PI^BB-CMA at 1 at eta = 0.4 (3: 4, none family-wise)."""
+    """Taught blocks at most before the PS stream's first: the teacher gets the rollouts where
+    the paper's epsilon (0.6 x 0.95 per rollout) is highest (0.13 after 3 blocks of M = 10)."""
+    n_sure: int = 2
+    """Of the ``n_first`` blocks, the ones every run starts with; each further one only while
+    the taught stream's costs point down at all (least-squares slope < 0, no margin). Measured
+    on cart-pole (50 runs, the shipped teacher, the trend test of :func:`schedule`; rollouts
+    where `robust` is beyond the per-rollout bands, in brackets beyond the family-wise band):
+    all 3 sure: behind PI^BB-CMA at 4 (0) at eta = 0.4, behind Simultaneous at 0 (0) at
+    eta = 0; 2 sure and no third block: 1 (0) and 26 (4); 2 sure, the third while falling:
+    0 (0) and 0 (0), the third block taught in 39 runs at eta = 0 and 23 at eta = 0.4."""
 
     def __post_init__(self) -> None:
         if self.z < 0:
             raise ValueError(f"z must be >= 0, got {self.z}")
         if self.n_first < 1:
             raise ValueError(f"n_first must be >= 1, got {self.n_first}")
+        if self.n_sure < 1:
+            raise ValueError(f"n_sure must be >= 1, got {self.n_sure}")
 
 
 @dataclass(frozen=True)
@@ -180,14 +193,15 @@ def with_block(sums: FloatArray, costs: FloatArray) -> FloatArray:
     return out
 
 
-def improving(config: RobustConfig, sums: FloatArray) -> BoolArray:
+def improving(config: RobustConfig, sums: FloatArray, *, z: float | None = None) -> BoolArray:
     """Whether a stream's costs fall beyond the margin ``(n_runs,)``, from its trend sums.
 
     Ordinary least squares of cost on rollout index over the stream's rollouts so far: slope
     b = Cxy / Cxx (C the centred sums), standard error sqrt(s^2 / Cxx) with the residual
-    variance s^2 = (Cyy - b Cxy) / (n - 2); improving where -b > z se. Fewer than 3 rollouts,
-    or costs that never varied: not improving.
+    variance s^2 = (Cyy - b Cxy) / (n - 2); improving where -b > z se (``z``: the config's
+    unless given). Fewer than 3 rollouts, or costs that never varied: not improving.
     """
+    margin = config.z if z is None else z
     n, sx, sxx, sy, sxy, syy = (sums[:, i] for i in range(6))
     with np.errstate(divide="ignore", invalid="ignore"):
         cxx = sxx - sx * sx / n
@@ -195,7 +209,7 @@ def improving(config: RobustConfig, sums: FloatArray) -> BoolArray:
         slope = cxy / cxx
         resid = np.maximum(syy - sy * sy / n - slope * cxy, 0.0) / (n - 2)
         se = np.sqrt(resid / cxx)
-        out: BoolArray = (n >= 3) & (-slope > config.z * se)
+        out: BoolArray = (n >= 3) & (-slope > margin * se)
     return out
 
 
@@ -211,8 +225,10 @@ def schedule(
         count: ``(n_runs, 2)`` blocks each stream has run.
         trend: ``(n_runs, 6)`` the taught stream's trend sums (:func:`with_block`).
     """
-    early = count[:, TAUGHT] < config.n_first
     no_ps = count[:, PS] == 0
+    sure = count[:, TAUGHT] < min(config.n_sure, config.n_first)
+    trial = no_ps & (count[:, TAUGHT] < config.n_first) & improving(config, trend, z=0.0)
+    early = sure | trial
     leader, wait = patience(config, np.where((early | no_ps)[:, None, None], 0.0, last))
     behind = ~no_ps & (leader == PS)
     far_ahead = ~no_ps & (leader == TAUGHT) & (wait >= 2)

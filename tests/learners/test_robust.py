@@ -123,6 +123,23 @@ def test_the_teacher_gets_the_first_blocks_then_has_to_keep_improving():
                      [1, 0], [3, 1], rising) == [False]  # fmt: skip
 
 
+def test_blocks_after_the_sure_ones_go_on_while_the_costs_point_down_at_all():
+    cfg = RobustConfig(z=2.0, n_first=3, n_sure=2)
+    # After the 2 sure blocks FLAT's slope is -0.214: below 0, though not beyond z = 2 (t 0.81):
+    # the 3rd block is taught; with rising costs (slope +0.19) it is P's.
+    rising = _sums(START + [-4.0, -4.0, -2.0, -2.0])
+    assert _schedule(cfg, [-3.0, -5.0, -7.0, -3.0], NAN, [0, 2], [2, 0], FLAT) == [True]
+    assert _schedule(cfg, [-4.0, -4.0, -2.0, -2.0], NAN, [0, 2], [2, 0], rising) == [False]
+    # After n_first = 3 blocks the margin applies again (t 0.81 < 2): P's first block.
+    assert _schedule(cfg, [-3.0, -5.0, -7.0, -3.0], NAN, [0, 3], [3, 0], FLAT) == [False]
+    # Once P has run, no block is taught for the slope alone: a level race needs the margin.
+    assert _schedule(cfg, START, [-3.0, -5.0, -7.0, -5.0], [0, 1], [2, 1], FLAT) == [False]
+    # n_sure above n_first: only n_first sure blocks; then the margin decides (FALLING: T).
+    one = RobustConfig(z=2.0, n_first=1, n_sure=2)
+    assert _schedule(one, START, NAN, [0, 1], [1, 0], FALLING) == [True]
+    assert _schedule(one, START, NAN, [0, 1], [1, 0], FLAT) == [False]
+
+
 def test_a_stream_far_ahead_runs_and_the_laggard_waits_its_gap():
     cfg = RobustConfig(z=2.0, n_first=1)
     # T at -10 is 6 (4 spreads) ahead of P at -4, not improving (T_GOOD alone: slope +0.4): T
@@ -151,6 +168,8 @@ def test_config_rejects_impossible_races_and_plan_mismatched_blocks():
         RobustConfig(z=-1.0)
     with pytest.raises(ValueError, match="n_first"):
         RobustConfig(n_first=0)
+    with pytest.raises(ValueError, match="n_sure"):
+        RobustConfig(n_sure=0)
     with pytest.raises(ValueError, match="one block"):
         Plan(
             "robust",

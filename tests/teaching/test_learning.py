@@ -64,24 +64,27 @@ def _taught_blocks(curves, m=10):
 
 
 def test_robust_keeps_a_good_teacher_and_learns():
-    # eta = 0: the taught stream's costs fall in most runs (trend test), so after the three taught
-    # blocks (RobustConfig.n_first) most runs stay taught, and the hybrid learns to balance for
-    # long (a large improvement on the zero policy's ~-55, as for Simultaneous above).
+    # eta = 0: the taught stream's costs fall in most runs (trend test), so after the two sure
+    # taught blocks (RobustConfig.n_sure) most runs stay taught, and the hybrid learns to
+    # balance for long (a large improvement on the zero policy's ~-55, as for Simultaneous).
     curves = _run("robust", 80)
     taught = _taught_blocks(curves)
-    assert taught[:, :3].all()
+    assert taught[:, :2].all()
     assert taught[:, 3].sum() >= 5, taught.astype(int)
     assert curves.cost[:, -10:].mean() < -1000
 
 
-@pytest.mark.parametrize("eta", [0.4, 1.0])
-def test_robust_drops_a_wrong_teacher_for_policy_search(eta):
-    # eta = 0.4 (the taught stream stalls) and a consistently wrong teacher (eta = 1: it gets
-    # worse): after the three taught blocks most runs run policy search, without advice.
-    curves = _run("robust", 40, eta=eta)
-    taught = _taught_blocks(curves)
-    assert taught[:, :3].all()
-    assert taught[:, 3].sum() <= 2, taught.astype(int)
+def test_robust_drops_a_wrong_teacher_for_policy_search():
+    # A consistently wrong teacher (eta = 1: the costs rise) gets the two sure blocks and then
+    # hardly any; at eta = 0.4 (the taught stream stalls: its slope is below 0 by chance in
+    # about half the runs, which get a third block) policy search runs in blocks 3 and 4 of
+    # several runs, without advice.
+    wrong = _taught_blocks(_run("robust", 40, eta=1.0))
+    assert wrong[:, :2].all()
+    assert wrong[:, 2:4].sum() <= 2, wrong.astype(int)
+    stalled = _taught_blocks(_run("robust", 40, eta=0.4))
+    assert stalled[:, :2].all()
+    assert (~stalled[:, 2]).sum() >= 3 and (~stalled[:, 3]).sum() >= 3, stalled.astype(int)
 
 
 def test_robust_gives_the_same_bits_with_the_numpy_and_the_compiled_kernel(monkeypatch):

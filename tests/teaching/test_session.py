@@ -235,18 +235,19 @@ def test_sequential_refines_the_taught_policy_with_a_small_exploration():
 def test_robust_drops_a_harmful_teacher_and_then_ignores_his_keys():
     """A teacher pushing right at every tick topples the cart-pole sooner and sooner.
 
-    The robust hybrid (learners/robust.py) teaches its first ``n_first`` = 3 blocks of M = 10
-    rollouts; its taught stream's costs are then not falling (the trend test over its 30
-    rollouts), and policy search has not run, so the 4th block is the PS stream's: its
-    rollouts start from the untaught start weights' distribution and take no correction
-    (``ps_phase``, like Sequential's PS phase).
+    The robust hybrid (learners/robust.py) teaches its first ``n_sure`` = 2 blocks of M = 10
+    rollouts; its taught stream's costs then do not point down at all (the episodes got
+    shorter: the least-squares slope of the cost is positive), so it gets no third block, and
+    policy search has not run, so the 3rd block is the PS stream's: its rollouts start from the
+    untaught start weights' distribution and take no correction (``ps_phase``, like
+    Sequential's PS phase).
     """
     config = SessionConfig(agent="robust", seed=2, max_steps=200, n_samples=10)
     s = TeachingSession(config)
     phases, starts = [s.phase], [s.theta]  # of each episode, taken before it runs
     ended: list[EpisodeEnded] = []
     refused: list[FeedbackLogged] = []
-    while len(ended) < 40:
+    while len(ended) < 30:
         for e in s.handle(KeyDown("ArrowRight")):
             if isinstance(e, FeedbackLogged) and not e.is_applied:
                 refused.append(e)
@@ -256,13 +257,13 @@ def test_robust_drops_a_harmful_teacher_and_then_ignores_his_keys():
             ended += done
             phases.append(s.phase)
             starts.append(s.theta)
-    assert phases[:30] == ["simultaneous"] * 30 and phases[30:40] == ["ps"] * 10
-    assert [e.phase for e in ended] == phases[:40]
+    assert phases[:20] == ["simultaneous"] * 20 and phases[20:30] == ["ps"] * 10
+    assert [e.phase for e in ended] == phases[:30]
     steps = [e.n_steps for e in ended]
-    assert np.mean(steps[20:30]) < np.mean(steps[:10]), "the pushes made it worse"
-    assert sum(e.n_feedback for e in ended[30:40]) == 0
-    assert {e.reason for e in refused} == {"ps_phase"} and len(refused) >= sum(steps[30:40]) - 10
-    for e, start in zip(ended[30:40], starts[30:40], strict=True):  # no correction moved them
+    assert np.mean(steps[10:20]) < np.mean(steps[:10]), "the pushes made it worse"
+    assert sum(e.n_feedback for e in ended[20:30]) == 0
+    assert {e.reason for e in refused} == {"ps_phase"} and len(refused) >= sum(steps[20:30]) - 10
+    for e, start in zip(ended[20:30], starts[20:30], strict=True):  # no correction moved them
         np.testing.assert_array_equal(e.theta, start)
     assert SessionConfig.from_dict(config.to_dict()).agent == "robust"
 
