@@ -104,7 +104,13 @@ class RobustConfig:
     where `robust` is beyond the per-rollout bands, in brackets beyond the family-wise band):
     all 3 sure: behind PI^BB-CMA at 4 (0) at eta = 0.4, behind Simultaneous at 0 (0) at
     eta = 0; 2 sure and no third block: 1 (0) and 26 (4); 2 sure, the third while falling:
-    0 (0) and 0 (0), the third block taught in 39 runs at eta = 0 and 23 at eta = 0.4."""
+    0 (0) and 0 (0), the third block taught in 39 runs at eta = 0 and 23 at eta = 0.4. With
+    master seed 1 instead of 0, 3 sure: 13 (2) and 0 (0); 2 sure and the third while falling:
+    27 (0) and 2 (0). So the per-rollout counts move with the seed as much as with the rule,
+    and the mean gap to PI^BB-CMA over rollouts 21-150 at eta = 0.4 favours one rule on one
+    seed and the other on the other (seed 0: -65 vs +104, seed 1: +261 vs +157); 2 is the
+    default because it is the only setting measured that stays inside the family-wise band at
+    both seeds and both targets. 3 gives the rule with three sure blocks."""
 
     def __post_init__(self) -> None:
         if self.z < 0:
