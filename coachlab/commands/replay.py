@@ -64,6 +64,6 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"the session was recorded with coachlab {recorded} and replayed with {__version__}: "
             "CHANGELOG.md lists the changes that alter what a seed and the same inputs give; "
-            f"replay it with the version that recorded it (pip install coachlab=={recorded})"
+            f"replay it with coachlab {recorded}, the version that recorded it"
         )
     return 0 if n_bad == 0 else 1

@@ -343,7 +343,7 @@ def test_episode_logging_to_sqlite_and_replay_cli(tmp_path):
     assert out.returncode == 1, out.stdout + out.stderr
     assert "1 episodes differ" in out.stdout
     assert f"recorded with coachlab 0.0.9 and replayed with {__version__}" in out.stdout
-    assert "pip install coachlab==0.0.9" in out.stdout
+    assert "replay it with coachlab 0.0.9" in out.stdout
 
 
 def test_free_sessions_setting(tmp_path):
