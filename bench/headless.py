@@ -270,12 +270,15 @@ def compiled_split(name: str, n_obs: int = 20_000, repeats: int = 3) -> dict[str
         obs.append(task.observe(states))
     observations = np.ascontiguousarray(np.concatenate(obs)[:n_obs], dtype=np.float64)
     centres, n_centres, widths = grid.padded_centres, grid.n_centres_array, grid.width_array
+    periods = grid.period_array
     # The policy cycles over a few feature vectors, so that they stay in cache as the kernel's
     # one feature vector does (a table of n_obs of them would measure memory instead).
     feats = grid(observations[:POLICY_FEATURE_ROWS])
-    features_loop(observations[:2], centres, n_centres, widths)
+    features_loop(observations[:2], centres, n_centres, widths, periods)
     policy_loop(feats, theta, low, high, 2)
-    f_rate = _best(lambda: features_loop(observations, centres, n_centres, widths), repeats)
+    f_rate = _best(
+        lambda: features_loop(observations, centres, n_centres, widths, periods), repeats
+    )
     p_rate = _best(lambda: policy_loop(feats, theta, low, high, n_obs), repeats)
     physics = physics_rate(name, "numba", repeats=repeats)
     return {"features": 1 / f_rate[1], "policy": 1 / p_rate[1], "physics": 1 / physics[1]}
@@ -294,7 +297,7 @@ def _compiled_loops() -> tuple[Any, Any]:
         from coachlab.teaching.fastkernel import _dot, _features
 
         @numba.njit  # type: ignore[misc]
-        def features_loop(obs, centres, n_centres, widths):  # type: ignore[no-untyped-def]
+        def features_loop(obs, centres, n_centres, widths, periods):  # type: ignore[no-untyped-def]
             n_obs, n_dims = obs.shape
             n_f = 1
             for d in range(n_dims):
@@ -305,7 +308,7 @@ def _compiled_loops() -> tuple[Any, Any]:
             f = np.empty(n_f)  # one buffer, as in the kernel's row loop
             acc = 0.0
             for t in range(n_obs):
-                _features(obs[t], centres, n_centres, widths, fac, work, sizes, f)
+                _features(obs[t], centres, n_centres, widths, periods, fac, work, sizes, f)
                 acc += f[0]
             return float(n_obs) + 0.0 * acc
 

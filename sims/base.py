@@ -74,6 +74,10 @@ class TaskSpec:
         feature_low: Lower edge of the RBF centre grid per observed variable ``(n_obs,)``.
         feature_high: Upper edge of the RBF centre grid per observed variable ``(n_obs,)``.
         n_centres: Number of RBF centres per observed variable ``(n_obs,)``.
+        feature_periods: Period of each observed variable in its unit, None where it is not
+            periodic (an angle that wraps); empty: none is. A periodic variable's RBFs wrap
+            around (``learners.features.RBFGrid``), and then ``feature_high - feature_low``
+            must equal its period.
         aggregate: How per-step costs become the episode cost: "sum" or "mean".
         perfect_cost: The best achievable episode cost (for plots and docs).
         dt: Control period [s].
@@ -90,6 +94,7 @@ class TaskSpec:
     feature_low: tuple[float, ...]
     feature_high: tuple[float, ...]
     n_centres: tuple[int, ...]
+    feature_periods: tuple[float | None, ...] = ()
     aggregate: Literal["sum", "mean"] = "sum"
     perfect_cost: float = 0.0
     dt: float = DT

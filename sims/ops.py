@@ -57,10 +57,16 @@ def clip(x: Any, low: Any, high: Any) -> Any:
     return np.minimum(np.maximum(x, low), high)
 
 
+def wrap_period(x: Any, period: Any) -> Any:
+    """``x`` wrapped to (-period / 2, period / 2] (``period`` > 0, in the unit of ``x``)."""
+    half = 0.5 * period
+    return half - np.mod(half - x, period)
+
+
 def wrap(theta: Any) -> Any:
-    """Angles [rad] wrapped to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - theta, 2.0 * np.pi)
+    """Angles [rad] wrapped to (-pi, pi] (:func:`wrap_period` of 2 pi; 0.5 * 2 pi is pi exactly)."""
+    return wrap_period(theta, 2.0 * np.pi)
 
 
 #: The helpers a compiled kernel must provide (fastkernel registers numba versions of them).
-HELPERS = (exp, arctan2, arccos, where, clip, wrap)
+HELPERS = (exp, arctan2, arccos, where, clip, wrap_period, wrap)

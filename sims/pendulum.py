@@ -220,7 +220,12 @@ def step(params: PendulumParams, states: FloatArray, volts: FloatArray) -> Float
 class Pendulum(AlgebraTask):
     """The pendulum swing-up task (see module docstring). Features: 20 x 20 RBFs = 400.
 
-    The RBF grid spans theta over [-pi, pi] (the whole wrapped range) and theta_dot over the
+    The RBF grid is periodic in theta: 20 centres over one turn, -pi + k 2 pi / 20 (the goal
+    +pi = -pi is one), distances wrapped (``TaskSpec.feature_periods``). The goal sits on the
+    angle's wrap, and a non-periodic grid over [-pi, pi] gave the states just below and just past
+    the top disjoint features (overlap < 1e-21 at pi -+ 0.02 rad): two separately learned
+    policies that the wobble about the top switched between (issue 14: a learned policy's
+    voltage jumped by 2-7 V across the top). theta_dot spans the
     whole +-30 rad/s clip range: a swing-up passes the bottom at up to sqrt(4 m g l / J) = 21.8
     rad/s (the expert peaks at 21.4 rad/s) and a bang-bang policy reaches the 30 rad/s clip, so a
     narrower grid would leave the fast swings to the edge features.
@@ -243,6 +248,7 @@ class Pendulum(AlgebraTask):
             feature_low=(-np.pi, -p.speed_max),
             feature_high=(np.pi, p.speed_max),
             n_centres=(20, 20),
+            feature_periods=(2.0 * np.pi, None),
             aggregate="sum",
             perfect_cost=-float(p.max_steps),
             dt=p.dt,

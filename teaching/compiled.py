@@ -63,7 +63,8 @@ def advance_plain(
     low, high = task.spec.bounds_arrays
     compiled(
         task.algebra.coeffs, low, high, grid.padded_centres, grid.n_centres_array,
-        grid.width_array, np.ascontiguousarray(weights, dtype=np.float64), horizon,
+        grid.width_array, grid.period_array, np.ascontiguousarray(weights, dtype=np.float64),
+        horizon,
         ro.states, ro.totals, ro.n_steps, ro.failed, ro.last_action,
     )  # fmt: skip
 
@@ -99,9 +100,9 @@ def advance_compiled(compiled: Any, args: list[Any], coach: Coach | None) -> Non
 
 
 # Positions of the per-step arguments of the compiled row loop (see fastkernel.rows).
-NEWEST, KIND, GIVEN_H, GIVEN_ACTION, USE_GIVEN, HORIZON, N_FEEDBACK = 11, 16, 23, 24, 25, 26, 31
+NEWEST, KIND, GIVEN_H, GIVEN_ACTION, USE_GIVEN, HORIZON, N_FEEDBACK = 12, 17, 24, 25, 26, 27, 32
 # Positions of the COACH arrays and of the first of the rollout's arrays (rollout_args).
-THETA, PSI, HIST, ROLLOUT = 7, 9, 10, 27
+THETA, PSI, HIST, ROLLOUT = 8, 10, 11, 28
 
 
 def rollout_args(ro: Rollout) -> list[Any]:
@@ -162,6 +163,7 @@ def kernel_args(
         newest = np.zeros(n_rows, dtype=np.int64)
     return [
         alg.coeffs, tc, low, high, grid.padded_centres, grid.n_centres_array, grid.width_array,
+        grid.period_array,
         theta, coach is not None, psi, hist, newest, credit, e, beta, normalise,
         kind, t_theta, eps, eta, delay, give, flip, given_h, given_action, use_given,
         horizon, *rollout_args(ro),

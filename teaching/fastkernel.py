@@ -61,6 +61,7 @@ def _where(condition, a, b):  # type: ignore[no-untyped-def]
 
 
 register_jitable(ops.clip)
+register_jitable(ops.wrap_period)
 register_jitable(ops.wrap)
 
 _REGISTERED: set[Callable[..., Any]] = set()
@@ -73,6 +74,7 @@ def _features(
     centres: FloatArray,
     n_centres: Any,
     widths: FloatArray,
+    periods: FloatArray,
     fac: FloatArray,
     work: FloatArray,
     sizes: Any,
@@ -85,6 +87,8 @@ def _features(
         centres: ``(n_obs, n_max)`` centres (padded).
         n_centres: ``(n_obs,)`` centres per variable.
         widths: ``(n_obs,)`` widths.
+        periods: ``(n_obs,)`` period of each variable (0: not periodic); a periodic variable's
+            distance to a centre is wrapped to (-period / 2, period / 2] (``ops.wrap_period``).
         fac: ``(n_obs, n_max)`` scratch: the per-variable normalised Gaussians.
         work: ``(2, n_features)`` scratch for the tree's levels.
         sizes: ``(n_obs,)`` int64 scratch.
@@ -94,7 +98,10 @@ def _features(
     for d in range(n_dims):
         zmin = np.inf
         for i in range(n_centres[d]):
-            z = (obs[d] - centres[d, i]) / widths[d]
+            diff = obs[d] - centres[d, i]
+            if periods[d] > 0.0:
+                diff = ops.wrap_period(diff, periods[d])
+            z = diff / widths[d]
             fac[d, i] = z * z
             zmin = min(zmin, fac[d, i])
         tot = 0.0
@@ -312,6 +319,7 @@ def _plain_template(step: Any, cost: Any, failed: Any, observe: Any) -> Any:  # 
         centres: FloatArray,
         n_centres: Any,
         widths: FloatArray,
+        periods: FloatArray,
         theta: FloatArray,
         horizon: int,
         states: FloatArray,
@@ -349,7 +357,9 @@ def _plain_template(step: Any, cost: Any, failed: Any, observe: Any) -> Any:  # 
                     o = observe(c, s[k])
                     for i in range(n_obs):
                         obs[k, i] = o[i]
-                    _features(obs[k], centres, n_centres, widths, fac[k], work[k], sizes[k], f[k])
+                    _features(
+                        obs[k], centres, n_centres, widths, periods, fac[k], work[k], sizes[k], f[k]
+                    )
             # An idle lane sums its stale features with row 0's weights; nothing reads it.
             r0, r1 = max(row[0], 0), max(row[1], 0)
             r2, r3 = max(row[2], 0), max(row[3], 0)
@@ -416,6 +426,7 @@ def _template(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -> A
         centres: FloatArray,
         n_centres: Any,
         widths: FloatArray,
+        periods: FloatArray,
         theta: FloatArray,
         learn: bool,
         psi: FloatArray,
@@ -467,7 +478,7 @@ def _template(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -> A
                 o = observe(c, s)
                 for i in range(n_obs):
                     obs[i] = o[i]
-                _features(obs, centres, n_centres, widths, fac, work, sizes, f)
+                _features(obs, centres, n_centres, widths, periods, fac, work, sizes, f)
                 for j in range(n_a):
                     a[j] = min(max(_dot(f, th, j), low[j]), high[j])
                 if use_given_action:
@@ -610,8 +621,8 @@ def driver(algebra: TaskAlgebra) -> Any:
 def plain(algebra: TaskAlgebra) -> Any:
     """The task's compiled loop of rows that only act (no teacher, no learning).
 
-    See :func:`_plain_template`: ``plain(coeffs, low, high, centres, n_centres, widths, theta,
-    horizon, states, totals, n_steps, is_failed, last_action)``.
+    See :func:`_plain_template`: ``plain(coeffs, low, high, centres, n_centres, widths,
+    periods, theta, horizon, states, totals, n_steps, is_failed, last_action)``.
     """
     driver(algebra)
     key = (algebra.step, algebra.cost, algebra.failed, algebra.observe, algebra.expert)

@@ -120,6 +120,37 @@ def test_compiled_equals_numpy_with_scripted_corrections_and_actions(name):
         assert a[0].n_feedback.sum() > 0
 
 
+@pytest.mark.parametrize(
+    "grid",
+    [
+        RBFGrid.for_task(make("pendulum").spec),  # periodic in theta
+        RBFGrid((-1.0, -np.pi, 0.0), (1.0, np.pi, 3.0), (3, 5, 2), (None, 2 * np.pi, None)),
+        RBFGrid((0.0,), (3.0,), (3,), (3.0,)),
+    ],
+)
+def test_compiled_features_are_the_grids_bits_on_periodic_grids(grid):
+    from coachlab.teaching.fastkernel import _features
+
+    rng = np.random.default_rng(3)
+    n_obs = len(grid.low)
+    obs = rng.uniform(np.array(grid.low) - 7.0, np.array(grid.high) + 7.0, size=(2000, n_obs))
+    # The wrap's own edges: both ends of a period, a hair inside them, half a period past.
+    edges = [grid.low[0], grid.high[0], np.nextafter(grid.high[0], 0), grid.low[0] + 1e-12]
+    obs[: len(edges), 0] = edges
+    obs[len(edges), 0] = grid.high[0] + 0.5 * (grid.high[0] - grid.low[0])
+    expected = grid(obs)
+    fac = np.empty(grid.padded_centres.shape)
+    work = np.empty((2, grid.n_features))
+    sizes = np.empty(n_obs, dtype=np.int64)
+    f = np.empty(grid.n_features)
+    for r in range(obs.shape[0]):
+        _features(
+            obs[r], grid.padded_centres, grid.n_centres_array, grid.width_array,
+            grid.period_array, fac, work, sizes, f,
+        )  # fmt: skip
+        np.testing.assert_array_equal(f, expected[r])
+
+
 def test_numba_backend_refuses_a_python_callable_teacher():
     task = make("pendulum")
     grid = RBFGrid.for_task(task.spec)
