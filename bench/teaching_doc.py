@@ -500,7 +500,8 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
     lines = [
         "### Why it was slow at human pace (profile, virtual clock)",
         "",
-        f"`{profile['command']}`: the same session and teacher (COACH, eta = 0, the human-paced "
+        f"`{'` and `'.join(profile.get('commands', [profile['command']]))}`: the same session "
+        "and teacher (COACH, eta = 0, the human-paced "
         "teacher) on a virtual 50 Hz clock, no server: simulated minutes, no latency. "
         "'Action change' is the median change of the policy's action per applied press at the "
         "state it arrived in, alpha = |H| COACH's learning rate there after the press "
@@ -513,9 +514,13 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         "browser's do, except in the rows that say they are read in the judged frame (the "
         "simulated teacher's messages before issue 14's second pass; no browser can).",
         "",
-        "| task | variant | reached | median minutes | best cost (median) | presses/s | "
-        "advice dropped | action change per press | alpha | delay [steps] |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "'Policy alone' is the learned policy at the end run without presses from the starts "
+        "the teacher's own cost is averaged over ('-': not stored for that row).",
+        "",
+        "| task | variant | reached | median minutes | best cost (median) | policy alone "
+        "(median) | presses/s | advice dropped | action change per press | alpha | "
+        "delay [steps] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in profile["rows"]:
         runs = row["runs"]
@@ -530,7 +535,8 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         lines.append(
             f"| {row['task']} | {row['variant']} | {sum(m != math.inf for m in mins)} of "
             f"{len(runs)} | {'not reached' if med == math.inf else f'{med:.2f}'} | "
-            f"{median_of('best_cost'):.0f} | {median_of('presses_per_s'):.1f} | "
+            f"{median_of('best_cost'):.0f} | {_policy_alone(runs)} | "
+            f"{median_of('presses_per_s'):.1f} | "
             f"{dropped:.0f} % | {median_of('median_action_change'):.3g} | "
             f"{median_of('median_alpha'):.2f} | {_mean_delay(runs)} |"
         )
@@ -570,6 +576,12 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         "",
     ]
     return lines
+
+
+def _policy_alone(runs: list[dict[str, Any]]) -> str:
+    """Median cost of the learned policies run alone at the end ('-' where not stored)."""
+    costs = [r["policy_cost"] for r in runs if r.get("policy_cost") is not None]
+    return f"{float(np.median(costs)):.1f}" if costs else "-"
 
 
 def _mean_delay(runs: list[dict[str, Any]]) -> str:

@@ -6,13 +6,17 @@ The same :class:`~coachlab.teaching.session.TeachingSession` and
 per step (speed 1), every state frame goes to the teacher, and its key messages reach the session
 at the first tick at or after they are due. So there is no server latency and no machine load:
 minutes are simulated minutes, and a profile takes seconds. Per case it reports the minutes to
-the first full-length episode (as the live benchmark judges it), the presses per second, the
+the first full-length episode (as the live benchmark judges it), the learned policy's own cost at
+the end (run alone, no presses, from the starts the teacher's own cost is averaged over), the
+presses per second, the
 share of advice the rate limit dropped, and what one press does: the change of the policy's
 action at the state the press arrived in (median |f(s) . delta theta| per applied correction)
 and COACH's learning rate alpha = |H| at that state after the press.
 
-``python -m coachlab.bench.teaching_profile [--seeds 3] [--out docs/results/teaching.json]``
-stores the profile under ``"profile"``; ``python -m coachlab.bench.teaching_doc`` renders it.
+``python -m coachlab.bench.teaching_profile [--seeds 3] [--tasks cartpole,pendulum] [--merge]
+[--out docs/results/teaching.json]`` stores the profile under ``"profile"`` (with ``--merge`` the
+stored rows of the tasks not profiled now are kept, and each command is recorded);
+``python -m coachlab.bench.teaching_doc`` renders it.
 """
 
 from __future__ import annotations
@@ -42,7 +46,13 @@ from coachlab.teaching.events import (
 )
 from coachlab.teaching.live_teacher import KeyPress, LiveTeacher, LiveTeacherConfig
 from coachlab.teaching.session import SessionConfig, TeachingSession
-from coachlab.teaching.teachers import teacher_cost
+from coachlab.teaching.teachers import (
+    EVAL_SEED,
+    N_EVAL_STARTS,
+    rbf_teacher,
+    run_policy,
+    teacher_cost,
+)
 
 
 @dataclass(frozen=True)
@@ -93,6 +103,8 @@ VARIANTS: dict[str, tuple[Variant, ...]] = {
                 calibrated=True),
         Variant("calibrated, e = 3 V", {"error_magnitude": (3.0,)}, calibrated=True),
         Variant("calibrated, beta = 0.1", {"beta": 0.1}, calibrated=True),
+        Variant("calibrated, teacher with the paper's epsilon decay x 0.95 per episode",
+                teacher={"epsilon_decay": 0.95}, calibrated=True),
     ),
 }  # fmt: skip
 
@@ -172,8 +184,18 @@ def run_virtual(
                 minute = (k + 1) * dt * speed / 60.0
                 episodes.append({"minute": minute, "steps": e.n_steps, "cost": e.cost})
     n_presses = live.n_advice - live.n_dropped
+    # The learned policy alone (no presses), judged as the teacher's own cost is (teacher_cost).
+    task = session.task
+    alone = run_policy(
+        task,
+        grid,
+        rbf_teacher(session.theta, task),
+        N_EVAL_STARTS,
+        np.random.default_rng(EVAL_SEED),
+    )
     return {
         "episodes": episodes,
+        "policy_cost": float(np.mean(alone)),
         "n_presses": n_presses,
         "n_dropped": live.n_dropped,
         "presses_per_s": n_presses / (minutes * 60.0),
@@ -227,18 +249,24 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m coachlab.bench.teaching_profile")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--tasks", default="cartpole,pendulum")
+    p.add_argument("--merge", action="store_true", help="keep the stored rows of other tasks")
     p.add_argument("--out", type=Path, default=Path("docs/results/teaching.json"))
     args = p.parse_args(argv)
     minutes = {"cartpole": 3.0, "pendulum": 2.0}
+    tasks = args.tasks.split(",")
     rows = []
-    for task in args.tasks.split(","):
+    for task in tasks:
         rows += profile(task, list(range(args.seeds)), minutes.get(task, 3.0))
     stored = json.loads(args.out.read_text()) if args.out.exists() else {}
-    stored["profile"] = {
-        "command": f"python -m coachlab.bench.teaching_profile --seeds {args.seeds} "
-        f"--tasks {args.tasks}",
-        "rows": rows,
-    }
+    command = f"python -m coachlab.bench.teaching_profile --seeds {args.seeds} --tasks {args.tasks}"
+    commands = [command + (" --merge" if args.merge else "")]
+    old = stored.get("profile")
+    if args.merge and old is not None:
+        kept = [r for r in old["rows"] if r["task"] not in tasks]
+        # Commands that profiled the kept tasks stay on record, in the order they ran.
+        commands = [c for c in old.get("commands", [old["command"]]) if kept] + commands
+        rows = kept + rows
+    stored["profile"] = {"command": " and ".join(commands), "commands": commands, "rows": rows}
     args.out.write_text(json.dumps(stored, indent=1))
 
 
