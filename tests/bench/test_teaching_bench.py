@@ -75,6 +75,30 @@ def test_profile_drives_the_session_on_a_virtual_clock():
     assert run_virtual(config, HUMAN, 0.2, seed=0) == a  # a virtual clock: deterministic
 
 
+def test_profile_merge_keeps_the_other_tasks_rows_and_their_command(tmp_path, monkeypatch):
+    import json
+
+    from coachlab.bench import teaching_profile
+
+    def fake(task, seeds, minutes):
+        return [{"task": task, "variant": "new", "minutes": minutes, "runs": []}]
+
+    monkeypatch.setattr(teaching_profile, "profile", fake)
+    out = tmp_path / "teaching.json"
+    old_rows = [{"task": t, "variant": "old", "minutes": 1.0, "runs": []} for t in ("a", "b")]
+    out.write_text(json.dumps({"live": {}, "profile": {"command": "first", "rows": old_rows}}))
+    teaching_profile.main(["--tasks", "b", "--seeds", "1", "--merge", "--out", str(out)])
+    stored = json.loads(out.read_text())
+    assert stored["live"] == {}
+    prof = stored["profile"]
+    assert [(r["task"], r["variant"]) for r in prof["rows"]] == [("a", "old"), ("b", "new")]
+    again = "python -m coachlab.bench.teaching_profile --seeds 1 --tasks b --merge"
+    assert prof["commands"] == ["first", again]
+    # Without --merge the profile is replaced whole.
+    teaching_profile.main(["--tasks", "b", "--seeds", "1", "--out", str(out)])
+    assert [r["task"] for r in json.loads(out.read_text())["profile"]["rows"]] == ["b"]
+
+
 def test_summary_per_credit_with_the_range_of_the_seeds_that_reached():
     rows = [
         {"task": "pendulum", "agent": "coach", "eta": 0.0, "credit": c, "minutes_to_full": m}
