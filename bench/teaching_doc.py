@@ -650,7 +650,8 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
     lines = [
         "### Why it was slow at human pace (profile, virtual clock)",
         "",
-        f"`{profile['command']}`: the same session and teacher (COACH, eta = 0, the human-paced "
+        f"`{'` and `'.join(profile.get('commands', [profile['command']]))}`: the same session "
+        "and teacher (COACH, eta = 0, the human-paced "
         "teacher) on a virtual 50 Hz clock, no server: simulated minutes, no latency. "
         "'Action change' is the median change of the policy's action per applied press at the "
         "state it arrived in, alpha = |H| COACH's learning rate there after the press "
@@ -663,9 +664,13 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         "browser's do, except in the rows that say they are read in the judged frame (the "
         "simulated teacher's messages before issue 14's second pass; no browser can).",
         "",
-        "| task | variant | reached | median minutes | best cost (median) | presses/s | "
-        "advice dropped | action change per press | alpha | delay [steps] |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "'Policy alone' is the learned policy at the end run without presses from the starts "
+        "the teacher's own cost is averaged over ('-': not stored for that row).",
+        "",
+        "| task | variant | reached | median minutes | best cost (median) | policy alone "
+        "(median) | presses/s | advice dropped | action change per press | alpha | "
+        "delay [steps] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in profile["rows"]:
         runs = row["runs"]
@@ -680,7 +685,8 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         lines.append(
             f"| {row['task']} | {row['variant']} | {sum(m != math.inf for m in mins)} of "
             f"{len(runs)} | {'not reached' if med == math.inf else f'{med:.2f}'} | "
-            f"{median_of('best_cost'):.0f} | {median_of('presses_per_s'):.1f} | "
+            f"{median_of('best_cost'):.0f} | {_policy_alone(runs)} | "
+            f"{median_of('presses_per_s'):.1f} | "
             f"{dropped:.0f} % | {median_of('median_action_change'):.3g} | "
             f"{median_of('median_alpha'):.2f} | {_mean_delay(runs)} |"
         )
@@ -713,13 +719,33 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         "is COACH's own limit: even the delay-free teacher with immediate credit leaves its "
         "pupil short of the teacher's own cost after 2 minutes (12 episodes of 10 s). Its "
         "pupil swings up as fast as the teacher but holds the top less tightly, and the cost "
-        "-(theta/pi)^4 charges about 4 |theta - pi| / pi per step for the offset; a smaller "
-        "or larger e and a smaller beta do not close it (the last rows). The virtual clock "
+        "-(theta/pi)^4 charges about 4 |theta - pi| / pi per step for the offset. Part of "
+        "that was the feature grid: the goal theta = pi sits on the angle's wrap, and a grid "
+        "over [-pi, pi] that is not periodic gave the states just below and just past the "
+        "top disjoint features, two policies learned apart that the wobble about the top "
+        "switched between (a learned policy's voltage jumped by volts across the top); the "
+        "grid is now periodic in theta (`TaskSpec.feature_periods`), which the rows above "
+        "are measured with. What is left is the size of a sign-only correction against the "
+        "precision a hold needs: the weight stays within d of the top only if the voltage "
+        "there is within (m g l R / K) d of the teacher's, 0.016 V for d = 0.004 rad "
+        "(about 2 of cost over a 440-step hold), while a press moves it by a share of e and "
+        "a delayed teacher's presses overshoot. With the calibrated credit the pupil's "
+        "policy run alone at the end does better than its best taught episode (the presses "
+        "disturb the hold) but stays short of the teacher too, and a smaller or larger e, a "
+        "smaller beta and the paper's epsilon "
+        "decay (fewer presses in later episodes) do not close it (the last rows). "
+        "The virtual clock "
         "gives every step a frame (the live benchmark at speed S gives one per S steps), so "
         "its teacher wants more advice and the rate limit drops a larger share.",
         "",
     ]
     return lines
+
+
+def _policy_alone(runs: list[dict[str, Any]]) -> str:
+    """Median cost of the learned policies run alone at the end ('-' where not stored)."""
+    costs = [r["policy_cost"] for r in runs if r.get("policy_cost") is not None]
+    return f"{float(np.median(costs)):.1f}" if costs else "-"
 
 
 def _mean_delay(runs: list[dict[str, Any]]) -> str:
