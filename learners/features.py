@@ -87,9 +87,17 @@ class RBFGrid:
         object.__setattr__(self, "_widths", np.asarray(widths, dtype=np.float64))
 
     @classmethod
-    def for_task(cls, spec: TaskSpec) -> RBFGrid:
-        """The grid a task's spec asks for."""
-        return cls(spec.feature_low, spec.feature_high, spec.n_centres, spec.feature_periods)
+    def for_task(cls, spec: TaskSpec, *, periodic: bool = True) -> RBFGrid:
+        """The grid a task's spec asks for.
+
+        Args:
+            spec: The task's spec.
+            periodic: Wrap the variables the spec calls periodic (``feature_periods``); False
+                gives the plain grid over the same edges, as before the periods existed (the
+                live sessions logged then replay with it).
+        """
+        periods = spec.feature_periods if periodic else ()
+        return cls(spec.feature_low, spec.feature_high, spec.n_centres, periods)
 
     @property
     def padded_centres(self) -> FloatArray:

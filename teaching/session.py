@@ -136,7 +136,7 @@ class TeachingSession:
         spec = self.task.spec
         self.keymap: KeyMap = keymap_for(self.task)
         self._rng = np.random.default_rng(config.seed)
-        self._grid = RBFGrid.for_task(spec)
+        self._grid = RBFGrid.for_task(spec, periodic=config.periodic_features)
         self._low, self._high = spec.action_bounds
         self._horizon = config.max_steps or spec.max_steps
         n_features, n_action = self._grid.n_features, spec.n_action

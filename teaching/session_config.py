@@ -58,6 +58,10 @@ class SessionConfig:
     in the state the person pressed about: the frame on screen at the press (the key message's
     ``frame_id``), less the calibrated reaction delay when the session has one, not in the state
     when it arrives. False: the arrival state."""
+    periodic_features: bool = True
+    """The RBF grid wraps the task's periodic variables (``TaskSpec.feature_periods``: the
+    pendulum's angle, whose goal sits on the wrap). False: the plain grid over the same edges,
+    with which sessions logged before the option existed ran (and replay)."""
     n_coach_episodes: int = 30
     """Sequential: COACH episodes before policy search (paper: 30 for real users)."""
     search_method: Method = "pibb-cma"
@@ -140,6 +144,7 @@ class SessionConfig:
         # Sessions stored before the field existed ran the paper's step: replay them with it.
         values.setdefault("normalised_model", False)
         values.setdefault("keys_at_seen_state", False)
+        values.setdefault("periodic_features", False)
         if values.get("error_magnitude") is not None:
             values["error_magnitude"] = tuple(float(e) for e in values["error_magnitude"])
         return cls(**values)

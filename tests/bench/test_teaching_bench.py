@@ -140,3 +140,27 @@ def test_calibrated_case_teaches_with_the_servers_estimate(tmp_path):
     assert cal["n_used"] == 12 and 0.25 <= cal["median_s"] <= 0.35
     assert session["session_delay"] == [cal["median_s"], cal["spread_s"]]
     assert "pendulum@speed 1" in json.loads((tmp_path / "t.json").read_text())["live"]
+
+
+@pytest.mark.parametrize(("speed", "refused"), [(1, False), (2.5, False), (3, True), (4, True)])
+def test_calibrated_credit_is_refused_where_the_scaled_teacher_anticipates(
+    speed, refused, tmp_path, capsys, monkeypatch
+):
+    # The teacher reacts after 300 +- 50 ms (uniform) of simulated time, i.e. 250 / speed ms of
+    # wall time at the fastest; the calibration discards reactions under 100 ms (Luce 1986), so
+    # up to speed 2.5 it can be calibrated and beyond not.
+    class ServerStarted(Exception):
+        pass
+
+    def no_server(*args, **kwargs):
+        raise ServerStarted
+
+    monkeypatch.setattr("coachlab.bench.teaching.ServerThread", no_server)
+    argv = ["--speed", str(speed), "--credits", "calibrated", "--out", str(tmp_path / "t.json")]
+    with pytest.raises((SystemExit, ServerStarted)) as exc:
+        main(argv)
+    if refused:
+        assert exc.type is SystemExit and exc.value.code == 2
+        assert "anticipations" in capsys.readouterr().err
+    else:
+        assert exc.type is ServerStarted  # got past the check, to the server

@@ -386,6 +386,29 @@ def test_a_state_dependent_key_is_read_in_the_state_the_person_saw():
     assert not old.keys_at_seen_state and not old.normalised_model
 
 
+def test_pendulum_features_wrap_at_the_top_and_stored_sessions_keep_the_plain_grid():
+    # Just below the top (pi - 0.02) and just past it (wrapped: -pi + 0.02) are 0.04 rad apart.
+    states = np.array([[np.pi - 0.02, 0.0], [-np.pi + 0.02, 0.0]])
+
+    def theta_factors(config):
+        session = TeachingSession(config)
+        return session._grid.factors(session.task.observe(states))[0]
+
+    wrapped = theta_factors(SessionConfig(task="pendulum", seed=0))
+    # Periodic: 20 centres -pi + k 2 pi / 20; both states are 0.02 rad from the centre -pi = pi
+    # (k = 0) and mirror each other about it (k <-> 20 - k).
+    assert wrapped.argmax(axis=1).tolist() == [0, 0]
+    np.testing.assert_allclose(wrapped[0], np.roll(wrapped[1][::-1], 1), rtol=1e-12)
+    plain = theta_factors(SessionConfig(task="pendulum", seed=0, periodic_features=False))
+    # Plain grid: centres linspace(-pi, pi, 20); the states sit at the two ends, width 2 pi / 19,
+    # so they share nothing (the far end is 19 widths away: exp(-0.5 19^2) ~ 1e-79).
+    assert plain.argmax(axis=1).tolist() == [19, 0]
+    assert np.minimum(plain[0], plain[1]).sum() < 1e-15
+    # Configs stored before the option existed replay with the plain grid.
+    assert not SessionConfig.from_dict({"task": "pendulum"}).periodic_features
+    assert SessionConfig.from_dict(SessionConfig(task="pendulum").to_dict()).periodic_features
+
+
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
 def test_speed_moves_a_calibrated_window_and_replays(backend):
     if backend == "numba":
