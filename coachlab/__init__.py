@@ -6,7 +6,7 @@ convention for third-party envs), so ``gymnasium.make("coachlab/CartPole-v0")`` 
 only imported when an environment is made.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 
 def register_envs() -> None:
