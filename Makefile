@@ -33,8 +33,12 @@ check: $(STAMP)
 		-p coachlab.sims -p coachlab.learners -p coachlab.teaching
 	cd build/lint && PYTHONPATH=. ../../$(BIN)/lint-imports --config ../../pyproject.toml
 
+# The suite mostly waits (servers, browsers, PostgreSQL, subprocesses), so it runs on more
+# pytest-xdist workers than cores; a test file stays on one worker, which shares its module
+# fixtures (servers, clusters, the browser). PYTEST_XDIST= runs it in one process.
+PYTEST_XDIST ?= -n 4 --dist loadfile
 test: $(STAMP) check
-	PYTHONASYNCIODEBUG=1 $(BIN)/python -m pytest $(PYTEST_ARGS)
+	PYTHONASYNCIODEBUG=1 $(BIN)/python -m pytest $(PYTEST_XDIST) $(PYTEST_ARGS)
 
 # Every benchmark section -> bench/report.json + bench/report.md, then the generated block of
 # docs/performance.md (BENCH_ARGS=--quick for a seconds-long smoke run into BENCH_OUT).

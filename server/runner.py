@@ -22,15 +22,22 @@ class ServerThread:
     """uvicorn serving ``create_app(settings)`` in a daemon thread; a context manager.
 
     Attributes:
-        settings: The app's settings (``port`` 0 is replaced by a free port).
+        settings: The app's settings (``port`` 0 is replaced by the port the OS assigned).
         url: ``http://host:port``.
     """
 
     def __init__(self, settings: Settings, *, log_level: str = "warning") -> None:
         import uvicorn  # noqa: PLC0415
 
+        # With port 0 the listening socket is bound here and handed to uvicorn: a port that was
+        # only found free (free_port) can be taken by another process before uvicorn binds it,
+        # which parallel test workers and benchmarks starting servers at once do.
+        self._sockets: list[socket.socket] | None = None
         if settings.port == 0:
-            settings = settings.model_copy(update={"port": free_port(settings.host)})
+            sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            sock.bind((settings.host, 0))
+            self._sockets = [sock]
+            settings = settings.model_copy(update={"port": int(sock.getsockname()[1])})
         self.settings = settings
         self.app = create_app(settings)
         config = uvicorn.Config(
@@ -47,7 +54,9 @@ class ServerThread:
             forwarded_allow_ips=settings.forwarded_allow_ips,
         )
         self.server = uvicorn.Server(config)
-        self._thread = threading.Thread(target=self.server.run, name="uvicorn", daemon=True)
+        self._thread = threading.Thread(
+            target=self.server.run, args=(self._sockets,), name="uvicorn", daemon=True
+        )
         self.url = f"http://{settings.host}:{settings.port}"
 
     @property
@@ -73,6 +82,8 @@ class ServerThread:
         """Shut down gracefully (runs the lifespan's shutdown: sessions stop, the log flushes)."""
         self.server.should_exit = True
         self._thread.join(timeout)
+        for sock in self._sockets or []:
+            sock.close()
 
     def __enter__(self) -> ServerThread:
         return self.start()

@@ -6,6 +6,11 @@ every recorded figure there with the test's docstring and outcome; ``python -m
 coachlab.bench.reliability`` runs those tests that way and renders ``docs/reliability.md`` from
 the file, so no number in that document is typed by hand.
 
+Tests marked ``exclusive`` run alone when the suite runs on pytest-xdist workers (``make test``):
+load tests whose real-time clients need the machine to keep up wait until the other workers'
+running tests end, and those workers start no test until they are done (a readers-writer lock
+on a file the run's workers share).
+
 ``pg_url`` / ``new_pg_db``: a throwaway PostgreSQL cluster for the tests that need one (one
 per test module); skips with the reason when PostgreSQL's binaries (Debian package
 ``postgresql``) or the ``psycopg`` driver are missing (``.ci/run`` installs both).
@@ -13,6 +18,8 @@ per test module); skips with the reason when PostgreSQL's binaries (Debian packa
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import glob
 import importlib.util
 import json
@@ -34,27 +41,67 @@ _RECORDED: dict[str, dict[str, Any]] = {}
 @pytest.fixture
 def figures(request: pytest.FixtureRequest):
     """Record measured numbers of this test: ``figures(n_sent=..., n_lost=0)``."""
-    entry = _RECORDED.setdefault(
-        request.node.nodeid,
-        {"doc": (request.node.function.__doc__ or "").strip(), "figures": {}, "outcome": None},
-    )
+    # Carried in the test's reports (user_properties): under pytest-xdist the reports reach the
+    # controller, which alone writes the file, so the workers' figures end up in one place.
+    values: dict[str, Any] = {}
+    doc = (request.node.function.__doc__ or "").strip()
+    request.node.user_properties.append(("figures", {"doc": doc, "figures": values}))
 
-    def record(**values: Any) -> None:
-        entry["figures"].update(values)
+    def record(**new: Any) -> None:
+        values.update(new)
 
     return record
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:
-    entry = _RECORDED.get(report.nodeid)
-    if entry is not None and (report.when == "call" or report.outcome != "passed"):
-        entry["outcome"] = report.outcome
+    for name, value in report.user_properties:
+        if name == "figures":
+            entry = _RECORDED.setdefault(report.nodeid, {**value, "outcome": None})
+            entry["figures"] = value["figures"]
+            if report.when == "call" or report.outcome != "passed":
+                entry["outcome"] = report.outcome
 
 
 def pytest_sessionfinish(session: pytest.Session) -> None:
     out = os.environ.get("COACHLAB_FIGURES")
-    if out and _RECORDED:
+    is_xdist_worker = hasattr(session.config, "workerinput")
+    if out and _RECORDED and not is_xdist_worker:
         Path(out).write_text(json.dumps(_RECORDED, indent=1, sort_keys=True) + "\n")
+
+
+@contextlib.contextmanager
+def _run_lock(folder: Path, *, is_exclusive: bool) -> Iterator[None]:
+    """Hold the run's lock: shared by ordinary tests, alone by an ``exclusive`` one.
+
+    A turnstile in front of the lock keeps a waiting exclusive test from being starved: once it
+    holds the turnstile, no worker takes the shared lock anew (flock alone would let the other
+    workers' overlapping tests hold it for ever).
+    """
+    with (
+        (folder / "turnstile.lock").open("a") as turnstile,
+        (folder / "tests.lock").open("a") as tests,
+    ):
+        fcntl.flock(turnstile, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(tests, fcntl.LOCK_EX if is_exclusive else fcntl.LOCK_SH)
+        finally:
+            if not is_exclusive:
+                fcntl.flock(turnstile, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(tests, fcntl.LOCK_UN)
+            fcntl.flock(turnstile, fcntl.LOCK_UN)
+
+
+@pytest.hookimpl(wrapper=True, tryfirst=True)  # outermost: waiting is not the test's timeout
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
+    if not hasattr(item.config, "workerinput"):  # one process: every test runs alone anyway
+        return (yield)
+    # Every worker's base temp dir is popen-gw<N> in the one folder of this run.
+    folder = item.config._tmp_path_factory.getbasetemp().parent
+    with _run_lock(folder, is_exclusive=item.get_closest_marker("exclusive") is not None):
+        return (yield)
 
 
 BINARIES = sorted(glob.glob("/usr/lib/postgresql/*/bin"))

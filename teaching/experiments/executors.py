@@ -282,7 +282,10 @@ class WorkerPool:
                 collect()
                 for fut in done:
                     block, curves = fut.result()
-                    job.progress(block.n_rollouts(job.spec) - reported.pop(block.name))
+                    # Nothing to top up when every count already arrived (a progress sink
+                    # is told only of rollouts done, never of 0).
+                    if (rest := block.n_rollouts(job.spec) - reported.pop(block.name)) > 0:
+                        job.progress(rest)
                     job.finish(block, curves)
         finally:
             if futures:

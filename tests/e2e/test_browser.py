@@ -22,7 +22,9 @@ ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 def start_session(srv: ServerThread, **body) -> str:
     import httpx
 
-    r = httpx.post(srv.url + "/api/sessions", json={"task": "cartpole", "seed": 5, **body})
+    # The first session of a server with 3-D views waits for the view process to start.
+    body = {"task": "cartpole", "seed": 5, **body}
+    r = httpx.post(srv.url + "/api/sessions", json=body, timeout=60)
     assert r.status_code == 201, r.text
     return r.json()["session_id"]
 

@@ -147,6 +147,7 @@ def _logged_seqs(db: Path, sid: str) -> set[int]:
 
 
 @pytest.mark.reliability
+@pytest.mark.exclusive
 @pytest.mark.timeout(180)
 def test_load_30_sessions_every_key_sent_is_acked_and_stored(tmp_path, figures):
     """Load: 30 live sessions through a real server process, each pressing about 20 keys/s
@@ -191,6 +192,7 @@ def test_load_30_sessions_every_key_sent_is_acked_and_stored(tmp_path, figures):
 
 
 @pytest.mark.reliability
+@pytest.mark.exclusive
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize("also_the_writer", [False, True], ids=["server", "server+writer"])
 def test_kill_9_loses_no_key_that_was_reported_stored(tmp_path, also_the_writer, figures):
@@ -291,6 +293,7 @@ def _storm(url: str, n_rounds: int, out: dict[str, object]) -> None:
 
 
 @pytest.mark.reliability
+@pytest.mark.exclusive
 @pytest.mark.timeout(180)
 def test_reconnect_storm_loses_and_duplicates_nothing(tmp_path, figures):
     """Reconnect storm: 10 sessions, each reconnecting 15 times and dropping the TCP
