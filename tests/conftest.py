@@ -104,6 +104,29 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
         return (yield)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _kernels_compiled_once(request: pytest.FixtureRequest, tmp_path_factory) -> None:
+    """Under xdist, one worker compiles the tasks' kernels into numba's disk cache first.
+
+    From a cold cache (a fresh clone) every worker, and the warming child process of every
+    server they start (server/app.py ``_warm_kernels``), would compile the same kernels at once
+    (about 40 s of CPU each); behind this lock the first worker compiles them and the others
+    load them from the cache when they need them.
+    """
+    if not hasattr(request.config, "workerinput") or importlib.util.find_spec("numba") is None:
+        return
+    from coachlab.sims.registry import make, task_names  # noqa: PLC0415
+    from coachlab.teaching.episodes import warm_kernel  # noqa: PLC0415
+
+    folder = tmp_path_factory.getbasetemp().parent
+    with (folder / "kernels.lock").open("a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (folder / "kernels.warm").exists():
+            for name in task_names():
+                warm_kernel(make(name))
+            (folder / "kernels.warm").touch()
+
+
 BINARIES = sorted(glob.glob("/usr/lib/postgresql/*/bin"))
 
 
@@ -130,6 +153,7 @@ class PgCluster:
         if self.as_user:
             shutil.chown(self.root, "postgres")
         self.port = _free_port()
+        self.has_started = False
         subprocess.run(
             [*self.as_user, f"{self.bindir}/initdb", "-D", str(self.data), "-U", "coachlab",
              "--auth=trust"],
@@ -138,13 +162,25 @@ class PgCluster:
         self.url = f"postgresql+psycopg://coachlab@127.0.0.1:{self.port}/postgres"
 
     def start(self) -> None:
-        """Start the server and wait until it accepts connections."""
-        opts = f"-p {self.port} -k {self.root} -c listen_addresses=127.0.0.1 -c fsync=off"
-        subprocess.run(
-            [*self.as_user, f"{self.bindir}/pg_ctl", "-D", str(self.data), "-o", opts, "-w",
-             "-l", str(self.root / "log"), "start"],
-            check=True, capture_output=True,
-        )  # fmt: skip
+        """Start the server and wait until it accepts connections.
+
+        The first start moves to another free port if the one picked was taken meanwhile
+        (parallel test workers pick ports too); a restart keeps the port its clients know.
+        """
+        for attempt in range(3):
+            opts = f"-p {self.port} -k {self.root} -c listen_addresses=127.0.0.1 -c fsync=off"
+            run = subprocess.run(
+                [*self.as_user, f"{self.bindir}/pg_ctl", "-D", str(self.data), "-o", opts, "-w",
+                 "-l", str(self.root / "log"), "start"],
+                capture_output=True,
+            )  # fmt: skip
+            if run.returncode == 0:
+                self.has_started = True
+                return
+            if self.has_started or attempt == 2:
+                run.check_returncode()
+            self.port = _free_port()
+            self.url = f"postgresql+psycopg://coachlab@127.0.0.1:{self.port}/postgres"
 
     def stop(self) -> None:
         """Stop the server (fast: open connections are cut)."""

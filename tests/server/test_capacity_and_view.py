@@ -36,9 +36,15 @@ def test_the_session_past_capacity_gets_503_with_retry_after_and_the_others_run(
         assert "2 live sessions" in third.json()["detail"]
         sid = first.json()["session_id"]
         with connect(f"{srv.ws_url}/ws/teach/{sid}") as ws:
-            frames = [json.loads(ws.recv(timeout=5)) for _ in range(5)]
-        assert frames[0]["type"] == "hello"
-        assert [f["type"] for f in frames[1:]] == ["state"] * 4
+            hello = json.loads(ws.recv(timeout=5))
+            # `stored` comes whenever the log reaches the disk (docs/protocol.md), also between
+            # the first states when the writer is slow; every other frame is a state.
+            kinds: list[str] = []
+            while len(kinds) < 4:
+                if (kind := json.loads(ws.recv(timeout=5))["type"]) != "stored":
+                    kinds.append(kind)
+        assert hello["type"] == "hello"
+        assert kinds == ["state"] * 4
         assert srv.app.state.manager.get(sid).n_ticks > 0
 
 

@@ -62,7 +62,9 @@ def new_session(server, **body) -> str:
     return data["session_id"]
 
 
-def recv_until(ws, kind: str, timeout: float = 5.0, pred=lambda m: True) -> dict:
+def recv_until(ws, kind: str, timeout: float = 15.0, pred=lambda m: True) -> dict:
+    # The default bounds a wait on a loaded machine (the suite runs on parallel workers); the
+    # tests that mean a deadline pass their own.
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         msg = json.loads(ws.recv(timeout=deadline - time.monotonic()))
