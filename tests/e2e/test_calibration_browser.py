@@ -20,7 +20,9 @@ from coachlab.server.settings import Settings
 from coachlab.storage.db import open_engine
 from coachlab.storage.models import DelayCalibrationRow
 
-pytestmark = pytest.mark.browser
+# Exclusive: the delays measured include Playwright's own latency, bounded for a loaded 2-core
+# machine but not for one that also runs three other workers' tests.
+pytestmark = [pytest.mark.browser, pytest.mark.exclusive]
 
 FIXED_S = 0.25
 #: Playwright's detection (raf polling: up to one 16.7 ms frame, plus its round trip) and key
