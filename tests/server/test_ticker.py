@@ -96,7 +96,9 @@ def test_the_state_message_has_every_field_rounded_to_six_decimals():
     frame = live.session.frame()
     # Expected by hand: what json.dumps gave before, round(v, 6) per value.
     state = live.session.state
-    assert msg["type"] == "state" and msg["frame_id"] == frame.frame_id == 5
+    # The ticker may step once more between the poll that saw frame 5 and its stop (a loaded
+    # machine): the message is the session's last frame either way.
+    assert msg["type"] == "state" and msg["frame_id"] == frame.frame_id >= 5
     assert msg["state"] == [round(float(v), 6) for v in state]
     x, theta = float(state[0]), float(state[2])
     pole = msg["poses"]["/pole"]
