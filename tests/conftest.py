@@ -6,6 +6,11 @@ every recorded figure there with the test's docstring and outcome; ``python -m
 coachlab.bench.reliability`` runs those tests that way and renders ``docs/reliability.md`` from
 the file, so no number in that document is typed by hand.
 
+Tests marked ``exclusive`` run alone when the suite runs on pytest-xdist workers (``make test``):
+load tests whose real-time clients need the machine to keep up wait until the other workers'
+running tests end, and those workers start no test until they are done (a readers-writer lock
+on a file the run's workers share).
+
 ``pg_url`` / ``new_pg_db``: a throwaway PostgreSQL cluster for the tests that need one (one
 per test module); skips with the reason when PostgreSQL's binaries (Debian package
 ``postgresql``) or the ``psycopg`` driver are missing (``.ci/run`` installs both).
@@ -13,6 +18,8 @@ per test module); skips with the reason when PostgreSQL's binaries (Debian packa
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import glob
 import importlib.util
 import json
@@ -34,27 +41,90 @@ _RECORDED: dict[str, dict[str, Any]] = {}
 @pytest.fixture
 def figures(request: pytest.FixtureRequest):
     """Record measured numbers of this test: ``figures(n_sent=..., n_lost=0)``."""
-    entry = _RECORDED.setdefault(
-        request.node.nodeid,
-        {"doc": (request.node.function.__doc__ or "").strip(), "figures": {}, "outcome": None},
-    )
+    # Carried in the test's reports (user_properties): under pytest-xdist the reports reach the
+    # controller, which alone writes the file, so the workers' figures end up in one place.
+    values: dict[str, Any] = {}
+    doc = (request.node.function.__doc__ or "").strip()
+    request.node.user_properties.append(("figures", {"doc": doc, "figures": values}))
 
-    def record(**values: Any) -> None:
-        entry["figures"].update(values)
+    def record(**new: Any) -> None:
+        values.update(new)
 
     return record
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:
-    entry = _RECORDED.get(report.nodeid)
-    if entry is not None and (report.when == "call" or report.outcome != "passed"):
-        entry["outcome"] = report.outcome
+    for name, value in report.user_properties:
+        if name == "figures":
+            entry = _RECORDED.setdefault(report.nodeid, {**value, "outcome": None})
+            entry["figures"] = value["figures"]
+            if report.when == "call" or report.outcome != "passed":
+                entry["outcome"] = report.outcome
 
 
 def pytest_sessionfinish(session: pytest.Session) -> None:
     out = os.environ.get("COACHLAB_FIGURES")
-    if out and _RECORDED:
+    is_xdist_worker = hasattr(session.config, "workerinput")
+    if out and _RECORDED and not is_xdist_worker:
         Path(out).write_text(json.dumps(_RECORDED, indent=1, sort_keys=True) + "\n")
+
+
+@contextlib.contextmanager
+def _run_lock(folder: Path, *, is_exclusive: bool) -> Iterator[None]:
+    """Hold the run's lock: shared by ordinary tests, alone by an ``exclusive`` one.
+
+    A turnstile in front of the lock keeps a waiting exclusive test from being starved: once it
+    holds the turnstile, no worker takes the shared lock anew (flock alone would let the other
+    workers' overlapping tests hold it for ever).
+    """
+    with (
+        (folder / "turnstile.lock").open("a") as turnstile,
+        (folder / "tests.lock").open("a") as tests,
+    ):
+        fcntl.flock(turnstile, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(tests, fcntl.LOCK_EX if is_exclusive else fcntl.LOCK_SH)
+        finally:
+            if not is_exclusive:
+                fcntl.flock(turnstile, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(tests, fcntl.LOCK_UN)
+            fcntl.flock(turnstile, fcntl.LOCK_UN)
+
+
+@pytest.hookimpl(wrapper=True, tryfirst=True)  # outermost: waiting is not the test's timeout
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
+    if not hasattr(item.config, "workerinput"):  # one process: every test runs alone anyway
+        return (yield)
+    # Every worker's base temp dir is popen-gw<N> in the one folder of this run.
+    folder = item.config._tmp_path_factory.getbasetemp().parent
+    with _run_lock(folder, is_exclusive=item.get_closest_marker("exclusive") is not None):
+        return (yield)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _kernels_compiled_once(request: pytest.FixtureRequest, tmp_path_factory) -> None:
+    """Under xdist, one worker compiles the tasks' kernels into numba's disk cache first.
+
+    From a cold cache (a fresh clone) every worker, and the warming child process of every
+    server they start (server/app.py ``_warm_kernels``), would compile the same kernels at once
+    (about 40 s of CPU each); behind this lock the first worker compiles them and the others
+    load them from the cache when they need them.
+    """
+    if not hasattr(request.config, "workerinput") or importlib.util.find_spec("numba") is None:
+        return
+    from coachlab.sims.registry import make, task_names  # noqa: PLC0415
+    from coachlab.teaching.episodes import warm_kernel  # noqa: PLC0415
+
+    folder = tmp_path_factory.getbasetemp().parent
+    with (folder / "kernels.lock").open("a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (folder / "kernels.warm").exists():
+            for name in task_names():
+                warm_kernel(make(name))
+            (folder / "kernels.warm").touch()
 
 
 BINARIES = sorted(glob.glob("/usr/lib/postgresql/*/bin"))
@@ -83,6 +153,7 @@ class PgCluster:
         if self.as_user:
             shutil.chown(self.root, "postgres")
         self.port = _free_port()
+        self.has_started = False
         subprocess.run(
             [*self.as_user, f"{self.bindir}/initdb", "-D", str(self.data), "-U", "coachlab",
              "--auth=trust"],
@@ -91,13 +162,25 @@ class PgCluster:
         self.url = f"postgresql+psycopg://coachlab@127.0.0.1:{self.port}/postgres"
 
     def start(self) -> None:
-        """Start the server and wait until it accepts connections."""
-        opts = f"-p {self.port} -k {self.root} -c listen_addresses=127.0.0.1 -c fsync=off"
-        subprocess.run(
-            [*self.as_user, f"{self.bindir}/pg_ctl", "-D", str(self.data), "-o", opts, "-w",
-             "-l", str(self.root / "log"), "start"],
-            check=True, capture_output=True,
-        )  # fmt: skip
+        """Start the server and wait until it accepts connections.
+
+        The first start moves to another free port if the one picked was taken meanwhile
+        (parallel test workers pick ports too); a restart keeps the port its clients know.
+        """
+        for attempt in range(3):
+            opts = f"-p {self.port} -k {self.root} -c listen_addresses=127.0.0.1 -c fsync=off"
+            run = subprocess.run(
+                [*self.as_user, f"{self.bindir}/pg_ctl", "-D", str(self.data), "-o", opts, "-w",
+                 "-l", str(self.root / "log"), "start"],
+                capture_output=True,
+            )  # fmt: skip
+            if run.returncode == 0:
+                self.has_started = True
+                return
+            if self.has_started or attempt == 2:
+                run.check_returncode()
+            self.port = _free_port()
+            self.url = f"postgresql+psycopg://coachlab@127.0.0.1:{self.port}/postgres"
 
     def stop(self) -> None:
         """Stop the server (fast: open connections are cut)."""
