@@ -320,12 +320,16 @@ def test_episode_logging_to_sqlite_and_replay_cli(tmp_path):
         # One sample every 5 steps (sample_every) of every logged episode's steps.
         assert n_samples >= sum(ep.n_steps for ep in episodes) // 5 - len(episodes)
     engine.dispose()
-    out = subprocess.run(
-        [sys.executable, "-m", "coachlab.cli", "replay", sid, "--db", str(db)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+
+    def replay_cli() -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "coachlab.cli", "replay", sid, "--db", str(db)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+
+    out = replay_cli()
     assert out.returncode == 0, out.stdout + out.stderr
     assert "reproduced" in out.stdout
     assert f"recorded with coachlab {__version__}" in out.stdout
@@ -336,12 +340,7 @@ def test_episode_logging_to_sqlite_and_replay_cli(tmp_path):
         first = s.scalars(select(EpisodeRow).where(EpisodeRow.session_id == sid)).first()
         first.cost += 1.0  # type: ignore[union-attr]
     engine.dispose()
-    out = subprocess.run(
-        [sys.executable, "-m", "coachlab.cli", "replay", sid, "--db", str(db)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    out = replay_cli()
     assert out.returncode == 1, out.stdout + out.stderr
     assert "1 episodes differ" in out.stdout
     assert f"recorded with coachlab 0.0.9 and replayed with {__version__}" in out.stdout
