@@ -306,6 +306,16 @@ CREDIT_PARAMS = frozenset(
     {"credit_low", "credit_high", "immediate_credit", "delay_median", "delay_spread"}
 )
 
+#: Tasks a participant cannot teach with the default credit window, and why (measured).
+DEFAULT_CREDIT_FAILS: dict[str, str] = {
+    "pendulum": (
+        "the default 0.2-0.6 s credit window spans about half a swing, whose states need "
+        "opposite pushes; with it the human-paced simulated teacher's pupil learned nothing in "
+        "3 minutes, with a calibrated delay it swung up (docs/reproduction.md, live teaching "
+        "benchmark at speed 1)"
+    ),
+}
+
 
 class PracticeDef(TeachingDef):
     """An optional practice block before the conditions (not counterbalanced).
@@ -514,6 +524,29 @@ class StudyDefinition(_Strict):
     def tasks(self) -> list[str]:
         """Tasks used by the conditions, in first-use order."""
         return list(dict.fromkeys(c.task for c in self.conditions))
+
+    def advisories(self) -> list[str]:
+        """What in this valid definition will probably not work as meant, one line per finding.
+
+        A taught condition on a task in :data:`DEFAULT_CREDIT_FAILS` credits with the default
+        window unless the practice calibrates the participant (and applies it) or the condition
+        fixes its own credit (:data:`CREDIT_PARAMS`).
+        """
+        calibrated = (
+            self.practice is not None
+            and self.practice.calibration is not None
+            and self.practice.calibration.apply
+        )
+        out = []
+        for c in self.conditions:
+            why = DEFAULT_CREDIT_FAILS.get(c.task)
+            if why and c.mode == "teach" and not calibrated and not CREDIT_PARAMS & set(c.params):
+                out.append(
+                    f"condition {c.name!r} ({c.task}) teaches with the default credit: {why}; "
+                    "add practice.calibration (docs/studies.md, section 3) or set its credit "
+                    "in params"
+                )
+        return out
 
     def condition(self, name: str) -> ConditionDef:
         """The condition called ``name``.

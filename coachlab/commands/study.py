@@ -70,6 +70,12 @@ def _load(path: Path) -> Any:
         raise UsageError(f"{path}: not UTF-8 text") from None
 
 
+def _advise(definition: Any) -> None:
+    """Print the definition's advisories (valid, but probably not what is meant) to stderr."""
+    for line in definition.advisories():
+        print(f"warning: {line}", file=sys.stderr)
+
+
 def run(args: argparse.Namespace) -> int:
     """Carry out the chosen action."""
     from coachlab.storage import studies as st  # noqa: PLC0415
@@ -78,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
         d = _load(args.file)
         print(f"{args.file}: ok — study {d.name!r}, {len(d.conditions)} conditions, "
               f"{d.counterbalance} order, {len(d.questionnaires)} questionnaires")  # fmt: skip
+        _advise(d)
         return 0
     engine = _engine(args)
     try:
@@ -85,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
             d = _load(args.file)
             row = st.create_study(engine, d, source=args.file.read_text(encoding="utf-8"))
             print(f"created study {row.name!r}: id {row.id}, seed {row.seed}")
+            _advise(d)
         elif args.action == "list":
             for row, counts in st.list_studies(engine):
                 n = sum(counts.values())

@@ -69,3 +69,34 @@ def test_study_cli_round_trip(tmp_path, capsys):
 RECRUITMENT = """recruitment:
   completion_url: https://app.prolific.com/submissions/complete?cc={code}
 """
+
+
+PENDULUM = """name: pend-study
+consent: I agree.
+conditions:
+  - {name: taught, task: pendulum, agent: coach, minutes: 3}
+  - {name: fixed, task: pendulum, agent: coach, minutes: 3, params: {immediate_credit: true}}
+  - {name: driven, task: pendulum, mode: teleop, minutes: 3}
+  - {name: cart, task: cartpole, agent: coach, minutes: 3}
+"""
+
+
+def test_a_pendulum_condition_on_the_default_credit_is_warned_about(tmp_path, capsys):
+    path = tmp_path / "pend.yaml"
+    path.write_text(PENDULUM)
+    assert main(["study", "--db", str(tmp_path / "p.db"), "validate", str(path)]) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    # Only the taught pendulum condition on the default window: the one with its own credit,
+    # the tele-operated one and the cart-pole are fine.
+    assert len(warnings) == 1 and "condition 'taught' (pendulum)" in warnings[0]
+    assert "practice.calibration" in warnings[0]
+    calibrated = PENDULUM.replace(
+        "conditions:", "practice: {task: pendulum, episodes: 1, calibration: {}}\nconditions:"
+    )
+    path.write_text(calibrated)
+    assert main(["study", "--db", str(tmp_path / "p.db"), "create", str(path)]) == 0
+    assert "warning" not in capsys.readouterr().err
+    # A calibration that only measures (apply: false) leaves the default credit: warned again.
+    path.write_text(calibrated.replace("calibration: {}", "calibration: {apply: false}"))
+    assert main(["study", "--db", str(tmp_path / "p.db"), "validate", str(path)]) == 0
+    assert "condition 'taught' (pendulum)" in capsys.readouterr().err
