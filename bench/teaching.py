@@ -287,15 +287,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     credits = args.credits.split(",")
     if not set(credits) <= set(CREDITS) or not 1 <= args.parallel <= 16:
         p.error(f"--credits takes {', '.join(CREDITS)}; --parallel 1 ... 16")
-    # The teacher's delays are uniform in delay +- jitter, divided by the speed (scaled).
-    fastest_s = (HUMAN.delay_ms - HUMAN.jitter_ms) / 1000.0 / args.speed
-    if "calibrated" in credits and fastest_s < ANTICIPATION_S:
+    # The teacher's delays are uniform in delay +- jitter at speed 1, divided by the speed.
+    fastest_s = (HUMAN.delay_ms - HUMAN.jitter_ms) / 1000.0
+    if "calibrated" in credits and fastest_s / args.speed < ANTICIPATION_S:
         p.error(
             f"--credits calibrated needs a speed whose teacher reacts no faster than a person: at "
-            f"--speed {args.speed:g} its delays go down to {1000 * fastest_s:.0f} ms, which the "
-            f"calibration rejects as anticipations (< {1000 * ANTICIPATION_S:.0f} ms); "
-            "use --speed 1 (or up to "
-            f"{(HUMAN.delay_ms - HUMAN.jitter_ms) / 1000.0 / ANTICIPATION_S:.1f})"
+            f"--speed {args.speed:g} its delays go down to {1000 * fastest_s / args.speed:.0f} "
+            f"ms, which the calibration rejects as anticipations (< "
+            f"{1000 * ANTICIPATION_S:.0f} ms); use --speed 1 (or up to "
+            f"{fastest_s / ANTICIPATION_S:.1f})"
         )
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     if args.quick:

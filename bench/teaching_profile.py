@@ -46,13 +46,7 @@ from coachlab.teaching.events import (
 )
 from coachlab.teaching.live_teacher import KeyPress, LiveTeacher, LiveTeacherConfig
 from coachlab.teaching.session import SessionConfig, TeachingSession
-from coachlab.teaching.teachers import (
-    EVAL_SEED,
-    N_EVAL_STARTS,
-    rbf_teacher,
-    run_policy,
-    teacher_cost,
-)
+from coachlab.teaching.teachers import policy_cost, rbf_teacher, teacher_cost
 
 
 @dataclass(frozen=True)
@@ -185,17 +179,10 @@ def run_virtual(
                 episodes.append({"minute": minute, "steps": e.n_steps, "cost": e.cost})
     n_presses = live.n_advice - live.n_dropped
     # The learned policy alone (no presses), judged as the teacher's own cost is (teacher_cost).
-    task = session.task
-    alone = run_policy(
-        task,
-        grid,
-        rbf_teacher(session.theta, task),
-        N_EVAL_STARTS,
-        np.random.default_rng(EVAL_SEED),
-    )
+    alone = policy_cost(session.task, grid, rbf_teacher(session.theta, session.task))
     return {
         "episodes": episodes,
-        "policy_cost": float(np.mean(alone)),
+        "policy_cost": alone,
         "n_presses": n_presses,
         "n_dropped": live.n_dropped,
         "presses_per_s": n_presses / (minutes * 60.0),

@@ -79,7 +79,11 @@ def teacher_cost(task_name: str, kind: str = "auto") -> float:
     """Mean episode cost of the teacher acting alone from N_EVAL_STARTS random starts."""
     task = make(task_name)
     policy, _ = load_teacher(task_name, kind)
-    grid = RBFGrid.for_task(task.spec)
+    return policy_cost(task, RBFGrid.for_task(task.spec), policy)
+
+
+def policy_cost(task: Task, grid: RBFGrid, policy: TeacherPolicy) -> float:
+    """Mean episode cost of ``policy`` acting alone, judged as :func:`teacher_cost` judges."""
     rng = np.random.default_rng(EVAL_SEED)
     return float(np.mean(run_policy(task, grid, policy, N_EVAL_STARTS, rng)))
 
