@@ -33,6 +33,9 @@ def wait_for(page, expr: str, timeout: float = 10.0):
     page.wait_for_function(expr, timeout=timeout * 1000)
 
 
+# Exclusive: a real browser with the 3-D view; under three other workers' load its click on the
+# view waited past Playwright's 30 s for navigations once (a clean-clone CI run).
+@pytest.mark.exclusive
 def test_teach_page_keys_are_logged_and_change_the_policy(browser, tmp_path):
     ARTIFACTS.mkdir(exist_ok=True)
     settings = Settings(port=0, data_dir=tmp_path, viser=True)

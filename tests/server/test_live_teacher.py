@@ -47,6 +47,9 @@ def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
+# Exclusive: the teacher presses in real time, and under three other workers' load a press
+# reached the server after its episode had ended (not applied: 79 of 80, a clean-clone CI run).
+@pytest.mark.exclusive
 def test_simulated_teacher_drives_a_live_session_and_is_logged(server):
     with CoachlabClient(server.url) as api:
         sid = api.create_session("cartpole", "coach", seed=1, max_steps=300).session_id
