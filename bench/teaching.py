@@ -11,7 +11,10 @@ policy's own cost, ``teaching.teachers.teacher_cost``), and plots episode length
 Faster than real time (``--speed S``, the session's speed control, 0.25-4): the session then
 advances S simulated steps per wall-clock step, and every timing of the teacher (delay, jitter,
 hold, press rate) is divided by S, so in *simulated* time the teacher is exactly the human-paced
-one and the credit window (defined in simulated steps) sees the same delays. "Minutes" are
+one. The session's credit window is a person's reaction in wall-clock seconds, scaled by the
+speed, so the benchmark gives its sessions the window divided by S (:func:`scaled_window`; a
+calibration of the scaled teacher does the same by itself), and the credit sees the same delays in
+simulated steps as at speed 1. "Minutes" are
 simulated minutes = wall minutes x S. What is not scaled: the server's own latency (a tick, the
 websocket round trip), which at S = 4 counts four times as much in simulated time as at S = 1, so
 a speed-4 run is slightly pessimistic for the teacher.
@@ -63,6 +66,7 @@ from coachlab.server.settings import Settings
 from coachlab.sims.registry import make
 from coachlab.storage.calibrations import DEFAULT_TRIALS
 from coachlab.teaching.live_teacher import LiveTeacherConfig, reaction_delay
+from coachlab.teaching.session_config import SessionConfig
 from coachlab.teaching.teachers import teacher_cost
 
 #: The human-paced teacher (issue 14; ``coachlab teacher`` defaults, decay 1.0 as measured there).
@@ -133,6 +137,19 @@ def scaled(config: LiveTeacherConfig, speed: float) -> LiveTeacherConfig:
     )
 
 
+def scaled_window(speed: float) -> dict[str, float]:
+    """The default credit window for the teacher :func:`scaled` to ``speed`` (session options).
+
+    A session's window is a person's reaction in wall-clock seconds and the session multiplies
+    it by its speed (``SessionConfig.credit_wall_clock``). The scaled teacher reacts in 1/S of a
+    person's wall-clock time, so its window is the default 0.2-0.6 s divided by S: S times that
+    is 0.2-0.6 s of simulated time again, the steps the teacher's delays span (and the window
+    of the stored sessions, which ran before the window followed the speed).
+    """
+    default = SessionConfig()
+    return {"credit_low": default.credit_low / speed, "credit_high": default.credit_high / speed}
+
+
 def success(task: str, steps: int, cost: float, reference: float | None) -> bool:
     """Whether an episode is "full length": the horizon (cart-pole) or teacher-level cost."""
     if task == "pendulum":
@@ -152,6 +169,8 @@ def run_case(
         if case.credit == "calibrated":
             calibration = calibrate(api, config, case.seed)
             options["calibration_id"] = calibration["calibration_id"]
+        else:
+            options.update(scaled_window(speed))
         sid = api.create_session(case.task, case.agent, **options).session_id
     episodes: list[dict[str, Any]] = []
     t0 = time.perf_counter()

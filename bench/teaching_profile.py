@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from coachlab.bench.teaching import HUMAN, calibration_delays, scaled, success
+from coachlab.bench.teaching import HUMAN, calibration_delays, scaled, scaled_window, success
 from coachlab.learners.delay import estimate_delay
 from coachlab.learners.policy import dot_features
 from coachlab.teaching.events import (
@@ -205,6 +205,9 @@ def profile(task: str, seeds: list[int], minutes: float) -> list[dict[str, Any]]
                 est = estimate_delay(np.array(calibration_delays(human, seed)))
                 overrides["delay_median"] = est.median_s / variant.speed
                 overrides["delay_spread"] = est.spread_s / variant.speed
+            else:  # the default window in the scaled teacher's wall-clock time, as live
+                for name, value in scaled_window(variant.speed).items():
+                    overrides.setdefault(name, value)
             config = SessionConfig(task=task, agent="coach", seed=seed, **overrides)
             timing = scaled(human, variant.speed)
             r = run_virtual(

@@ -17,8 +17,8 @@ kernel.
 In ``teleop`` mode the keys drive the actuator directly and the learner is left alone, for the
 paper's Table 2 comparison. Time only passes through :class:`~coachlab.teaching.events.Tick`
 events; a correction that arrives between ticks is applied in the next step, to the credited
-features of the last 0.2-0.6 s (the default uniform human-delay window; a calibrated delay is in
-wall-clock time, so its window follows the speed control). A key whose meaning
+features of the last 0.2-0.6 s of the person's wall-clock time (the default uniform human-delay
+window, or a calibrated delay; either follows the speed control). A key whose meaning
 depends on the state (the pendulum's effector-space keys) is read in the state the person
 pressed about (``keys_at_seen_state``): the frame on screen at the press, less the calibrated
 reaction delay when there is one. Given the seed, the
@@ -522,8 +522,8 @@ class TeachingSession:
         elif action == "speed":
             if not isinstance(value, int | float) or not SPEED_MIN <= float(value) <= SPEED_MAX:
                 return [ErrorRaised("bad_value", f"speed must be {SPEED_MIN}...{SPEED_MAX}")]
-            if float(value) != self.speed and self.config.delay_median is not None:
-                # A calibrated delay is in wall-clock time: its window in steps scales with speed.
+            if float(value) != self.speed and self.config.credit_follows_speed:
+                # A reaction delay is in wall-clock time: its window in steps scales with speed.
                 self._coach.set_credit(self.config.credit(self.task.spec.dt, float(value)))
             self.speed = float(value)
             self._lag = self._key_lag(self.speed)

@@ -35,9 +35,10 @@ class SessionConfig:
     error_magnitude: tuple[float, ...] | None = None
     """COACH e per action dimension [action units]; None = half the action range."""
     credit_low: float = 0.2
-    """Shortest assumed human reaction delay [s] (uniform credit window, Knox & Stone 2009)."""
+    """Shortest assumed human reaction delay [s of the person's wall-clock time; simulated
+    time without ``credit_wall_clock``] (uniform credit window, Knox & Stone 2009)."""
     credit_high: float = 0.6
-    """Longest assumed human reaction delay [s]."""
+    """Longest assumed human reaction delay [s, as ``credit_low``]."""
     immediate_credit: bool = False
     """Credit corrections to the current step (for simulated teachers without delay)."""
     delay_median: float | None = None
@@ -62,6 +63,11 @@ class SessionConfig:
     """The RBF grid wraps the task's periodic variables (``TaskSpec.feature_periods``: the
     pendulum's angle, whose goal sits on the wrap). False: the plain grid over the same edges,
     with which sessions logged before the option existed ran (and replay)."""
+    credit_wall_clock: bool = True
+    """The uniform window ``credit_low``-``credit_high`` is a person's reaction in wall-clock
+    seconds, so at speed S it spans S times as many simulated steps (:meth:`credit`), as a
+    calibrated delay does. False: the window in simulated seconds whatever the speed, with
+    which sessions logged before the option existed ran (and replay)."""
     n_coach_episodes: int = 30
     """Sequential: COACH episodes before policy search (paper: 30 for real users)."""
     search_method: Method = "pibb-cma"
@@ -107,8 +113,9 @@ class SessionConfig:
         session takes S simulated steps per wall-clock step, so a delay of d wall seconds spans
         S d simulated seconds and the credit is for N(S median, S spread) over simulated steps
         (e.g. 0.3 s at speed 4 centres it 60 steps back, not 15). The uniform window
-        ``credit_low``-``credit_high`` is the paper's window over control steps and is not
-        scaled (the teaching benchmark's simulated teacher is scaled to simulated time instead).
+        ``credit_low``-``credit_high`` is a reaction time too and scales the same way (0.2-0.6 s
+        at speed 4: steps 40 ... 120 back), unless ``credit_wall_clock`` is off (stored sessions
+        from before the option: the window over simulated seconds at any speed).
 
         Args:
             dt: Control step [s of simulated time].
@@ -118,7 +125,15 @@ class SessionConfig:
             return CreditAssigner.immediate()
         if self.delay_median is not None and self.delay_spread is not None:
             return credit_for_delay(speed * self.delay_median, speed * self.delay_spread, dt)
-        return CreditAssigner.uniform(self.credit_low, self.credit_high, dt)
+        scale = speed if self.credit_wall_clock else 1.0
+        return CreditAssigner.uniform(scale * self.credit_low, scale * self.credit_high, dt)
+
+    @property
+    def credit_follows_speed(self) -> bool:
+        """Whether the credit window in steps depends on the session's speed (:meth:`credit`)."""
+        if self.immediate_credit:
+            return False
+        return self.delay_median is not None or self.credit_wall_clock
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples become lists)."""
@@ -145,6 +160,7 @@ class SessionConfig:
         values.setdefault("normalised_model", False)
         values.setdefault("keys_at_seen_state", False)
         values.setdefault("periodic_features", False)
+        values.setdefault("credit_wall_clock", False)
         if values.get("error_magnitude") is not None:
             values["error_magnitude"] = tuple(float(e) for e in values["error_magnitude"])
         return cls(**values)

@@ -437,9 +437,9 @@ def test_speed_moves_a_calibrated_window_and_replays(backend):
             feed(KeyDown("ArrowLeft"))
             feed(KeyUp("ArrowLeft"))
     feed(Control("end_episode"))
-    uncalibrated = TeachingSession(SessionConfig(seed=2), backend=backend)
-    uncalibrated.handle(Control("speed", 4.0))
-    assert uncalibrated._coach.config.credit.n_taps == 31  # the paper's window, not scaled
+    stored = TeachingSession(SessionConfig.from_dict({"seed": 2}), backend=backend)
+    stored.handle(Control("speed", 4.0))
+    assert stored._coach.config.credit.n_taps == 31  # stored before: the window not scaled
     # Replayed with the other kernel: the same weights bit for bit (the speed is an input).
     other = "numpy" if backend == "numba" else "numba"
     again = TeachingSession(config, backend=other)
@@ -448,6 +448,58 @@ def test_speed_moves_a_calibrated_window_and_replays(backend):
         again.handle(item.event)
     np.testing.assert_array_equal(again.theta, s.theta)
     assert again.costs == s.costs and len(s.costs) >= 1
+
+
+def _window(credit):
+    """(first, last) step with credit and the number of taps."""
+    nonzero = np.flatnonzero(credit.weights)
+    return int(nonzero[0]), int(nonzero[-1]), credit.n_taps
+
+
+def test_the_default_window_is_in_wall_clock_seconds_and_stored_sessions_keep_theirs():
+    # 0.2-0.6 s of a person's time; dt = 0.02 s. Speed 1: steps 10 ... 30 back (21 taps, 1/21
+    # each). Speed 4: 0.8-2.4 s simulated, steps 40 ... 120 (81 with credit, 1/81 each).
+    # Speed 0.5: 0.1-0.3 s, steps 5 ... 15.
+    s = TeachingSession(SessionConfig(seed=1))
+    assert _window(s._coach.config.credit) == (10, 30, 31)
+    s.handle(Control("speed", 4.0))
+    credit = s._coach.config.credit
+    assert _window(credit) == (40, 120, 121)
+    np.testing.assert_allclose(credit.weights[40:121], 1 / 81, rtol=1e-12)
+    s.handle(Control("speed", 0.5))
+    assert _window(s._coach.config.credit) == (5, 15, 16)
+    # Immediate credit does not depend on the speed.
+    now = TeachingSession(SessionConfig(seed=1, immediate_credit=True))
+    now.handle(Control("speed", 4.0))
+    assert now._coach.config.credit.weights == (1.0,)
+    # A config stored before the option existed keeps 10 ... 30 at every speed, and replays
+    # as it ran: the same inputs at speed 4 give its weights, not the new default's.
+    old = {k: v for k, v in SessionConfig(seed=1).to_dict().items() if k != "credit_wall_clock"}
+    stored = SessionConfig.from_dict(old)
+    assert not stored.credit_wall_clock
+    assert SessionConfig.from_dict(SessionConfig(seed=1).to_dict()).credit_wall_clock
+
+    def taught(config):
+        session, inputs = TeachingSession(config), []
+        for event in (Control("speed", 4.0), *[KeyDown("ArrowRight"), KeyUp("ArrowRight")] * 3):
+            session.advance_to(session.frame_id + 7)
+            inputs.append(LoggedInput(len(inputs), session.frame_id, event))
+            session.handle(event)
+        assert _window(session._coach.config.credit)[:2] == (
+            (10, 30) if not config.credit_wall_clock else (40, 120)
+        )
+        session.advance_to(session.frame_id + 5)
+        return session, inputs
+
+    ran, inputs = taught(SessionConfig(seed=1, credit_wall_clock=False))  # as before the option
+    again = TeachingSession(stored)
+    for item in inputs:
+        again.advance_to(item.frame_id)
+        again.handle(item.event)
+    again.advance_to(ran.frame_id)
+    np.testing.assert_array_equal(again.theta, ran.theta)
+    new, _ = taught(SessionConfig(seed=1))
+    assert not np.array_equal(new.theta, ran.theta)
 
 
 def test_a_pendulum_key_is_read_in_the_shown_frame_less_the_calibrated_delay():
