@@ -205,6 +205,7 @@ def run_case(
         if calibration is None
         else {k: calibration[k] for k in ("median_s", "spread_s", "n_used")},
         "session_delay": [used["delay_median"], used["delay_spread"]],
+        "session_window": [used["credit_low"], used["credit_high"]],
     }
 
 

@@ -164,6 +164,8 @@ def _study_public(row: StudyRow, counts: dict[str, int] | None = None) -> dict[s
         "definition": row.definition,
         "source": row.source,
         "open_link": f"/s/{row.id}" if d.recruitment is not None else None,
+        # What in the valid definition will probably not work as meant (the CLI's warnings).
+        "advisories": d.advisories(),
     }
 
 
@@ -824,6 +826,13 @@ def _admin_router(service: StudyService) -> APIRouter:  # noqa: C901 - one closu
         row = await _db(st.create_study, eng(), definition, source=text)
         await asyncio.to_thread(users.set_owner, eng(), "study", row.id, account)
         return _study_public(row, {})
+
+    @router.post("/studies/validate")
+    async def validate_study(request: Request) -> dict[str, Any]:
+        """Check a definition as ``POST /studies`` would, storing nothing (422 as it would)."""
+        await service.auth.require(request)
+        definition, _ = await definition_from(request)
+        return {"valid": True, "name": definition.name, "advisories": definition.advisories()}
 
     @router.get("/studies/{study_id}")
     async def get_study(request: Request, study_id: str) -> dict[str, Any]:

@@ -7,7 +7,17 @@ import json
 
 import pytest
 
-from coachlab.bench.teaching import HUMAN, main, merge, scaled, success, summarise
+from coachlab.bench.teaching import (
+    HUMAN,
+    main,
+    merge,
+    scaled,
+    scaled_window,
+    success,
+    summarise,
+)  # fmt: skip
+from coachlab.teaching.events import Control
+from coachlab.teaching.session import SessionConfig, TeachingSession
 
 
 def test_teacher_timing_is_divided_by_the_speed():
@@ -18,6 +28,20 @@ def test_teacher_timing_is_divided_by_the_speed():
         (75.0, 12.5, 10.0, 40.0)
     )
     assert fast.eta == HUMAN.eta and fast.epsilon0 == HUMAN.epsilon0
+
+
+@pytest.mark.parametrize("speed", [1.0, 2.0, 4.0])
+def test_the_scaled_teachers_window_spans_the_steps_of_the_stored_sessions(speed):
+    # 0.2-0.6 s / S of wall time; the session multiplies it by S again: 0.2-0.6 s simulated,
+    # steps 10 ... 30 back at dt = 0.02 s, the window the stored sessions had at any speed.
+    window = scaled_window(speed)
+    assert (window["credit_low"], window["credit_high"]) == pytest.approx(
+        (0.2 / speed, 0.6 / speed)
+    )
+    session = TeachingSession(SessionConfig(seed=0, **window))
+    session.handle(Control("speed", speed))
+    weights = session._coach.config.credit.weights
+    assert [k for k, w in enumerate(weights) if w > 0] == list(range(10, 31))
 
 
 def test_full_length_is_the_horizon_on_cartpole_and_teacher_cost_on_pendulum():

@@ -465,3 +465,48 @@ def test_admin_page_shows_the_yaml_as_written_without_sideways_scrolling(browser
     )
     assert overflow <= 0, f"the page scrolls {overflow} px sideways"
     assert httpx.get(server.url + "/favicon.ico").status_code == 200
+
+
+PENDULUM_YAML = """name: pend-browser
+consent: I agree.
+conditions:
+  - {name: taught, task: pendulum, agent: coach, minutes: 3}
+  - {name: driven, task: pendulum, mode: teleop, minutes: 3}
+"""
+
+
+def test_admin_pages_show_the_advisories_on_check_and_on_the_created_study(browser, server):
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(f"{server.url}/admin")
+    page.fill("#token", ADMIN)
+    page.click("button[type=submit]")
+    page.wait_for_selector("#check")
+    # The example (cart-pole) is valid with nothing to check.
+    page.click("#check")
+    page.wait_for_selector("#valid:not([hidden])")
+    assert page.is_hidden("#advisories")
+    # A taught pendulum condition on the default credit: the CLI's warning, on the page.
+    page.fill("#definition", PENDULUM_YAML)
+    page.click("#check")
+    page.wait_for_selector("#advisories:not([hidden])")
+    [item] = page.locator("#advisories li").all_inner_texts()
+    assert item.startswith("condition 'taught' (pendulum) teaches with the default credit")
+    assert page.is_hidden("#valid") and page.inner_text("#errors") == ""
+    listed = httpx.get(server.url + "/api/studies", headers=AUTH).json()["studies"]
+    names = [s["name"] for s in listed]
+    assert "pend-browser" not in names  # checking stores nothing
+    # An invalid one shows its error and no advisories.
+    page.fill("#definition", PENDULUM_YAML.replace("agent: coach", "agent: nope"))
+    page.click("#check")
+    page.wait_for_function("document.getElementById('errors').textContent.length > 0")
+    assert "conditions[0].agent (line 4)" in page.inner_text("#errors")
+    assert page.is_hidden("#advisories")
+    # Created: the study's page shows the same advisory.
+    page.fill("#definition", PENDULUM_YAML)
+    page.click("#create")
+    page.wait_for_url("**/admin/studies/*")
+    page.wait_for_selector("#advisories:not([hidden])")
+    assert page.locator("#advisories li").all_inner_texts() == [item]
+    assert errors == []

@@ -131,6 +131,7 @@ def test_every_researcher_endpoint_needs_the_admin_token(server):
     endpoints = [
         ("GET", "/api/studies"),
         ("POST", "/api/studies"),
+        ("POST", "/api/studies/validate"),
         ("GET", f"/api/studies/{sid}"),
         ("PUT", f"/api/studies/{sid}"),
         ("PATCH", f"/api/studies/{sid}"),
@@ -228,6 +229,49 @@ def test_create_list_get_update_close_and_bad_definitions(server):
     r = httpx.patch(f"{server.url}/api/studies/{study['id']}", json={"status": "nope"},
                     headers=AUTH)  # fmt: skip
     assert r.status_code == 422
+
+
+PENDULUM = {
+    "name": "pend-advice",
+    "consent": "I agree.",
+    "conditions": [
+        {"name": "taught", "task": "pendulum", "agent": "coach", "minutes": 3},
+        {"name": "fixed", "task": "pendulum", "agent": "coach", "minutes": 3,
+         "params": {"credit_low": 0.25, "credit_high": 0.35}},
+        {"name": "driven", "task": "pendulum", "mode": "teleop", "minutes": 3},
+    ],
+}  # fmt: skip
+
+
+def test_validate_and_the_study_carry_the_advisories_of_the_cli(server):
+    url = server.url + "/api/studies"
+    # Only the taught pendulum condition on the default window is advised about (the one with
+    # its own window and the tele-operated one are fine), as `coachlab study validate` warns.
+    r = httpx.post(url + "/validate", json=PENDULUM, headers=AUTH)
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["valid"] is True and body["name"] == "pend-advice"
+    [advice] = body["advisories"]
+    assert advice.startswith("condition 'taught' (pendulum) teaches with the default credit")
+    assert "practice.calibration" in advice
+    # Validating stores nothing.
+    listed = httpx.get(url, headers=AUTH).json()["studies"]
+    assert "pend-advice" not in [s["name"] for s in listed]
+    # A calibrated practice silences it; an invalid definition is a 422 as on create.
+    calibrated = PENDULUM | {
+        "practice": {"task": "pendulum", "episodes": 1, "calibration": {"trials": 5}}
+    }
+    r = httpx.post(url + "/validate", json=calibrated, headers=AUTH)
+    assert r.status_code == 200 and r.json()["advisories"] == []
+    bad = PENDULUM | {"conditions": [{"name": "a", "episodes": 1, "agent": "nope"}]}
+    r = httpx.post(url + "/validate", json=bad, headers=AUTH)
+    assert r.status_code == 422 and r.json()["errors"][0]["path"] == "conditions[0].agent"
+    # The created study says the same, and so does reading it back.
+    r = httpx.post(url, json=PENDULUM, headers=AUTH)
+    assert r.status_code == 201 and r.json()["advisories"] == [advice]
+    got = httpx.get(f"{url}/{r.json()['id']}", headers=AUTH).json()
+    assert got["advisories"] == [advice]
+    assert create(server, "no-advice")["advisories"] == []  # cart-pole
 
 
 def test_participants_get_counterbalanced_orders_and_hashed_tokens(server, engine):

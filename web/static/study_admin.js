@@ -52,18 +52,46 @@ async function load() {
   }
 }
 
-$('definition').value = EXAMPLE;
-$('file').addEventListener('change', async (e) => { const f = e.target.files[0]; if (f) $('definition').value = await f.text(); });
-$('create').addEventListener('click', async () => {
-  $('errors').textContent = '';
+// What in a valid definition will probably not work as meant (the server's advisories).
+function showAdvisories(list) {
+  $('valid').hidden = true;
+  const box = $('advisories');
+  box.querySelector('ul').replaceChildren(...list.map((text) => { const li = document.createElement('li'); li.textContent = text; return li; }));
+  box.hidden = list.length === 0;
+}
+
+function showErrors(e) {
+  const errs = e.body?.errors;
+  $('errors').textContent = errs ? errs.map((x) => `${x.path || '(document)'}${x.line ? ` (line ${x.line})` : ''}: ${x.message}`).join('\n') : e.message;
+}
+
+function definitionRequest() {
   const text = $('definition').value;
   const isJson = text.trim().startsWith('{');
+  return {method: 'POST', headers: {'content-type': isJson ? 'application/json' : 'application/yaml'}, body: text};
+}
+
+$('definition').value = EXAMPLE;
+$('file').addEventListener('change', async (e) => { const f = e.target.files[0]; if (f) $('definition').value = await f.text(); });
+$('check').addEventListener('click', async () => {
+  $('errors').textContent = '';
+  showAdvisories([]);
   try {
-    const s = await api(APP_ROOT + '/api/studies', {method: 'POST', headers: {'content-type': isJson ? 'application/json' : 'application/yaml'}, body: text});
-    location.href = APP_ROOT + '/admin/studies/' + s.id;
+    const r = await api(APP_ROOT + '/api/studies/validate', definitionRequest());
+    showAdvisories(r.advisories);
+    $('valid').hidden = r.advisories.length > 0;
   } catch (e) {
-    const errs = e.body?.errors;
-    $('errors').textContent = errs ? errs.map((x) => `${x.path || '(document)'}${x.line ? ` (line ${x.line})` : ''}: ${x.message}`).join('\n') : e.message;
+    showErrors(e);
+  }
+});
+$('create').addEventListener('click', async () => {
+  $('errors').textContent = '';
+  showAdvisories([]);
+  try {
+    const s = await api(APP_ROOT + '/api/studies', definitionRequest());
+    location.href = APP_ROOT + '/admin/studies/' + s.id;  // its page shows the advisories
+  } catch (e) {
+    showErrors(e);
   }
 });
 $('logout').addEventListener('click', async () => { await fetch(APP_ROOT + '/api/auth/logout', {method: 'POST'}); location.href = APP_ROOT + '/admin/login'; });

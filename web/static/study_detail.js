@@ -33,6 +33,10 @@ async function loadStudy() {
   $('summary').textContent = `${d.conditions.length} conditions (${study.conditions.join(', ')}), ` +
     `${study.counterbalance} order, tasks ${study.tasks.join(', ')}, seed ${study.seed}.`;
   $('definition').textContent = study.source || JSON.stringify(d, null, 2);
+  // What in the valid definition will probably not work as meant (e.g. the pendulum's credit).
+  const advisories = study.advisories || [];
+  $('advisories').querySelector('ul').replaceChildren(...advisories.map((text) => { const li = document.createElement('li'); li.textContent = text; return li; }));
+  $('advisories').hidden = advisories.length === 0;
   if (study.open_link) {
     const r = d.recruitment;
     const q = [r.participant_param, r.study_param, r.session_param].map((n) => `${n}={{%${n}%}}`).join('&');
