@@ -129,14 +129,20 @@ class Coach:
         else:
             self.history[rows, self.newest, :] = features
 
-    def credited(self, rows: IntArray) -> FloatArray:
-        """f_cred for the given row indices ``(n_rows, n_features)``."""
+    def credited(self, rows: IntArray, shift: IntArray | None = None) -> FloatArray:
+        """f_cred for the given row indices ``(n_rows, n_features)``.
+
+        ``shift`` ``(n_rows,)``: count the window back from that many steps before the current
+        one (:meth:`CreditAssigner.credited`); None: from the current step.
+        """
         credit = self.config.credit
         if credit.is_immediate:
             return self.history[rows, 0, :]
-        return credit.credited(self.history[rows], self.newest)
+        return credit.credited(self.history[rows], self.newest, shift)
 
-    def correct(self, h: FloatArray, rows: IntArray | None = None) -> None:
+    def correct(
+        self, h: FloatArray, rows: IntArray | None = None, shift: IntArray | None = None
+    ) -> None:
         """Apply corrections ``h`` ``(n_rows, n_action)`` in {-1, 0, 1} (0 = no feedback).
 
         Call after :meth:`observe` of the step the feedback arrives at.
@@ -144,6 +150,8 @@ class Coach:
         Args:
             h: Corrections per row and action dimension.
             rows: Row indices ``h`` refers to (all rows if None).
+            shift: ``(n_rows,)`` steps before the current one each row's credit window is
+                counted back from (a live session's shown frame); None: the current step.
         """
         h = np.asarray(h, dtype=np.float64)
         has = np.any(h != 0, axis=1)
@@ -151,7 +159,7 @@ class Coach:
             return
         h = h[has]
         rows = np.flatnonzero(has) if rows is None else np.asarray(rows)[has]
-        f_cred = self.credited(rows)  # (r, F)
+        f_cred = self.credited(rows, None if shift is None else np.asarray(shift)[has])  # (r, F)
         hr = h  # (r, A)
         psi = self.psi[rows]  # (r, F, A)
         big_h = np.clip(dot_features(f_cred, psi), -1.0, 1.0)

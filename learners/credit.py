@@ -10,6 +10,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from coachlab.sims.base import DT, FloatArray
 
@@ -114,22 +115,46 @@ class CreditAssigner:
         weights[k_lo : k_hi + 1] = 1.0 / (k_hi - k_lo + 1)
         return cls(tuple(weights))
 
-    def credited(self, history: FloatArray, newest: int) -> FloatArray:
-        """Credited feature vectors f_cred = sum_k c_k f_{t-k}.
+    def padded(self, n_taps: int) -> CreditAssigner:
+        """The same weights followed by zeros, ``n_taps`` in all (a longer feature history).
+
+        The zero taps add nothing to f_cred (:meth:`credited` skips them, as the compiled kernel
+        does), so the credit is the same bits; the longer ring leaves room to count the window
+        back from an earlier step (``credited``'s ``shift``).
+
+        Raises:
+            ValueError: If ``n_taps`` is shorter than the weights.
+        """
+        if n_taps < self.n_taps:
+            raise ValueError(f"cannot pad {self.n_taps} taps to {n_taps}")
+        return CreditAssigner(self.weights + (0.0,) * (n_taps - self.n_taps))
+
+    def credited(
+        self, history: FloatArray, newest: int, shift: NDArray[np.int64] | None = None
+    ) -> FloatArray:
+        """Credited feature vectors f_cred = sum_k c_k f_{t-s-k}.
 
         Args:
             history: Ring buffer ``(n_runs, n_taps, n_features)`` of past feature vectors.
             newest: Index in the ring of the current step's features.
+            shift: ``(n_runs,)`` steps s before the current one that the window is counted
+                back from (e.g. the frame a person saw at the press); None: 0. A weight c_k
+                with s + k past the ring reads a newer step: pad the weights (:meth:`padded`).
 
         Returns:
             ``(n_runs, n_features)``.
         """
         n_taps = self.n_taps
         out: FloatArray | None = None
+        runs = np.arange(history.shape[0])
         # Left to right over the taps with weight, as the compiled kernel sums them.
         for k, w in enumerate(self.weights):
             if w != 0.0:
-                term = w * history[:, (newest - k) % n_taps, :]
+                if shift is None:
+                    taps = history[:, (newest - k) % n_taps, :]
+                else:
+                    taps = history[runs, (newest - shift - k) % n_taps, :]
+                term = w * taps
                 out = term if out is None else out + term
         assert out is not None  # the weights sum to 1
         return out

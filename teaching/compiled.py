@@ -11,6 +11,7 @@ import sys
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from coachlab.learners.coach import Coach
 from coachlab.learners.features import RBFGrid
@@ -81,6 +82,17 @@ def zeros(*shape: int) -> FloatArray:
     return out
 
 
+_NO_SHIFTS: dict[tuple[int, ...], NDArray[np.int64]] = {}
+
+
+def no_shifts(*shape: int) -> NDArray[np.int64]:
+    """A shared int64 zero array: corrections credited from their own step (never written)."""
+    out = _NO_SHIFTS.get(shape)
+    if out is None:
+        out = _NO_SHIFTS.setdefault(shape, np.zeros(shape, dtype=np.int64))
+    return out
+
+
 def ones(*shape: int) -> FloatArray:
     """A shared array of ones (for placeholder arguments the kernel never writes)."""
     out = _ONES.get(shape)
@@ -100,9 +112,11 @@ def advance_compiled(compiled: Any, args: list[Any], coach: Coach | None) -> Non
 
 
 # Positions of the per-step arguments of the compiled row loop (see fastkernel.rows).
-NEWEST, KIND, GIVEN_H, GIVEN_ACTION, USE_GIVEN, HORIZON, N_FEEDBACK = 12, 17, 24, 25, 26, 27, 32
+NEWEST, KIND, GIVEN_H, GIVEN_SHIFT, GIVEN_ACTION, USE_GIVEN, HORIZON, N_FEEDBACK = (
+    12, 17, 24, 25, 26, 27, 28, 33,
+)  # fmt: skip
 # Positions of the COACH arrays and of the first of the rollout's arrays (rollout_args).
-THETA, PSI, HIST, ROLLOUT = 8, 10, 11, 28
+THETA, PSI, HIST, ROLLOUT = 8, 10, 11, 29
 
 
 def rollout_args(ro: Rollout) -> list[Any]:
@@ -142,12 +156,18 @@ def kernel_args(
         elif isinstance(teacher.policy, ExpertTeacher):
             tc = teacher.policy.task.algebra.coeffs
     given_h = zeros(1, n_rows, 1, n_a)
+    given_shift = no_shifts(1, n_rows, 1)
     given_action = zeros(1, n_rows, n_a)
     use_given = False
     if inputs is not None:
         if inputs.h is not None:
             kind = 3
             given_h = np.ascontiguousarray(inputs.h, dtype=np.float64)
+            given_shift = (
+                no_shifts(*given_h.shape[:3])
+                if inputs.shifts is None
+                else np.ascontiguousarray(inputs.shifts, dtype=np.int64)
+            )
         if inputs.actions is not None:
             use_given = True
             given_action = np.ascontiguousarray(inputs.actions, dtype=np.float64)
@@ -165,6 +185,6 @@ def kernel_args(
         alg.coeffs, tc, low, high, grid.padded_centres, grid.n_centres_array, grid.width_array,
         grid.period_array,
         theta, coach is not None, psi, hist, newest, credit, e, beta, normalise,
-        kind, t_theta, eps, eta, delay, give, flip, given_h, given_action, use_given,
+        kind, t_theta, eps, eta, delay, give, flip, given_h, given_shift, given_action, use_given,
         horizon, *rollout_args(ro),
     ]  # fmt: skip

@@ -16,6 +16,7 @@ import os
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from coachlab.learners.coach import Coach, CoachConfig
 from coachlab.learners.features import RBFGrid
@@ -25,6 +26,7 @@ from coachlab.sims.base import FloatArray, Task
 from coachlab.teaching.compiled import (
     GIVEN_ACTION,
     GIVEN_H,
+    GIVEN_SHIFT,
     HIST,
     KIND,
     NEWEST,
@@ -37,6 +39,7 @@ from coachlab.teaching.compiled import (
     driver_for,
     is_warm,
     kernel_args,
+    no_shifts,
     plain_for,
     rollout_args,
     zeros,
@@ -213,6 +216,7 @@ def _advance_numpy(
     past_teacher = np.zeros((delay + 1, n_rows, spec.n_action))
     past_learner = np.zeros((delay + 1, n_rows, spec.n_action))
     given_h = inputs.h if inputs is not None else None
+    given_shift = inputs.shifts if inputs is not None else None
     given_action = inputs.actions if inputs is not None else None
 
     for t in range(horizon):
@@ -245,7 +249,7 @@ def _advance_numpy(
         elif given_h is not None and coach is not None:
             for m in range(given_h.shape[2]):
                 h = given_h[t, rows, m]
-                coach.correct(h, rows)
+                coach.correct(h, rows, None if given_shift is None else given_shift[t, rows, m])
                 ro.n_feedback[rows] += np.any(h != 0, axis=1)
         ro.totals[rows] += task.step_cost(s, actions)
         ro.n_steps[rows] += 1
@@ -275,6 +279,7 @@ class RowStepper:
         self._entry: Any = None
         n_a = task.spec.n_action
         self._no_h, self._no_action = zeros(1, 1, 1, n_a), zeros(1, 1, n_a)
+        self._no_shift = no_shifts(1, 1, 1)
 
     def _fast(self) -> Any:
         """The compiled loop to call, or None for numpy (once compiled, it stays compiled)."""
@@ -313,16 +318,27 @@ class RowStepper:
         self._args, self._rollout = args, rollout
         return args
 
-    def step(self, rollout: Rollout, h: FloatArray | None, action: FloatArray | None) -> None:
+    def step(
+        self,
+        rollout: Rollout,
+        h: FloatArray | None,
+        action: FloatArray | None,
+        shifts: NDArray[np.int64] | None = None,
+    ) -> None:
         """Advance ``rollout`` (one row) by one step.
 
         Args:
             rollout: The row's rollout (a new one starts a new episode).
             h: Corrections ``(n_corr, n_action)`` applied in this step, or None.
             action: Tele-op action ``(n_action,)`` replacing the policy's, or None.
+            shifts: ``(n_corr,)`` steps back from this one that each correction's credit
+                window starts at (:class:`Inputs`), or None for 0.
         """
         n_a = self.task.spec.n_action
         hs = None if h is None else np.ascontiguousarray(h, dtype=np.float64).reshape(1, 1, -1, n_a)
+        ss = None
+        if hs is not None and shifts is not None:
+            ss = np.ascontiguousarray(shifts, dtype=np.int64).reshape(1, 1, -1)
         acts = None
         if action is not None:
             acts = np.ascontiguousarray(action, dtype=np.float64).reshape(1, 1, n_a)
@@ -330,16 +346,18 @@ class RowStepper:
         if compiled is None:
             _advance_numpy(
                 self.task, self.grid, self.coach.theta, rollout, 1, self.coach, None, None,
-                Inputs(hs, acts),
+                Inputs(hs, acts, ss),
             )  # fmt: skip
             return
         args = self._prepare(compiled, rollout)
         coach = self.coach
         args[NEWEST][0] = coach.newest
         if hs is None:
-            args[KIND], args[GIVEN_H] = 0, self._no_h
+            args[KIND], args[GIVEN_H], args[GIVEN_SHIFT] = 0, self._no_h, self._no_shift
         else:
-            args[KIND], args[GIVEN_H] = 3, hs
+            if ss is None:
+                ss = no_shifts(1, 1, hs.shape[2])
+            args[KIND], args[GIVEN_H], args[GIVEN_SHIFT] = 3, hs, ss
             before = int(rollout.n_feedback[0])
         if acts is None:
             args[USE_GIVEN], args[GIVEN_ACTION] = False, self._no_action

@@ -444,6 +444,7 @@ def _template(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -> A
         give: FloatArray,
         flip: FloatArray,
         given_h: FloatArray,
+        given_shift: Any,
         given_action: FloatArray,
         use_given_action: bool,
         horizon: int,
@@ -490,7 +491,9 @@ def _template(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -> A
                 if kind == GIVEN:
                     for m in range(given_h.shape[2]):
                         h_m = given_h[t, r, m]
-                        if _correct(h_m, f, hr, newest[r], credit, fc, th, ps, e, beta, normalise):
+                        # The window counted back from the step the person saw (Inputs.shifts).
+                        at = newest[r] - given_shift[t, r, m]
+                        if _correct(h_m, f, hr, at, credit, fc, th, ps, e, beta, normalise):
                             n_feedback[r] += 1
                 elif kind != NO_TEACHER:
                     slot = t % (delay + 1)

@@ -116,10 +116,15 @@ class Inputs:
             step (all-zero ones are skipped), after the policy acted; or None.
         actions: Actions ``(n_steps, n_rows, n_action)`` that replace the policy's (tele-op),
             or None.
+        shifts: ``(n_steps, n_rows, n_corr)`` int64, per correction the steps before the
+            current one its credit window is counted back from (a live session's shown frame,
+            :meth:`~coachlab.learners.coach.Coach.correct`); None: all 0. Needs a credit with
+            room for them (``CreditAssigner.padded``).
     """
 
     h: FloatArray | None = None
     actions: FloatArray | None = None
+    shifts: NDArray[np.int64] | None = None
 
 
 def finish(

@@ -17,8 +17,10 @@ kernel.
 In ``teleop`` mode the keys drive the actuator directly and the learner is left alone, for the
 paper's Table 2 comparison. Time only passes through :class:`~coachlab.teaching.events.Tick`
 events; a correction that arrives between ticks is applied in the next step, to the credited
-features of the last 0.2-0.6 s of the person's wall-clock time (the default uniform human-delay
-window, or a calibrated delay; either follows the speed control). A key whose meaning
+features of the 0.2-0.6 s of the person's wall-clock time (the default uniform human-delay
+window, or a calibrated delay; either follows the speed control) before the frame that was on
+screen at the press (``credit_at_shown_frame``; so the display and network latency are not
+added to the delay), or before the arrival step when that frame is unknown. A key whose meaning
 depends on the state (the pendulum's effector-space keys) is read in the state the person
 pressed about (``keys_at_seen_state``): the frame on screen at the press, less the calibrated
 reaction delay when there is one. Given the seed, the
@@ -35,6 +37,7 @@ import numpy as np
 
 from coachlab.learners.agent import AgentState, advised, after, next_thetas, start
 from coachlab.learners.coach import Coach, CoachConfig
+from coachlab.learners.credit import CreditAssigner
 from coachlab.learners.features import RBFGrid
 from coachlab.learners.hybrid import SequentialConfig
 from coachlab.learners.policy import act
@@ -76,6 +79,11 @@ from coachlab.teaching.session_config import (
 #: Steps of past states kept to read a key in the state its person saw (2.56 s at 50 Hz: a
 #: 0.6 s reaction delay at speed 4 is 120 steps).
 SEEN_STEPS = 128
+#: Most steps from a key's shown frame back to its arrival that its credit is counted back
+#: across (``credit_at_shown_frame``): the feature history is this much longer than the
+#: credit window. Older shown frames (a latency of 2.56 s at speed 1, 0.64 s at speed 4) are
+#: taken for broken and credited from the arrival step.
+SHOWN_LAG_STEPS = SEEN_STEPS
 
 __all__ = [
     "AGENTS", "MODES", "Agent", "LoggedInput", "ReplayResult",
@@ -142,7 +150,7 @@ class TeachingSession:
         n_features, n_action = self._grid.n_features, spec.n_action
         self._shape = (n_features, n_action)
         coach_config = CoachConfig(
-            config.beta, config.error_magnitude, config.credit(spec.dt), config.normalised_model
+            config.beta, config.error_magnitude, self._credit(1.0), config.normalised_model
         )
         self._coach = Coach(
             coach_config, np.zeros((1, n_features, n_action)), self._low, self._high
@@ -171,6 +179,7 @@ class TeachingSession:
         self._selection = 0
         self._held: dict[str, None] = {}
         self._pending: list[FloatArray] = []
+        self._pending_shift: list[int] = []
         self._h_recent = np.zeros(n_action)
         self._n_applied_recent = 0
         self._seq = 0
@@ -293,6 +302,33 @@ class TeachingSession:
             return 0
         return int(round(speed * self.config.delay_median / self.task.spec.dt))
 
+    def _credit(self, speed: float) -> CreditAssigner:
+        """The credit at ``speed``, with room to count it back from a shown frame.
+
+        With ``credit_at_shown_frame`` the weights are padded with :data:`SHOWN_LAG_STEPS`
+        zeros (the same f_cred; a longer feature history), so a window that starts up to that
+        many steps before the current one still fits in the ring.
+        """
+        credit = self.config.credit(self.task.spec.dt, speed)
+        if not self.config.credit_at_shown_frame:
+            return credit
+        return credit.padded(credit.n_taps + SHOWN_LAG_STEPS)
+
+    def _credit_shift(self, frame_id: int | None) -> int:
+        """Steps from the frame shown at a press back from the step its correction is applied at.
+
+        The next step observes the state of frame :attr:`frame_id`, so a key about the shown
+        frame ``frame_id`` is credited ``frame_id``'s distance before it. 0 (the arrival step)
+        without ``credit_at_shown_frame``, without a frame id, for a frame not of the running
+        episode or not shown yet, and for one more than :data:`SHOWN_LAG_STEPS` old.
+        """
+        if not self.config.credit_at_shown_frame or frame_id is None:
+            return 0
+        lag = self.frame_id - frame_id
+        if frame_id < self._first_frame or not 0 <= lag <= SHOWN_LAG_STEPS:
+            return 0
+        return lag
+
     def _seen_state(self, frame_id: int | None) -> FloatArray:
         """The state the person pressed about, from the key's shown frame ``frame_id``.
 
@@ -347,6 +383,7 @@ class TeachingSession:
             next_theta = self._learn(ep.theta_start, theta_end, cost)
         self.i_episode += 1
         self._pending.clear()
+        self._pending_shift.clear()
         if self.config.max_episodes is not None and self.i_episode >= self.config.max_episodes:
             self.is_finished = True
             effects.append(SessionFinished(self.i_episode))
@@ -381,13 +418,15 @@ class TeachingSession:
             action = self.keymap.teleop_action(
                 tuple(self._held), ep.state, self._selection, self._low, self._high
             )
-        self._stepper.step(ep.rollout, h, action)
+        shifts = np.asarray(self._pending_shift, dtype=np.int64) if pending else None
+        self._stepper.step(ep.rollout, h, action, shifts)
         h_step = None
         if h is not None:
             h_step = h.sum(axis=0)
             ep.n_feedback += len(pending)
             self._n_applied_recent += len(pending)
             pending.clear()
+            self._pending_shift.clear()
             self._h_recent += h_step
         self.frame_id += 1
         self._seen[self.frame_id % SEEN_STEPS] = ep.state
@@ -494,6 +533,7 @@ class TeachingSession:
             reason = "no_effect"
         if reason is None:
             self._pending.append(h)
+            self._pending_shift.append(self._credit_shift(event.frame_id))
         return [self._key_effect(event, h, reason is None, reason)]
 
     def _on_key_up(self, event: KeyUp) -> list[Effect]:
@@ -524,7 +564,7 @@ class TeachingSession:
                 return [ErrorRaised("bad_value", f"speed must be {SPEED_MIN}...{SPEED_MAX}")]
             if float(value) != self.speed and self.config.credit_follows_speed:
                 # A reaction delay is in wall-clock time: its window in steps scales with speed.
-                self._coach.set_credit(self.config.credit(self.task.spec.dt, float(value)))
+                self._coach.set_credit(self._credit(float(value)))
             self.speed = float(value)
             self._lag = self._key_lag(self.speed)
         elif action == "mode":
@@ -543,6 +583,7 @@ class TeachingSession:
             ep = self._episode
             self._coach.psi[0] = ep.psi_start
             self._pending.clear()
+            self._pending_shift.clear()
             self._episode = self._new_episode(ep.theta_start)
         logged = ControlLogged(
             seq=self._next_seq(),

@@ -63,6 +63,14 @@ class SessionConfig:
     """The RBF grid wraps the task's periodic variables (``TaskSpec.feature_periods``: the
     pendulum's angle, whose goal sits on the wrap). False: the plain grid over the same edges,
     with which sessions logged before the option existed ran (and replay)."""
+    credit_at_shown_frame: bool = True
+    """A correction's credit window is counted back from the frame on screen at the press (the
+    key message's ``frame_id``), not from the step at which the key arrived: the frame-to-screen
+    and key-to-server latencies are then inside the window instead of added to the delay (a
+    practice calibration measures press minus shown time on the page, without them). The
+    arrival step when the frame is unknown, not of the running episode or older than
+    ``TeachingSession``'s ring. False: the arrival step, with which sessions logged before the
+    option existed ran (and replay)."""
     credit_wall_clock: bool = True
     """The uniform window ``credit_low``-``credit_high`` is a person's reaction in wall-clock
     seconds, so at speed S it spans S times as many simulated steps (:meth:`credit`), as a
@@ -161,6 +169,7 @@ class SessionConfig:
         values.setdefault("keys_at_seen_state", False)
         values.setdefault("periodic_features", False)
         values.setdefault("credit_wall_clock", False)
+        values.setdefault("credit_at_shown_frame", False)
         if values.get("error_magnitude") is not None:
             values["error_magnitude"] = tuple(float(e) for e in values["error_magnitude"])
         return cls(**values)

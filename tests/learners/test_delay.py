@@ -99,6 +99,9 @@ def test_calibrated_window_scales_with_the_session_speed():
     assert slow.n_taps == 8
     assert int(np.argmax(slow.weights)) == 4
     assert slow.weights[4] == pytest.approx(0.37215, abs=2e-5)
-    # Speed 1 is the calibrated window itself; the paper's uniform window is not scaled.
+    # Speed 1 is the calibrated window itself. The uniform window is a reaction time too:
+    # 0.2-0.6 s at speed 4 is steps 40 ... 120; stored sessions (credit_wall_clock off) keep
+    # steps 10 ... 30.
     assert config.credit(0.02, speed=1.0) == config.credit(0.02)
-    assert SessionConfig().credit(0.02, speed=4.0).n_taps == 31  # steps 10 ... 30
+    assert SessionConfig().credit(0.02, speed=4.0).n_taps == 121
+    assert SessionConfig(credit_wall_clock=False).credit(0.02, speed=4.0).n_taps == 31

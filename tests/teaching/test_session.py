@@ -415,8 +415,9 @@ def test_speed_moves_a_calibrated_window_and_replays(backend):
         pytest.importorskip("numba")
     config = SessionConfig(seed=2, delay_median=0.3, delay_spread=0.01)
     s = TeachingSession(config, backend=backend)
-    # N(0.3, 0.02 floor) s: taps 0 ... round(0.36 / 0.02) = 18, peak at 15 steps back.
-    assert s._coach.config.credit.n_taps == 19
+    # N(0.3, 0.02 floor) s: taps 0 ... round(0.36 / 0.02) = 18, peak at 15 steps back, and
+    # 128 zero taps of room to count it back from the shown frame (SHOWN_LAG_STEPS).
+    assert s._coach.config.credit.n_taps == 19 + 128
     inputs = []
 
     def feed(event):
@@ -430,7 +431,7 @@ def test_speed_moves_a_calibrated_window_and_replays(backend):
     feed(Control("speed", 4.0))
     # 0.3 s of wall time at speed 4: N(1.2, 0.04) s, taps 0 ... 66, peak 60 steps back.
     credit = s._coach.config.credit
-    assert credit.n_taps == 67 and int(np.argmax(credit.weights)) == 60
+    assert credit.n_taps == 67 + 128 and int(np.argmax(credit.weights)) == 60
     for _ in range(40):
         ticks(s, 1)
         if s.step % 3 == 0:
@@ -459,19 +460,19 @@ def _window(credit):
 def test_the_default_window_is_in_wall_clock_seconds_and_stored_sessions_keep_theirs():
     # 0.2-0.6 s of a person's time; dt = 0.02 s. Speed 1: steps 10 ... 30 back (21 taps, 1/21
     # each). Speed 4: 0.8-2.4 s simulated, steps 40 ... 120 (81 with credit, 1/81 each).
-    # Speed 0.5: 0.1-0.3 s, steps 5 ... 15.
+    # Speed 0.5: 0.1-0.3 s, steps 5 ... 15. Each with 128 zero taps of room for the shown frame.
     s = TeachingSession(SessionConfig(seed=1))
-    assert _window(s._coach.config.credit) == (10, 30, 31)
+    assert _window(s._coach.config.credit) == (10, 30, 31 + 128)
     s.handle(Control("speed", 4.0))
     credit = s._coach.config.credit
-    assert _window(credit) == (40, 120, 121)
+    assert _window(credit) == (40, 120, 121 + 128)
     np.testing.assert_allclose(credit.weights[40:121], 1 / 81, rtol=1e-12)
     s.handle(Control("speed", 0.5))
-    assert _window(s._coach.config.credit) == (5, 15, 16)
+    assert _window(s._coach.config.credit) == (5, 15, 16 + 128)
     # Immediate credit does not depend on the speed.
     now = TeachingSession(SessionConfig(seed=1, immediate_credit=True))
     now.handle(Control("speed", 4.0))
-    assert now._coach.config.credit.weights == (1.0,)
+    assert now._coach.config.credit.weights == (1.0,) + (0.0,) * 128
     # A config stored before the option existed keeps 10 ... 30 at every speed, and replays
     # as it ran: the same inputs at speed 4 give its weights, not the new default's.
     old = {k: v for k, v in SessionConfig(seed=1).to_dict().items() if k != "credit_wall_clock"}
@@ -534,3 +535,63 @@ def _h(s, key, frame_id):
     [logged] = s.handle(KeyDown(key, frame_id=frame_id))
     s.handle(KeyUp(key))
     return logged.h
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_credit_is_counted_back_from_the_frame_shown_at_the_press(backend):
+    if backend == "numba":
+        pytest.importorskip("numba")
+
+    # A 0.3 s window (one tap: round(0.3 / 0.02) = 15 steps back). A key arrives at step 100
+    # about the frame shown at step 90: it credits the features of step 90 - 15 = 75, not
+    # those of 100 - 15 = 85 (the arrival step's window, which stored sessions keep).
+    def delta(config, frame_id):
+        s = TeachingSession(config, backend=backend)
+        states = {}
+        while s.frame_id < 100:  # step k shows theta = 0.03 k rad (all distinct features)
+            s._episode.rollout.states[0] = (0.03 * s.frame_id, 0.0)
+            states[s.frame_id] = np.array(s._episode.state)
+            s.handle(Tick())
+        s._episode.rollout.states[0] = (3.0, 0.0)
+        before = s.theta
+        # Up: h = sign(sin theta) = +1 for every theta here (DESIGN.md's effector rule).
+        [logged] = s.handle(KeyDown("ArrowUp", frame_id=frame_id))
+        assert logged.h == (1.0,) and logged.frame_id == 100
+        s.handle(Tick())
+        return s.theta - before, states, s
+
+    window = {"task": "pendulum", "seed": 0, "credit_low": 0.3, "credit_high": 0.3}
+    moved, states, s = delta(SessionConfig(**window), 90)
+
+    def features(k):
+        return s._grid(s.task.observe(states[k][None]))[0][:, None]
+
+    # First press from psi = 0 with the normalised model: H = beta h, so alpha = 0.3; e = 2 V
+    # (half of +-2 V): delta theta = 0.3 * 1 * 2 * f(s_75).
+    np.testing.assert_allclose(moved, 0.6 * features(75), rtol=1e-12, atol=1e-15)
+    assert np.abs(features(75) - features(85)).max() > 0.05  # the two really differ
+    # No frame id, a frame not shown yet, and a config stored before the option: step 85.
+    newer = {"normalised_model": True, "periodic_features": True, "credit_wall_clock": True}
+    for config, frame_id in (
+        (SessionConfig(**window), None),
+        (SessionConfig(**window), 101),
+        (SessionConfig.from_dict(window | newer), 90),  # stored, but with the other new options
+    ):
+        moved, _, _ = delta(config, frame_id)
+        np.testing.assert_allclose(moved, 0.6 * features(85), rtol=1e-12, atol=1e-15)
+    assert not SessionConfig.from_dict(window).credit_at_shown_frame
+    assert SessionConfig.from_dict(SessionConfig(**window).to_dict()).credit_at_shown_frame
+    # At step 200 the oldest frame still counted back from is 200 - 128 = 72; 71 is too old.
+    while s.frame_id < 200:
+        s.handle(Tick())
+    assert (s._credit_shift(72), s._credit_shift(71), s._credit_shift(200)) == (128, 0, 0)
+
+
+def test_a_delay_calibrated_window_is_counted_back_from_the_shown_frame():
+    # Hand-worked: a key arriving at step 100 about the frame shown at step 90, with a 0.3 s
+    # calibrated delay at dt 0.02 s, credits around step 90 - 15 = 75.
+    s = TeachingSession(SessionConfig(seed=0, delay_median=0.3, delay_spread=0.02))
+    s.advance_to(100)
+    shift = s._credit_shift(90)
+    peak = int(np.argmax(s._coach.config.credit.weights))
+    assert (shift, peak, s.frame_id - shift - peak) == (10, 15, 75)
