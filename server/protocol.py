@@ -47,7 +47,8 @@ class KeyMsg(_Message):
         ge=0,
         le=MAX_CLIENT_INT,
         strict=True,
-        description="frame_id of the last state the person had seen.",
+        description="frame_id of the last state the person had seen (on screen at the press; "
+        "the correction's credit is counted back from it).",
     )
 
 
@@ -400,9 +401,12 @@ def _calibration_section() -> list[str]:
         "frame (compositor, monitor: one to three refreshes) and the keyboard's and OS's input "
         "latency, and no network time. `shown_frame` / `press_frame` count the page's animation "
         "frames (the calibration's frame ids: the stimulus is drawn by the page, not by a "
-        "`state` message). In teaching a key is credited back from the server step at which it "
-        "arrived, so there the state's way to the screen and the key's way to the server "
-        "(about the `ping` round trip) come on top.",
+        "`state` message). In teaching a key's credit is counted back from the frame that was "
+        "on screen at the press (the key's `frame_id`; `credit_at_shown_frame`), so the "
+        "state's way to the screen and the key's way to the server (about the `ping` round "
+        "trip) are inside the window, not added to the delay; from the step it arrived at when "
+        "the frame is missing, of another episode or more than 128 steps old (and in sessions "
+        "stored before 0.2.0's option).",
         "",
     ]
     for model in (cal.CalibrationStart, cal.CalibrationUpload, cal.TrialIn, cal.CalibrationPublic):
