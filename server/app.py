@@ -193,6 +193,16 @@ class SessionCreate(BaseModel):
         description="Read a state-dependent key in the state of the frame it was pressed about "
         "(true, the default) or on arrival (false).",
     )
+    credit_wall_clock: StrictBool | None = Field(
+        default=None,
+        description="The credit window is a reaction time in wall-clock seconds, scaled by the "
+        "session's speed (true, the default) or in session time at any speed (false).",
+    )
+    credit_at_shown_frame: StrictBool | None = Field(
+        default=None,
+        description="Count a correction's credit back from the frame on screen at the press "
+        "(true, the default) or from the step the key arrived at (false).",
+    )
     calibration_id: str | None = Field(
         default=None,
         max_length=32,
@@ -460,7 +470,10 @@ def _session_config(
     extra: dict[str, Any] = dict(calibration or {})
     if body.n_coach_episodes is not None:
         extra["n_coach_episodes"] = body.n_coach_episodes
-    for name in ("credit_low", "credit_high", "normalised_model", "keys_at_seen_state"):
+    for name in (
+        "credit_low", "credit_high", "normalised_model", "keys_at_seen_state",
+        "credit_wall_clock", "credit_at_shown_frame",
+    ):  # fmt: skip
         if getattr(body, name) is not None:
             extra[name] = getattr(body, name)
     if body.immediate_credit:

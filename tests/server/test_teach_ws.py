@@ -408,10 +408,13 @@ def test_the_human_model_step_and_key_reading_are_chosen_per_session(server):
     """A free session may take the paper's Alg. 3 step and read keys on arrival (the live
     defaults are the normalised step and the seen frame's state, issue 14)."""
     sessions = f"{server.url}/api/sessions"
-    r = httpx.post(sessions, json={"normalised_model": False, "keys_at_seen_state": False})
+    legacy = (
+        "normalised_model", "keys_at_seen_state", "credit_wall_clock", "credit_at_shown_frame",
+    )  # fmt: skip
+    r = httpx.post(sessions, json=dict.fromkeys(legacy, False))
     assert r.status_code == 201, r.text
     config = httpx.get(f"{sessions}/{r.json()['session_id']}").json()["config"]
-    assert config["normalised_model"] is False and config["keys_at_seen_state"] is False
+    assert [config[name] for name in legacy] == [False] * 4
     default = httpx.get(f"{sessions}/{httpx.post(sessions, json={}).json()['session_id']}")
-    assert default.json()["config"]["normalised_model"] is True
+    assert [default.json()["config"][name] for name in legacy] == [True] * 4
     assert httpx.post(sessions, json={"normalised_model": "no"}).status_code == 422
