@@ -80,10 +80,13 @@ VARIANTS: dict[str, tuple[Variant, ...]] = {
                 {"normalised_model": False, "keys_at_seen_state": False}),
         Variant("normalised human model, keys read on arrival", {"keys_at_seen_state": False}),
         Variant("normalised, keys read in the frame shown at the press (session default)"),
+        # A judged frame id is no shown frame: counting the window back from it would take the
+        # delay twice, so these two credit from the arrival step (as they were measured).
         Variant("same, keys read in the frame the teacher judged (no browser knows it)",
-                judged_frame=True),
+                {"credit_at_shown_frame": False}, judged_frame=True),
         Variant("same, credit window 0.25-0.35 s (the teacher's delay +- jitter)",
-                {"credit_low": 0.25, "credit_high": 0.35}, judged_frame=True),
+                {"credit_low": 0.25, "credit_high": 0.35, "credit_at_shown_frame": False},
+                judged_frame=True),
         Variant("same, teacher without delay, immediate credit", {"immediate_credit": True},
                 {"delay_ms": 0.0, "jitter_ms": 0.0}),
         Variant("session default at speed 4 (as the live benchmark)", speed=4.0),
