@@ -26,6 +26,10 @@ from coachlab.teaching.live_teacher import LiveTeacher, LiveTeacherConfig
 #: Calibrated with a sans-I/O prototype: at speed x2 the session's 0.2-0.6 s credit window is
 #: 0.1-0.3 s of wall time, so a 150 ms reaction delay falls inside it.
 TEACHER = LiveTeacherConfig(eta=0.0, delay_ms=150, jitter_ms=30, max_rate=25, hold_ms=20)
+#: TEACHER is a person's 300 ms sped up twice (as the teaching benchmark scales its teacher), so
+#: at speed 2 its sessions get the default 0.2-0.6 s wall-clock window halved: 0.1-0.3 s of wall
+#: time, x 2 = 0.2-0.6 s of session time (steps 10 ... 30), which holds its 0.3 s.
+AT_SPEED_2 = {"credit_low": 0.1, "credit_high": 0.3}
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +56,9 @@ def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
 @pytest.mark.exclusive
 def test_simulated_teacher_drives_a_live_session_and_is_logged(server):
     with CoachlabClient(server.url) as api:
-        sid = api.create_session("cartpole", "coach", seed=1, max_steps=300).session_id
+        sid = api.create_session(
+            "cartpole", "coach", seed=1, max_steps=300, **AT_SPEED_2
+        ).session_id
     report = teach(server.ws_url, sid, TEACHER, episodes=8, speed=2, seed=0)
     assert report.reason == "episodes" and len(report.costs) == 8
     assert report.n_presses > 50 and report.n_applied == report.n_presses
@@ -198,7 +204,9 @@ def test_simulated_teacher_improves_a_live_policy(server):
     # virtual-clock prototype; with the paper's step (normalised_model=False) in none of them
     # by 50 (issue 14). The duration only guards against a hang.
     with CoachlabClient(server.url) as api:
-        sid = api.create_session("cartpole", "coach", seed=1, max_steps=300).session_id
+        sid = api.create_session(
+            "cartpole", "coach", seed=1, max_steps=300, **AT_SPEED_2
+        ).session_id
     # A full-suite run once gained 41 units on this bar (a wall-clock teacher varies from run to
     # run), so it compares the first 3 with the last 5 of 25 episodes, by 30 units.
     report = teach(server.ws_url, sid, TEACHER, episodes=25, duration_s=120, speed=2, seed=0)
