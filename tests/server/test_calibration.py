@@ -100,7 +100,11 @@ def server(tmp_path_factory):
 
 def credit_of(server, session_id: str) -> tuple[float, ...]:
     live = server.app.state.manager.get(session_id)
-    return live.session._coach.config.credit.weights
+    weights = live.session._coach.config.credit.weights
+    # The window, then 128 zero taps of room to count it back from the shown frame (a session's
+    # SHOWN_LAG_STEPS, credit_at_shown_frame).
+    assert weights[-128:] == (0.0,) * 128
+    return weights[:-128]
 
 
 def finish_practice(server, sid: str, token: str) -> int:
