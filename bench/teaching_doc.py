@@ -291,7 +291,10 @@ def render(data: dict[str, Any]) -> str:
                 if ref is not None
             ),
             "",
-            "Credit: default = the session's uniform 0.2-0.6 s window; calibrated = the "
+            "Credit: default = the session's uniform 0.2-0.6 s window of simulated time (a "
+            "person's window is in wall-clock seconds and scaled by the speed; the sped-up "
+            "teacher gets it divided by the speed, `bench.teaching.scaled_window`); "
+            "calibrated = the "
             "normal window of the teacher's practice calibration through the server (12 "
             "reaction-time trials drawn from its own delay law, the robust estimate of "
             "learners/delay.py), as a participant's after the study's practice. The teacher's "
@@ -696,7 +699,9 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         f"On the pendulum (small-swing period 2 pi sqrt(J / m g l) = {period:.2f} s = "
         f"{period / 0.02:.0f} steps) the reaction delay is what limits it. Energy pumping "
         "reverses every half swing, so a correction must be credited within a few steps of the "
-        "state it judged. The default window credits steps 10-30 before arrival: 21 steps, "
+        "state it judged. The default window credits steps 10-30 before arrival (on the "
+        "virtual clock the frame shown at the press, from which a session counts it back): "
+        "21 steps, "
         "most of a swing, centred 20 steps back, while the teacher's corrections arrive about "
         "15 steps after the state they judge (delay column), so most of each correction "
         "cancels. At speed 4 the teacher's scaled 75 ms reaction is rounded to whole ticks of "
