@@ -64,6 +64,9 @@ class Variant:
     judged_frame: bool = False
     """Key messages carry the frame the teacher reacted to instead of the frame shown at the
     press (what a browser and ``coachlab teacher`` send): an intent no browser knows."""
+    latency_ms: float = 0.0
+    """Wall-clock time from the frame shown at a press to the key's arrival at the session
+    beyond the press itself (a network's frame-to-screen plus key-to-server way)."""
 
 
 #: What is profiled: the paper's COACH step against the normalised human model at human pace;
@@ -96,6 +99,11 @@ VARIANTS: dict[str, tuple[Variant, ...]] = {
                 "keys read in the shown frame less the calibrated delay", calibrated=True),
         Variant("same at speed 4 (estimate / 4 as the scaled teacher's wall delay, x 4 by the "
                 "session)", speed=4.0, calibrated=True),
+        Variant("calibrated, 100 ms from the shown frame to the key's arrival, credit counted "
+                "back from the shown frame (session default)", calibrated=True,
+                latency_ms=100.0),
+        Variant("same, credit counted back from the arrival step (before 0.2.0)",
+                {"credit_at_shown_frame": False}, calibrated=True, latency_ms=100.0),
         Variant("calibrated, e = 1 V (half the default)", {"error_magnitude": (1.0,)},
                 calibrated=True),
         Variant("calibrated, e = 3 V", {"error_magnitude": (3.0,)}, calibrated=True),
@@ -130,13 +138,15 @@ def run_virtual(
     seed: int,
     speed: float = 1.0,
     judged_frame: bool = False,
+    latency_s: float = 0.0,
 ) -> dict[str, Any]:
     """Teach one session for ``minutes`` simulated minutes on the virtual clock.
 
     At ``speed`` S each 50 Hz tick takes S steps and ``teacher`` is in wall-clock time (pass
     :func:`coachlab.bench.teaching.scaled` for a human-paced teacher in simulated time). A key
     message carries the latest frame the teacher had been sent, as from a browser (or, with
-    ``judged_frame``, the frame the teacher reacted to).
+    ``judged_frame``, the frame the teacher reacted to), and reaches the session ``latency_s``
+    of wall-clock time after the press (at the first tick at or after that).
     """
     session = TeachingSession(config)
     if speed != 1.0:
@@ -145,6 +155,8 @@ def run_virtual(
     dt = session.task.spec.dt
     grid, coach = session._grid, session._coach  # the profile reads the learner's internals
     due: list[tuple[float, int, KeyPress]] = []
+    # Pressed keys on their way to the session: (arrival, order, press, the frame it carries).
+    sent: list[tuple[float, int, KeyPress, int]] = []
     episodes: list[dict[str, Any]] = []
     changes: list[float] = []
     alphas: list[float] = []
@@ -154,9 +166,12 @@ def run_virtual(
     for k in range(int(round(minutes * 60.0 / dt / speed))):
         now = k * dt
         while due and due[0][0] <= now:
-            press = heapq.heappop(due)[2]
-            kind = KeyDown if press.action == "down" else KeyUp
+            at, order, press = heapq.heappop(due)
             frame_id = press.seen_frame_id if judged_frame else shown
+            heapq.heappush(sent, (at + latency_s, order, press, frame_id))
+        while sent and sent[0][0] <= now:
+            _, _, press, frame_id = heapq.heappop(sent)
+            kind = KeyDown if press.action == "down" else KeyUp
             for e in session.handle(kind(press.key, frame_id=frame_id)):
                 if isinstance(e, FeedbackLogged) and e.is_applied and e.kind == "down":
                     # Steps from the judged state to the step the credit counts back from.
@@ -220,6 +235,7 @@ def profile(task: str, seeds: list[int], minutes: float) -> list[dict[str, Any]]
                 seed=seed,
                 speed=variant.speed,
                 judged_frame=variant.judged_frame,
+                latency_s=variant.latency_ms / 1000.0,
             )
             first = next(
                 (
