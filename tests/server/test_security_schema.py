@@ -25,8 +25,9 @@ from coachlab.server.settings import Settings
 ADMIN = "schema-test-admin-token"
 CHECKS = "not_a_server_error,status_code_conformance,content_type_conformance,"
 CHECKS += "response_schema_conformance,ignored_auth"
-#: Examples per operation and the time budget of one run [s] (the whole test stays < 2.5 min; fuzzing fills the budget, so a
-#: tight one drops operations under load: 29 of 45 were reached at 40 s and load 10).
+#: Examples per operation and the time budget of one run [s] (the whole test stays < 2.5 min).
+#: Fuzzing fills whatever budget it gets, so a tight one drops operations under load: at 40 s
+#: and load 10 only 29 of 45 operations were reached.
 MAX_EXAMPLES, MAX_TIME = 8, 60
 
 
