@@ -8,4 +8,5 @@ coachlab db wait --timeout "${COACHLAB_DB_WAIT_SECONDS:-60}"
 if [ "${COACHLAB_MIGRATE_ON_START:-1}" = "1" ]; then
     coachlab db upgrade
 fi
-exec coachlab serve --log-level "${COACHLAB_LOG_LEVEL:-info}"
+# Arguments go on to coachlab serve (the compose test passes --fd, a socket it bound).
+exec coachlab serve --log-level "${COACHLAB_LOG_LEVEL:-info}" "$@"

@@ -6,16 +6,33 @@ import socket
 import threading
 import time
 from types import TracebackType
+from typing import Any
 
 from coachlab.server.app import create_app
+from coachlab.server.ports import bound_socket
 from coachlab.server.settings import Settings
 
 
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port that is free right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
+def uvicorn_config(app: Any, settings: Settings, **options: Any) -> Any:
+    """The uvicorn ``Config`` of ``app`` (``coachlab serve`` and :class:`ServerThread`).
+
+    Host, port and proxy trust come from ``settings``; ``options`` (e.g. ``log_level``) are
+    passed on. The one place the websocket options are chosen.
+    """
+    import uvicorn  # noqa: PLC0415
+
+    return uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        ws_max_size=max(65536, settings.max_message_bytes * 4),
+        # No permessage-deflate: compressing every 50 Hz state frame cost the tick loop as much
+        # as sending it (profile in docs/performance.md); the frames are < 1 kB.
+        ws_per_message_deflate=False,
+        proxy_headers=True,
+        forwarded_allow_ips=settings.forwarded_allow_ips,
+        **options,
+    )
 
 
 class ServerThread:
@@ -30,30 +47,18 @@ class ServerThread:
         import uvicorn  # noqa: PLC0415
 
         # With port 0 the listening socket is bound here and handed to uvicorn: a port that was
-        # only found free (free_port) can be taken by another process before uvicorn binds it,
-        # which parallel test workers and benchmarks starting servers at once do.
+        # only found free can be taken by another process before uvicorn binds it, which
+        # parallel test workers and benchmarks starting servers at once do (server/ports.py).
         self._sockets: list[socket.socket] | None = None
         if settings.port == 0:
-            sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            sock.bind((settings.host, 0))
+            sock = bound_socket(settings.host)
             self._sockets = [sock]
             settings = settings.model_copy(update={"port": int(sock.getsockname()[1])})
         self.settings = settings
         self.app = create_app(settings)
-        config = uvicorn.Config(
-            self.app,
-            host=settings.host,
-            port=settings.port,
-            log_level=log_level,
-            ws_max_size=max(65536, settings.max_message_bytes * 4),
-            # No permessage-deflate: compressing every 50 Hz state frame cost the tick loop as much
-            # as sending it (profile in docs/performance.md); the frames are < 1 kB.
-            ws_per_message_deflate=False,
-            lifespan="on",
-            proxy_headers=True,
-            forwarded_allow_ips=settings.forwarded_allow_ips,
+        self.server = uvicorn.Server(
+            uvicorn_config(self.app, settings, log_level=log_level, lifespan="on")
         )
-        self.server = uvicorn.Server(config)
         self._thread = threading.Thread(
             target=self.server.run, args=(self._sockets,), name="uvicorn", daemon=True
         )

@@ -26,7 +26,6 @@ import json
 import os
 import secrets
 import shutil
-import socket
 import subprocess
 import tempfile
 from collections.abc import Callable, Iterator
@@ -34,6 +33,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
+from coachlab.server.ports import PortTaken, free_port, is_port_taken, retry_when_taken
 
 _RECORDED: dict[str, dict[str, Any]] = {}
 
@@ -130,12 +131,6 @@ def _kernels_compiled_once(request: pytest.FixtureRequest, tmp_path_factory) -> 
 BINARIES = sorted(glob.glob("/usr/lib/postgresql/*/bin"))
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 class PgCluster:
     """A throwaway PostgreSQL cluster on a loopback port (``stop()``/``start()`` for outages)."""
 
@@ -152,35 +147,53 @@ class PgCluster:
         self.as_user = ["runuser", "-u", "postgres", "--"] if os.geteuid() == 0 else []
         if self.as_user:
             shutil.chown(self.root, "postgres")
-        self.port = _free_port()
+        self.port = 0  # picked by the first start
         self.has_started = False
         subprocess.run(
             [*self.as_user, f"{self.bindir}/initdb", "-D", str(self.data), "-U", "coachlab",
              "--auth=trust"],
             check=True, capture_output=True,
         )  # fmt: skip
-        self.url = f"postgresql+psycopg://coachlab@127.0.0.1:{self.port}/postgres"
+
+    @property
+    def url(self) -> str:
+        """The URL of its ``postgres`` database."""
+        return f"postgresql+psycopg://coachlab@127.0.0.1:{self.port}/postgres"
 
     def start(self) -> None:
         """Start the server and wait until it accepts connections.
 
-        The first start moves to another free port if the one picked was taken meanwhile
+        The first start moves to another free port while the one picked was taken meanwhile
         (parallel test workers pick ports too); a restart keeps the port its clients know.
         """
-        for attempt in range(3):
-            opts = f"-p {self.port} -k {self.root} -c listen_addresses=127.0.0.1 -c fsync=off"
-            run = subprocess.run(
-                [*self.as_user, f"{self.bindir}/pg_ctl", "-D", str(self.data), "-o", opts, "-w",
-                 "-l", str(self.root / "log"), "start"],
-                capture_output=True,
-            )  # fmt: skip
-            if run.returncode == 0:
-                self.has_started = True
-                return
-            if self.has_started or attempt == 2:
-                run.check_returncode()
-            self.port = _free_port()
-            self.url = f"postgresql+psycopg://coachlab@127.0.0.1:{self.port}/postgres"
+        if self.has_started:
+            self._start_on(self.port)
+        else:
+            retry_when_taken(lambda: self._start_on(free_port()))
+        self.has_started = True
+
+    def _start_on(self, port: int) -> None:
+        """``pg_ctl start`` on ``port``.
+
+        Raises:
+            PortTaken: The server's log says the port was taken.
+            subprocess.CalledProcessError: It did not start for another reason.
+        """
+        self.port = port
+        log = self.root / "log"
+        seen = log.stat().st_size if log.exists() else 0  # pg_ctl appends: read this start's
+        opts = f"-p {port} -k {self.root} -c listen_addresses=127.0.0.1 -c fsync=off"
+        run = subprocess.run(
+            [*self.as_user, f"{self.bindir}/pg_ctl", "-D", str(self.data), "-o", opts, "-w",
+             "-l", str(log), "start"],
+            capture_output=True,
+        )  # fmt: skip
+        if run.returncode != 0:
+            with log.open("rb") as f:
+                f.seek(seen)
+                if is_port_taken(f.read().decode(errors="replace")):
+                    raise PortTaken(f"PostgreSQL: port {port} was taken")
+            run.check_returncode()
 
     def stop(self) -> None:
         """Stop the server (fast: open connections are cut)."""

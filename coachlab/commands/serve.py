@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import socket
 from pathlib import Path
 
 from coachlab.cli import UsageError, add_db_option, database_url
@@ -18,6 +21,13 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     )
     p.add_argument("--host", default=None, help="interface (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=None, help="HTTP port (default 8000)")
+    p.add_argument(
+        "--fd",
+        type=int,
+        default=None,
+        help="serve on this inherited, bound TCP socket instead of --host/--port (a parent that "
+        "bound the port keeps it: no other process can take it in between)",
+    )
     add_db_option(p)
     p.add_argument("--data-dir", type=Path, default=None, help="data folder (default ./data)")
     p.add_argument("--no-viser", action="store_true", help="no 3-D view (2-D canvas only)")
@@ -50,12 +60,34 @@ def check_database(url: str) -> None:
         raise UsageError(str(exc)) from exc
 
 
+def socket_address(fd: int) -> tuple[str, int]:
+    """Host and port a TCP socket, given by its file descriptor, is bound to.
+
+    Raises:
+        UsageError: When ``fd`` is not an open, bound TCP socket.
+    """
+    try:
+        with socket.socket(fileno=os.dup(fd)) as sock:  # a copy: uvicorn serves the original
+            if sock.type != socket.SOCK_STREAM or sock.family not in (
+                socket.AF_INET,
+                socket.AF_INET6,
+            ):
+                raise UsageError(f"--fd {fd} is not a TCP socket")
+            host, port = sock.getsockname()[:2]
+    except OSError as exc:
+        raise UsageError(f"--fd {fd} is not an open socket ({exc.strerror})") from None
+    if port == 0:
+        raise UsageError(f"--fd {fd} is not bound to a port")
+    return str(host), int(port)
+
+
 def run(args: argparse.Namespace) -> int:
     """Build the settings, print the URL and serve until interrupted."""
     import uvicorn  # noqa: PLC0415 - keep `coachlab --help` fast
     from pydantic import ValidationError  # noqa: PLC0415
 
     from coachlab.server.app import create_app  # noqa: PLC0415
+    from coachlab.server.runner import uvicorn_config  # noqa: PLC0415
     from coachlab.server.settings import Settings  # noqa: PLC0415
 
     overrides: dict[str, object] = {}
@@ -65,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
         if not 0 < args.port < 65536:
             raise UsageError(f"--port must be 1..65535, got {args.port}")
         overrides["port"] = args.port
+    if args.fd is not None:
+        overrides["host"], overrides["port"] = socket_address(args.fd)
     if args.data_dir is not None:
         overrides["data_dir"] = args.data_dir
     if args.db is not None:
@@ -90,17 +124,13 @@ def run(args: argparse.Namespace) -> int:
         f"(database {database})",
         flush=True,
     )
-    uvicorn.run(
-        app,
-        host=settings.host,
-        port=settings.port,
-        log_level=args.log_level,
-        ws_max_size=max(65536, settings.max_message_bytes * 4),
-        # No permessage-deflate: compressing every 50 Hz state frame cost the tick loop as much
-        # as sending it (profile in docs/performance.md); the frames are < 1 kB.
-        ws_per_message_deflate=False,
-        timeout_graceful_shutdown=5,
-        proxy_headers=True,
-        forwarded_allow_ips=settings.forwarded_allow_ips,
-    )
+    config = uvicorn_config(app, settings, log_level=args.log_level, timeout_graceful_shutdown=5)
+    server = uvicorn.Server(config)
+    # An inherited socket is handed over as the TCP socket it is: uvicorn's own fd= option
+    # opens it as a Unix socket, and asyncio sets TCP_NODELAY on TCP sockets only.
+    sockets = None if args.fd is None else [socket.socket(fileno=args.fd)]
+    with contextlib.suppress(KeyboardInterrupt):
+        server.run(sockets=sockets)
+    if not server.started:
+        return 3  # uvicorn's exit status for a failed start (uvicorn.main.STARTUP_FAILURE)
     return 0

@@ -20,7 +20,7 @@ import httpx
 import pytest
 import yaml
 
-from coachlab.server.runner import free_port
+from coachlab.server.ports import bound_socket
 from coachlab.server.settings import Settings
 
 REPO = Path(__file__).resolve().parents[2]
@@ -109,7 +109,10 @@ def _healthcheck() -> Path:
 
 def test_container_start_command_serves_against_postgres(tmp_path, new_pg_db):
     url = new_pg_db()
-    port = free_port()
+    # The app serves on a socket this test bound (start.sh passes --fd on to coachlab serve),
+    # so no other process can take the port first; the healthcheck reads COACHLAB_PORT.
+    sock = bound_socket()
+    port = sock.getsockname()[1]
     env = {
         **os.environ,
         "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}",
@@ -124,7 +127,10 @@ def test_container_start_command_serves_against_postgres(tmp_path, new_pg_db):
         "COACHLAB_LOG_LEVEL": "warning",
     }
     log = (tmp_path / "app.log").open("w")
-    proc = subprocess.Popen([str(_start_command())], env=env, stdout=log, stderr=subprocess.STDOUT)
+    command = [str(_start_command()), "--fd", str(sock.fileno())]
+    proc = subprocess.Popen(
+        command, env=env, stdout=log, stderr=subprocess.STDOUT, pass_fds=[sock.fileno()]
+    )
     base = f"http://127.0.0.1:{port}/coachlab"
     try:
         deadline = time.monotonic() + 60
@@ -152,6 +158,7 @@ def test_container_start_command_serves_against_postgres(tmp_path, new_pg_db):
             proc.kill()
             rc = None
         log.close()
+        sock.close()
     # uvicorn shuts down gracefully on SIGTERM, then re-raises it (exit status -15).
     assert rc in (0, -signal.SIGTERM), (tmp_path / "app.log").read_text()
     from sqlalchemy import text  # noqa: PLC0415

@@ -10,11 +10,12 @@ anywhere but the one HTTPS origin.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import shutil
 import subprocess
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import httpx
@@ -22,7 +23,8 @@ import pytest
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from coachlab.server.runner import ServerThread, free_port
+from coachlab.server.ports import free_port, retry_when_taken, start_process, stop_process
+from coachlab.server.runner import ServerThread
 from coachlab.server.settings import Settings
 from coachlab.storage.models import FeedbackEventRow
 
@@ -41,24 +43,29 @@ def caddy(tmp_path):
     if exe is None:
         pytest.skip("caddy is not installed (apt-get install caddy; .ci/run does)")
     srv = ServerThread(proxied_settings(tmp_path)).start()
-    https_port, http_port = free_port(), free_port()
-    env = {
-        **os.environ,
-        "HOME": str(tmp_path),  # Caddy keeps its internal CA under $HOME/.local/share/caddy
-        "XDG_DATA_HOME": str(tmp_path / "data"),
-        "XDG_CONFIG_HOME": str(tmp_path / "config"),
-        "COACHLAB_SITE": f"https://127.0.0.1:{https_port}",
-        "COACHLAB_TLS": "tls internal",
-        "COACHLAB_ROOT_PATH": ROOT,
-        "COACHLAB_UPSTREAM": f"127.0.0.1:{srv.settings.port}",
-        "CADDY_BIND": "127.0.0.1",
-        "CADDY_HTTP_PORT": str(http_port),
-        "CADDY_HTTPS_PORT": str(https_port),
-    }
-    log = tmp_path / "caddy.log"
     command = [exe, "run", "--config", str(CADDYFILE), "--adapter", "caddyfile"]
-    base = f"https://127.0.0.1:{https_port}{ROOT}"
-    with proxy_running(command, env, srv, base, log, timeout_s=30):
+
+    def start() -> tuple[subprocess.Popen[bytes], str]:
+        https_port, http_port = free_port(), free_port()
+        env = {
+            **os.environ,
+            "HOME": str(tmp_path),  # Caddy keeps its internal CA under $HOME/.local/share/caddy
+            "XDG_DATA_HOME": str(tmp_path / "data"),
+            "XDG_CONFIG_HOME": str(tmp_path / "config"),
+            "COACHLAB_SITE": f"https://127.0.0.1:{https_port}",
+            "COACHLAB_TLS": "tls internal",
+            "COACHLAB_ROOT_PATH": ROOT,
+            "COACHLAB_UPSTREAM": f"127.0.0.1:{srv.settings.port}",
+            "CADDY_BIND": "127.0.0.1",
+            "CADDY_HTTP_PORT": str(http_port),
+            "CADDY_HTTPS_PORT": str(https_port),
+        }
+        base = f"https://127.0.0.1:{https_port}{ROOT}"
+        log = tmp_path / "caddy.log"
+        ready = functools.partial(answers, base)
+        return start_process(command, env=env, log=log, is_ready=ready, timeout_s=30), base
+
+    with proxy_running(start, srv) as base:
         yield srv, base
 
 
@@ -67,43 +74,32 @@ def proxied_settings(tmp_path: Path) -> Settings:
     return Settings(port=0, data_dir=tmp_path, viser=True, root_path=ROOT, admin_token=ADMIN_TOKEN)
 
 
+def answers(base: str) -> bool:
+    """Whether the app's health answers 200 through the proxy at ``base`` (any certificate)."""
+    try:
+        return httpx.get(base + "/api/health", verify=False, timeout=2).status_code == 200
+    except httpx.HTTPError:
+        return False
+
+
 @contextlib.contextmanager
 def proxy_running(
-    command: list[str],
-    env: dict[str, str] | None,
-    srv: ServerThread,
-    base: str,
-    log: Path,
-    timeout_s: float,
-) -> Iterator[None]:
-    """Run a proxy until the app's health answers through ``base``; stop both on exit.
+    start: Callable[[], tuple[subprocess.Popen[bytes], str]], srv: ServerThread
+) -> Iterator[str]:
+    """Run a proxy, started by ``start()`` (on ports of its choosing); yields its base URL.
 
-    Raises:
-        RuntimeError: The proxy exited or did not answer within ``timeout_s`` (with its log).
+    A proxy binds its own ports, after ``start`` found them free: when another process took one
+    in between, the proxy exits saying so and is started again on new ports
+    (:func:`~coachlab.server.ports.retry_when_taken`). Stops the proxy and ``srv`` on exit.
     """
-    with log.open("w") as out:
-        proc = subprocess.Popen(command, env=env, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        proc, base = retry_when_taken(start)
         try:
-            deadline = time.monotonic() + timeout_s
-            while True:
-                try:
-                    if httpx.get(base + "/api/health", verify=False, timeout=2).status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError(
-                        f"{Path(command[0]).name} did not come up:\n{log.read_text()}"
-                    )
-                time.sleep(0.2)
-            yield
+            yield base
         finally:
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-            srv.stop()
+            stop_process(proc)
+    finally:
+        srv.stop()
 
 
 def test_teach_page_through_caddy_https(browser, caddy):

@@ -4,15 +4,23 @@ behind Caddy (test_proxy_caddy.check_teach_page_through_proxy). Skips if nginx i
 
 from __future__ import annotations
 
+import functools
 import re
 import shutil
 import subprocess
 from pathlib import Path
 
 import pytest
-from test_proxy_caddy import ROOT, check_teach_page_through_proxy, proxied_settings, proxy_running
+from test_proxy_caddy import (
+    ROOT,
+    answers,
+    check_teach_page_through_proxy,
+    proxied_settings,
+    proxy_running,
+)
 
-from coachlab.server.runner import ServerThread, free_port
+from coachlab.server.ports import free_port, start_process
+from coachlab.server.runner import ServerThread
 
 pytestmark = pytest.mark.browser
 
@@ -31,24 +39,31 @@ def nginx(tmp_path):
         check=True, capture_output=True,
     )  # fmt: skip
     srv = ServerThread(proxied_settings(tmp_path)).start()
-    port = free_port()
-    site = CONF.read_text()
-    for name, value in {"SERVER_NAME": "127.0.0.1", "HTTPS_LISTEN": f"127.0.0.1:{port}",
-                        "CERT": str(cert), "KEY": str(key), "ROOT_PATH": ROOT,
-                        "UPSTREAM": f"127.0.0.1:{srv.settings.port}"}.items():  # fmt: skip
-        site = site.replace(f"@{name}@", value)
-    code = [line for line in site.splitlines() if not line.lstrip().startswith("#")]
-    assert not [line for line in code if re.search(r"@[A-Z_]+@", line)], "a placeholder is left"
-    (tmp_path / "site.conf").write_text(site)
-    (tmp_path / "nginx.conf").write_text(
-        f"daemon off;\nworker_processes 1;\npid {tmp_path}/nginx.pid;\n"
-        "error_log stderr warn;\nevents {}\n"
-        f"http {{\n access_log off;\n client_body_temp_path {tmp_path}/body;\n"
-        f" proxy_temp_path {tmp_path}/proxy;\n include {tmp_path}/site.conf;\n}}\n"
-    )
-    base = f"https://127.0.0.1:{port}{ROOT}"
-    command = [NGINX, "-p", str(tmp_path), "-c", str(tmp_path / "nginx.conf")]
-    with proxy_running(command, None, srv, base, tmp_path / "nginx.log", timeout_s=20):
+
+    def start() -> tuple[subprocess.Popen[bytes], str]:
+        port = free_port()
+        site = CONF.read_text()
+        for name, value in {"SERVER_NAME": "127.0.0.1", "HTTPS_LISTEN": f"127.0.0.1:{port}",
+                            "CERT": str(cert), "KEY": str(key), "ROOT_PATH": ROOT,
+                            "UPSTREAM": f"127.0.0.1:{srv.settings.port}"}.items():  # fmt: skip
+            site = site.replace(f"@{name}@", value)
+        code = [line for line in site.splitlines() if not line.lstrip().startswith("#")]
+        leftover = [line for line in code if re.search(r"@[A-Z_]+@", line)]
+        assert not leftover, "a placeholder is left"
+        (tmp_path / "site.conf").write_text(site)
+        (tmp_path / "nginx.conf").write_text(
+            f"daemon off;\nworker_processes 1;\npid {tmp_path}/nginx.pid;\n"
+            "error_log stderr warn;\nevents {}\n"
+            f"http {{\n access_log off;\n client_body_temp_path {tmp_path}/body;\n"
+            f" proxy_temp_path {tmp_path}/proxy;\n include {tmp_path}/site.conf;\n}}\n"
+        )
+        base = f"https://127.0.0.1:{port}{ROOT}"
+        command = [NGINX, "-p", str(tmp_path), "-c", str(tmp_path / "nginx.conf")]
+        log = tmp_path / "nginx.log"
+        ready = functools.partial(answers, base)
+        return start_process(command, log=log, is_ready=ready, timeout_s=20), base
+
+    with proxy_running(start, srv) as base:
         yield srv, base
 
 

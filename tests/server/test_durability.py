@@ -10,11 +10,13 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import sqlite3
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
@@ -22,7 +24,7 @@ import pytest
 from websockets.sync.client import connect
 
 from coachlab.server.manager import Connection, LiveSession
-from coachlab.server.runner import free_port
+from coachlab.server.ports import bound_socket, start_process
 from coachlab.storage.db import open_engine
 from coachlab.storage.recorder import SessionRecorder
 from coachlab.storage.writer import BatchWriter
@@ -69,22 +71,40 @@ def _new_sessions(base: str, n: int) -> list[str]:
     ]
 
 
-def _serve(data: Path, port: int) -> subprocess.Popen[bytes]:
+@pytest.fixture
+def server_socket() -> Iterator[socket.socket]:
+    """The bound loopback socket the test's server processes serve on (``coachlab serve --fd``).
+
+    This process holds it from start to end, restarts included: no other process can take the
+    port between a server's start (or restart) and its bind.
+    """
+    with bound_socket() as sock:
+        yield sock
+
+
+def _healthy(base: str) -> bool:
+    try:
+        return httpx.get(f"{base}/api/health", timeout=1).status_code == 200
+    except httpx.HTTPError:
+        return False
+
+
+def _serve(data: Path, sock: socket.socket) -> subprocess.Popen[bytes]:
     # More live sessions than the default capacity (max_sessions, measured with 3-D views watched):
     # the load test runs 30 sessions, without 3-D views.
     env = os.environ | {"COACHLAB_FREE_SESSIONS": "on", "COACHLAB_MAX_SESSIONS": "64"}
-    cmd = [sys.executable, "-m", "coachlab.cli", "serve", "--host", "127.0.0.1"]
-    cmd += ["--port", str(port), "--data-dir", str(data), "--no-viser"]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=1).status_code == 200:
-                return proc
-        except httpx.HTTPError:
-            time.sleep(0.1)
-    proc.kill()
-    raise AssertionError("the server did not start")
+    cmd = [sys.executable, "-m", "coachlab.cli", "serve", "--fd", str(sock.fileno())]
+    cmd += ["--data-dir", str(data), "--no-viser"]
+    base = f"http://127.0.0.1:{sock.getsockname()[1]}"
+    return start_process(
+        cmd,
+        env=env,
+        pass_fds=[sock.fileno()],
+        log=data / "serve.log",
+        is_ready=lambda: _healthy(base),
+        timeout_s=30,
+        poll_s=0.1,
+    )
 
 
 class _Client(threading.Thread):
@@ -149,11 +169,11 @@ def _logged_seqs(db: Path, sid: str) -> set[int]:
 @pytest.mark.reliability
 @pytest.mark.exclusive
 @pytest.mark.timeout(180)
-def test_load_30_sessions_every_key_sent_is_acked_and_stored(tmp_path, figures):
+def test_load_30_sessions_every_key_sent_is_acked_and_stored(tmp_path, figures, server_socket):
     """Load: 30 live sessions through a real server process, each pressing about 20 keys/s
     for 5 s; at the end every key sent must be acknowledged, reported stored and in the log."""
-    port = free_port()
-    proc = _serve(tmp_path, port)
+    port = server_socket.getsockname()[1]
+    proc = _serve(tmp_path, server_socket)
     base = f"http://127.0.0.1:{port}"
     try:
         sids = _new_sessions(base, 30)
@@ -195,12 +215,14 @@ def test_load_30_sessions_every_key_sent_is_acked_and_stored(tmp_path, figures):
 @pytest.mark.exclusive
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize("also_the_writer", [False, True], ids=["server", "server+writer"])
-def test_kill_9_loses_no_key_that_was_reported_stored(tmp_path, also_the_writer, figures):
+def test_kill_9_loses_no_key_that_was_reported_stored(
+    tmp_path, also_the_writer, figures, server_socket
+):
     """Crash: 10 sessions pressing keys, then SIGKILL of the server (and, in the second run,
     of its writer process too) mid-load. Every key reported stored must be in the database,
     the SQLite file must pass integrity_check, and the sessions must resume after a restart."""
-    port = free_port()
-    proc = _serve(tmp_path, port)
+    port = server_socket.getsockname()[1]
+    proc = _serve(tmp_path, server_socket)
     base = f"http://127.0.0.1:{port}"
     try:
         sids = _new_sessions(base, 10)
@@ -249,7 +271,7 @@ def test_kill_9_loses_no_key_that_was_reported_stored(tmp_path, also_the_writer,
     assert n_lost == 0, f"{n_lost} keys reported stored were lost"
     assert n_stored > 100
     # The sessions come back after a restart, from their logs.
-    proc = _serve(tmp_path, port)
+    proc = _serve(tmp_path, server_socket)
     try:
         with connect(f"ws://127.0.0.1:{port}/ws/teach/{sids[0]}", open_timeout=20) as ws:
             hello = json.loads(ws.recv(timeout=20))
@@ -295,12 +317,12 @@ def _storm(url: str, n_rounds: int, out: dict[str, object]) -> None:
 @pytest.mark.reliability
 @pytest.mark.exclusive
 @pytest.mark.timeout(180)
-def test_reconnect_storm_loses_and_duplicates_nothing(tmp_path, figures):
+def test_reconnect_storm_loses_and_duplicates_nothing(tmp_path, figures, server_socket):
     """Reconnect storm: 10 sessions, each reconnecting 15 times and dropping the TCP
     connection without a close handshake right after 6 key messages; every key must be acked
     once, stored and logged exactly once."""
-    port = free_port()
-    proc = _serve(tmp_path, port)
+    port = server_socket.getsockname()[1]
+    proc = _serve(tmp_path, server_socket)
     base = f"http://127.0.0.1:{port}"
     try:
         sids = _new_sessions(base, 10)

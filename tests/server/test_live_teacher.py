@@ -15,7 +15,8 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from coachlab.client import CoachlabClient, TeacherError, teach
-from coachlab.server.runner import ServerThread, free_port
+from coachlab.server.ports import free_port
+from coachlab.server.runner import ServerThread
 from coachlab.server.settings import Settings
 from coachlab.storage.db import open_engine
 from coachlab.storage.experiments import simulated_session_ids
