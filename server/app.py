@@ -81,7 +81,7 @@ from coachlab.storage.db import open_engine
 from coachlab.storage.recorder import load_session
 from coachlab.storage.studies import run_for_session
 from coachlab.storage.writer import BatchWriter
-from coachlab.teaching.episodes import BACKEND_ENV, warm_kernel
+from coachlab.teaching.episodes import BACKEND_ENV, KernelNotCached, warm_kernel
 from coachlab.teaching.events import Control, KeyDown, KeyUp
 from coachlab.teaching.session import AGENTS, SessionConfig
 
@@ -227,44 +227,69 @@ class SessionPublic(BaseModel):
     config: dict[str, Any]
 
 
-_WARM_ALL = (
-    "from coachlab.sims.registry import make, task_names\n"
+_COMPILE = (
+    "import sys\n"
+    "from coachlab.sims.registry import make\n"
     "from coachlab.teaching.episodes import warm_kernel\n"
-    "for name in task_names():\n"
+    "for name in sys.argv[1:]:\n"
     "    warm_kernel(make(name))\n"
 )
 
 
-async def _warm_kernels() -> None:
-    """Compile every task's kernel off the event loop, then load it here.
+def _load_cached() -> list[str]:
+    """Load every task's kernel this process or numba's disk cache holds; the tasks left.
 
-    Runs in the background after start-up (the server answers meanwhile). A child process
-    compiles the kernels into numba's disk cache first (compiling holds a process's GIL for
-    seconds, which would starve this event loop's ticks); this process then loads them from the
-    cache in a thread. A live session steps with numpy until its task's kernel is loaded, then
-    compiled (the same bits either way). Skipped when ``COACHLAB_KERNEL=numpy`` asks for numpy.
+    Loading (about 0.1 s a task once numba is imported) needs no child; only the tasks whose
+    kernels would have to be compiled are returned.
     """
-    if os.environ.get(BACKEND_ENV, "auto") == "numpy":
-        return
-    start = time.perf_counter()
-    child = await asyncio.create_subprocess_exec(
-        sys.executable, "-c", _WARM_ALL,
-        stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL,
-    )  # fmt: skip
-    try:
-        await child.wait()
-    except asyncio.CancelledError:
-        child.kill()
-        raise
+    missing = []
     for name in task_names():
         try:
-            compiled = await asyncio.to_thread(warm_kernel, make(name))
+            warm_kernel(make(name), may_compile=False)
+        except KernelNotCached:
+            missing.append(name)
         except Exception:  # a kernel that cannot compile leaves its sessions on numpy
-            log.exception("warming the compiled kernel of %s failed", name)
-            continue
-        if not compiled:
-            continue  # no numba, or a task without an algebra: its sessions stay on numpy
-    log.info("compiled kernels warm in %.2f s", time.perf_counter() - start)
+            log.exception("loading the compiled kernel of %s failed", name)
+    return missing
+
+
+async def _warm_kernels() -> list[str]:
+    """Load every task's compiled kernel here, compiling in a child process what must be.
+
+    Runs in the background after start-up (the server answers meanwhile); returns the tasks
+    whose kernels the child compiled. A live session steps with numpy until its task's kernel
+    is loaded, then compiled (the same bits either way).
+
+    Kernels already in this process or in numba's disk cache are loaded in a thread. Any other
+    is compiled by a child process into the disk cache first (compiling holds a process's GIL
+    for seconds, which would starve this event loop's ticks: the first ticks of a session would
+    stall), then loaded from it. Skipped when ``COACHLAB_KERNEL=numpy`` asks for numpy.
+    """
+    if os.environ.get(BACKEND_ENV, "auto") == "numpy":
+        return []
+    start = time.perf_counter()
+    missing = await asyncio.to_thread(_load_cached)
+    if missing:
+        child = await asyncio.create_subprocess_exec(
+            sys.executable, "-c", _COMPILE, *missing,
+            stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL,
+        )  # fmt: skip
+        try:
+            await child.wait()
+        except asyncio.CancelledError:
+            child.kill()
+            raise
+        for name in missing:
+            try:
+                await asyncio.to_thread(warm_kernel, make(name))
+            except Exception:  # a kernel that cannot compile leaves its sessions on numpy
+                log.exception("warming the compiled kernel of %s failed", name)
+    log.info(
+        "compiled kernels warm in %.2f s (compiled in a child: %s)",
+        time.perf_counter() - start,
+        ", ".join(missing) or "none",
+    )
+    return missing
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:  # noqa: C901 - closures
@@ -290,7 +315,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:  # noqa: C901 - clo
         app.state.view, app.state.manager = view, manager
         app.state.experiments = experiments
         warming = asyncio.create_task(_warm_kernels())
-        app.state.warming = warming  # done: every compiled kernel is loaded (benchmarks wait)
+        # Done: every compiled kernel is loaded (benchmarks wait); its result names the tasks
+        # whose kernels had to be compiled.
+        app.state.warming = warming
         try:
             yield
         finally:

@@ -7,6 +7,7 @@ imported only when a compiled step is asked for.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from typing import Any
 
@@ -17,6 +18,23 @@ from coachlab.learners.features import RBFGrid
 from coachlab.sims.base import FloatArray, Task
 from coachlab.teaching.policies import ExpertTeacher, RBFTeacher
 from coachlab.teaching.rollout import Inputs, Rollout, TeacherDraws, TeacherRun
+
+
+class KernelNotCached(RuntimeError):
+    """Loading a task's kernel would have compiled it: no copy in this process or on disk."""
+
+
+def refusing_to_compile() -> contextlib.AbstractContextManager[None]:
+    """Within: a kernel is loaded from this process or numba's disk cache, never compiled.
+
+    A kernel that would have to be compiled raises :class:`KernelNotCached` instead (see
+    :func:`coachlab.teaching.fastkernel.refusing_to_compile`); without numba nothing is.
+    """
+    try:
+        from coachlab.teaching import fastkernel
+    except ImportError:
+        return contextlib.nullcontext()
+    return fastkernel.refusing_to_compile()
 
 
 def is_warm(task: Task) -> bool:

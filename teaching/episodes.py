@@ -12,6 +12,7 @@ and step, so the numpy steps here and the compiled ones (:mod:`coachlab.teaching
 
 from __future__ import annotations
 
+import contextlib
 import os
 from typing import Any
 
@@ -32,12 +33,14 @@ from coachlab.teaching.compiled import (
     ROLLOUT,
     THETA,
     USE_GIVEN,
+    KernelNotCached,
     advance_compiled,
     advance_plain,
     driver_for,
     is_warm,
     kernel_args,
     plain_for,
+    refusing_to_compile,
     rollout_args,
     zeros,
 )
@@ -56,8 +59,9 @@ from coachlab.teaching.rollout import (
 BACKEND_ENV = "COACHLAB_KERNEL"
 
 __all__ = [
-    "BACKEND_ENV", "EpisodeBatch", "Inputs", "Rollout", "RowStepper", "TeacherDraws",
-    "TeacherPolicy", "TeacherRun", "advance", "finish", "is_warm", "run_batch", "warm_kernel",
+    "BACKEND_ENV", "EpisodeBatch", "Inputs", "KernelNotCached", "Rollout", "RowStepper",
+    "TeacherDraws", "TeacherPolicy", "TeacherRun", "advance", "finish", "is_warm", "run_batch",
+    "warm_kernel",
 ]  # fmt: skip
 
 
@@ -164,21 +168,30 @@ def advance(
     _advance_numpy(task, grid, weights, rollout, n_steps, coach, teacher, draws, inputs)
 
 
-def warm_kernel(task: Task) -> bool:
+def warm_kernel(task: Task, *, may_compile: bool = True) -> bool:
     """Compile the task's kernels now (a few seconds, once per process); False without numba.
 
     Both loops: the one of rows that only act, and the row loop with a COACH learner, which is
     the one a live session's :class:`RowStepper` steps (and :func:`is_warm` asks about; warming
     only the acting loop left every live session on numpy, at twice the CPU per tick).
+
+    Args:
+        task: The task.
+        may_compile: False: only load what this process or numba's disk cache holds
+            (fractions of a second, not seconds of CPU).
+
+    Raises:
+        KernelNotCached: Without ``may_compile``, when a kernel would have to be compiled.
     """
     if driver_for(task) is None:
         return False
     grid = RBFGrid.for_task(task.spec)
     weights = np.zeros((1, grid.n_features, task.spec.n_action))
     rng = np.random.default_rng(0)
-    run_batch(task, grid, weights, rng=rng, max_steps=1, backend="numba")
-    coach = Coach(CoachConfig(), weights, *task.spec.action_bounds)
-    run_batch(task, grid, weights, rng=rng, coach=coach, max_steps=1, backend="numba")
+    with contextlib.nullcontext() if may_compile else refusing_to_compile():
+        run_batch(task, grid, weights, rng=rng, max_steps=1, backend="numba")
+        coach = Coach(CoachConfig(), weights, *task.spec.action_bounds)
+        run_batch(task, grid, weights, rng=rng, coach=coach, max_steps=1, backend="numba")
     return True
 
 

@@ -15,6 +15,7 @@ Importing this module needs numba.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import inspect
@@ -23,16 +24,19 @@ import os
 import sys
 import tempfile
 import textwrap
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numba
 import numpy as np
+from numba.core import event
 from numba.extending import overload, register_jitable
 
 from coachlab.sims import ops
 from coachlab.sims.base import FloatArray, TaskAlgebra
+from coachlab.teaching.compiled import KernelNotCached
 
 # Teacher kinds of the driver.
 NO_TEACHER, RBF_TEACHER, EXPERT_TEACHER, GIVEN = 0, 1, 2, 3
@@ -645,6 +649,34 @@ def is_compiled(algebra: TaskAlgebra) -> bool:
     key = (algebra.step, algebra.cost, algebra.failed, algebra.observe, algebra.expert)
     module = _DRIVERS.get(key)
     return module is not None and len(module.rows.signatures) > 0
+
+
+class _RefuseCompiling(event.Listener):  # type: ignore[misc]
+    """Raises :class:`KernelNotCached` when numba starts a compilation in the given thread."""
+
+    def __init__(self, thread: int) -> None:
+        self.thread = thread
+
+    def on_start(self, evt: Any) -> None:
+        if threading.get_ident() == self.thread:
+            name = getattr(evt.data.get("dispatcher"), "__qualname__", "a kernel")
+            raise KernelNotCached(f"{name} is not in numba's disk cache")
+
+    def on_end(self, evt: Any) -> None:
+        pass
+
+
+@contextlib.contextmanager
+def refusing_to_compile() -> Iterator[None]:
+    """Within: a numba compilation started in this thread raises :class:`KernelNotCached`.
+
+    numba announces a compilation (the ``numba:compile`` event) only after it found the
+    signature neither compiled in this process nor in its disk cache (``Dispatcher.compile``
+    loads from the cache first), so loading passes and only compiling is refused; other
+    threads compile as usual.
+    """
+    with event.install_listener("numba:compile", _RefuseCompiling(threading.get_ident())):
+        yield
 
 
 # Set last: a module another thread is still importing (numba's import takes seconds) is already
