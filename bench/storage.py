@@ -15,28 +15,24 @@ Two measurements per database, each beside its reference:
   tick. The highest offered rate that adds no tick late by more than a period (and with the
   writer keeping up) is stated against what 100 live sessions log.
 
-PostgreSQL runs in a throwaway cluster (``initdb`` in a temp folder, loopback only, as
-``tests/storage/test_postgres.py`` does); it is skipped, with the reason, when its binaries or
+PostgreSQL runs in a throwaway cluster (:mod:`coachlab.bench.pgcluster`, the tests' too: ``initdb``
+in a temp folder, loopback only, fsync on); it is skipped, with the reason, when its binaries or
 the ``psycopg`` driver are missing.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import glob
-import os
-import shutil
-import socket
 import subprocess
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from coachlab.bench.pgcluster import PostgresMissing, throwaway_postgres
 from coachlab.bench.report import ratio, section
 from coachlab.storage.db import open_engine
 from coachlab.storage.models import StepSampleRow, TeachingSessionRow
@@ -65,42 +61,6 @@ def _sample_row(sid: str, i: int) -> dict[str, Any]:
     return {"session_id": sid, "frame_id": i, "i_episode": 0, "step": i,
             "state": [0.01 * i, 0.1, 0.2, 0.3], "action": [1.5], "h": [0.0],
             "cost_so_far": float(-i)}  # fmt: skip
-
-
-@contextlib.contextmanager
-def throwaway_postgres() -> Iterator[str]:
-    """A PostgreSQL cluster in a temp folder on a free loopback port; yields its URL.
-
-    Raises:
-        RuntimeError: When PostgreSQL's binaries or the psycopg driver are not installed.
-    """
-    try:
-        import psycopg  # noqa: F401
-    except ImportError as exc:
-        raise RuntimeError(f"the psycopg driver is not installed ({exc})") from exc
-    binaries = sorted(glob.glob("/usr/lib/postgresql/*/bin"))
-    if not binaries:
-        raise RuntimeError("PostgreSQL is not installed (apt postgresql)")
-    bindir = binaries[-1]
-    root = Path(tempfile.mkdtemp(prefix="coachlab-bench-pg-"))
-    as_user = ["runuser", "-u", "postgres", "--"] if os.geteuid() == 0 else []
-    if as_user:
-        shutil.chown(root, "postgres")
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = int(s.getsockname()[1])
-    data = root / "data"
-    try:
-        subprocess.run([*as_user, f"{bindir}/initdb", "-D", str(data), "-U", "coachlab",
-                        "--auth=trust"], check=True, capture_output=True)  # fmt: skip
-        opts = f"-p {port} -k {root} -c listen_addresses=127.0.0.1"
-        subprocess.run([*as_user, f"{bindir}/pg_ctl", "-D", str(data), "-o", opts, "-w", "-l",
-                        str(root / "log"), "start"], check=True, capture_output=True)  # fmt: skip
-        yield f"postgresql+psycopg://coachlab@127.0.0.1:{port}/postgres"
-    finally:
-        subprocess.run([*as_user, f"{bindir}/pg_ctl", "-D", str(data), "-m", "fast", "stop"],
-                       capture_output=True, check=False)  # fmt: skip
-        shutil.rmtree(root, ignore_errors=True)
 
 
 def direct_rows_per_second(url: str, n_rows: int, batch: int) -> float:
@@ -260,9 +220,9 @@ def run(quick: bool) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         rows += measure("SQLite (WAL, synchronous=FULL)", str(Path(tmp) / "bench.db"), quick)
     try:
-        with throwaway_postgres() as url:
+        with throwaway_postgres(fsync=True, prefix="coachlab-bench-pg-") as url:
             rows += measure("PostgreSQL (throwaway cluster, fsync on)", url, quick)
-    except RuntimeError as exc:
+    except PostgresMissing as exc:
         notes.append(f"PostgreSQL skipped: {exc}")
     except subprocess.CalledProcessError as exc:
         notes.append(f"PostgreSQL skipped: could not start a cluster ({exc})")

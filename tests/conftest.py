@@ -20,21 +20,17 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import glob
 import importlib.util
 import json
 import os
 import secrets
-import shutil
-import subprocess
-import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from coachlab.server.ports import PortTaken, free_port, is_port_taken, retry_when_taken
+from coachlab.bench.pgcluster import PgCluster, PostgresMissing
 
 _RECORDED: dict[str, dict[str, Any]] = {}
 
@@ -128,91 +124,20 @@ def _kernels_compiled_once(request: pytest.FixtureRequest, tmp_path_factory) -> 
             (folder / "kernels.warm").touch()
 
 
-BINARIES = sorted(glob.glob("/usr/lib/postgresql/*/bin"))
-
-
-class PgCluster:
-    """A throwaway PostgreSQL cluster on a loopback port (``stop()``/``start()`` for outages)."""
-
-    def __init__(self) -> None:
-        if importlib.util.find_spec("psycopg") is None:
-            pytest.skip("the psycopg driver is not installed (coachlab[postgres])")
-        if not BINARIES:
-            pytest.skip("PostgreSQL is not installed (apt postgresql)")
-        self.bindir = BINARIES[-1]
-        # Not under pytest's tmp dir: that is private to root, and the server runs as `postgres`.
-        self.root = Path(tempfile.mkdtemp(prefix="coachlab-pg-"))
-        self.data = self.root / "data"
-        # PostgreSQL refuses to run as root: run the cluster as the `postgres` system user.
-        self.as_user = ["runuser", "-u", "postgres", "--"] if os.geteuid() == 0 else []
-        if self.as_user:
-            shutil.chown(self.root, "postgres")
-        self.port = 0  # picked by the first start
-        self.has_started = False
-        subprocess.run(
-            [*self.as_user, f"{self.bindir}/initdb", "-D", str(self.data), "-U", "coachlab",
-             "--auth=trust"],
-            check=True, capture_output=True,
-        )  # fmt: skip
-
-    @property
-    def url(self) -> str:
-        """The URL of its ``postgres`` database."""
-        return f"postgresql+psycopg://coachlab@127.0.0.1:{self.port}/postgres"
-
-    def start(self) -> None:
-        """Start the server and wait until it accepts connections.
-
-        The first start moves to another free port while the one picked was taken meanwhile
-        (parallel test workers pick ports too); a restart keeps the port its clients know.
-        """
-        if self.has_started:
-            self._start_on(self.port)
-        else:
-            retry_when_taken(lambda: self._start_on(free_port()))
-        self.has_started = True
-
-    def _start_on(self, port: int) -> None:
-        """``pg_ctl start`` on ``port``.
-
-        Raises:
-            PortTaken: The server's log says the port was taken.
-            subprocess.CalledProcessError: It did not start for another reason.
-        """
-        self.port = port
-        log = self.root / "log"
-        seen = log.stat().st_size if log.exists() else 0  # pg_ctl appends: read this start's
-        opts = f"-p {port} -k {self.root} -c listen_addresses=127.0.0.1 -c fsync=off"
-        run = subprocess.run(
-            [*self.as_user, f"{self.bindir}/pg_ctl", "-D", str(self.data), "-o", opts, "-w",
-             "-l", str(log), "start"],
-            capture_output=True,
-        )  # fmt: skip
-        if run.returncode != 0:
-            with log.open("rb") as f:
-                f.seek(seen)
-                if is_port_taken(f.read().decode(errors="replace")):
-                    raise PortTaken(f"PostgreSQL: port {port} was taken")
-            run.check_returncode()
-
-    def stop(self) -> None:
-        """Stop the server (fast: open connections are cut)."""
-        subprocess.run(
-            [*self.as_user, f"{self.bindir}/pg_ctl", "-D", str(self.data), "-m", "fast", "stop"],
-            capture_output=True,
-        )  # fmt: skip
-
-    def remove(self) -> None:
-        """Stop the server and delete the cluster."""
-        self.stop()
-        shutil.rmtree(self.root, ignore_errors=True)
+def _cluster() -> PgCluster:
+    """A started throwaway cluster (fsync off: no test measures it); skips when none can be."""
+    try:
+        cluster = PgCluster(fsync=False)
+    except PostgresMissing as exc:
+        pytest.skip(str(exc))
+    cluster.start()
+    return cluster
 
 
 @pytest.fixture(scope="module")
 def pg_url() -> Iterator[str]:
     """URL of the ``postgres`` database of a fresh cluster on a loopback port."""
-    cluster = PgCluster()
-    cluster.start()
+    cluster = _cluster()
     try:
         yield cluster.url
     finally:
@@ -222,8 +147,7 @@ def pg_url() -> Iterator[str]:
 @pytest.fixture
 def pg_cluster() -> Iterator[PgCluster]:
     """A fresh running cluster of this test's own, which the test may stop and start."""
-    cluster = PgCluster()
-    cluster.start()
+    cluster = _cluster()
     try:
         yield cluster
     finally:
