@@ -26,6 +26,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from coachlab.docblocks import replace_block
+
 ROOT = Path(__file__).resolve().parents[1]
 REPORT_JSON = ROOT / "bench" / "report.json"
 REPORT_MD = ROOT / "bench" / "report.md"
@@ -297,21 +299,7 @@ def render_docs(report: Mapping[str, Any], doc: str) -> str:
     """
     # Section headings sit one level below the doc's "## Latest `make bench` report".
     body = render(report, image_prefix="../bench/").replace("\n## ", "\n### ")
-    return _replace_block(doc, BEGIN, END, body, "the document")
-
-
-def _replace_block(text: str, begin: str, end: str, body: str, what: str) -> str:
-    """``text`` with what stands between the markers ``begin`` and ``end`` replaced by ``body``.
-
-    Raises:
-        ValueError: When ``text`` (``what``, for the message) lacks the markers.
-    """
-    try:
-        head, rest = text.split(begin, 1)
-        _, tail = rest.split(end, 1)
-    except ValueError:
-        raise ValueError(f"{what} has no '{begin}' ... '{end}' block") from None
-    return f"{head}{begin}\n{body}{end}{tail}"
+    return replace_block(doc, BEGIN + "\n", END, body)
 
 
 def readme_summary(report: Mapping[str, Any]) -> str:
@@ -349,7 +337,7 @@ def render_readme(report: Mapping[str, Any], readme: str) -> str:
     Raises:
         ValueError: When the README lacks the markers.
     """
-    return _replace_block(readme, README_BEGIN, README_END, readme_summary(report), "the README")
+    return replace_block(readme, README_BEGIN + "\n", README_END, readme_summary(report))
 
 
 def load(path: Path = REPORT_JSON) -> dict[str, Any]:

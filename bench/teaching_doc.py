@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from coachlab.docblocks import around_block
 from coachlab.learners.robust import RobustConfig
 from coachlab.learners.search import SearchConfig
 from coachlab.sims.base import FloatArray
@@ -761,12 +762,12 @@ def _mean_delay(runs: list[dict[str, Any]]) -> str:
 
 
 def rewrite(doc: str, section: str) -> str:
-    """``doc`` with the generated section replaced (or appended when it has none)."""
-    if BEGIN in doc and END in doc:
-        head, rest = doc.split(BEGIN, 1)
-        tail = rest.split(END, 1)[1].lstrip("\n")
-        return head + section + tail
-    return doc.rstrip("\n") + "\n\n" + section
+    """``doc`` with the generated section (markers included) replaced, or appended to it."""
+    try:
+        head, tail = around_block(doc, BEGIN, END)
+    except ValueError:  # none yet
+        return doc.rstrip("\n") + "\n\n" + section
+    return head + section + tail.lstrip("\n")
 
 
 def _run_spread(runs: int, rollouts: int, jobs: int, etas: str) -> dict[str, Any]:

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from coachlab.docblocks import around_block
 from coachlab.learners.agent import PS_AGENTS, Plan, after, mean_policy, next_thetas, start
 from coachlab.learners.features import RBFGrid
 from coachlab.learners.search import SearchConfig
@@ -770,14 +771,14 @@ def render_text(text: str, data: dict[str, Any]) -> str:
     Raises:
         KeyError: For a block name without a renderer, or whose results are missing.
     """
-
-    def sub(m: re.Match[str]) -> str:
-        name = m.group(2)
+    done, rest = [], text
+    for name in blocks_in(text):  # in order, each block once
         if name not in RENDERERS:
             raise KeyError(f"no renderer for block {name!r}")
-        return m.group(1) + RENDERERS[name](data).rstrip("\n") + "\n" + m.group(4)
-
-    return _BLOCK.sub(sub, text)
+        begin, end = f"<!-- report:{name} -->\n", f"<!-- /report:{name} -->"
+        head, rest = around_block(rest, begin, end)
+        done.append(head + begin + RENDERERS[name](data).rstrip("\n") + "\n" + end)
+    return "".join(done) + rest
 
 
 def blocks_in(text: str) -> list[str]:
