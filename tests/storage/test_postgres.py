@@ -88,3 +88,30 @@ def test_parallel_participants_get_distinct_indices_on_postgres(pg_url):
     indices = sorted(p.i_participant for p in st.list_participants(engine, study.id))
     assert indices == list(range(10))
     engine.dispose()
+
+
+def test_a_cluster_whose_port_was_taken_starts_on_another(monkeypatch):
+    """The first port the cluster is given is held by this test (as another worker would have
+    taken it after it was found free): PostgreSQL says so, and the start moves on."""
+    import socket
+
+    from coachlab.bench import pgcluster
+    from coachlab.server.ports import free_port
+
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        taken = held.getsockname()[1]
+        given = [taken]
+        monkeypatch.setattr(pgcluster, "free_port", lambda: given.pop() if given else free_port())
+        cluster = pgcluster.PgCluster(fsync=False)
+        try:
+            cluster.start()
+            assert cluster.port != taken
+            assert "Address already in use" in (cluster.root / "log").read_text()
+            engine = open_engine(cluster.url)
+            with engine.connect() as conn:
+                assert conn.exec_driver_sql("SELECT 1").scalar() == 1
+            engine.dispose()
+        finally:
+            cluster.remove()
