@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from coachlab import __version__
+from coachlab.learners.robust import RobustConfig
 from coachlab.learners.search import SearchConfig
 from coachlab.sims.registry import check_name, is_gym, make
 from coachlab.teaching.agents import AGENTS, PS_AGENTS, AgentConfig
@@ -263,6 +264,15 @@ class ExperimentSpec:
         choices=("auto", "rbf", "expert"),
     )
 
+    robust_sure: int = option(
+        RobustConfig().n_sure,
+        help="robust: taught blocks every run starts with; the rest of its first "
+        f"{RobustConfig().n_first} only while the teacher's costs fall (RobustConfig.n_sure; "
+        f"{RobustConfig().n_first}: all sure)",
+        ge=1,
+        le=RobustConfig().n_first,
+    )
+
     def __post_init__(self) -> None:
         """Check every field against its :class:`Option` (ValueError naming the field)."""
         _validate(self)
@@ -311,6 +321,7 @@ class ExperimentSpec:
                 delay_steps=self.delay,
             ),
             sequential=SequentialConfig(n_coach_episodes=self.coach_episodes),
+            robust=RobustConfig(n_sure=self.robust_sure),
             advice_rollouts=self.advice_rollouts,
         )
 

@@ -137,6 +137,33 @@ def test_resume_after_kill_matches_uninterrupted(tmp_path):
     assert (part / "curves.csv").read_bytes() == (full / "curves.csv").read_bytes()
 
 
+def _taught_blocks(out: Path, runs: int) -> np.ndarray:
+    """``(runs, 3)`` whether each robust run got a correction in each of its first 3 blocks."""
+    fed = np.zeros((runs, 30))
+    for r in _read(out / "curves.csv"):
+        if r["agent"] == "robust" and int(r["rollout"]) < 30:  # run and rollout count from 0
+            fed[int(r["run"]), int(r["rollout"])] = float(r["n_feedback"])
+    return fed.reshape(runs, 3, 10).sum(axis=2) > 0
+
+
+def test_robust_sure_sets_the_blocks_every_robust_run_is_taught(tmp_path):
+    # At eta = 0.4 a flat pupil's trend slope is negative in about half the runs, so with one
+    # sure block some run hands its second block to policy search (no corrections there); with
+    # --robust-sure 3 every run is taught in blocks 1-3 (epsilon >= 0.6 x 0.95^29 = 0.13 per
+    # step: a taught rollout of hundreds of steps has corrections). Policy search is the same.
+    runs = 6
+    taught = {}
+    for sure in (1, 3):
+        out = tmp_path / f"sure{sure}"
+        argv = ["experiment", "cartpole", "--agents", "pibb-cma,robust", "--eta", "0.4"]
+        argv += ["--runs", str(runs), "--rollouts", "30", "--robust-sure", str(sure)]
+        assert main([*argv, "--out", str(out), "--jobs", "1", "--no-progress"]) == 0
+        taught[sure] = _taught_blocks(out, runs)
+        assert json.loads((out / "summary.json").read_text())["spec"]["robust_sure"] == sure
+    assert taught[3].all()
+    assert taught[1][:, 0].all() and not taught[1][:, 1].all()
+
+
 def test_plot_redraws_and_overlays(tiny, tmp_path):
     assert main(["plot", str(tiny), str(tiny), "--out", str(tmp_path)]) == 0
     assert (tmp_path / "curves_eta0.2.png").exists()
@@ -158,6 +185,10 @@ def test_plot_redraws_and_overlays(tiny, tmp_path):
         (["experiment", "cartpole", "--teacher", "magic", "--out", "{tmp}"], "unknown teacher"),
         (["experiment", "cartpole", "--preset", "fig5", "--out", "{tmp}"], "not both"),
         (["experiment", "cartpole", "--address", "auto", "--out", "{tmp}"], "executor ray"),
+        (
+            ["experiment", "cartpole", "--robust-sure", "4", "--out", "{tmp}"],
+            "robust_sure must be in [1, 3]",
+        ),
         (["experiment", "cartpole", "--out", "/proc/forbidden/out"], "cannot write"),
         (["plot", "{tmp}"], "no curves.csv"),
     ],
