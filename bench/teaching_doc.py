@@ -339,7 +339,7 @@ def render(data: dict[str, Any]) -> str:
     lines += _profile_lines(data.get("profile"))
     heads = data.get("headless", {})
     if heads:
-        lines += _headless_lines(heads, data.get("robust_spread"))
+        lines += _headless_lines(heads, data.get("robust_spread"), data.get("robust_seeds"))
     lines.append(END)
     return "\n".join(lines) + "\n"
 
@@ -365,7 +365,11 @@ def _predating(data: dict[str, Any]) -> list[str]:
     return out
 
 
-def _headless_lines(heads: dict[str, Any], spread: dict[str, Any] | None = None) -> list[str]:
+def _headless_lines(
+    heads: dict[str, Any],
+    spread: dict[str, Any] | None = None,
+    seeds: list[dict[str, Any]] | None = None,
+) -> list[str]:
     """The robust-hybrid block: mechanism, then per task the bands and the comparisons."""
     lines = [
         "### Robust hybrid vs. pure policy search (headless)",
@@ -457,6 +461,8 @@ def _headless_lines(heads: dict[str, Any], spread: dict[str, Any] | None = None)
         lines.append("")
     if spread:
         lines += _spread_lines(spread)
+    if seeds:
+        lines += _seed_lines(seeds)
     lines += [
         "Reading the counts: 'worse by the mean' happens between two samples of one agent "
         "(the noise reference), so the test is 'beyond both bands', read against the stray "
@@ -576,6 +582,129 @@ def spread_summary(
         t = out.setdefault(teacher, {"own_cost": own[teacher], "etas": {}})
         t["etas"][f"{eta:g}"] = entry
     return out
+
+
+#: Rollouts (1-based, inclusive) of the mean gap to policy search in the seed table: after the
+#: taught blocks, up to where PI^BB-CMA's runs have taken off.
+GAP_ROLLOUTS = (21, 150)
+
+
+def mean_gap(a: FloatArray, b: FloatArray, first: int, last: int) -> float:
+    """Mean over rollouts ``first..last`` (1-based, inclusive) of mean(a) - mean(b) over runs.
+
+    Args:
+        a: ``(n_a, n_rollouts)`` costs (lower is better: a positive gap is ``a`` behind).
+        b: ``(n_b, n_rollouts)`` costs.
+        first: First rollout, counted from 1.
+        last: Last rollout, counted from 1.
+    """
+    d = a.mean(axis=0) - b.mean(axis=0)
+    return float(d[first - 1 : last].mean())
+
+
+def seed_entry(
+    costs: dict[tuple[str, float], FloatArray], n_sure: int, seed: int, commands: list[str]
+) -> dict[str, Any]:
+    """One master seed of one rule: robust vs. PS at eta 0.4 and vs. Simultaneous at eta 0.
+
+    Args:
+        costs: ``(agent, eta)`` -> ``(runs, rollouts)`` executed costs of pibb-cma (at the
+            smallest eta), simultaneous at 0 and robust at 0 and 0.4.
+        n_sure: The robust hybrid's sure taught blocks (``RobustConfig.n_sure``) in the runs.
+        seed: The master seed.
+        commands: The commands that made the curves.
+    """
+    ps = next(c for (a, _), c in costs.items() if a == "pibb-cma")
+    sim, r0, r4 = costs[("simultaneous", 0.0)], costs[("robust", 0.0)], costs[("robust", 0.4)]
+    first, last = GAP_ROLLOUTS
+    finals = {"robust 0": r0, "robust 0.4": r4, "pibb-cma": ps, "simultaneous 0": sim}
+    return {
+        "n_sure": n_sure,
+        "seed": seed,
+        "commands": commands,
+        "vs_ps": compare(r4, ps),
+        "vs_simultaneous": compare(r0, sim),
+        "gap_ps": mean_gap(r4, ps, first, last),
+        "gap_simultaneous": mean_gap(r0, sim, first, last),
+        "final": {k: [float(band(c)[0][-1]), float(band(c)[1][-1])] for k, c in finals.items()},
+    }
+
+
+def _spec_command(spec: dict[str, Any]) -> str:
+    """The ``coachlab experiment`` command of a stored spec (the fields these runs set)."""
+    cmd = (
+        f"coachlab experiment {spec['task']} --agents {','.join(spec['agents'])} --eta "
+        + ",".join(f"{e:g}" for e in spec["eta"])
+        + f" --runs {spec['runs']} --rollouts {spec['rollouts']}"
+    )
+    if spec["seed"]:
+        cmd += f" --seed {spec['seed']}"
+    if spec.get("robust_sure", _ROBUST.n_sure) != _ROBUST.n_sure:
+        cmd += f" --robust-sure {spec['robust_sure']}"
+    return cmd + " --jobs 2 --out OUT"
+
+
+def _rule_name(n_sure: int) -> str:
+    """How the seed table names a rule."""
+    staged = f"{n_sure} sure, block {n_sure + 1}-{_ROBUST.n_first} while falling"
+    return f"{n_sure} sure" if n_sure >= _ROBUST.n_first else staged
+
+
+def _seed_lines(entries: list[dict[str, Any]]) -> list[str]:
+    """The robust hybrid per master seed and rule: a table, then the totals per rule."""
+    first, last = GAP_ROLLOUTS
+    lines = [
+        "Per master seed (cart-pole, 50 runs, 300 rollouts; each rule's robust runs against the "
+        "same seed's PI^BB-CMA and Simultaneous, which do not depend on the rule): rollouts "
+        "where `robust` is worse beyond both per-rollout bands, in brackets beyond the "
+        f"family-wise band; gap = mean over rollouts {first}-{last} of robust's mean cost minus "
+        "the other's (positive: robust behind); final = mean of rollout 300 over runs.",
+        "",
+        "| rule (`--robust-sure`) | seed | behind PS, eta = 0.4 | gap to PS | behind "
+        "Simultaneous, eta = 0 | gap to Simultaneous | final robust, eta 0 / 0.4 | final PS / "
+        "Simultaneous eta 0 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    ordered = sorted(entries, key=lambda e: (e["n_sure"], e["seed"]))
+    for e in ordered:
+        f = e["final"]
+        lines.append(
+            f"| {_rule_name(e['n_sure'])} ({e['n_sure']}) | {e['seed']} | {_fw_cell(e['vs_ps'])} "
+            f"| {e['gap_ps']:+.0f} | {_fw_cell(e['vs_simultaneous'])} | "
+            f"{e['gap_simultaneous']:+.0f} | {f['robust 0'][0]:.0f} / {f['robust 0.4'][0]:.0f} | "
+            f"{f['pibb-cma'][0]:.0f} / {f['simultaneous 0'][0]:.0f} |"
+        )
+    lines.append("")
+    for n_sure in sorted({e["n_sure"] for e in entries}):
+        per = [e for e in ordered if e["n_sure"] == n_sure]
+        lines.append(f"- {_rule_name(n_sure)} ({n_sure}): " + _rule_totals(per) + ".")
+    commands = sorted({c for e in entries for c in e["commands"]})
+    lines += ["", "Commands (OUT a folder per run):", ""]
+    lines += [f"- `{c}`" for c in commands]
+    lines.append("")
+    return lines
+
+
+def _rule_totals(per: list[dict[str, Any]]) -> str:
+    """One rule over its seeds: seeds meeting each target, total counts, mean gaps."""
+    n = len(per)
+    both = ("vs_ps", "vs_simultaneous")
+    point = sum(all(e[k]["worse_significant"] == 0 for k in both) for e in per)
+    family = sum(all(e[k]["worse_familywise"] == 0 for k in both) for e in per)
+    ps_point = sum(e["vs_ps"]["worse_significant"] for e in per)
+    ps_family = sum(e["vs_ps"]["worse_familywise"] for e in per)
+    sim_point = sum(e["vs_simultaneous"]["worse_significant"] for e in per)
+    sim_family = sum(e["vs_simultaneous"]["worse_familywise"] for e in per)
+    gaps = np.array([e["gap_ps"] for e in per])
+    sims = np.array([e["gap_simultaneous"] for e in per])
+    spread = f" (sd over seeds {gaps.std(ddof=1):.0f})" if n > 1 else ""
+    return (
+        f"{n} seeds; both targets met at every rollout by the per-rollout test on {point} of "
+        f"{n} seeds, by the family-wise band on {family} of {n}; rollouts behind PS at eta = 0.4 "
+        f"in total {ps_point} ({ps_family}), behind Simultaneous at eta = 0 {sim_point} "
+        f"({sim_family}); mean gap to PS {gaps.mean():+.0f}{spread}, to Simultaneous "
+        f"{sims.mean():+.0f}"
+    )
 
 
 def _versus(eta: str, c: dict[str, Any], other: str) -> str:
@@ -801,6 +930,33 @@ def _run_spread(runs: int, rollouts: int, jobs: int, etas: str) -> dict[str, Any
     }
 
 
+def _store_seeds(
+    entries: list[dict[str, Any]], folders: list[Path], references: list[Path]
+) -> list[dict[str, Any]]:
+    """``entries`` with one :func:`seed_entry` per folder (replacing its rule and seed)."""
+    from coachlab.teaching.experiments.report import read_curves
+
+    def spec_of(folder: Path) -> dict[str, Any]:
+        spec: dict[str, Any] = json.loads((folder / "summary.json").read_text())["spec"]
+        return spec
+
+    refs = {spec_of(f)["seed"]: f for f in references}
+    out = list(entries)
+    for folder in folders:
+        spec = spec_of(folder)
+        costs = {k: c.cost for k, c in read_curves(folder / "curves.csv").items()}
+        commands = [_spec_command(spec)]
+        ref = refs.get(spec["seed"])
+        if ref is not None and not any(agent == "pibb-cma" for agent, _ in costs):
+            got = read_curves(ref / "curves.csv").items()
+            costs = {**{k: c.cost for k, c in got if k[0] != "robust"}, **costs}
+            commands.append(_spec_command(spec_of(ref)))
+        n_sure = int(spec.get("robust_sure", _ROBUST.n_sure))
+        entry = seed_entry(costs, n_sure, int(spec["seed"]), commands)
+        out = [e for e in out if (e["n_sure"], e["seed"]) != (n_sure, entry["seed"])] + [entry]
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     """Store the headless results (optional) and rewrite the docs section."""
     from coachlab.teaching.experiments.report import read_curves
@@ -819,6 +975,23 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--rollouts", type=int, default=300, help="--spread: rollouts per run")
     p.add_argument("--etas", default="0,0.4", help="--spread: mistake probabilities")
     p.add_argument("--jobs", type=int, default=1, help="--spread: worker processes")
+    p.add_argument(
+        "--seed-run",
+        type=Path,
+        action="append",
+        default=[],
+        help="a cart-pole experiment folder (robust at eta 0 and 0.4, and pibb-cma and "
+        "simultaneous unless --reference has them) stored as one row of the per-seed table; "
+        "repeatable",
+    )
+    p.add_argument(
+        "--reference",
+        type=Path,
+        action="append",
+        default=[],
+        help="--seed-run: folders with the pibb-cma and simultaneous curves of the same master "
+        "seeds (matched by the seed in summary.json); repeatable",
+    )
     p.add_argument("--results", type=Path, default=Path("docs/results/teaching.json"))
     p.add_argument("--doc", type=Path, default=Path("docs/reproduction.md"))
     args = p.parse_args(argv)
@@ -849,7 +1022,11 @@ def main(argv: list[str] | None = None) -> None:
         data["headless"] = heads
     if args.spread:
         data["robust_spread"] = _run_spread(args.runs, args.rollouts, args.jobs, args.etas)
-    if args.headless is not None or args.spread:
+    if args.seed_run:
+        data["robust_seeds"] = _store_seeds(
+            data.get("robust_seeds", []), args.seed_run, args.reference
+        )
+    if args.headless is not None or args.spread or args.seed_run:
         args.results.write_text(json.dumps(data, indent=1))
     args.doc.write_text(rewrite(args.doc.read_text(), render(data)))
 

@@ -282,3 +282,88 @@ def test_spread_lines_summarise_over_teachers_by_hand():
     text = "\n".join(_spread_lines(spread))
     assert "| a (-1) | 0 | -5 +- 1 | -4 +- 1 | -3 +- 1 | 2 (1) | 0 (3) | 1 of 2 |" in text
     assert "behind Simultaneous at 0-7 (beyond the family-wise band: 0-1 and 3-5);" in text
+
+
+def test_mean_gap_averages_the_difference_of_means_over_the_rollouts_counted_from_1():
+    from coachlab.bench.teaching_doc import mean_gap
+
+    # Means over runs: a = 1, 4, 8, 0; b = 0, 1, 2, 100. Rollouts 2-3: (4 - 1 + 8 - 2) / 2 = 4.5.
+    a = np.array([[0.0, 2.0, 8.0, 0.0], [2.0, 6.0, 8.0, 0.0]])
+    b = np.array([[0.0, 1.0, 2.0, 100.0]])
+    assert mean_gap(a, b, 2, 3) == 4.5
+    assert mean_gap(a, b, 1, 1) == 1.0
+
+
+def test_seed_entry_compares_robust_with_ps_at_04_and_simultaneous_at_0():
+    from coachlab.bench.teaching_doc import seed_entry
+
+    # 2 identical runs x 150 rollouts, so no spread: "beyond the bands" is "worse". PS -10
+    # everywhere; robust at 0.4 -5 at rollout 2 and -9 from rollout 21 on: behind at 1 + 130
+    # rollouts, first at rollout 2 (index 1), gap over 21-150 +1. Simultaneous -20; robust at 0
+    # -19 at rollout 3 and -22 from rollout 21: behind at rollout 3 only, gap -2.
+    def rows(value, changes):
+        x = np.full(150, float(value))
+        for where, v in changes:
+            x[where] = v
+        return np.stack([x, x])
+
+    costs = {("pibb-cma", 0.0): rows(-10, []), ("simultaneous", 0.0): rows(-20, []),
+             ("robust", 0.0): rows(-20, [(2, -19), (slice(20, None), -22)]),
+             ("robust", 0.4): rows(-10, [(1, -5), (slice(20, None), -9)]),
+             ("simultaneous", 0.4): rows(0, [])}  # fmt: skip
+    e = seed_entry(costs, 3, 7, ["cmd"])
+    assert (e["n_sure"], e["seed"], e["commands"]) == (3, 7, ["cmd"])
+    assert e["vs_ps"]["worse_significant"] == 131 and e["vs_ps"]["first_worse_significant"] == 1
+    assert e["vs_simultaneous"]["worse_significant"] == 1
+    assert e["vs_simultaneous"]["first_worse_significant"] == 2
+    assert (e["gap_ps"], e["gap_simultaneous"]) == (1.0, -2.0)
+    assert e["final"] == {"robust 0": [-22.0, 0.0], "robust 0.4": [-9.0, 0.0],
+                          "pibb-cma": [-10.0, 0.0], "simultaneous 0": [-20.0, 0.0]}  # fmt: skip
+
+
+def test_spec_command_names_only_the_options_the_runs_changed():
+    from coachlab.bench.teaching_doc import _spec_command
+
+    spec = {"task": "cartpole", "agents": ["robust"], "eta": [0.0, 0.4], "runs": 50,
+            "rollouts": 300, "seed": 3, "robust_sure": 3}  # fmt: skip
+    assert _spec_command(spec) == (
+        "coachlab experiment cartpole --agents robust --eta 0,0.4 --runs 50 --rollouts 300 "
+        "--seed 3 --robust-sure 3 --jobs 2 --out OUT"
+    )
+    # Seed 0 and the default n_sure (2; or a spec stored before the option) are not written.
+    spec = {**spec, "seed": 0, "agents": ["pibb-cma", "robust"]}
+    del spec["robust_sure"]
+    assert _spec_command(spec).endswith("--agents pibb-cma,robust --eta 0,0.4 --runs 50 "
+                                        "--rollouts 300 --jobs 2 --out OUT")  # fmt: skip
+    assert _spec_command({**spec, "robust_sure": 2}) == _spec_command(spec)
+
+
+def test_seed_lines_count_the_seeds_meeting_each_target_and_the_totals_by_hand():
+    from coachlab.bench.teaching_doc import _seed_lines
+
+    def entry(n_sure, seed, ps, ps_fw, sim, sim_fw, gap):
+        return {"n_sure": n_sure, "seed": seed, "commands": [f"c{n_sure}"],
+                "vs_ps": {"worse_significant": ps, "worse_familywise": ps_fw},
+                "vs_simultaneous": {"worse_significant": sim, "worse_familywise": sim_fw},
+                "gap_ps": gap, "gap_simultaneous": 1.0,
+                "final": {"robust 0": [-3.0, 1.0], "robust 0.4": [-2.0, 1.0],
+                          "pibb-cma": [-1.0, 1.0], "simultaneous 0": [-4.0, 1.0]}}  # fmt: skip
+
+    entries = [entry(2, 1, 27, 0, 2, 1, 10.0), entry(2, 0, 0, 0, 0, 0, -10.0),
+               entry(3, 0, 4, 1, 0, 0, 5.0)]  # fmt: skip
+    text = "\n".join(_seed_lines(entries))
+    # Rows sorted by rule, then seed.
+    assert text.index("| 2 sure, block 3-3 while falling (2) | 0 |") < text.index("(2) | 1 |")
+    assert "| 2 sure, block 3-3 while falling (2) | 1 | 27 (0) | +10 | 2 (1) | +1 | -3 / -2 | -1 / -4 |" in text  # noqa: E501
+    # Rule 2: both targets met on seed 0 only, per rollout and family-wise (seed 1 is 1 beyond
+    # the family-wise band behind Simultaneous); totals 27 (0) and 2 (1); gaps
+    # +10 and -10: mean 0, sd sqrt(((10)^2 + (-10)^2) / 1) = 14.1.
+    assert (
+        "- 2 sure, block 3-3 while falling (2): 2 seeds; both targets met at every rollout by "
+        "the per-rollout test on 1 of 2 seeds, by the family-wise band on 1 of 2; rollouts "
+        "behind PS at eta = 0.4 in total 27 (0), behind Simultaneous at eta = 0 2 (1); mean gap "
+        "to PS +0 (sd over seeds 14), to Simultaneous +1."
+    ) in text
+    assert "- 3 sure (3): 1 seeds; both targets met at every rollout by the per-rollout test on " \
+        "0 of 1 seeds, by the family-wise band on 0 of 1;" in text  # fmt: skip
+    assert "- `c2`" in text and "- `c3`" in text
