@@ -646,8 +646,14 @@ def _spec_command(spec: dict[str, Any]) -> str:
 
 def _rule_name(n_sure: int) -> str:
     """How the seed table names a rule."""
-    staged = f"{n_sure} sure, block {n_sure + 1}-{_ROBUST.n_first} while falling"
-    return f"{n_sure} sure" if n_sure >= _ROBUST.n_first else staged
+    if n_sure >= _ROBUST.n_first:
+        return f"{n_sure} sure"
+    more = (
+        f"block {n_sure + 1}"
+        if n_sure + 1 == _ROBUST.n_first
+        else (f"blocks {n_sure + 1}-{_ROBUST.n_first}")
+    )
+    return f"{n_sure} sure, {more} while falling"
 
 
 def _seed_lines(entries: list[dict[str, Any]]) -> list[str]:

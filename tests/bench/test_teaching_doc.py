@@ -353,13 +353,16 @@ def test_seed_lines_count_the_seeds_meeting_each_target_and_the_totals_by_hand()
                entry(3, 0, 4, 1, 0, 0, 5.0)]  # fmt: skip
     text = "\n".join(_seed_lines(entries))
     # Rows sorted by rule, then seed.
-    assert text.index("| 2 sure, block 3-3 while falling (2) | 0 |") < text.index("(2) | 1 |")
-    assert "| 2 sure, block 3-3 while falling (2) | 1 | 27 (0) | +10 | 2 (1) | +1 | -3 / -2 | -1 / -4 |" in text  # noqa: E501
+    assert text.index("| 2 sure, block 3 while falling (2) | 0 |") < text.index("(2) | 1 |")
+    row = (
+        "| 2 sure, block 3 while falling (2) | 1 | 27 (0) | +10 | 2 (1) | +1 | -3 / -2 | -1 / -4 |"
+    )
+    assert row in text
     # Rule 2: both targets met on seed 0 only, per rollout and family-wise (seed 1 is 1 beyond
     # the family-wise band behind Simultaneous); totals 27 (0) and 2 (1); gaps
     # +10 and -10: mean 0, sd sqrt(((10)^2 + (-10)^2) / 1) = 14.1.
     assert (
-        "- 2 sure, block 3-3 while falling (2): 2 seeds; both targets met at every rollout by "
+        "- 2 sure, block 3 while falling (2): 2 seeds; both targets met at every rollout by "
         "the per-rollout test on 1 of 2 seeds, by the family-wise band on 1 of 2; rollouts "
         "behind PS at eta = 0.4 in total 27 (0), behind Simultaneous at eta = 0 2 (1); mean gap "
         "to PS +0 (sd over seeds 14), to Simultaneous +1."
