@@ -37,6 +37,7 @@ TINY = {
     "epsilon_decay": 0.9,
     "delay": 3,
     "teacher": "rbf",
+    "robust_sure": 3,
 }
 #: Long enough to still be running when cancelled or interrupted (cart-pole, 5000-step episodes).
 LONG = {
