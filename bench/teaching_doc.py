@@ -339,7 +339,12 @@ def render(data: dict[str, Any]) -> str:
     lines += _profile_lines(data.get("profile"))
     heads = data.get("headless", {})
     if heads:
-        lines += _headless_lines(heads, data.get("robust_spread"), data.get("robust_seeds"))
+        lines += _headless_lines(
+            heads,
+            data.get("robust_spread"),
+            data.get("robust_seeds"),
+            data.get("robust_delayed_ps"),
+        )
     lines.append(END)
     return "\n".join(lines) + "\n"
 
@@ -369,6 +374,7 @@ def _headless_lines(
     heads: dict[str, Any],
     spread: dict[str, Any] | None = None,
     seeds: list[dict[str, Any]] | None = None,
+    delayed: dict[str, Any] | None = None,
 ) -> list[str]:
     """The robust-hybrid block: mechanism, then per task the bands and the comparisons."""
     lines = [
@@ -462,7 +468,7 @@ def _headless_lines(
     if spread:
         lines += _spread_lines(spread)
     if seeds:
-        lines += _seed_lines(seeds)
+        lines += _seed_lines(seeds, delayed)
     lines += [
         "Reading the counts: 'worse by the mean' happens between two samples of one agent "
         "(the noise reference), so the test is 'beyond both bands', read against the stray "
@@ -630,6 +636,61 @@ def seed_entry(
     }
 
 
+#: Delays [rollouts] of the delayed-policy-search reference: 2 and 3 blocks of M = 10, the
+#: taught blocks the robust hybrid starts with (RobustConfig.n_sure, n_first).
+DELAYS = (20, 30)
+
+
+def delayed_reference(ps: dict[int, FloatArray], delays: tuple[int, ...]) -> dict[str, Any]:
+    """PI^BB-CMA against itself ``d`` rollouts late, over ordered pairs of master seeds.
+
+    What a hybrid that hands a wrong teacher's run to an unchanged policy search after d
+    rollouts would give at best: seed a's runs at rollout t - d against seed b's at rollout t,
+    for t = d + 1 .. n (:func:`compare`, the late one as the "robust" side).
+
+    Args:
+        ps: Master seed -> ``(runs, rollouts)`` PI^BB-CMA costs.
+        delays: The delays d [rollouts].
+
+    Returns:
+        ``{"d": [{"late": a, "other": b, "n_rollouts", "worse_significant",
+        "worse_familywise"}, ...]}`` for every ordered pair a != b.
+    """
+    out: dict[str, Any] = {}
+    for d in delays:
+        rows = []
+        for a in sorted(ps):
+            for b in sorted(ps):
+                if a == b:
+                    continue
+                n = ps[b].shape[1]
+                c = compare(ps[a][:, : n - d], ps[b][:, d:])
+                rows.append(
+                    {"late": a, "other": b}
+                    | {k: c[k] for k in ("n_rollouts", "worse_significant", "worse_familywise")}
+                )
+        out[str(d)] = rows
+    return out
+
+
+def _delayed_lines(delayed: dict[str, Any]) -> list[str]:
+    """The delayed-policy-search reference in words, per delay."""
+    lines = []
+    for d, rows in delayed.items():
+        n = len(rows)
+        point = [r["worse_significant"] for r in rows]
+        family = [r["worse_familywise"] for r in rows]
+        lines.append(
+            f"- PI^BB-CMA {d} rollouts late against PI^BB-CMA of another master seed (its "
+            f"rollout t - {d} at rollout t, from rollout {int(d) + 1} on; {n} ordered pairs of "
+            f"the seeds above): behind beyond both per-rollout bands somewhere in "
+            f"{sum(x > 0 for x in point)} of {n} pairs (mean {np.mean(point):.1f} rollouts), "
+            f"beyond the family-wise band in {sum(x > 0 for x in family)} of {n} (mean "
+            f"{np.mean(family):.1f})."
+        )
+    return lines
+
+
 def _spec_command(spec: dict[str, Any]) -> str:
     """The ``coachlab experiment`` command of a stored spec (the fields these runs set)."""
     cmd = (
@@ -656,8 +717,11 @@ def _rule_name(n_sure: int) -> str:
     return f"{n_sure} sure, {more} while falling"
 
 
-def _seed_lines(entries: list[dict[str, Any]]) -> list[str]:
-    """The robust hybrid per master seed and rule: a table, then the totals per rule."""
+def _seed_lines(entries: list[dict[str, Any]], delayed: dict[str, Any] | None = None) -> list[str]:
+    """The robust hybrid per master seed and rule, and the delayed-policy-search reference.
+
+    A table, the totals per rule, then :func:`delayed_reference`'s lines if stored.
+    """
     first, last = GAP_ROLLOUTS
     lines = [
         "Per master seed (cart-pole, 50 runs, 300 rollouts; each rule's robust runs against the "
@@ -684,6 +748,8 @@ def _seed_lines(entries: list[dict[str, Any]]) -> list[str]:
     for n_sure in sorted({e["n_sure"] for e in entries}):
         per = [e for e in ordered if e["n_sure"] == n_sure]
         lines.append(f"- {_rule_name(n_sure)} ({n_sure}): " + _rule_totals(per) + ".")
+    if delayed:
+        lines += _delayed_lines(delayed)
     commands = sorted({c for e in entries for c in e["commands"]})
     lines += ["", "Commands (OUT a folder per run):", ""]
     lines += [f"- `{c}`" for c in commands]
@@ -963,6 +1029,19 @@ def _store_seeds(
     return out
 
 
+def _ps_by_seed(folders: list[Path]) -> dict[int, FloatArray]:
+    """Master seed -> PI^BB-CMA's costs, from the folders that ran it."""
+    from coachlab.teaching.experiments.report import read_curves
+
+    out: dict[int, FloatArray] = {}
+    for folder in folders:
+        seed = int(json.loads((folder / "summary.json").read_text())["spec"]["seed"])
+        for (agent, _), c in read_curves(folder / "curves.csv").items():
+            if agent == "pibb-cma":
+                out[seed] = c.cost
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     """Store the headless results (optional) and rewrite the docs section."""
     from coachlab.teaching.experiments.report import read_curves
@@ -1032,6 +1111,9 @@ def main(argv: list[str] | None = None) -> None:
         data["robust_seeds"] = _store_seeds(
             data.get("robust_seeds", []), args.seed_run, args.reference
         )
+        ps = _ps_by_seed([*args.seed_run, *args.reference])
+        if len(ps) > 1:
+            data["robust_delayed_ps"] = delayed_reference(ps, DELAYS)
     if args.headless is not None or args.spread or args.seed_run:
         args.results.write_text(json.dumps(data, indent=1))
     args.doc.write_text(rewrite(args.doc.read_text(), render(data)))

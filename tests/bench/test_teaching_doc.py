@@ -370,3 +370,24 @@ def test_seed_lines_count_the_seeds_meeting_each_target_and_the_totals_by_hand()
     assert "- 3 sure (3): 1 seeds; both targets met at every rollout by the per-rollout test on " \
         "0 of 1 seeds, by the family-wise band on 0 of 1;" in text  # fmt: skip
     assert "- `c2`" in text and "- `c3`" in text
+
+
+def test_delayed_reference_compares_a_seeds_ps_d_rollouts_late_with_the_others():
+    from coachlab.bench.teaching_doc import _delayed_lines, delayed_reference
+
+    # Two identical runs per seed (no spread: "beyond the bands" is "worse"). Seed 0 falls
+    # 0, -1, -2, -3, -4; seed 1 is flat at -1. Seed 0 one rollout late (its 0, -1, -2, -3 at
+    # rollouts 2-5) against seed 1's -1: worse at rollout 2 only (0 > -1). Seed 1 late (-1 at
+    # rollouts 2-5) against seed 0's -1, -2, -3, -4: worse at rollouts 3, 4, 5.
+    ps = {0: np.array([[0.0, -1, -2, -3, -4]] * 2), 1: np.full((2, 5), -1.0)}
+    out = delayed_reference(ps, (1,))
+    assert out == {"1": [
+        {"late": 0, "other": 1, "n_rollouts": 4, "worse_significant": 1, "worse_familywise": 1},
+        {"late": 1, "other": 0, "n_rollouts": 4, "worse_significant": 3, "worse_familywise": 3},
+    ]}  # fmt: skip
+    assert _delayed_lines(out) == [
+        "- PI^BB-CMA 1 rollouts late against PI^BB-CMA of another master seed (its rollout "
+        "t - 1 at rollout t, from rollout 2 on; 2 ordered pairs of the seeds above): behind "
+        "beyond both per-rollout bands somewhere in 2 of 2 pairs (mean 2.0 rollouts), beyond "
+        "the family-wise band in 2 of 2 (mean 2.0)."
+    ]
