@@ -696,10 +696,8 @@ def _spec_command(spec: dict[str, Any]) -> str:
     cmd = (
         f"coachlab experiment {spec['task']} --agents {','.join(spec['agents'])} --eta "
         + ",".join(f"{e:g}" for e in spec["eta"])
-        + f" --runs {spec['runs']} --rollouts {spec['rollouts']}"
+        + f" --runs {spec['runs']} --rollouts {spec['rollouts']} --seed {spec['seed']}"
     )
-    if spec["seed"]:
-        cmd += f" --seed {spec['seed']}"
     if spec.get("robust_sure", _ROBUST.n_sure) != _ROBUST.n_sure:
         cmd += f" --robust-sure {spec['robust_sure']}"
     return cmd + " --jobs 2 --out OUT"
@@ -750,9 +748,15 @@ def _seed_lines(entries: list[dict[str, Any]], delayed: dict[str, Any] | None = 
         lines.append(f"- {_rule_name(n_sure)} ({n_sure}): " + _rule_totals(per) + ".")
     if delayed:
         lines += _delayed_lines(delayed)
-    commands = sorted({c for e in entries for c in e["commands"]})
+    seeds: dict[str, set[int]] = {}
+    for e in entries:
+        for c in e["commands"]:
+            seeds.setdefault(c.replace(f" --seed {e['seed']} ", " --seed S "), set()).add(e["seed"])
     lines += ["", "Commands (OUT a folder per run):", ""]
-    lines += [f"- `{c}`" for c in commands]
+    lines += [
+        f"- `{c}` for S = {', '.join(str(x) for x in sorted(got))}"
+        for c, got in sorted(seeds.items())
+    ]
     lines.append("")
     return lines
 

@@ -330,11 +330,11 @@ def test_spec_command_names_only_the_options_the_runs_changed():
         "coachlab experiment cartpole --agents robust --eta 0,0.4 --runs 50 --rollouts 300 "
         "--seed 3 --robust-sure 3 --jobs 2 --out OUT"
     )
-    # Seed 0 and the default n_sure (2; or a spec stored before the option) are not written.
+    # The default n_sure (2; or a spec stored before the option) is not written; the seed is.
     spec = {**spec, "seed": 0, "agents": ["pibb-cma", "robust"]}
     del spec["robust_sure"]
     assert _spec_command(spec).endswith("--agents pibb-cma,robust --eta 0,0.4 --runs 50 "
-                                        "--rollouts 300 --jobs 2 --out OUT")  # fmt: skip
+                                        "--rollouts 300 --seed 0 --jobs 2 --out OUT")  # fmt: skip
     assert _spec_command({**spec, "robust_sure": 2}) == _spec_command(spec)
 
 
@@ -342,7 +342,7 @@ def test_seed_lines_count_the_seeds_meeting_each_target_and_the_totals_by_hand()
     from coachlab.bench.teaching_doc import _seed_lines
 
     def entry(n_sure, seed, ps, ps_fw, sim, sim_fw, gap):
-        return {"n_sure": n_sure, "seed": seed, "commands": [f"c{n_sure}"],
+        return {"n_sure": n_sure, "seed": seed, "commands": [f"c{n_sure} --seed {seed} --out"],
                 "vs_ps": {"worse_significant": ps, "worse_familywise": ps_fw},
                 "vs_simultaneous": {"worse_significant": sim, "worse_familywise": sim_fw},
                 "gap_ps": gap, "gap_simultaneous": 1.0,
@@ -369,7 +369,10 @@ def test_seed_lines_count_the_seeds_meeting_each_target_and_the_totals_by_hand()
     ) in text
     assert "- 3 sure (3): 1 seeds; both targets met at every rollout by the per-rollout test on " \
         "0 of 1 seeds, by the family-wise band on 0 of 1;" in text  # fmt: skip
-    assert "- `c2`" in text and "- `c3`" in text
+    # One command line per rule with the seeds it ran.
+    assert (
+        "- `c2 --seed S --out` for S = 0, 1" in text and "- `c3 --seed S --out` for S = 0" in text
+    )
 
 
 def test_delayed_reference_compares_a_seeds_ps_d_rollouts_late_with_the_others():
