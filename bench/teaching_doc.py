@@ -642,11 +642,14 @@ DELAYS = (20, 30)
 
 
 def delayed_reference(ps: dict[int, FloatArray], delays: tuple[int, ...]) -> dict[str, Any]:
-    """PI^BB-CMA against itself ``d`` rollouts late, over ordered pairs of master seeds.
+    """PI^BB-CMA against itself ``d`` rollouts late, over pairs of master seeds.
 
     What a hybrid that hands a wrong teacher's run to an unchanged policy search after d
     rollouts would give at best: seed a's runs at rollout t - d against seed b's at rollout t,
-    for t = d + 1 .. n (:func:`compare`, the late one as the "robust" side).
+    for t = d + 1 .. n (:func:`compare`, the late one as the "robust" side). The pairs: each
+    seed against the next in sorted order (the last against the first), in both orders, so
+    every seed is late twice and on time twice (all ordered pairs would cost n (n - 1)
+    bootstrap bands for little more).
 
     Args:
         ps: Master seed -> ``(runs, rollouts)`` PI^BB-CMA costs.
@@ -654,21 +657,19 @@ def delayed_reference(ps: dict[int, FloatArray], delays: tuple[int, ...]) -> dic
 
     Returns:
         ``{"d": [{"late": a, "other": b, "n_rollouts", "worse_significant",
-        "worse_familywise"}, ...]}`` for every ordered pair a != b.
+        "worse_familywise"}, ...]}`` for each pair.
     """
+    seeds = sorted(ps)
+    ring = list(zip(seeds, seeds[1:] + seeds[:1], strict=True))
+    pairs = sorted({p for a, b in ring if a != b for p in ((a, b), (b, a))})
     out: dict[str, Any] = {}
     for d in delays:
         rows = []
-        for a in sorted(ps):
-            for b in sorted(ps):
-                if a == b:
-                    continue
-                n = ps[b].shape[1]
-                c = compare(ps[a][:, : n - d], ps[b][:, d:])
-                rows.append(
-                    {"late": a, "other": b}
-                    | {k: c[k] for k in ("n_rollouts", "worse_significant", "worse_familywise")}
-                )
+        for a, b in pairs:
+            n = ps[b].shape[1]
+            c = compare(ps[a][:, : n - d], ps[b][:, d:])
+            keys = ("n_rollouts", "worse_significant", "worse_familywise")
+            rows.append({"late": a, "other": b} | {k: c[k] for k in keys})
         out[str(d)] = rows
     return out
 
@@ -683,7 +684,8 @@ def _delayed_lines(delayed: dict[str, Any]) -> list[str]:
         lines.append(
             f"- PI^BB-CMA {d} rollouts late against PI^BB-CMA of another master seed (its "
             f"rollout t - {d} at rollout t, from rollout {int(d) + 1} on; {n} ordered pairs of "
-            f"the seeds above): behind beyond both per-rollout bands somewhere in "
+            "the seeds above, each seed late against the next and the previous): behind "
+            "beyond both per-rollout bands somewhere in "
             f"{sum(x > 0 for x in point)} of {n} pairs (mean {np.mean(point):.1f} rollouts), "
             f"beyond the family-wise band in {sum(x > 0 for x in family)} of {n} (mean "
             f"{np.mean(family):.1f})."

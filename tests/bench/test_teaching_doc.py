@@ -390,7 +390,12 @@ def test_delayed_reference_compares_a_seeds_ps_d_rollouts_late_with_the_others()
     ]}  # fmt: skip
     assert _delayed_lines(out) == [
         "- PI^BB-CMA 1 rollouts late against PI^BB-CMA of another master seed (its rollout "
-        "t - 1 at rollout t, from rollout 2 on; 2 ordered pairs of the seeds above): behind "
-        "beyond both per-rollout bands somewhere in 2 of 2 pairs (mean 2.0 rollouts), beyond "
-        "the family-wise band in 2 of 2 (mean 2.0)."
+        "t - 1 at rollout t, from rollout 2 on; 2 ordered pairs of the seeds above, each seed "
+        "late against the next and the previous): behind beyond both per-rollout bands "
+        "somewhere in 2 of 2 pairs (mean 2.0 rollouts), beyond the family-wise band in 2 of 2 "
+        "(mean 2.0)."
     ]
+    # Four seeds: a ring 0-1-2-3-0 in both directions, 8 of the 12 ordered pairs.
+    four = {s: np.full((2, 5), -1.0) for s in (0, 1, 2, 3)}
+    pairs = [(r["late"], r["other"]) for r in delayed_reference(four, (1,))["1"]]
+    assert pairs == [(0, 1), (0, 3), (1, 0), (1, 2), (2, 1), (2, 3), (3, 0), (3, 2)]
