@@ -59,9 +59,19 @@ What limits it (measured on cart-pole, 50 runs, docs/reproduction.md): at eta = 
 stream starts 2 or 3 blocks late, where PI^BB-CMA takes off, and no test on the costs can
 shorten that much: at eta = 0 half the taught runs have not yet improved beyond the margin
 after 2 blocks (the trend test finds 21 of 50), so they look like eta = 0.4 runs, and with
-only 2 taught blocks `robust` fell behind Simultaneous at eta = 0 (``n_sure``). Tried and
-dropped: letting P's update reuse T's executed
-rollouts (its mean over both blocks, its covariance over its own samples only): early on T's
+only 2 taught blocks `robust` fell behind Simultaneous at eta = 0 (``n_sure``). And the
+hand-over is not the whole delay: at eta = 0.4 the wrong teacher keeps 7.1-9.1 of the 30 blocks
+of a run (master seeds 0-6; the decisions replayed through :func:`schedule` from the stored
+costs), 3.7-5.8 of them after block 5: 1.7-3.3 as the laggard's chance (2), 1.3-1.9 while his
+flat pupil (median -58) is ahead of policy search's exploring samples (median -33) by 2 or 3
+of their spreads (2), and up to 0.8 from the trend test's false positives (3). So policy
+search runs about 220 of the 300 rollouts, and 65 of its 300 runs ended below -1000 (mean of
+the last 10 rollouts) where 84 of PI^BB-CMA's did (seeds 0-5). At eta = 0 the same patience
+keeps the slow starters of a good teacher: in 12 and 8 of 50 runs (seeds 0 and 2) the taught
+stream got a block while ahead without a significant trend, its pupil at a median -61, as flat
+as a wrong teacher's, and 4 and 3 of those runs ended below -1000. Tried and dropped: letting
+P's update reuse T's executed rollouts (its mean over both blocks, its covariance over its own
+samples only): early on T's
 pupil costs less than P's wide samples, so T's theta' took the weight and pulled P back to the
 start (behind PI^BB-CMA at 7 rollouts at eta = 0.4 instead of 4); and refusing T the blocks it
 wins by being far ahead of P's first iterations unless it also improves (5 instead of 4: the
