@@ -754,6 +754,11 @@ def _seed_lines(entries: list[dict[str, Any]], delayed: dict[str, Any] | None = 
     for n_sure in sorted({e["n_sure"] for e in entries}):
         per = [e for e in ordered if e["n_sure"] == n_sure]
         lines.append(f"- {_rule_name(n_sure)} ({n_sure}): " + _rule_totals(per) + ".")
+    lines.append(
+        f"- The default is `--robust-sure {_ROBUST.n_sure}` (`RobustConfig.n_sure`; "
+        "learners/robust.py gives the criterion, first the seeds on which both targets hold "
+        "under the family-wise band)."
+    )
     if delayed:
         lines += _delayed_lines(delayed)
     seeds: dict[str, set[int]] = {}

@@ -118,9 +118,16 @@ class RobustConfig:
     master seed 1 instead of 0, 3 sure: 13 (2) and 0 (0); 2 sure and the third while falling:
     27 (0) and 2 (0). So the per-rollout counts move with the seed as much as with the rule,
     and the mean gap to PI^BB-CMA over rollouts 21-150 at eta = 0.4 favours one rule on one
-    seed and the other on the other (seed 0: -65 vs +104, seed 1: +261 vs +157); 2 is the
-    default because it is the only setting measured that stays inside the family-wise band at
-    both seeds and both targets. 3 gives the rule with three sure blocks."""
+    seed and the other on the other (seed 0: -65 vs +104, seed 1: +261 vs +157). Over master
+    seeds 0-9 (docs/reproduction.md, the per-seed table; ``coachlab experiment --robust-sure``)
+    the criterion was, first, on how many seeds both targets hold under the family-wise band
+    (the target is one statement per experiment), then the total counts, then the mean gap to
+    PI^BB-CMA over rollouts 21-150 at eta = 0.4: 2 sure, the third while falling: 7 of 10
+    seeds (per-rollout 2 of 10), behind PI^BB-CMA 253 (9) in total, behind Simultaneous 45
+    (10), gap +238 (sd over seeds 155); 3 sure: 4 of 10 (0 of 10), 277 (11), 44 (5), +252
+    (123). So 2 stays the default; the gaps are the same within the seeds' spread, and at
+    eta = 0 the 3-block rule is the better one by the family-wise total (seed 8 fails the
+    Simultaneous target under both). 3 gives the rule with three sure blocks."""
 
     def __post_init__(self) -> None:
         if self.z < 0:

@@ -369,6 +369,7 @@ def test_seed_lines_count_the_seeds_meeting_each_target_and_the_totals_by_hand()
     ) in text
     assert "- 3 sure (3): 1 seeds; both targets met at every rollout by the per-rollout test on " \
         "0 of 1 seeds, by the family-wise band on 0 of 1;" in text  # fmt: skip
+    assert "- The default is `--robust-sure 2` (`RobustConfig.n_sure`;" in text
     # One command line per rule with the seeds it ran.
     assert (
         "- `c2 --seed S --out` for S = 0, 1" in text and "- `c3 --seed S --out` for S = 0" in text
