@@ -343,7 +343,12 @@ def render(data: dict[str, Any]) -> str:
     lines += _profile_lines(data.get("profile"))
     heads = data.get("headless", {})
     if heads:
-        lines += _headless_lines(heads, data.get("robust_spread"))
+        lines += _headless_lines(
+            heads,
+            data.get("robust_spread"),
+            data.get("robust_seeds"),
+            data.get("robust_delayed_ps"),
+        )
     lines.append(END)
     return "\n".join(lines) + "\n"
 
@@ -369,7 +374,12 @@ def _predating(data: dict[str, Any]) -> list[str]:
     return out
 
 
-def _headless_lines(heads: dict[str, Any], spread: dict[str, Any] | None = None) -> list[str]:
+def _headless_lines(
+    heads: dict[str, Any],
+    spread: dict[str, Any] | None = None,
+    seeds: list[dict[str, Any]] | None = None,
+    delayed: dict[str, Any] | None = None,
+) -> list[str]:
     """The robust-hybrid block: mechanism, then per task the bands and the comparisons."""
     lines = [
         "### Robust hybrid vs. pure policy search (headless)",
@@ -407,9 +417,10 @@ def _headless_lines(heads: dict[str, Any], spread: dict[str, Any] | None = None)
         "replaced a Welch test of the latest block against the first, which uses two blocks "
         "of the data), else policy search runs. Re-decided "
         "after every block, from costs only; no threshold on a teacher's behaviour. A wrong "
-        f"teacher's run goes on as PI^BB-CMA {_ROBUST.n_sure} or {_ROBUST.n_first} blocks "
-        "late, its exploration "
-        "intact; a good teacher's as Simultaneous. Not caught in time: a teacher whose pupil "
+        f"teacher's run goes on mostly as PI^BB-CMA, {_ROBUST.n_sure} or {_ROBUST.n_first} "
+        "blocks late, its exploration "
+        "intact (the teacher still wins a block now and then); a good teacher's as "
+        "Simultaneous. Not caught in time: a teacher whose pupil "
         "beats policy search's first iterations without improving (a consistently wrong teacher "
         "whose policy fails late) keeps rollouts until policy search's probes overtake it.",
         "",
@@ -461,6 +472,8 @@ def _headless_lines(heads: dict[str, Any], spread: dict[str, Any] | None = None)
         lines.append("")
     if spread:
         lines += _spread_lines(spread)
+    if seeds:
+        lines += _seed_lines(seeds, delayed)
     lines += [
         "Reading the counts: 'worse by the mean' happens between two samples of one agent "
         "(the noise reference), so the test is 'beyond both bands', read against the stray "
@@ -473,8 +486,11 @@ def _headless_lines(heads: dict[str, Any], spread: dict[str, Any] | None = None)
         f"seed {BOOT_SEED}). A rollout beyond it is a difference at the 5 % level for the "
         "curve as a whole. Where `robust` is beyond the bands "
         "behind PI^BB-CMA at eta = 0.4 or 1 after the taught blocks, it is where policy "
-        "search's first runs take off: `robust`'s policy search is "
-        f"{_ROBUST.n_sure} or {_ROBUST.n_first} blocks late; inside the taught blocks it is "
+        "search's first runs take off: `robust`'s policy search starts "
+        f"{_ROBUST.n_sure} or {_ROBUST.n_first} blocks late, and the wrong teacher wins some "
+        "blocks back later (as the laggard close behind, and while his flat pupil is ahead of "
+        "policy search's exploring samples; learners/robust.py gives the count), so policy "
+        "search runs fewer of the rollouts; inside the taught blocks it is "
         "the wrong teacher's "
         "rollouts against policy search's first samples. That delay is the limit: no test on "
         "the costs can hand over much sooner, because after 2 taught blocks about half the "
@@ -483,8 +499,10 @@ def _headless_lines(heads: dict[str, Any], spread: dict[str, Any] | None = None)
         "with no third, and two other ideas: policy search reusing the taught rollouts, and "
         "refusing a non-improving teacher the blocks it wins by being far ahead of policy "
         "search's first iterations). How many rollouts the per-rollout test flags depends on "
-        "the master seed as much as on the rule (the same rule, seed 0 against seed 1 above), "
-        "so the family-wise band is the one to read for the target. "
+        "the master seed far more than on the rule (the per-seed table above: the same rule "
+        "and the same teacher on another seed), and it flags policy search itself run 20 "
+        "rollouts late (the delayed reference there), so the family-wise band is the one to "
+        "read for the target, and the rules are told apart over seeds, not on one. "
         "A rollout 1 beyond the bands on the "
         "pendulum is the start weights (Alg. 4 runs the mean first), which hang still and cost "
         "nearly nothing, while a PS sample swings a little.",
@@ -580,6 +598,206 @@ def spread_summary(
         t = out.setdefault(teacher, {"own_cost": own[teacher], "etas": {}})
         t["etas"][f"{eta:g}"] = entry
     return out
+
+
+#: Rollouts (1-based, inclusive) of the mean gap to policy search in the seed table: after the
+#: taught blocks, up to where PI^BB-CMA's runs have taken off.
+GAP_ROLLOUTS = (21, 150)
+
+
+def mean_gap(a: FloatArray, b: FloatArray, first: int, last: int) -> float:
+    """Mean over rollouts ``first..last`` (1-based, inclusive) of mean(a) - mean(b) over runs.
+
+    Args:
+        a: ``(n_a, n_rollouts)`` costs (lower is better: a positive gap is ``a`` behind).
+        b: ``(n_b, n_rollouts)`` costs.
+        first: First rollout, counted from 1.
+        last: Last rollout, counted from 1.
+    """
+    d = a.mean(axis=0) - b.mean(axis=0)
+    return float(d[first - 1 : last].mean())
+
+
+def seed_entry(
+    costs: dict[tuple[str, float], FloatArray], n_sure: int, seed: int, commands: list[str]
+) -> dict[str, Any]:
+    """One master seed of one rule: robust vs. PS at eta 0.4 and vs. Simultaneous at eta 0.
+
+    Args:
+        costs: ``(agent, eta)`` -> ``(runs, rollouts)`` executed costs of pibb-cma (at the
+            smallest eta), simultaneous at 0 and robust at 0 and 0.4.
+        n_sure: The robust hybrid's sure taught blocks (``RobustConfig.n_sure``) in the runs.
+        seed: The master seed.
+        commands: The commands that made the curves.
+    """
+    ps = next(c for (a, _), c in costs.items() if a == "pibb-cma")
+    sim, r0, r4 = costs[("simultaneous", 0.0)], costs[("robust", 0.0)], costs[("robust", 0.4)]
+    first, last = GAP_ROLLOUTS
+    finals = {"robust 0": r0, "robust 0.4": r4, "pibb-cma": ps, "simultaneous 0": sim}
+    return {
+        "n_sure": n_sure,
+        "seed": seed,
+        "commands": commands,
+        "vs_ps": compare(r4, ps),
+        "vs_simultaneous": compare(r0, sim),
+        "gap_ps": mean_gap(r4, ps, first, last),
+        "gap_simultaneous": mean_gap(r0, sim, first, last),
+        "final": {k: [float(band(c)[0][-1]), float(band(c)[1][-1])] for k, c in finals.items()},
+    }
+
+
+#: Delays [rollouts] of the delayed-policy-search reference: 2 and 3 blocks of M = 10, the
+#: taught blocks the robust hybrid starts with (RobustConfig.n_sure, n_first).
+DELAYS = (20, 30)
+
+
+def delayed_reference(ps: dict[int, FloatArray], delays: tuple[int, ...]) -> dict[str, Any]:
+    """PI^BB-CMA against itself ``d`` rollouts late, over pairs of master seeds.
+
+    What a hybrid that hands a wrong teacher's run to an unchanged policy search after d
+    rollouts would give at best: seed a's runs at rollout t - d against seed b's at rollout t,
+    for t = d + 1 .. n (:func:`compare`, the late one as the "robust" side). The pairs: each
+    seed against the next in sorted order (the last against the first), in both orders, so
+    every seed is late twice and on time twice (all ordered pairs would cost n (n - 1)
+    bootstrap bands for little more).
+
+    Args:
+        ps: Master seed -> ``(runs, rollouts)`` PI^BB-CMA costs.
+        delays: The delays d [rollouts].
+
+    Returns:
+        ``{"d": [{"late": a, "other": b, "n_rollouts", "worse_significant",
+        "worse_familywise"}, ...]}`` for each pair.
+    """
+    seeds = sorted(ps)
+    ring = list(zip(seeds, seeds[1:] + seeds[:1], strict=True))
+    pairs = sorted({p for a, b in ring if a != b for p in ((a, b), (b, a))})
+    out: dict[str, Any] = {}
+    for d in delays:
+        rows = []
+        for a, b in pairs:
+            n = ps[b].shape[1]
+            c = compare(ps[a][:, : n - d], ps[b][:, d:])
+            keys = ("n_rollouts", "worse_significant", "worse_familywise")
+            rows.append({"late": a, "other": b} | {k: c[k] for k in keys})
+        out[str(d)] = rows
+    return out
+
+
+def _delayed_lines(delayed: dict[str, Any]) -> list[str]:
+    """The delayed-policy-search reference in words, per delay."""
+    lines = []
+    for d, rows in delayed.items():
+        n = len(rows)
+        point = [r["worse_significant"] for r in rows]
+        family = [r["worse_familywise"] for r in rows]
+        lines.append(
+            f"- PI^BB-CMA {d} rollouts late against PI^BB-CMA of another master seed (its "
+            f"rollout t - {d} at rollout t, from rollout {int(d) + 1} on; {n} ordered pairs of "
+            "the seeds above, each seed late against the next and the previous): behind "
+            "beyond both per-rollout bands somewhere in "
+            f"{sum(x > 0 for x in point)} of {n} pairs (mean {np.mean(point):.1f} rollouts), "
+            f"beyond the family-wise band in {sum(x > 0 for x in family)} of {n} (mean "
+            f"{np.mean(family):.1f})."
+        )
+    return lines
+
+
+def _spec_command(spec: dict[str, Any]) -> str:
+    """The ``coachlab experiment`` command of a stored spec (the fields these runs set)."""
+    cmd = (
+        f"coachlab experiment {spec['task']} --agents {','.join(spec['agents'])} --eta "
+        + ",".join(f"{e:g}" for e in spec["eta"])
+        + f" --runs {spec['runs']} --rollouts {spec['rollouts']} --seed {spec['seed']}"
+    )
+    if spec.get("robust_sure", _ROBUST.n_sure) != _ROBUST.n_sure:
+        cmd += f" --robust-sure {spec['robust_sure']}"
+    return cmd + " --jobs 2 --out OUT"
+
+
+def _rule_name(n_sure: int) -> str:
+    """How the seed table names a rule."""
+    if n_sure >= _ROBUST.n_first:
+        return f"{n_sure} sure"
+    more = (
+        f"block {n_sure + 1}"
+        if n_sure + 1 == _ROBUST.n_first
+        else (f"blocks {n_sure + 1}-{_ROBUST.n_first}")
+    )
+    return f"{n_sure} sure, {more} while falling"
+
+
+def _seed_lines(entries: list[dict[str, Any]], delayed: dict[str, Any] | None = None) -> list[str]:
+    """The robust hybrid per master seed and rule, and the delayed-policy-search reference.
+
+    A table, the totals per rule, then :func:`delayed_reference`'s lines if stored.
+    """
+    first, last = GAP_ROLLOUTS
+    lines = [
+        "Per master seed (cart-pole, 50 runs, 300 rollouts; each rule's robust runs against the "
+        "same seed's PI^BB-CMA and Simultaneous, which do not depend on the rule): rollouts "
+        "where `robust` is worse beyond both per-rollout bands, in brackets beyond the "
+        f"family-wise band; gap = mean over rollouts {first}-{last} of robust's mean cost minus "
+        "the other's (positive: robust behind); final = mean of rollout 300 over runs.",
+        "",
+        "| rule (`--robust-sure`) | seed | behind PS, eta = 0.4 | gap to PS | behind "
+        "Simultaneous, eta = 0 | gap to Simultaneous | final robust, eta 0 / 0.4 | final PS / "
+        "Simultaneous eta 0 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    ordered = sorted(entries, key=lambda e: (e["n_sure"], e["seed"]))
+    for e in ordered:
+        f = e["final"]
+        lines.append(
+            f"| {_rule_name(e['n_sure'])} ({e['n_sure']}) | {e['seed']} | {_fw_cell(e['vs_ps'])} "
+            f"| {e['gap_ps']:+.0f} | {_fw_cell(e['vs_simultaneous'])} | "
+            f"{e['gap_simultaneous']:+.0f} | {f['robust 0'][0]:.0f} / {f['robust 0.4'][0]:.0f} | "
+            f"{f['pibb-cma'][0]:.0f} / {f['simultaneous 0'][0]:.0f} |"
+        )
+    lines.append("")
+    for n_sure in sorted({e["n_sure"] for e in entries}):
+        per = [e for e in ordered if e["n_sure"] == n_sure]
+        lines.append(f"- {_rule_name(n_sure)} ({n_sure}): " + _rule_totals(per) + ".")
+    lines.append(
+        f"- The default is `--robust-sure {_ROBUST.n_sure}` (`RobustConfig.n_sure`; "
+        "learners/robust.py gives the criterion, first the seeds on which both targets hold "
+        "under the family-wise band)."
+    )
+    if delayed:
+        lines += _delayed_lines(delayed)
+    seeds: dict[str, set[int]] = {}
+    for e in entries:
+        for c in e["commands"]:
+            seeds.setdefault(c.replace(f" --seed {e['seed']} ", " --seed S "), set()).add(e["seed"])
+    lines += ["", "Commands (OUT a folder per run):", ""]
+    lines += [
+        f"- `{c}` for S = {', '.join(str(x) for x in sorted(got))}"
+        for c, got in sorted(seeds.items())
+    ]
+    lines.append("")
+    return lines
+
+
+def _rule_totals(per: list[dict[str, Any]]) -> str:
+    """One rule over its seeds: seeds meeting each target, total counts, mean gaps."""
+    n = len(per)
+    both = ("vs_ps", "vs_simultaneous")
+    point = sum(all(e[k]["worse_significant"] == 0 for k in both) for e in per)
+    family = sum(all(e[k]["worse_familywise"] == 0 for k in both) for e in per)
+    ps_point = sum(e["vs_ps"]["worse_significant"] for e in per)
+    ps_family = sum(e["vs_ps"]["worse_familywise"] for e in per)
+    sim_point = sum(e["vs_simultaneous"]["worse_significant"] for e in per)
+    sim_family = sum(e["vs_simultaneous"]["worse_familywise"] for e in per)
+    gaps = np.array([e["gap_ps"] for e in per])
+    sims = np.array([e["gap_simultaneous"] for e in per])
+    spread = f" (sd over seeds {gaps.std(ddof=1):.0f})" if n > 1 else ""
+    return (
+        f"{n} seeds; both targets met at every rollout by the per-rollout test on {point} of "
+        f"{n} seeds, by the family-wise band on {family} of {n}; rollouts behind PS at eta = 0.4 "
+        f"in total {ps_point} ({ps_family}), behind Simultaneous at eta = 0 {sim_point} "
+        f"({sim_family}); mean gap to PS {gaps.mean():+.0f}{spread}, to Simultaneous "
+        f"{sims.mean():+.0f}"
+    )
 
 
 def _versus(eta: str, c: dict[str, Any], other: str) -> str:
@@ -807,6 +1025,46 @@ def _run_spread(runs: int, rollouts: int, jobs: int, etas: str) -> dict[str, Any
     }
 
 
+def _store_seeds(
+    entries: list[dict[str, Any]], folders: list[Path], references: list[Path]
+) -> list[dict[str, Any]]:
+    """``entries`` with one :func:`seed_entry` per folder (replacing its rule and seed)."""
+    from coachlab.teaching.experiments.report import read_curves
+
+    def spec_of(folder: Path) -> dict[str, Any]:
+        spec: dict[str, Any] = json.loads((folder / "summary.json").read_text())["spec"]
+        return spec
+
+    refs = {spec_of(f)["seed"]: f for f in references}
+    out = list(entries)
+    for folder in folders:
+        spec = spec_of(folder)
+        costs = {k: c.cost for k, c in read_curves(folder / "curves.csv").items()}
+        commands = [_spec_command(spec)]
+        ref = refs.get(spec["seed"])
+        if ref is not None and not any(agent == "pibb-cma" for agent, _ in costs):
+            got = read_curves(ref / "curves.csv").items()
+            costs = {**{k: c.cost for k, c in got if k[0] != "robust"}, **costs}
+            commands.append(_spec_command(spec_of(ref)))
+        n_sure = int(spec.get("robust_sure", _ROBUST.n_sure))
+        entry = seed_entry(costs, n_sure, int(spec["seed"]), commands)
+        out = [e for e in out if (e["n_sure"], e["seed"]) != (n_sure, entry["seed"])] + [entry]
+    return out
+
+
+def _ps_by_seed(folders: list[Path]) -> dict[int, FloatArray]:
+    """Master seed -> PI^BB-CMA's costs, from the folders that ran it."""
+    from coachlab.teaching.experiments.report import read_curves
+
+    out: dict[int, FloatArray] = {}
+    for folder in folders:
+        seed = int(json.loads((folder / "summary.json").read_text())["spec"]["seed"])
+        for (agent, _), c in read_curves(folder / "curves.csv").items():
+            if agent == "pibb-cma":
+                out[seed] = c.cost
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     """Store the headless results (optional) and rewrite the docs section."""
     from coachlab.teaching.experiments.report import read_curves
@@ -825,6 +1083,23 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--rollouts", type=int, default=300, help="--spread: rollouts per run")
     p.add_argument("--etas", default="0,0.4", help="--spread: mistake probabilities")
     p.add_argument("--jobs", type=int, default=1, help="--spread: worker processes")
+    p.add_argument(
+        "--seed-run",
+        type=Path,
+        action="append",
+        default=[],
+        help="a cart-pole experiment folder (robust at eta 0 and 0.4, and pibb-cma and "
+        "simultaneous unless --reference has them) stored as one row of the per-seed table; "
+        "repeatable",
+    )
+    p.add_argument(
+        "--reference",
+        type=Path,
+        action="append",
+        default=[],
+        help="--seed-run: folders with the pibb-cma and simultaneous curves of the same master "
+        "seeds (matched by the seed in summary.json); repeatable",
+    )
     p.add_argument("--results", type=Path, default=Path("docs/results/teaching.json"))
     p.add_argument("--doc", type=Path, default=Path("docs/reproduction.md"))
     args = p.parse_args(argv)
@@ -855,7 +1130,14 @@ def main(argv: list[str] | None = None) -> None:
         data["headless"] = heads
     if args.spread:
         data["robust_spread"] = _run_spread(args.runs, args.rollouts, args.jobs, args.etas)
-    if args.headless is not None or args.spread:
+    if args.seed_run:
+        data["robust_seeds"] = _store_seeds(
+            data.get("robust_seeds", []), args.seed_run, args.reference
+        )
+        ps = _ps_by_seed([*args.seed_run, *args.reference])
+        if len(ps) > 1:
+            data["robust_delayed_ps"] = delayed_reference(ps, DELAYS)
+    if args.headless is not None or args.spread or args.seed_run:
         args.results.write_text(json.dumps(data, indent=1))
     args.doc.write_text(rewrite(args.doc.read_text(), render(data)))
 

@@ -59,9 +59,19 @@ What limits it (measured on cart-pole, 50 runs, docs/reproduction.md): at eta = 
 stream starts 2 or 3 blocks late, where PI^BB-CMA takes off, and no test on the costs can
 shorten that much: at eta = 0 half the taught runs have not yet improved beyond the margin
 after 2 blocks (the trend test finds 21 of 50), so they look like eta = 0.4 runs, and with
-only 2 taught blocks `robust` fell behind Simultaneous at eta = 0 (``n_sure``). Tried and
-dropped: letting P's update reuse T's executed
-rollouts (its mean over both blocks, its covariance over its own samples only): early on T's
+only 2 taught blocks `robust` fell behind Simultaneous at eta = 0 (``n_sure``). And the
+hand-over is not the whole delay: at eta = 0.4 the wrong teacher keeps 7.1-9.1 of the 30 blocks
+of a run (master seeds 0-6; the decisions replayed through :func:`schedule` from the stored
+costs), 3.7-5.8 of them after block 5: 1.7-3.3 as the laggard's chance (2), 1.3-1.9 while his
+flat pupil (median -58) is ahead of policy search's exploring samples (median -33) by 2 or 3
+of their spreads (2), and up to 0.8 from the trend test's false positives (3). So policy
+search runs about 220 of the 300 rollouts, and 65 of its 300 runs ended below -1000 (mean of
+the last 10 rollouts) where 84 of PI^BB-CMA's did (seeds 0-5). At eta = 0 the same patience
+keeps the slow starters of a good teacher: in 12 and 8 of 50 runs (seeds 0 and 2) the taught
+stream got a block while ahead without a significant trend, its pupil at a median -61, as flat
+as a wrong teacher's, and 4 and 3 of those runs ended below -1000. Tried and dropped: letting
+P's update reuse T's executed rollouts (its mean over both blocks, its covariance over its own
+samples only): early on T's
 pupil costs less than P's wide samples, so T's theta' took the weight and pulled P back to the
 start (behind PI^BB-CMA at 7 rollouts at eta = 0.4 instead of 4); and refusing T the blocks it
 wins by being far ahead of P's first iterations unless it also improves (5 instead of 4: the
@@ -108,9 +118,16 @@ class RobustConfig:
     master seed 1 instead of 0, 3 sure: 13 (2) and 0 (0); 2 sure and the third while falling:
     27 (0) and 2 (0). So the per-rollout counts move with the seed as much as with the rule,
     and the mean gap to PI^BB-CMA over rollouts 21-150 at eta = 0.4 favours one rule on one
-    seed and the other on the other (seed 0: -65 vs +104, seed 1: +261 vs +157); 2 is the
-    default because it is the only setting measured that stays inside the family-wise band at
-    both seeds and both targets. 3 gives the rule with three sure blocks."""
+    seed and the other on the other (seed 0: -65 vs +104, seed 1: +261 vs +157). Over master
+    seeds 0-9 (docs/reproduction.md, the per-seed table; ``coachlab experiment --robust-sure``)
+    the criterion was, first, on how many seeds both targets hold under the family-wise band
+    (the target is one statement per experiment), then the total counts, then the mean gap to
+    PI^BB-CMA over rollouts 21-150 at eta = 0.4: 2 sure, the third while falling: 7 of 10
+    seeds (per-rollout 2 of 10), behind PI^BB-CMA 253 (9) in total, behind Simultaneous 45
+    (10), gap +238 (sd over seeds 155); 3 sure: 4 of 10 (0 of 10), 277 (11), 44 (5), +252
+    (123). So 2 stays the default; the gaps are the same within the seeds' spread, and at
+    eta = 0 the 3-block rule is the better one by the family-wise total (seed 8 fails the
+    Simultaneous target under both). 3 gives the rule with three sure blocks."""
 
     def __post_init__(self) -> None:
         if self.z < 0:
