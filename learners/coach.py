@@ -21,15 +21,47 @@ alpha, stays near 0.1 under a person's few presses per second (measured live, is
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from coachlab.learners.credit import CreditAssigner
 from coachlab.learners.policy import dot_features
+from coachlab.sims import ops
 from coachlab.sims.base import FloatArray
 
 IntArray = NDArray[np.intp]
+
+
+@dataclass(frozen=True)
+class StepAdaptation:
+    """Rprop-style step sizes of COACH's policy update (Riedmiller & Braun 1993).
+
+    Each policy weight has a step factor g in [floor, 1] and a memory s in [-1, 1] of the sign of
+    the corrections credited to it. A correction h at credit share w = f_cred,q / max f_cred
+    multiplies g by ``1 + w (up - 1)`` where it agrees with s (h s > 0), by ``1 + w (down - 1)``
+    where it opposes it (h s < 0), leaves it where s = 0, and moves s by w of the way to h. The
+    weight then steps alpha h e g f_cred,q. So corrections that keep flipping at a held state
+    (a teacher and a delayed pupil in a limit cycle) shrink the steps there; agreeing ones grow
+    them back to the paper's step (g = 1).
+    """
+
+    up: float = 1.2
+    """Factor on g after an agreeing correction (Rprop's eta+ = 1.2, Riedmiller & Braun 1993)."""
+    down: float = 0.5
+    """Factor on g after an opposing correction (Rprop's eta- = 0.5, ibid.)."""
+    floor: float = 0.05
+    """Smallest g (Rprop's Delta_min, as a fraction of the paper's step e)."""
+    memory: float = 1.0
+    """Rate lambda of the sign memory, s += lambda w (h - s): 1 remembers the last correction
+    (Rprop's previous gradient sign); smaller values average over the last ~1 / lambda."""
+
+    def __post_init__(self) -> None:
+        if not (self.up >= 1.0 and 0.0 < self.down <= 1.0 and 0.0 < self.floor <= 1.0):
+            raise ValueError("need up >= 1, 0 < down <= 1 and 0 < floor <= 1")
+        if not 0.0 < self.memory <= 1.0:
+            raise ValueError(f"memory must be in (0, 1], got {self.memory}")
 
 
 @dataclass(frozen=True)
@@ -45,6 +77,8 @@ class CoachConfig:
     normalised_model: bool = False
     """Divide the human model's step by |f_cred|^2 (H moves beta of the way to h per correction);
     False is the paper's Alg. 3 step."""
+    step_adaptation: StepAdaptation | None = None
+    """Sign-based per-weight step sizes (:class:`StepAdaptation`); None is the paper's Alg. 3."""
 
     def __post_init__(self) -> None:
         if not 0 < self.beta <= 1:
@@ -91,6 +125,8 @@ class Coach:
         self.history = np.zeros((n_runs, config.credit.n_taps, n_features))
         self.newest = -1
         self.n_corrections = np.zeros(n_runs, dtype=np.int64)
+        self.gain = np.ones_like(self.theta)
+        self.sign = np.zeros_like(self.theta)
 
     def set_credit(self, credit: CreditAssigner) -> None:
         """Credit later corrections with ``credit`` (a live session's speed changed).
@@ -162,7 +198,17 @@ class Coach:
         psi = psi + self.config.beta * ((hr - big_h) * mask)[:, None, :] * f_model[:, :, None]
         alpha = np.abs(np.clip(dot_features(f_cred, psi), -1.0, 1.0))
         self.psi[rows] = psi
-        self.theta[rows] += (alpha * hr * self.e)[:, None, :] * f_cred[:, :, None]
+        step = (alpha * hr * self.e)[:, None, :] * f_cred[:, :, None]
+        adapt = self.config.step_adaptation
+        if adapt is not None:
+            share = credit_share(f_cred)[:, :, None]
+            gain, sign = adapted(
+                adapt.up, adapt.down, adapt.floor, adapt.memory,
+                self.gain[rows], self.sign[rows], share, hr[:, None, :],
+            )  # fmt: skip
+            self.gain[rows], self.sign[rows] = gain, sign
+            step = step * gain
+        self.theta[rows] += step
         self.n_corrections[rows] += 1
 
 
@@ -176,3 +222,38 @@ def model_features(f_cred: FloatArray) -> FloatArray:
     norm2 = dot_features(f_cred, f_cred[:, :, None])[:, 0]  # the compiled kernel's order
     safe = np.where(norm2 > 0.0, norm2, 1.0)
     return np.where((norm2 > 0.0)[:, None], f_cred / safe[:, None], 0.0)
+
+
+def credit_share(f_cred: FloatArray) -> FloatArray:
+    """f_cred / max f_cred per row ``(n_rows, n_features)`` in [0, 1] (zero rows stay zero)."""
+    top = np.max(f_cred, axis=1, keepdims=True)
+    return np.where(top > 0.0, f_cred / np.where(top > 0.0, top, 1.0), 0.0)
+
+
+def adapted(
+    up: float, down: float, floor: float, memory: float, gain: Any, sign: Any, share: Any, h: Any
+) -> tuple[Any, Any]:
+    """Step factors and sign memories after a correction (elementwise; see StepAdaptation).
+
+    One source for numpy (arrays) and the compiled kernel (floats of one weight,
+    :mod:`coachlab.teaching.fastkernel`): arithmetic and :mod:`coachlab.sims.ops` selects only.
+
+    Args:
+        up: :attr:`StepAdaptation.up`.
+        down: :attr:`StepAdaptation.down`.
+        floor: :attr:`StepAdaptation.floor`.
+        memory: :attr:`StepAdaptation.memory`.
+        gain: g before the correction, in [floor, 1].
+        sign: s before the correction, in [-1, 1].
+        share: The weight's credit share w in [0, 1].
+        h: The correction of the weight's action dimension (-1, 0 or +1; 0 changes nothing).
+
+    Returns:
+        (g, s) after the correction.
+    """
+    agree = h * sign
+    factor = ops.where(agree > 0.0, up, ops.where(agree < 0.0, down, 1.0))
+    new_gain = ops.clip(gain * (1.0 + share * (factor - 1.0)), floor, 1.0)
+    new_sign = sign + (memory * share) * (h - sign)
+    has = h != 0.0
+    return ops.where(has, new_gain, gain), ops.where(has, new_sign, sign)

@@ -100,9 +100,9 @@ def advance_compiled(compiled: Any, args: list[Any], coach: Coach | None) -> Non
 
 
 # Positions of the per-step arguments of the compiled row loop (see fastkernel.rows).
-NEWEST, KIND, GIVEN_H, GIVEN_ACTION, USE_GIVEN, HORIZON, N_FEEDBACK = 12, 17, 24, 25, 26, 27, 32
+NEWEST, KIND, GIVEN_H, GIVEN_ACTION, USE_GIVEN, HORIZON, N_FEEDBACK = 12, 20, 27, 28, 29, 30, 35
 # Positions of the COACH arrays and of the first of the rollout's arrays (rollout_args).
-THETA, PSI, HIST, ROLLOUT = 8, 10, 11, 28
+THETA, PSI, HIST, GAIN, SIGN, ROLLOUT = 8, 10, 11, 17, 18, 31
 
 
 def rollout_args(ro: Rollout) -> list[Any]:
@@ -156,15 +156,22 @@ def kernel_args(
         credit, e, beta = coach.credit_weights, coach.e, coach.config.beta
         normalise = coach.config.normalised_model
         newest = np.full(n_rows, coach.newest, dtype=np.int64)
+        gains, signs = coach.gain, coach.sign
+        rule = coach.config.step_adaptation
+        adapt = (
+            zeros(0) if rule is None else np.array([rule.up, rule.down, rule.floor, rule.memory])
+        )
     else:
         theta = np.ascontiguousarray(weights, dtype=np.float64)
         psi, hist = zeros(n_rows, 1, 1), zeros(n_rows, 1, 1)
         credit, e, beta, normalise = ones(1), zeros(n_a), 0.0, False
         newest = np.zeros(n_rows, dtype=np.int64)
+        gains, signs, adapt = zeros(n_rows, 1, 1), zeros(n_rows, 1, 1), zeros(0)
     return [
         alg.coeffs, tc, low, high, grid.padded_centres, grid.n_centres_array, grid.width_array,
         grid.period_array,
         theta, coach is not None, psi, hist, newest, credit, e, beta, normalise,
+        gains, signs, adapt,
         kind, t_theta, eps, eta, delay, give, flip, given_h, given_action, use_given,
         horizon, *rollout_args(ro),
     ]  # fmt: skip

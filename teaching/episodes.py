@@ -23,6 +23,7 @@ from coachlab.learners.policy import act
 from coachlab.learners.teacher import advice
 from coachlab.sims.base import FloatArray, Task
 from coachlab.teaching.compiled import (
+    GAIN,
     GIVEN_ACTION,
     GIVEN_H,
     HIST,
@@ -30,6 +31,7 @@ from coachlab.teaching.compiled import (
     NEWEST,
     PSI,
     ROLLOUT,
+    SIGN,
     THETA,
     USE_GIVEN,
     advance_compiled,
@@ -298,6 +300,8 @@ class RowStepper:
             or args[THETA] is not coach.theta
             or args[PSI] is not coach.psi
             or args[HIST] is not coach.history
+            or args[GAIN] is not coach.gain
+            or args[SIGN] is not coach.sign
         ):
             args = kernel_args(
                 self.task, self.grid, coach.theta, rollout, 1, coach, None, None, None, 0

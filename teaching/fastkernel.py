@@ -31,6 +31,7 @@ import numba
 import numpy as np
 from numba.extending import overload, register_jitable
 
+from coachlab.learners.coach import adapted
 from coachlab.sims import ops
 from coachlab.sims.base import FloatArray, TaskAlgebra
 
@@ -63,6 +64,7 @@ def _where(condition, a, b):  # type: ignore[no-untyped-def]
 register_jitable(ops.clip)
 register_jitable(ops.wrap_period)
 register_jitable(ops.wrap)
+_adapted = numba.njit(cache=True)(adapted)
 
 _REGISTERED: set[Callable[..., Any]] = set()
 _DRIVERS: dict[tuple[Callable[..., Any], ...], Any] = {}
@@ -178,11 +180,22 @@ def _coach(
     e: FloatArray,
     beta: float,
     normalise: bool,
+    gain: FloatArray,
+    sign: FloatArray,
+    adapt: FloatArray,
 ) -> None:
     """COACH (paper Alg. 3) on one row's ``theta``/``psi`` ``(F, A)``, as learners.coach.
 
     ``normalise``: the human model's step along f_cred / |f_cred|^2 (CoachConfig.normalised_model).
+    ``adapt``: ``[up, down, floor, memory]`` of CoachConfig.step_adaptation (empty: none), with the
+    row's step factors ``gain`` and sign memories ``sign`` ``(F, A)`` (learners.coach.adapted).
     """
+    is_adapted = adapt.shape[0] == 4
+    top = 0.0
+    if is_adapted:
+        top = fc[0]
+        for q in range(1, fc.shape[0]):
+            top = max(top, fc[q])
     norm2 = 1.0
     if normalise:
         norm2 = fc[0] * fc[0]
@@ -198,9 +211,18 @@ def _coach(
             elif norm2 > 0.0:
                 psi[q, j] = psi[q, j] + step_psi * (fc[q] / norm2)
         alpha = abs(min(max(_dot(fc, psi, j), -1.0), 1.0))
-        gain = alpha * h[j] * e[j]
+        step = alpha * h[j] * e[j]
+        if not is_adapted:
+            for q in range(fc.shape[0]):
+                theta[q, j] += step * fc[q]
+            continue
         for q in range(fc.shape[0]):
-            theta[q, j] += gain * fc[q]
+            share = fc[q] / top if top > 0.0 else 0.0
+            g, sg = _adapted(
+                adapt[0], adapt[1], adapt[2], adapt[3], gain[q, j], sign[q, j], share, h[j]
+            )
+            gain[q, j], sign[q, j] = g, sg
+            theta[q, j] += (step * fc[q]) * g
 
 
 @numba.njit(cache=True)  # type: ignore[misc]
@@ -236,6 +258,9 @@ def _correct(
     e: FloatArray,
     beta: float,
     normalise: bool,
+    gain: FloatArray,
+    sign: FloatArray,
+    adapt: FloatArray,
 ) -> bool:
     """Apply one correction ``h`` (n_action,) to a row's COACH; False if it is all zero."""
     any_h = False
@@ -243,7 +268,7 @@ def _correct(
         any_h = any_h or h[j] != 0.0
     if any_h:
         _credited(f, hist, newest, credit, fc)
-        _coach(h, fc, theta, psi, e, beta, normalise)
+        _coach(h, fc, theta, psi, e, beta, normalise, gain, sign, adapt)
     return any_h
 
 
@@ -436,6 +461,9 @@ def _template(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -> A
         e: FloatArray,
         beta: float,
         normalise: bool,
+        gains: FloatArray,
+        signs: FloatArray,
+        adapt: FloatArray,
         kind: int,
         t_theta: FloatArray,
         eps: FloatArray,
@@ -474,6 +502,8 @@ def _template(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -> A
             th = theta[r]
             ps = psi[r]
             hr = hist[r]
+            gr = gains[r]
+            sr = signs[r]
             for t in range(horizon):
                 o = observe(c, s)
                 for i in range(n_obs):
@@ -490,7 +520,22 @@ def _template(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -> A
                 if kind == GIVEN:
                     for m in range(given_h.shape[2]):
                         h_m = given_h[t, r, m]
-                        if _correct(h_m, f, hr, newest[r], credit, fc, th, ps, e, beta, normalise):
+                        if _correct(
+                            h_m,
+                            f,
+                            hr,
+                            newest[r],
+                            credit,
+                            fc,
+                            th,
+                            ps,
+                            e,
+                            beta,
+                            normalise,
+                            gr,
+                            sr,
+                            adapt,
+                        ):
                             n_feedback[r] += 1
                 elif kind != NO_TEACHER:
                     slot = t % (delay + 1)
@@ -511,7 +556,22 @@ def _template(step: Any, cost: Any, failed: Any, observe: Any, expert: Any) -> A
                     if t >= delay and asks:
                         seen = (t - delay) % (delay + 1)
                         _advice(past_t[seen], past_l[seen], flip[t, r], eta[r], h)
-                        if _correct(h, f, hr, newest[r], credit, fc, th, ps, e, beta, normalise):
+                        if _correct(
+                            h,
+                            f,
+                            hr,
+                            newest[r],
+                            credit,
+                            fc,
+                            th,
+                            ps,
+                            e,
+                            beta,
+                            normalise,
+                            gr,
+                            sr,
+                            adapt,
+                        ):
                             n_feedback[r] += 1
                 totals[r] += cost(c, s, a)
                 n_steps[r] += 1

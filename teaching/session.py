@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from coachlab.learners.agent import AgentState, advised, after, next_thetas, start
-from coachlab.learners.coach import Coach, CoachConfig
+from coachlab.learners.coach import Coach, CoachConfig, StepAdaptation
 from coachlab.learners.features import RBFGrid
 from coachlab.learners.hybrid import SequentialConfig
 from coachlab.learners.policy import act
@@ -90,6 +90,10 @@ class _Episode:
     rollout: Rollout
     theta_start: FloatArray
     psi_start: FloatArray
+    gain_start: FloatArray
+    """COACH's step factors at the start (``Coach.gain``; ones without step adaptation)."""
+    sign_start: FloatArray
+    """COACH's sign memories at the start (``Coach.sign``)."""
     n_feedback: int = 0
 
     @property
@@ -142,7 +146,11 @@ class TeachingSession:
         n_features, n_action = self._grid.n_features, spec.n_action
         self._shape = (n_features, n_action)
         coach_config = CoachConfig(
-            config.beta, config.error_magnitude, config.credit(spec.dt), config.normalised_model
+            config.beta,
+            config.error_magnitude,
+            config.credit(spec.dt),
+            config.normalised_model,
+            StepAdaptation() if config.step_adaptation else None,
         )
         self._coach = Coach(
             coach_config, np.zeros((1, n_features, n_action)), self._low, self._high
@@ -277,6 +285,8 @@ class TeachingSession:
             rollout=Rollout.start(self.task, 1, self._rng),
             theta_start=np.array(theta),
             psi_start=np.array(self._coach.psi[0]),
+            gain_start=np.array(self._coach.gain[0]),
+            sign_start=np.array(self._coach.sign[0]),
         )
         self._first_frame = self.frame_id
         self._seen[self.frame_id % SEEN_STEPS] = episode.state
@@ -542,6 +552,8 @@ class TeachingSession:
             # Restart the current episode as if it never happened: same weights, no corrections.
             ep = self._episode
             self._coach.psi[0] = ep.psi_start
+            self._coach.gain[0] = ep.gain_start
+            self._coach.sign[0] = ep.sign_start
             self._pending.clear()
             self._episode = self._new_episode(ep.theta_start)
         logged = ControlLogged(

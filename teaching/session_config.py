@@ -62,6 +62,10 @@ class SessionConfig:
     """The RBF grid wraps the task's periodic variables (``TaskSpec.feature_periods``: the
     pendulum's angle, whose goal sits on the wrap). False: the plain grid over the same edges,
     with which sessions logged before the option existed ran (and replay)."""
+    step_adaptation: bool = False
+    """COACH's policy steps shrink where corrections keep flipping and grow back where they agree
+    (``CoachConfig.step_adaptation``, Rprop-style; Riedmiller & Braun 1993). False (the default,
+    and what sessions logged before the option ran): the paper's Alg. 3 step."""
     n_coach_episodes: int = 30
     """Sequential: COACH episodes before policy search (paper: 30 for real users)."""
     search_method: Method = "pibb-cma"
@@ -145,6 +149,7 @@ class SessionConfig:
         values.setdefault("normalised_model", False)
         values.setdefault("keys_at_seen_state", False)
         values.setdefault("periodic_features", False)
+        values.setdefault("step_adaptation", False)
         if values.get("error_magnitude") is not None:
             values["error_magnitude"] = tuple(float(e) for e in values["error_magnitude"])
         return cls(**values)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from coachlab.learners.coach import Coach, CoachConfig
+from coachlab.learners.coach import Coach, CoachConfig, StepAdaptation, adapted
 from coachlab.learners.credit import CreditAssigner
 
 LOW, HIGH = np.array([-10.0]), np.array([10.0])
@@ -116,3 +116,63 @@ def test_set_credit_keeps_the_latest_steps_of_the_history():
     coach.observe(eye[3][None])  # now e1, e2, e3: two steps back is e1
     np.testing.assert_array_equal(coach.credited(np.array([0])), eye[1][None])
     assert coach.history.shape == (1, 5, 4) and coach.credit_weights.tolist()[2] == 1.0
+
+
+# --- Rprop-style step adaptation (CoachConfig.step_adaptation; Riedmiller & Braun 1993) -------
+
+
+@pytest.mark.parametrize(
+    "gain,sign,share,h,expected",
+    [
+        (0.5, 0.0, 1.0, 1.0, (0.5, 1.0)),  # no memory yet: g kept, s = h
+        (1.0, 1.0, 1.0, -1.0, (0.5, -1.0)),  # opposes: g x 0.5
+        (0.5, -1.0, 0.5, -1.0, (0.55, -1.0)),  # agrees at half share: g x (1 + 0.5 * 0.2)
+        (1.0, 1.0, 0.25, -1.0, (0.875, 0.5)),  # opposes at share 1/4: x (1 - 0.25 * 0.5)
+        (0.06, 1.0, 1.0, -1.0, (0.05, -1.0)),  # 0.03 is below the floor 0.05
+        (0.9, 1.0, 1.0, 1.0, (1.0, 1.0)),  # 1.08 is above the paper's step
+        (0.7, 0.3, 1.0, 0.0, (0.7, 0.3)),  # no correction: nothing changes
+    ],
+)
+def test_step_factor_rule_by_hand(gain, sign, share, h, expected):
+    rule = StepAdaptation()
+    got = adapted(rule.up, rule.down, rule.floor, rule.memory, gain, sign, share, h)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-15)
+
+
+def test_opposing_correction_takes_a_smaller_step_by_hand():
+    cfg = CoachConfig(beta=0.3, credit=CreditAssigner.immediate(), step_adaptation=StepAdaptation())
+    coach = Coach(cfg, np.zeros((1, 2, 1)), LOW, HIGH)
+    f = np.array([[0.75, 0.25]])
+    coach.observe(f)
+    coach.correct(np.array([[1.0]]))
+    # psi = .3 f = [.225, .075]; alpha = f.psi = .1875; no sign memory yet, so g = 1:
+    # theta = .1875 * 10 * f = [1.40625, .46875]; shares f / max f = [1, 1/3] -> s = [1, 1/3].
+    np.testing.assert_allclose(coach.theta[0, :, 0], [1.40625, 0.46875])
+    np.testing.assert_allclose(coach.sign[0, :, 0], [1.0, 1.0 / 3.0])
+    coach.observe(f)
+    coach.correct(np.array([[-1.0]]))
+    # H = .1875; psi += .3 (-1 - .1875) f -> psi = [-.0421875, -.0140625]; alpha = .03515625.
+    # Both weights oppose their memory: g = [1 - 0.5, 1 - 0.5 / 3] = [.5, 5/6];
+    # theta += -.3515625 * [.75 * .5, .25 * 5/6] = [-.1318359375, -.0732421875].
+    np.testing.assert_allclose(coach.gain[0, :, 0], [0.5, 5.0 / 6.0])
+    np.testing.assert_allclose(coach.theta[0, :, 0], [1.2744140625, 0.3955078125])
+
+
+def test_without_step_adaptation_the_step_is_the_papers():
+    coach = make()
+    f = np.array([[0.75, 0.25]])
+    for h in (1.0, -1.0):
+        coach.observe(f)
+        coach.correct(np.array([[h]]))
+    # As above with g = 1: theta = [1.40625, .46875] - .3515625 f.
+    np.testing.assert_allclose(coach.theta[0, :, 0], [1.40625 - 0.263671875, 0.46875 - 0.087890625])
+    np.testing.assert_array_equal(coach.gain, 1.0)
+
+
+def test_step_adaptation_constants_are_checked():
+    with pytest.raises(ValueError):
+        StepAdaptation(up=0.9)
+    with pytest.raises(ValueError):
+        StepAdaptation(down=0.0)
+    with pytest.raises(ValueError):
+        StepAdaptation(floor=1.5)

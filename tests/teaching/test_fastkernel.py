@@ -11,7 +11,7 @@ import json
 import numpy as np
 import pytest
 
-from coachlab.learners.coach import Coach, CoachConfig
+from coachlab.learners.coach import Coach, CoachConfig, StepAdaptation
 from coachlab.learners.credit import CreditAssigner
 from coachlab.learners.features import RBFGrid
 from coachlab.sims.registry import make, task_names
@@ -39,7 +39,7 @@ def _start_theta(name, grid, n_action):
     return np.repeat(theta[None], N_ROWS, axis=0) + rng.normal(0, 0.05, (N_ROWS, *theta.shape))
 
 
-def _run(name, backend, *, kind, delayed, learn=True, inputs=None, normalised=False):
+def _run(name, backend, *, kind, delayed, learn=True, inputs=None, normalised=False, adapt=None):
     task = make(name)
     grid = RBFGrid.for_task(task.spec)
     low, high = task.spec.action_bounds
@@ -47,7 +47,7 @@ def _run(name, backend, *, kind, delayed, learn=True, inputs=None, normalised=Fa
     coach = teacher = None
     if learn:
         credit = CreditAssigner.uniform() if delayed else CreditAssigner.immediate()
-        config = CoachConfig(credit=credit, normalised_model=normalised)
+        config = CoachConfig(credit=credit, normalised_model=normalised, step_adaptation=adapt)
         coach = Coach(config, theta0, low, high)
     if kind is not None:
         policy, _ = load_teacher(name, kind)
@@ -75,6 +75,8 @@ def _assert_same(a, b):
         np.testing.assert_array_equal(ca.theta, cb.theta)
         np.testing.assert_array_equal(ca.psi, cb.psi)
         np.testing.assert_array_equal(ca.n_corrections, cb.n_corrections)
+        np.testing.assert_array_equal(ca.gain, cb.gain)
+        np.testing.assert_array_equal(ca.sign, cb.sign)
 
 
 @pytest.mark.parametrize("name", task_names())
@@ -95,6 +97,18 @@ def test_compiled_equals_numpy_with_the_normalised_human_model(name):
     _assert_same(a, b)
     # The option is live: the paper's step gives other weights.
     assert not np.array_equal(a[1].psi, _run(name, "numpy", kind="expert", delayed=True)[1].psi)
+
+
+@pytest.mark.parametrize("name", task_names())
+def test_compiled_equals_numpy_with_step_adaptation(name):
+    adapt = StepAdaptation()
+    a = _run(name, "numpy", kind="expert", delayed=True, normalised=True, adapt=adapt)
+    b = _run(name, "numba", kind="expert", delayed=True, normalised=True, adapt=adapt)
+    _assert_same(a, b)
+    # The rule is live: some step factors left 1, and the weights differ from COACH's.
+    assert a[1].gain.min() < 1.0
+    plain = _run(name, "numpy", kind="expert", delayed=True, normalised=True)[1]
+    assert not np.array_equal(a[1].theta, plain.theta)
 
 
 @pytest.mark.parametrize("name", task_names())

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
+from coachlab.learners.coach import StepAdaptation
 from coachlab.teaching.events import (
     Control,
     ControlLogged,
@@ -482,3 +485,40 @@ def _h(s, key, frame_id):
     [logged] = s.handle(KeyDown(key, frame_id=frame_id))
     s.handle(KeyUp(key))
     return logged.h
+
+
+def test_step_adaptation_is_off_for_stored_configs_and_replays():
+    # Configs stored before the option existed replay with the paper's step.
+    assert not SessionConfig.from_dict({"task": "pendulum"}).step_adaptation
+    assert TeachingSession(SessionConfig.from_dict({}))._coach.config.step_adaptation is None
+    config = SessionConfig(task="pendulum", seed=4, max_steps=60, step_adaptation=True)
+    assert SessionConfig.from_dict(config.to_dict()).step_adaptation
+    s = TeachingSession(config)
+    assert s._coach.config.step_adaptation == StepAdaptation()
+    rng = np.random.default_rng(2)
+    inputs: list[LoggedInput] = []
+    ended: list[EpisodeEnded] = []
+
+    def feed(event):
+        for e in s.handle(event):
+            if isinstance(e, FeedbackLogged | ControlLogged):
+                inputs.append(LoggedInput(e.seq, e.frame_id, event))
+            if isinstance(e, EpisodeEnded):
+                ended.append(e)
+
+    for i in range(400):
+        if rng.random() < 0.3:
+            key = "ArrowRight" if rng.random() < 0.5 else "ArrowLeft"
+            feed(KeyDown(key))
+            feed(KeyUp(key))
+        if i == 150:
+            feed(Control("reset"))
+        feed(Tick())
+    assert len(ended) >= 5
+    assert s._coach.gain.min() < 1.0  # the rule acted
+    result = replay(config, inputs, len(ended))
+    assert result.costs == tuple(e.cost for e in ended)
+    assert all(np.array_equal(a, e.theta) for a, e in zip(result.thetas, ended, strict=True))
+    # Without the option the same presses give other weights.
+    plain = replay(replace(config, step_adaptation=False), inputs, len(ended))
+    assert not np.array_equal(plain.thetas[-1], ended[-1].theta)
