@@ -47,15 +47,19 @@ class StepAdaptation:
     them back to the paper's step (g = 1).
     """
 
-    up: float = 1.2
-    """Factor on g after an agreeing correction (Rprop's eta+ = 1.2, Riedmiller & Braun 1993)."""
+    up: float = 1.5
+    """Factor on g after an agreeing correction (Rprop's eta+ is 1.2, Riedmiller & Braun 1993;
+    1.5 grows a swing-up's steps back faster: measured on the pendulum profile, issue 14)."""
     down: float = 0.5
     """Factor on g after an opposing correction (Rprop's eta- = 0.5, ibid.)."""
-    floor: float = 0.05
-    """Smallest g (Rprop's Delta_min, as a fraction of the paper's step e)."""
-    memory: float = 1.0
+    floor: float = 0.1
+    """Smallest g (Rprop's Delta_min, as a fraction of the paper's step e; 0.05 and 0.02 slowed
+    the pendulum's swing-up for good on the profile)."""
+    memory: float = 0.1
     """Rate lambda of the sign memory, s += lambda w (h - s): 1 remembers the last correction
-    (Rprop's previous gradient sign); smaller values average over the last ~1 / lambda."""
+    (Rprop's previous gradient sign); 0.1 averages over the last ~10. A teacher reacting 300 ms
+    late gives runs of ~6 same-sign presses in a limit cycle, which the last sign alone calls
+    agreement (measured on the pendulum profile, issue 14)."""
 
     def __post_init__(self) -> None:
         if not (self.up >= 1.0 and 0.0 < self.down <= 1.0 and 0.0 < self.floor <= 1.0):

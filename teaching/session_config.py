@@ -16,6 +16,10 @@ from coachlab.teaching.events import Mode
 Agent = Literal["coach", "sequential", "simultaneous", "robust"]
 AGENTS: tuple[Agent, ...] = ("coach", "sequential", "simultaneous", "robust")
 MODES: tuple[Mode, ...] = ("teach", "teleop")
+#: Tasks whose new sessions adapt COACH's step sizes by default (``step_adaptation``): the
+#: pendulum, where it lowered the live benchmark's median best episode cost (issue 14); the
+#: other tasks were not measured with it.
+STEP_ADAPTATION_TASKS = frozenset({"pendulum"})
 
 
 @dataclass(frozen=True)
@@ -62,10 +66,12 @@ class SessionConfig:
     """The RBF grid wraps the task's periodic variables (``TaskSpec.feature_periods``: the
     pendulum's angle, whose goal sits on the wrap). False: the plain grid over the same edges,
     with which sessions logged before the option existed ran (and replay)."""
-    step_adaptation: bool = False
+    step_adaptation: bool | None = None
     """COACH's policy steps shrink where corrections keep flipping and grow back where they agree
-    (``CoachConfig.step_adaptation``, Rprop-style; Riedmiller & Braun 1993). False (the default,
-    and what sessions logged before the option ran): the paper's Alg. 3 step."""
+    (``CoachConfig.step_adaptation``, Rprop-style; Riedmiller & Braun 1993), so a delayed
+    teacher's limit cycle about a held state damps itself. None: the task's default
+    (:data:`STEP_ADAPTATION_TASKS`; the stored config holds the resolved value). False (what
+    sessions logged before the option ran): the paper's Alg. 3 step."""
     n_coach_episodes: int = 30
     """Sequential: COACH episodes before policy search (paper: 30 for real users)."""
     search_method: Method = "pibb-cma"
@@ -85,6 +91,8 @@ class SessionConfig:
     task's defaults (the same start distribution as the headless runner)."""
 
     def __post_init__(self) -> None:
+        if self.step_adaptation is None:
+            object.__setattr__(self, "step_adaptation", self.task in STEP_ADAPTATION_TASKS)
         if self.agent not in AGENTS:
             raise ValueError(f"agent must be one of {', '.join(AGENTS)}, got {self.agent!r}")
         if self.mode not in MODES:
@@ -149,6 +157,7 @@ class SessionConfig:
         values.setdefault("normalised_model", False)
         values.setdefault("keys_at_seen_state", False)
         values.setdefault("periodic_features", False)
+        values.setdefault("step_adaptation", False)
         values.setdefault("step_adaptation", False)
         if values.get("error_magnitude") is not None:
             values["error_magnitude"] = tuple(float(e) for e in values["error_magnitude"])

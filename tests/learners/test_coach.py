@@ -120,6 +120,9 @@ def test_set_credit_keeps_the_latest_steps_of_the_history():
 
 # --- Rprop-style step adaptation (CoachConfig.step_adaptation; Riedmiller & Braun 1993) -------
 
+#: Rprop's own constants (eta+ = 1.2, eta- = 0.5), a floor of 0.05 and the last sign as memory.
+RPROP = StepAdaptation(up=1.2, down=0.5, floor=0.05, memory=1.0)
+
 
 @pytest.mark.parametrize(
     "gain,sign,share,h,expected",
@@ -134,13 +137,13 @@ def test_set_credit_keeps_the_latest_steps_of_the_history():
     ],
 )
 def test_step_factor_rule_by_hand(gain, sign, share, h, expected):
-    rule = StepAdaptation()
+    rule = RPROP
     got = adapted(rule.up, rule.down, rule.floor, rule.memory, gain, sign, share, h)
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-15)
 
 
 def test_opposing_correction_takes_a_smaller_step_by_hand():
-    cfg = CoachConfig(beta=0.3, credit=CreditAssigner.immediate(), step_adaptation=StepAdaptation())
+    cfg = CoachConfig(beta=0.3, credit=CreditAssigner.immediate(), step_adaptation=RPROP)
     coach = Coach(cfg, np.zeros((1, 2, 1)), LOW, HIGH)
     f = np.array([[0.75, 0.25]])
     coach.observe(f)
@@ -169,6 +172,21 @@ def test_without_step_adaptation_the_step_is_the_papers():
     np.testing.assert_array_equal(coach.gain, 1.0)
 
 
+def test_sign_memory_averages_at_the_default_rate():
+    rule = StepAdaptation()  # up 1.5, down 0.5, floor 0.1, memory 0.1
+    # s = -0.3 (a run of minus presses), h = +1 at full share: opposes -> g = 0.8 x 0.5 = 0.4;
+    # s moves a tenth of the way: -0.3 + 0.1 (1 + 0.3) = -0.17.
+    got = adapted(rule.up, rule.down, rule.floor, rule.memory, 0.8, -0.3, 1.0, 1.0)
+    np.testing.assert_allclose(got, (0.4, -0.17), rtol=0, atol=1e-15)
+    # s = 0.05 agrees with h = +1 at half share: g = 0.4 (1 + 0.5 x 0.5) = 0.5;
+    # s = 0.05 + 0.05 x 0.95 = 0.0975.
+    got = adapted(rule.up, rule.down, rule.floor, rule.memory, 0.4, 0.05, 0.5, 1.0)
+    np.testing.assert_allclose(got, (0.5, 0.0975), rtol=0, atol=1e-15)
+    # The floor: 0.15 x 0.5 = 0.075 < 0.1.
+    got = adapted(rule.up, rule.down, rule.floor, rule.memory, 0.15, 1.0, 1.0, -1.0)
+    np.testing.assert_allclose(got, (0.1, 0.8), rtol=0, atol=1e-15)
+
+
 def test_step_adaptation_constants_are_checked():
     with pytest.raises(ValueError):
         StepAdaptation(up=0.9)
@@ -176,3 +194,5 @@ def test_step_adaptation_constants_are_checked():
         StepAdaptation(down=0.0)
     with pytest.raises(ValueError):
         StepAdaptation(floor=1.5)
+    with pytest.raises(ValueError):
+        StepAdaptation(memory=0.0)

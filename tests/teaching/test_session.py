@@ -489,10 +489,13 @@ def _h(s, key, frame_id):
 
 def test_step_adaptation_is_off_for_stored_configs_and_replays():
     # Configs stored before the option existed replay with the paper's step.
-    assert not SessionConfig.from_dict({"task": "pendulum"}).step_adaptation
+    assert SessionConfig.from_dict({"task": "pendulum"}).step_adaptation is False
     assert TeachingSession(SessionConfig.from_dict({}))._coach.config.step_adaptation is None
-    config = SessionConfig(task="pendulum", seed=4, max_steps=60, step_adaptation=True)
-    assert SessionConfig.from_dict(config.to_dict()).step_adaptation
+    # New sessions: on for the pendulum only, and stored resolved.
+    assert SessionConfig(task="cartpole").step_adaptation is False
+    config = SessionConfig(task="pendulum", seed=4, max_steps=60)
+    assert config.step_adaptation is True and config.to_dict()["step_adaptation"] is True
+    assert SessionConfig.from_dict(config.to_dict()).step_adaptation is True
     s = TeachingSession(config)
     assert s._coach.config.step_adaptation == StepAdaptation()
     rng = np.random.default_rng(2)
