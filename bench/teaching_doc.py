@@ -250,7 +250,14 @@ def render(data: dict[str, Any]) -> str:
         "Both are session options stored with the session (sessions logged before them replay "
         "without them). (3) A calibrated reaction delay is wall-clock time: at speed S its "
         "credit window and its step back for keys are S times as many steps "
-        "(`SessionConfig.credit`).",
+        "(`SessionConfig.credit`). (4) On the pendulum COACH's steps adapt like Rprop's "
+        "(Riedmiller & Braun 1993; `CoachConfig.step_adaptation`, session option "
+        "`step_adaptation`, on by default for new pendulum sessions only): each weight's step "
+        "factor shrinks (x 0.5) where a correction opposes the weight's running sign of past "
+        "corrections and grows (x 1.5, at most the paper's step) where it agrees, down to 0.1. "
+        "The simulated teacher reacts 300 ms late, so at the top it and the pupil form a "
+        "relay with a delay: runs of ~6 same-sign presses, the pupil swinging a few hundredths "
+        "of a radian about the top; the adapted steps there damp that cycle.",
         "",
     ]
     predates = _predating(data)
