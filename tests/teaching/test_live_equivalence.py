@@ -58,7 +58,11 @@ def test_live_session_equals_a_row_of_the_headless_kernel(name, live_backend, ba
     low, high = spec.action_bounds
     n_rows = 3
     credit = CreditAssigner.uniform(0.2, 0.6, spec.dt)
-    config = CoachConfig(credit=credit, normalised_model=session.config.normalised_model)
+    config = CoachConfig(
+        credit=credit,
+        normalised_model=session.config.normalised_model,
+        step_adaptation=session._coach.config.step_adaptation,  # the pendulum's: on
+    )
     coach = Coach(config, np.zeros((n_rows, grid.n_features, spec.n_action)), low, high)
     given = np.concatenate(
         [
@@ -93,7 +97,11 @@ def test_headless_one_call_equals_step_by_step(name):
     grid = RBFGrid.for_task(spec)
     low, high = spec.action_bounds
     credit = CreditAssigner.uniform(0.2, 0.6, spec.dt)
-    config = CoachConfig(credit=credit, normalised_model=session.config.normalised_model)
+    config = CoachConfig(
+        credit=credit,
+        normalised_model=session.config.normalised_model,
+        step_adaptation=session._coach.config.step_adaptation,  # the pendulum's: on
+    )
     coach = Coach(config, np.zeros((1, grid.n_features, spec.n_action)), low, high)
     rollout = Rollout.start(task, 1, np.random.default_rng(3))
     advance(task, grid, coach.theta, rollout, ended.n_steps, coach=coach, inputs=Inputs(h=h),
