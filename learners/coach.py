@@ -41,10 +41,12 @@ class StepAdaptation:
     Each policy weight has a step factor g in [floor, 1] and a memory s in [-1, 1] of the sign of
     the corrections credited to it. A correction h at credit share w = f_cred,q / max f_cred
     multiplies g by ``1 + w (up - 1)`` where it agrees with s (h s > 0), by ``1 + w (down - 1)``
-    where it opposes it (h s < 0), leaves it where s = 0, and moves s by w of the way to h. The
-    weight then steps alpha h e g f_cred,q. So corrections that keep flipping at a held state
-    (a teacher and a delayed pupil in a limit cycle) shrink the steps there; agreeing ones grow
-    them back to the paper's step (g = 1).
+    where it opposes it (h s < 0), leaves it where s = 0, and moves s by ``memory`` w of the way
+    to h. The weight then steps alpha h e g f_cred,q. So corrections that keep flipping at a held
+    state (a teacher and a delayed pupil in a limit cycle) shrink the steps there; agreeing ones
+    grow them back to the paper's step (g = 1). Rprop judges agreement with the last gradient's
+    sign and leaves Delta_max free; here the sign memory is a running average and the paper's
+    step is the largest, so the rule only ever makes COACH's steps smaller.
     """
 
     up: float = 1.5
