@@ -203,6 +203,11 @@ class SessionCreate(BaseModel):
         description="Count a correction's credit back from the frame on screen at the press "
         "(true, the default) or from the step the key arrived at (false).",
     )
+    step_adaptation: StrictBool | None = Field(
+        default=None,
+        description="COACH's steps shrink where corrections keep flipping and grow back where "
+        "they agree (Rprop-style); null: the task's default (on for the pendulum only).",
+    )
     calibration_id: str | None = Field(
         default=None,
         max_length=32,
@@ -499,7 +504,7 @@ def _session_config(
         extra["n_coach_episodes"] = body.n_coach_episodes
     for name in (
         "credit_low", "credit_high", "normalised_model", "keys_at_seen_state",
-        "credit_wall_clock", "credit_at_shown_frame",
+        "credit_wall_clock", "credit_at_shown_frame", "step_adaptation",
     ):  # fmt: skip
         if getattr(body, name) is not None:
             extra[name] = getattr(body, name)

@@ -418,3 +418,15 @@ def test_the_human_model_step_and_key_reading_are_chosen_per_session(server):
     default = httpx.get(f"{sessions}/{httpx.post(sessions, json={}).json()['session_id']}")
     assert [default.json()["config"][name] for name in legacy] == [True] * 4
     assert httpx.post(sessions, json={"normalised_model": "no"}).status_code == 422
+    # Step adaptation: the task's default (pendulum only) unless the body says otherwise.
+    for body, on in (
+        ({"task": "pendulum"}, True),
+        ({"task": "cartpole"}, False),
+        ({"task": "pendulum", "step_adaptation": False}, False),
+        ({"task": "cartpole", "step_adaptation": True}, True),
+    ):
+        r = httpx.post(sessions, json=body)
+        assert r.status_code == 201, r.text
+        config = httpx.get(f"{sessions}/{r.json()['session_id']}").json()["config"]
+        assert config["step_adaptation"] is on, body
+    assert httpx.post(sessions, json={"step_adaptation": 1}).status_code == 422
