@@ -255,11 +255,25 @@ def profile(task: str, seeds: list[int], minutes: float) -> list[dict[str, Any]]
 
 def main(argv: list[str] | None = None) -> None:
     """Run the profile and store it in the teaching results JSON."""
-    p = argparse.ArgumentParser(prog="python -m coachlab.bench.teaching_profile")
-    p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--tasks", default="cartpole,pendulum")
-    p.add_argument("--merge", action="store_true", help="keep the stored rows of other tasks")
-    p.add_argument("--out", type=Path, default=Path("docs/results/teaching.json"))
+    p = argparse.ArgumentParser(
+        prog="python -m coachlab.bench.teaching_profile",
+        description="Profile live teaching on a virtual 50 Hz clock: the live session and the "
+        "human-paced simulated teacher without the server, so minutes are simulated minutes and "
+        "no machine load enters. Per case: minutes to the first full-length episode, the "
+        "learned policy's own cost, presses per second, dropped advice and what one press "
+        "does. Render the stored profile with python -m coachlab.bench.teaching_doc.",
+    )
+    p.add_argument("--seeds", type=int, default=3, help="seeds per case (default 3)")
+    p.add_argument("--tasks", default="cartpole,pendulum", help="comma-separated tasks to profile")
+    p.add_argument(
+        "--merge", action="store_true", help="keep the stored rows of the tasks not profiled now"
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("docs/results/teaching.json"),
+        help="the teaching results JSON the profile is stored in (under 'profile')",
+    )
     args = p.parse_args(argv)
     minutes = {"cartpole": 3.0, "pendulum": 2.0}
     tasks = args.tasks.split(",")
