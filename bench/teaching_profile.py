@@ -97,13 +97,20 @@ VARIANTS: dict[str, tuple[Variant, ...]] = {
                 {"immediate_credit": True}, {"delay_ms": 0.0, "jitter_ms": 0.0}, 4.0),
         Variant("session default, calibrated credit (the teacher's practice calibration); "
                 "keys read in the shown frame less the calibrated delay", calibrated=True),
+        Variant("same, without step adaptation (before 0.2.0)", {"step_adaptation": False},
+                calibrated=True),
         Variant("same at speed 4 (estimate / 4 as the scaled teacher's wall delay, x 4 by the "
                 "session)", speed=4.0, calibrated=True),
+        Variant("same at speed 4, without step adaptation", {"step_adaptation": False},
+                speed=4.0, calibrated=True),
         Variant("calibrated, 100 ms from the shown frame to the key's arrival, credit counted "
                 "back from the shown frame (session default)", calibrated=True,
                 latency_ms=100.0),
         Variant("same, credit counted back from the arrival step (before 0.2.0)",
                 {"credit_at_shown_frame": False}, calibrated=True, latency_ms=100.0),
+        Variant("same, and without step adaptation",
+                {"credit_at_shown_frame": False, "step_adaptation": False}, calibrated=True,
+                latency_ms=100.0),
         Variant("calibrated, e = 1 V (half the default)", {"error_magnitude": (1.0,)},
                 calibrated=True),
         Variant("calibrated, e = 3 V", {"error_magnitude": (3.0,)}, calibrated=True),
@@ -286,8 +293,10 @@ def main(argv: list[str] | None = None) -> None:
     old = stored.get("profile")
     if args.merge and old is not None:
         kept = [r for r in old["rows"] if r["task"] not in tasks]
-        # Commands that profiled the kept tasks stay on record, in the order they ran.
-        commands = [c for c in old.get("commands", [old["command"]]) if kept] + commands
+        # Commands that profiled the kept tasks stay on record, in the order they ran (this
+        # command once: its earlier run's rows are replaced by this one's).
+        earlier = [c for c in old.get("commands", [old["command"]]) if kept and c != commands[0]]
+        commands = earlier + commands
         rows = kept + rows
     stored["profile"] = {"command": " and ".join(commands), "commands": commands, "rows": rows}
     args.out.write_text(json.dumps(stored, indent=1))

@@ -118,6 +118,12 @@ def test_profile_merge_keeps_the_other_tasks_rows_and_their_command(tmp_path, mo
     assert [(r["task"], r["variant"]) for r in prof["rows"]] == [("a", "old"), ("b", "new")]
     again = "python -m coachlab.bench.teaching_profile --seeds 1 --tasks b --merge"
     assert prof["commands"] == ["first", again]
+    # The same command again replaces its rows and is recorded once.
+    teaching_profile.main(["--tasks", "b", "--seeds", "1", "--merge", "--out", str(out)])
+    prof = json.loads(out.read_text())["profile"]
+    assert [(r["task"], r["variant"]) for r in prof["rows"]] == [("a", "old"), ("b", "new")]
+    assert prof["commands"] == ["first", again]
+    assert prof["command"] == f"first and {again}"
     # Without --merge the profile is replaced whole.
     teaching_profile.main(["--tasks", "b", "--seeds", "1", "--out", str(out)])
     assert [r["task"] for r in json.loads(out.read_text())["profile"]["rows"]] == ["b"]
