@@ -937,7 +937,8 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         "about a quarter swing off, the credited corrections no longer pump and the pupil "
         "learns nothing (speed-4 rows). A delay-free teacher with the default window fails the "
         "same way at both speeds (20 steps off), and the calibrated window brings speed 4 "
-        "most of the way back. So the benchmark's speed 4 is not a stand-in for a person at "
+        "most of the way back, but only without step adaptation (below). So the "
+        "benchmark's speed 4 is not a stand-in for a person at "
         "speed 1 on the pendulum (the teacher's scaling is exact only to a tick, 1/7 of a "
         "swing at speed 4), and a person at speed 4 would react 60 steps, two swings, late: "
         "the live pendulum is measured at speed 1. The delay also decides what a key means: "
@@ -947,9 +948,11 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         "repairs both: its normal window credits the judged steps and the session reads the "
         "key that delay before the shown frame, which recovers nearly all that the delay "
         "costs (the calibrated row against the delay-free teacher's); what remains "
-        "is COACH's own limit: even the delay-free teacher with immediate credit leaves its "
-        "pupil short of the teacher's own cost after 2 minutes (12 episodes of 10 s). Its "
-        "pupil swings up as fast as the teacher but holds the top less tightly, and the cost "
+        "is the delay's own limit: with step adaptation the delay-free teacher with immediate "
+        "credit brings its pupil to the teacher's own cost within 2 minutes (12 episodes of "
+        "10 s) in some seeds ('reached' column), the delayed teacher in none. The delayed "
+        "teacher's pupil swings up as fast as the teacher but holds the top less tightly, "
+        "and the cost "
         "-(theta/pi)^4 charges about 4 |theta - pi| / pi per step for the offset. Part of "
         "that was the feature grid: the goal theta = pi sits on the angle's wrap, and a grid "
         "over [-pi, pi] that is not periodic gave the states just below and just past the "
@@ -970,7 +973,48 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         "its teacher wants more advice and the rate limit drops a larger share.",
         "",
     ]
-    return lines
+    return lines + _step_adaptation_lines(profile["rows"])
+
+
+#: Profile rows with step adaptation (the session default) and their twins without it.
+STEP_ADAPTATION_PAIRS = (
+    ("at speed 1", "session default, calibrated credit", "same, without step adaptation"),
+    ("at speed 4", "same at speed 4 (estimate", "same at speed 4, without step adaptation"),
+    (
+        "with the credit counted back from the arrival step 100 ms after the press",
+        "same, credit counted back from the arrival step",
+        "same, and without step adaptation",
+    ),
+)
+
+
+def _step_adaptation_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """What step adaptation does to the calibrated pendulum rows (empty if a twin is missing)."""
+
+    def best(prefix: str) -> float | None:
+        found = [r for r in rows if r["task"] == "pendulum" and r["variant"].startswith(prefix)]
+        if len(found) != 1:
+            return None
+        return float(np.median([r["best_cost"] for r in found[0]["runs"]]))
+
+    pairs = [(where, best(on), best(off)) for where, on, off in STEP_ADAPTATION_PAIRS]
+    if any(on is None or off is None for _, on, off in pairs):
+        return []
+    (_, on1, off1), *worse = pairs
+    hurt = "; ".join(f"{where} from {off:.0f} to {on:.0f}" for where, on, off in worse)
+    return [
+        "Step adaptation needs well-timed credit. With the calibrated credit it takes the "
+        f"median best episode from {off1:.0f} to {on1:.0f} at speed 1 (the rows without it "
+        f"are the sessions before 0.2.0), but it loses where the credit is off by a few steps: "
+        f"{hurt} (median best, without -> with). Where corrections are credited to the wrong "
+        "states their signs likely keep flipping, so the rule would shrink the steps of the "
+        "weights a swing-up needs (not measured). It is on by default for new pendulum "
+        "sessions because the live benchmark at speed 1 gains with it in every calibrated "
+        "case (the live table; with the default window nothing is learned either way); a study "
+        "that runs the pendulum at another speed or without a calibration can turn it off "
+        "per condition (`params: {step_adaptation: false}`).",
+        "",
+    ]
 
 
 def _policy_alone(runs: list[dict[str, Any]]) -> str:

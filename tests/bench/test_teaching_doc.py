@@ -400,3 +400,26 @@ def test_delayed_reference_compares_a_seeds_ps_d_rollouts_late_with_the_others()
     four = {s: np.full((2, 5), -1.0) for s in (0, 1, 2, 3)}
     pairs = [(r["late"], r["other"]) for r in delayed_reference(four, (1,))["1"]]
     assert pairs == [(0, 1), (0, 3), (1, 0), (1, 2), (2, 1), (2, 3), (3, 0), (3, 2)]
+
+
+def test_step_adaptation_sentence_compares_each_row_with_its_twin_without_it():
+    from coachlab.bench.teaching_doc import _step_adaptation_lines
+
+    def row(variant, bests):
+        return {"task": "pendulum", "variant": variant, "runs": [{"best_cost": b} for b in bests]}
+
+    rows = [
+        row("session default, calibrated credit (x)", [-438.0, -440.0, -437.0]),  # median -438
+        row("same, without step adaptation (before 0.2.0)", [-434.0, -431.0, -435.0]),  # -434
+        row("same at speed 4 (estimate / 4 ...)", [-269.0, -247.0, -219.0]),  # -247
+        row("same at speed 4, without step adaptation", [-410.0, -412.0, -428.0]),  # -412
+        row("same, credit counted back from the arrival step (before)", [-226.0, -155.0]),
+        row("same, and without step adaptation", [-420.0, -424.0, -406.0]),  # -420
+        {"task": "cartpole", "variant": "same, without step adaptation", "runs": []},
+    ]
+    [text, blank] = _step_adaptation_lines(rows)
+    assert blank == ""
+    assert "from -434 to -438 at speed 1" in text
+    assert "at speed 4 from -412 to -247" in text
+    assert "100 ms after the press from -420 to -190" in text  # median of -226, -155
+    assert _step_adaptation_lines(rows[:3]) == []  # a twin missing: no sentence
