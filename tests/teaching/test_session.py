@@ -271,10 +271,8 @@ def test_robust_drops_a_harmful_teacher_and_then_ignores_his_keys():
     assert SessionConfig.from_dict(config.to_dict()).agent == "robust"
 
 
-def test_replay_reproduces_costs_and_thetas_bit_for_bit():
-    config = SessionConfig(agent="simultaneous", seed=11, max_steps=80, n_samples=3)
-    s = TeachingSession(config)
-    rng = np.random.default_rng(0)
+def recording(s):
+    """A feed for session ``s`` and the inputs (as logged) and episode ends it records."""
     inputs: list[LoggedInput] = []
     ended: list[EpisodeEnded] = []
 
@@ -284,6 +282,15 @@ def test_replay_reproduces_costs_and_thetas_bit_for_bit():
                 inputs.append(LoggedInput(e.seq, e.frame_id, event))
             if isinstance(e, EpisodeEnded):
                 ended.append(e)
+
+    return feed, inputs, ended
+
+
+def test_replay_reproduces_costs_and_thetas_bit_for_bit():
+    config = SessionConfig(agent="simultaneous", seed=11, max_steps=80, n_samples=3)
+    s = TeachingSession(config)
+    rng = np.random.default_rng(0)
+    feed, inputs, ended = recording(s)
 
     for i in range(1500):
         if rng.random() < 0.1:
@@ -612,15 +619,7 @@ def test_step_adaptation_is_off_for_stored_configs_and_replays():
     s = TeachingSession(config)
     assert s._coach.config.step_adaptation == StepAdaptation()
     rng = np.random.default_rng(2)
-    inputs: list[LoggedInput] = []
-    ended: list[EpisodeEnded] = []
-
-    def feed(event):
-        for e in s.handle(event):
-            if isinstance(e, FeedbackLogged | ControlLogged):
-                inputs.append(LoggedInput(e.seq, e.frame_id, event))
-            if isinstance(e, EpisodeEnded):
-                ended.append(e)
+    feed, inputs, ended = recording(s)
 
     for i in range(400):
         if rng.random() < 0.3:
