@@ -8,6 +8,7 @@ imported only when a compiled step is asked for.
 from __future__ import annotations
 
 import contextlib
+import functools
 import sys
 from typing import Any
 
@@ -100,15 +101,10 @@ def zeros(*shape: int) -> FloatArray:
     return out
 
 
-_NO_SHIFTS: dict[tuple[int, ...], NDArray[np.int64]] = {}
-
-
+@functools.cache
 def no_shifts(*shape: int) -> NDArray[np.int64]:
     """A shared int64 zero array: corrections credited from their own step (never written)."""
-    out = _NO_SHIFTS.get(shape)
-    if out is None:
-        out = _NO_SHIFTS.setdefault(shape, np.zeros(shape, dtype=np.int64))
-    return out
+    return np.zeros(shape, dtype=np.int64)
 
 
 def ones(*shape: int) -> FloatArray:
