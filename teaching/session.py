@@ -34,6 +34,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from coachlab.learners.agent import AgentState, advised, after, next_thetas, start
 from coachlab.learners.coach import Coach, CoachConfig, StepAdaptation
@@ -186,8 +187,8 @@ class TeachingSession:
         self._budget = 0.0
         self._selection = 0
         self._held: dict[str, None] = {}
-        self._pending: list[FloatArray] = []
-        self._pending_shift: list[int] = []
+        #: Corrections since the last step: h (n_action,) and its credit shift (_credit_shift).
+        self._pending: list[tuple[FloatArray, int]] = []
         self._h_recent = np.zeros(n_action)
         self._n_applied_recent = 0
         self._seq = 0
@@ -393,7 +394,6 @@ class TeachingSession:
             next_theta = self._learn(ep.theta_start, theta_end, cost)
         self.i_episode += 1
         self._pending.clear()
-        self._pending_shift.clear()
         if self.config.max_episodes is not None and self.i_episode >= self.config.max_episodes:
             self.is_finished = True
             effects.append(SessionFinished(self.i_episode))
@@ -422,13 +422,16 @@ class TeachingSession:
         ep = self._episode
         n_action = self.task.spec.n_action
         pending = self._pending
-        h = np.asarray(pending, dtype=np.float64).reshape(-1, n_action) if pending else None
+        h: FloatArray | None = None
+        shifts: NDArray[np.int64] | None = None
+        if pending:
+            h = np.asarray([hp for hp, _ in pending], dtype=np.float64).reshape(-1, n_action)
+            shifts = np.asarray([shift for _, shift in pending], dtype=np.int64)
         action = None
         if self.mode == "teleop":
             action = self.keymap.teleop_action(
                 tuple(self._held), ep.state, self._selection, self._low, self._high
             )
-        shifts = np.asarray(self._pending_shift, dtype=np.int64) if pending else None
         self._stepper.step(ep.rollout, h, action, shifts)
         h_step = None
         if h is not None:
@@ -436,7 +439,6 @@ class TeachingSession:
             ep.n_feedback += len(pending)
             self._n_applied_recent += len(pending)
             pending.clear()
-            self._pending_shift.clear()
             self._h_recent += h_step
         self.frame_id += 1
         self._seen[self.frame_id % SEEN_STEPS] = ep.state
@@ -542,8 +544,7 @@ class TeachingSession:
         elif reason is None and not np.any(h):
             reason = "no_effect"
         if reason is None:
-            self._pending.append(h)
-            self._pending_shift.append(self._credit_shift(event.frame_id))
+            self._pending.append((h, self._credit_shift(event.frame_id)))
         return [self._key_effect(event, h, reason is None, reason)]
 
     def _on_key_up(self, event: KeyUp) -> list[Effect]:
@@ -595,7 +596,6 @@ class TeachingSession:
             self._coach.gain[0] = ep.gain_start
             self._coach.sign[0] = ep.sign_start
             self._pending.clear()
-            self._pending_shift.clear()
             self._episode = self._new_episode(ep.theta_start)
         logged = ControlLogged(
             seq=self._next_seq(),
