@@ -25,8 +25,9 @@ from coachlab.learners.robust import (
     BoolArray,
     Race,
     RobustConfig,
+    fresh,
+    record,
     schedule,
-    with_block,
 )
 from coachlab.learners.search import Gaussian, SearchConfig, ask, tell
 from coachlab.sims.base import FloatArray
@@ -242,9 +243,7 @@ def _start_race(plan: Plan, theta0: FloatArray, rng: np.random.Generator) -> Age
     n_runs = theta0.shape[0]
     dist = Gaussian.isotropic(theta0, search.sigma0, full=search.full_covariance)
     ps = Gaussian.isotropic(theta0, ps_search.sigma0, full=ps_search.full_covariance)
-    last = np.full((n_runs, 2, search.n_samples), np.nan)
-    idle, count = np.zeros((n_runs, 2), int), np.zeros((n_runs, 2), int)
-    trend = np.zeros((n_runs, 6))
+    last, idle, count, trend = fresh(n_runs, search.n_samples)
     taught = schedule(plan.robust, last, idle, count, trend)
     race = Race(taught, ps, ask(ps, search.n_samples, rng=rng), last, idle, count, trend)
     done, costs = _empty(*theta0.shape)
@@ -291,13 +290,9 @@ def _after_robust(
     new_p = tell(plan.race_search, race.ps, done, all_costs)
     dist = _rows_of(taught, new_t, dist)
     ps = _rows_of(taught, race.ps, new_p)
-    last = race.last.copy()
-    last[taught, TAUGHT] = all_costs[taught]
-    last[~taught, PS] = all_costs[~taught]
-    ran = np.stack([taught, ~taught], axis=1)
-    idle = np.where(ran, 0, race.idle + 1)
-    count = race.count + ran
-    trend = np.where(taught[:, None], with_block(race.trend, all_costs), race.trend)
+    last, idle, count, trend = record(
+        race.last, race.idle, race.count, race.trend, taught, all_costs
+    )
     nxt = schedule(plan.robust, last, idle, count, trend)
     samples = ask(ps, search.n_samples, rng=rng)
     theta = np.where(nxt[:, None], dist.mean, samples[:, 0, :])

@@ -129,7 +129,17 @@ class RobustConfig:
     eta = 0 the 3-block rule is the better one by the family-wise total (seed 8 fails the
     Simultaneous target under both). 3 gives the rule with three sure blocks."""
 
+    chance_until: int | None = None
+    """Blocks (of both streams) after which the taught stream, behind beyond the margin, gets
+    the laggard's chance of :func:`schedule`'s step 2 only while its trend test (step 3) says
+    it is improving; None: always (the rule as measured above). A stream that does not run
+    does not change, so a flat pupil refused his chance stays refused and the run goes on as
+    policy search; a good teacher's pupil that fell behind a lucky PS block keeps it while its
+    costs fall. ``coachlab experiment --robust-chance-until``."""
+
     def __post_init__(self) -> None:
+        if self.chance_until is not None and self.chance_until < 0:
+            raise ValueError(f"chance_until must be >= 0 or None, got {self.chance_until}")
         if self.z < 0:
             raise ValueError(f"z must be >= 0, got {self.z}")
         if self.n_first < 1:
@@ -236,10 +246,26 @@ def improving(config: RobustConfig, sums: FloatArray, *, z: float | None = None)
     return out
 
 
-def schedule(
+#: Why :func:`decide` gives a run's next block to its stream, one code per branch of
+#: :func:`schedule`: the taught stream's (first) ``SURE``: one of the ``n_sure`` blocks every
+#: run starts with; ``TRIAL``: a further one of the first ``n_first`` while its costs fall;
+#: ``CHANCE``: behind, the laggard's chance after waiting (step 2); ``AHEAD``: far ahead, the
+#: policy-search stream still waiting (step 2); ``TREND``: the trend test says improving
+#: (step 3). The policy-search stream's: ``HAND_OVER``: its first block (the race open, the
+#: teacher not improving); ``LEAD``: ahead, the taught stream waiting (step 2); ``PS_CHANCE``:
+#: behind, the laggard's chance (step 2); ``OPEN``: the race level and the teacher not
+#: improving (step 3).
+SURE, TRIAL, CHANCE, AHEAD, TREND, HAND_OVER, LEAD, PS_CHANCE, OPEN = range(9)
+#: The codes of :func:`decide` that give the block to the taught stream.
+TAUGHT_REASONS = (SURE, TRIAL, CHANCE, AHEAD, TREND)
+#: Names of the codes, indexed by code.
+REASONS = ("sure", "trial", "chance", "ahead", "trend", "hand_over", "lead", "ps_chance", "open")
+
+
+def decide(
     config: RobustConfig, last: FloatArray, idle: IntArray, count: IntArray, trend: FloatArray
-) -> BoolArray:
-    """Whether each run's next block is the taught stream's ``(n_runs,)`` (module docstring).
+) -> IntArray:
+    """Each run's next block and why ``(n_runs,)``: one of the codes of :data:`REASONS`.
 
     Args:
         config: The race's parameters.
@@ -253,9 +279,71 @@ def schedule(
     trial = no_ps & (count[:, TAUGHT] < config.n_first) & improving(config, trend, z=0.0)
     early = sure | trial
     leader, wait = patience(config, np.where((early | no_ps)[:, None, None], 0.0, last))
+    rising = improving(config, trend)
     behind = ~no_ps & (leader == PS)
     far_ahead = ~no_ps & (leader == TAUGHT) & (wait >= 2)
-    level = np.where(far_ahead, idle[:, PS] < wait, improving(config, trend))
-    later = np.where(behind, idle[:, TAUGHT] >= wait, level)
-    out: BoolArray = early | later
+    chance = idle[:, TAUGHT] >= wait
+    if config.chance_until is not None:
+        chance &= (count.sum(axis=1) < config.chance_until) | rising
+    level = np.where(rising, TREND, np.where(no_ps, HAND_OVER, OPEN))
+    out: IntArray = np.select(
+        [sure, trial, behind & chance, behind, far_ahead & (idle[:, PS] < wait), far_ahead],
+        [SURE, TRIAL, CHANCE, LEAD, AHEAD, PS_CHANCE],
+        level,
+    )
     return out
+
+
+def schedule(
+    config: RobustConfig, last: FloatArray, idle: IntArray, count: IntArray, trend: FloatArray
+) -> BoolArray:
+    """Whether each run's next block is the taught stream's ``(n_runs,)`` (module docstring).
+
+    Args:
+        config: The race's parameters.
+        last: ``(n_runs, 2, M)`` each stream's latest block of costs (NaN before its first).
+        idle: ``(n_runs, 2)`` blocks since each stream last ran.
+        count: ``(n_runs, 2)`` blocks each stream has run.
+        trend: ``(n_runs, 6)`` the taught stream's trend sums (:func:`with_block`).
+    """
+    out: BoolArray = np.isin(decide(config, last, idle, count, trend), TAUGHT_REASONS)
+    return out
+
+
+def fresh(n_runs: int, n_samples: int) -> tuple[FloatArray, IntArray, IntArray, FloatArray]:
+    """The race's bookkeeping before the first block, shaped as in :func:`decide`.
+
+    Returns:
+        ``last`` (all NaN), ``idle``, ``count`` and ``trend`` (zeros).
+    """
+    last = np.full((n_runs, 2, n_samples), np.nan)
+    idle, count = np.zeros((n_runs, 2), np.int_), np.zeros((n_runs, 2), np.int_)
+    return last, idle, count, np.zeros((n_runs, 6))
+
+
+def record(
+    last: FloatArray,
+    idle: IntArray,
+    count: IntArray,
+    trend: FloatArray,
+    taught: BoolArray,
+    costs: FloatArray,
+) -> tuple[FloatArray, IntArray, IntArray, FloatArray]:
+    """The bookkeeping of :func:`decide` after a block (new arrays; the inputs are unchanged).
+
+    Args:
+        last: ``(n_runs, 2, M)`` each stream's latest block of costs, before the block.
+        idle: ``(n_runs, 2)`` blocks since each stream last ran, before the block.
+        count: ``(n_runs, 2)`` blocks each stream has run, before the block.
+        trend: ``(n_runs, 6)`` the taught stream's trend sums, before the block.
+        taught: ``(n_runs,)`` whether the block was the taught stream's.
+        costs: ``(n_runs, M)`` the block's executed costs.
+    """
+    last = last.copy()
+    last[taught, TAUGHT] = costs[taught]
+    last[~taught, PS] = costs[~taught]
+    ran = np.stack([taught, ~taught], axis=1)
+    idle = np.where(ran, 0, idle + 1)
+    count = count + ran
+    trend = np.where(taught[:, None], with_block(trend, costs), trend)
+    return last, idle, count, trend
