@@ -52,6 +52,11 @@ LEGACY_NAMES = {
 }
 
 
+#: Fields added after experiments were stored whose unset value (None, today's behaviour) is
+#: left out of :meth:`ExperimentSpec.key`.
+UNSET_UNKEYED = ("robust_chance_until",)
+
+
 @dataclass(frozen=True)
 class Option:
     """How a spec field is described and checked (of each value, for a list field).
@@ -272,6 +277,14 @@ class ExperimentSpec:
         ge=1,
         le=RobustConfig().n_first,
     )
+    robust_chance_until: int | None = option(
+        RobustConfig().chance_until,
+        help="robust: blocks after which a taught stream behind policy search gets its "
+        "laggard's chance only while its costs fall significantly (RobustConfig.chance_until); "
+        "unset: always",
+        ge=0,
+        le=MAX_COUNT,
+    )
 
     def __post_init__(self) -> None:
         """Check every field against its :class:`Option` (ValueError naming the field)."""
@@ -321,13 +334,18 @@ class ExperimentSpec:
                 delay_steps=self.delay,
             ),
             sequential=SequentialConfig(n_coach_episodes=self.coach_episodes),
-            robust=RobustConfig(n_sure=self.robust_sure),
+            robust=RobustConfig(n_sure=self.robust_sure, chance_until=self.robust_chance_until),
             advice_rollouts=self.advice_rollouts,
         )
 
     def key(self) -> str:
-        """Hash of everything that determines the results (for resuming)."""
-        payload = json.dumps(asdict(self), sort_keys=True) + __version__
+        """Hash of everything that determines the results (for resuming).
+
+        Options added later are left out while unset, so a spec that does not use them keeps
+        the key (and the finished blocks) it had before they existed.
+        """
+        spec = {k: v for k, v in asdict(self).items() if not (k in UNSET_UNKEYED and v is None)}
+        payload = json.dumps(spec, sort_keys=True) + __version__
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 

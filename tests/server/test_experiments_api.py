@@ -38,6 +38,7 @@ TINY = {
     "delay": 3,
     "teacher": "rbf",
     "robust_sure": 3,
+    "robust_chance_until": 5,
 }
 #: Long enough to still be running when cancelled or interrupted (cart-pole, 5000-step episodes).
 LONG = {

@@ -80,3 +80,23 @@ def test_presets_resolve_with_the_given_fields_on_top():
         with pytest.raises(ValueError, match=message):
             resolve(*problem)
     assert set(PRESETS) == {"fig4", "fig5", "fig6", "fig7", "fig10", "fig12"}
+
+
+def test_a_spec_stored_before_robust_chance_until_keeps_its_key_and_its_rule():
+    # A spec as stored before the option existed (its JSON has no robust_chance_until): it
+    # loads unset (the rule as it ran), and its resume key is still the hash of exactly those
+    # fields, so its finished blocks are found again.
+    import hashlib
+    import json
+    from dataclasses import asdict
+
+    from coachlab import __version__
+
+    before = asdict(ExperimentSpec(task="cartpole", agents=("robust",), eta=(0.4,), runs=3))
+    del before["robust_chance_until"]
+    spec = spec_from_dict(before)
+    assert spec.robust_chance_until is None and spec.agent_config().robust.chance_until is None
+    payload = json.dumps(before, sort_keys=True) + __version__
+    assert spec.key() == hashlib.sha256(payload.encode()).hexdigest()[:16]
+    later = spec_from_dict({**before, "robust_chance_until": 5})
+    assert later.agent_config().robust.chance_until == 5 and later.key() != spec.key()
