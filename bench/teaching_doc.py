@@ -5,7 +5,9 @@ robust-hybrid comparison of TASK (an experiment folder with curves.csv: pibb-cma
 and robust at eta 0 and 0.4) under ``"headless"`` -> TASK in docs/results/teaching.json next to
 the live benchmark's ``"live"`` (written by ``python -m coachlab.bench.teaching``), then rewrites
 the section between the markers of docs/reproduction.md from the JSON (without ``--headless``:
-only that).
+only that). ``--seed-run FOLDER`` (with ``--reference``) stores one master seed of one robust
+rule: its comparisons (``"robust_seeds"``) and who ran its blocks, replayed from its costs by
+bench/robust_blocks.py (``"robust_blocks"``).
 """
 
 from __future__ import annotations
@@ -355,6 +357,7 @@ def render(data: dict[str, Any]) -> str:
             data.get("robust_spread"),
             data.get("robust_seeds"),
             data.get("robust_delayed_ps"),
+            data.get("robust_blocks"),
         )
     lines.append(END)
     return "\n".join(lines) + "\n"
@@ -386,6 +389,7 @@ def _headless_lines(
     spread: dict[str, Any] | None = None,
     seeds: list[dict[str, Any]] | None = None,
     delayed: dict[str, Any] | None = None,
+    blocks: list[dict[str, Any]] | None = None,
 ) -> list[str]:
     """The robust-hybrid block: mechanism, then per task the bands and the comparisons."""
     lines = [
@@ -481,6 +485,8 @@ def _headless_lines(
         lines += _spread_lines(spread)
     if seeds:
         lines += _seed_lines(seeds, delayed)
+    if blocks:
+        lines += block_lines(blocks)
     lines += [
         "Reading the counts: 'worse by the mean' happens between two samples of one agent "
         "(the noise reference), so the test is 'beyond both bands', read against the stray "
@@ -719,7 +725,26 @@ def _spec_command(spec: dict[str, Any]) -> str:
     )
     if spec.get("robust_sure", _ROBUST.n_sure) != _ROBUST.n_sure:
         cmd += f" --robust-sure {spec['robust_sure']}"
+    if spec.get("robust_chance_until", _ROBUST.chance_until) != _ROBUST.chance_until:
+        cmd += f" --robust-chance-until {spec['robust_chance_until']}"
     return cmd + " --jobs 2 --out OUT"
+
+
+def _rule(entry: dict[str, Any]) -> tuple[int, int]:
+    """A stored entry's rule as a sortable key: (n_sure, chance_until; -1 for unset)."""
+    until = entry.get("chance_until")  # absent in entries stored before the option
+    return int(entry["n_sure"]), -1 if until is None else int(until)
+
+
+def _rule_label(entry: dict[str, Any]) -> str:
+    """How the tables name an entry's rule, with its option values in brackets."""
+    n_sure, until = _rule(entry)
+    if until < 0:
+        return f"{_rule_name(n_sure)} ({n_sure})"
+    return (
+        f"{_rule_name(n_sure)}, the taught stream's chance after {until} blocks only while "
+        f"improving ({n_sure}, {until})"
+    )
 
 
 def _rule_name(n_sure: int) -> str:
@@ -747,24 +772,25 @@ def _seed_lines(entries: list[dict[str, Any]], delayed: dict[str, Any] | None = 
         f"family-wise band; gap = mean over rollouts {first}-{last} of robust's mean cost minus "
         "the other's (positive: robust behind); final = mean of rollout 300 over runs.",
         "",
-        "| rule (`--robust-sure`) | seed | behind PS, eta = 0.4 | gap to PS | behind "
+        "| rule (`--robust-sure`, `--robust-chance-until`) | seed | behind PS, eta = 0.4 | gap "
+        "to PS | behind "
         "Simultaneous, eta = 0 | gap to Simultaneous | final robust, eta 0 / 0.4 | final PS / "
         "Simultaneous eta 0 |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    ordered = sorted(entries, key=lambda e: (e["n_sure"], e["seed"]))
+    ordered = sorted(entries, key=lambda e: (_rule(e), e["seed"]))
     for e in ordered:
         f = e["final"]
         lines.append(
-            f"| {_rule_name(e['n_sure'])} ({e['n_sure']}) | {e['seed']} | {_fw_cell(e['vs_ps'])} "
+            f"| {_rule_label(e)} | {e['seed']} | {_fw_cell(e['vs_ps'])} "
             f"| {e['gap_ps']:+.0f} | {_fw_cell(e['vs_simultaneous'])} | "
             f"{e['gap_simultaneous']:+.0f} | {f['robust 0'][0]:.0f} / {f['robust 0.4'][0]:.0f} | "
             f"{f['pibb-cma'][0]:.0f} / {f['simultaneous 0'][0]:.0f} |"
         )
     lines.append("")
-    for n_sure in sorted({e["n_sure"] for e in entries}):
-        per = [e for e in ordered if e["n_sure"] == n_sure]
-        lines.append(f"- {_rule_name(n_sure)} ({n_sure}): " + _rule_totals(per) + ".")
+    for rule in sorted({_rule(e) for e in entries}):
+        per = [e for e in ordered if _rule(e) == rule]
+        lines.append(f"- {_rule_label(per[0])}: " + _rule_totals(per) + ".")
     lines.append(
         f"- The default is `--robust-sure {_ROBUST.n_sure}` (`RobustConfig.n_sure`; "
         "learners/robust.py gives the criterion, first the seeds on which both targets hold "
@@ -805,6 +831,112 @@ def _rule_totals(per: list[dict[str, Any]]) -> str:
         f"({sim_family}); mean gap to PS {gaps.mean():+.0f}{spread}, to Simultaneous "
         f"{sims.mean():+.0f}"
     )
+
+
+def block_entry(
+    costs: dict[tuple[str, float], FloatArray], config: RobustConfig, seed: int
+) -> dict[str, Any]:
+    """One master seed of one rule: :func:`coachlab.bench.robust_blocks.block_stats` per eta.
+
+    Args:
+        costs: ``(agent, eta)`` -> ``(runs, rollouts)`` executed costs: robust at each eta and
+            pibb-cma (at one eta) for the runs that balance.
+        config: The robust hybrid's parameters in the runs.
+        seed: The master seed.
+    """
+    from coachlab.bench.robust_blocks import block_stats
+
+    ps = next((c for (a, _), c in costs.items() if a == "pibb-cma"), None)
+    return {
+        "n_sure": config.n_sure,
+        "chance_until": config.chance_until,
+        "seed": seed,
+        "etas": {
+            f"{eta:g}": block_stats(config, c, _M, ps)
+            for (agent, eta), c in sorted(costs.items())
+            if agent == "robust"
+        },
+    }
+
+
+def _span(values: list[float], fmt: str = ".1f") -> str:
+    """``low-high`` of values (one value alone)."""
+    low, high = min(values), max(values)
+    return f"{low:{fmt}}" if low == high else f"{low:{fmt}}-{high:{fmt}}"
+
+
+def _first_ps(first: dict[str, int]) -> str:
+    """Runs by the block of the PS stream's first: block n_first / n_first + 1 / later / never."""
+    k = _ROBUST.n_first
+    later = sum(n for b, n in first.items() if b != "never" and int(b) > k + 1)
+    early = sum(n for b, n in first.items() if b != "never" and int(b) < k)
+    cells = [first.get(str(k), 0), first.get(str(k + 1), 0), later, first.get("never", 0)]
+    return " / ".join(str(n) for n in cells) + (f" (+{early} before)" if early else "")
+
+
+def block_lines(entries: list[dict[str, Any]]) -> list[str]:
+    """The block-ownership table (:func:`block_entry` per rule and seed) and its ranges."""
+    from coachlab.bench.robust_blocks import EARLY_BLOCKS, END_ROLLOUTS, GOOD_END
+
+    late, n_first = EARLY_BLOCKS, _ROBUST.n_first
+    lines = [
+        "Who ran the blocks: every stored run's decisions replayed from its executed costs "
+        "through the rule itself (`decide` and `record` of learners/robust.py, by "
+        "bench/robust_blocks.py), per rule, master seed and eta. Taught = blocks of the "
+        f"taught stream per run (mean over runs); after {late}: those after block {late}, and "
+        "of them why (chance: the laggard's chance behind policy search; ahead: far ahead "
+        "while policy search waits; trend: the trend test says improving); PS from = runs "
+        "by the block of the policy-search stream's first; far ahead late = runs with a "
+        f"block after {late} won far ahead (of them balancing), and the median of the taught "
+        "/ PS stream's latest block mean at those decisions; balancing = runs whose last "
+        f"{END_ROLLOUTS} rollouts cost below {GOOD_END:.0f} on average, robust / PI^BB-CMA; "
+        "after 2 = runs whose first 2 (taught) blocks pass the trend test (slope below 0 at "
+        "all).",
+        "",
+        f"| rule (`--robust-sure`, `--robust-chance-until`) | seed | eta | taught | after {late} "
+        f"| chance / ahead / trend | PS from block {n_first} / {n_first + 1} / later / never | "
+        "far ahead late (balancing) | medians taught / PS then | balancing robust / PS | "
+        "after 2 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    ordered = sorted(entries, key=lambda e: (_rule(e), e["seed"]))
+    for e in ordered:
+        for eta, b in sorted(e["etas"].items(), key=lambda kv: float(kv[0])):
+            by = b["late_by"]
+            med = (
+                "-"
+                if b["ahead_taught"] is None
+                else f"{b['ahead_taught']:.0f} / {b['ahead_ps']:.0f}"
+            )
+            flags = ", ".join(str(x) for x in _rule(e) if x >= 0)
+            lines.append(
+                f"| {flags} | {e['seed']} | {eta} | {b['taught']:.1f} of {b['n_blocks']} | "
+                f"{b['late']:.1f} | {by['chance']:.1f} / {by['ahead']:.1f} / {by['trend']:.1f} "
+                f"| {_first_ps(b['first_ps'])} | {b['ahead_runs']} ({b['ahead_balanced']}) | "
+                f"{med} | {b['balanced']} / {b.get('ps_balanced', '-')} | "
+                f"{b['improving_2']} ({b['falling_2']}) |"
+            )
+    lines.append("")
+    for rule in sorted({_rule(e) for e in entries}):
+        per = [e for e in ordered if _rule(e) == rule]
+        etas = sorted({eta for e in per for eta in e["etas"]}, key=float)
+        for eta in etas:
+            got = [e["etas"][eta] for e in per if eta in e["etas"]]
+            seeds = ", ".join(str(e["seed"]) for e in per if eta in e["etas"])
+            ps = [b["ps_balanced"] for b in got if "ps_balanced" in b]
+            lines.append(
+                f"- {_rule_label(per[0])}, eta = {eta} (seeds {seeds}): taught "
+                f"{_span([b['taught'] for b in got])} of {got[0]['n_blocks']} blocks per run, "
+                f"{_span([b['late'] for b in got])} after block {late}: "
+                f"{_span([b['late_by']['chance'] for b in got])} as the laggard's chance, "
+                f"{_span([b['late_by']['ahead'] for b in got])} far ahead, "
+                f"{_span([b['late_by']['trend'] for b in got])} by the trend test; balancing "
+                f"{sum(b['balanced'] for b in got)} of {sum(b['n_runs'] for b in got)} runs"
+                + ("" if len(ps) < len(got) else f" (PI^BB-CMA {sum(ps)})")
+                + "."
+            )
+    lines.append("")
+    return lines
 
 
 def _versus(eta: str, c: dict[str, Any], other: str) -> str:
@@ -1077,17 +1209,25 @@ def _run_spread(runs: int, rollouts: int, jobs: int, etas: str) -> dict[str, Any
 
 
 def _store_seeds(
-    entries: list[dict[str, Any]], folders: list[Path], references: list[Path]
-) -> list[dict[str, Any]]:
-    """``entries`` with one :func:`seed_entry` per folder (replacing its rule and seed)."""
+    entries: list[dict[str, Any]],
+    folders: list[Path],
+    references: list[Path],
+    blocks: list[dict[str, Any]] | None = None,
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The seed table's and the block table's entries with those of ``folders`` added.
+
+    One :func:`seed_entry` and one :func:`block_entry` per folder, each replacing the stored
+    entry of its rule and master seed.
+    """
     from coachlab.teaching.experiments.report import read_curves
+    from coachlab.teaching.experiments.spec import spec_from_dict
 
     def spec_of(folder: Path) -> dict[str, Any]:
         spec: dict[str, Any] = json.loads((folder / "summary.json").read_text())["spec"]
         return spec
 
     refs = {spec_of(f)["seed"]: f for f in references}
-    out = list(entries)
+    out, out_blocks = list(entries), list(blocks or [])
     for folder in folders:
         spec = spec_of(folder)
         costs = {k: c.cost for k, c in read_curves(folder / "curves.csv").items()}
@@ -1097,10 +1237,14 @@ def _store_seeds(
             got = read_curves(ref / "curves.csv").items()
             costs = {**{k: c.cost for k, c in got if k[0] != "robust"}, **costs}
             commands.append(_spec_command(spec_of(ref)))
-        n_sure = int(spec.get("robust_sure", _ROBUST.n_sure))
-        entry = seed_entry(costs, n_sure, int(spec["seed"]), commands)
-        out = [e for e in out if (e["n_sure"], e["seed"]) != (n_sure, entry["seed"])] + [entry]
-    return out
+        config = spec_from_dict(spec).agent_config().robust
+        entry = seed_entry(costs, config.n_sure, int(spec["seed"]), commands)
+        entry["chance_until"] = config.chance_until
+        rule = (_rule(entry), entry["seed"])
+        out = [e for e in out if (_rule(e), e["seed"]) != rule] + [entry]
+        entry_blocks = block_entry(costs, config, entry["seed"])
+        out_blocks = [e for e in out_blocks if (_rule(e), e["seed"]) != rule] + [entry_blocks]
+    return out, out_blocks
 
 
 def _ps_by_seed(folders: list[Path]) -> dict[int, FloatArray]:
@@ -1182,8 +1326,11 @@ def main(argv: list[str] | None = None) -> None:
     if args.spread:
         data["robust_spread"] = _run_spread(args.runs, args.rollouts, args.jobs, args.etas)
     if args.seed_run:
-        data["robust_seeds"] = _store_seeds(
-            data.get("robust_seeds", []), args.seed_run, args.reference
+        data["robust_seeds"], data["robust_blocks"] = _store_seeds(
+            data.get("robust_seeds", []),
+            args.seed_run,
+            args.reference,
+            data.get("robust_blocks", []),
         )
         ps = _ps_by_seed([*args.seed_run, *args.reference])
         if len(ps) > 1:

@@ -336,6 +336,10 @@ def test_spec_command_names_only_the_options_the_runs_changed():
     assert _spec_command(spec).endswith("--agents pibb-cma,robust --eta 0,0.4 --runs 50 "
                                         "--rollouts 300 --seed 0 --jobs 2 --out OUT")  # fmt: skip
     assert _spec_command({**spec, "robust_sure": 2}) == _spec_command(spec)
+    assert _spec_command({**spec, "robust_chance_until": None}) == _spec_command(spec)
+    assert _spec_command({**spec, "robust_chance_until": 4}).endswith(
+        "--seed 0 --robust-chance-until 4 --jobs 2 --out OUT"
+    )
 
 
 def test_seed_lines_count_the_seeds_meeting_each_target_and_the_totals_by_hand():
@@ -423,3 +427,65 @@ def test_step_adaptation_sentence_compares_each_row_with_its_twin_without_it():
     assert "at speed 4 from -412 to -247" in text
     assert "100 ms after the press from -420 to -190" in text  # median of -226, -155
     assert _step_adaptation_lines(rows[:3]) == []  # a twin missing: no sentence
+
+
+def test_seed_lines_keep_rules_apart_by_their_late_chance():
+    from coachlab.bench.teaching_doc import _seed_lines
+
+    def entry(until, gap):
+        e = {"n_sure": 2, "seed": 0, "commands": ["c"], "gap_ps": gap, "gap_simultaneous": 0.0,
+             "vs_ps": {"worse_significant": 1, "worse_familywise": 0},
+             "vs_simultaneous": {"worse_significant": 0, "worse_familywise": 0},
+             "final": {k: [0.0, 0.0] for k in ("robust 0", "robust 0.4", "pibb-cma",
+                                                "simultaneous 0")}}  # fmt: skip
+        return e if until == "absent" else {**e, "chance_until": until}
+
+    # Stored before the option (no key) and unset are one rule; 3 another, listed after it.
+    text = "\n".join(_seed_lines([entry(3, 5.0), entry("absent", 1.0), entry(None, 2.0)]))
+    late = "2 sure, block 3 while falling, the taught stream's chance after 3 blocks only while "
+    assert text.index("| 2 sure, block 3 while falling (2) | 0 |") < text.index(late)
+    assert f"| {late}improving (2, 3) | 0 | 1 (0) | +5 |" in text
+    assert "- 2 sure, block 3 while falling (2): 2 seeds;" in text
+    assert f"- {late}improving (2, 3): 1 seeds;" in text
+
+
+def test_block_lines_render_each_curve_and_the_ranges_over_seeds_by_hand():
+    from coachlab.bench.teaching_doc import block_lines
+
+    def stats(taught, chance, first, ahead_means, balanced, ps_balanced):
+        return {"n_runs": 4, "n_blocks": 30, "taught": taught, "late": chance + 1.0,
+                "late_by": {"chance": chance, "ahead": 0.5, "trend": 0.5}, "first_ps": first,
+                "ahead_runs": 2, "ahead_balanced": 1, "ahead_taught": ahead_means[0],
+                "ahead_ps": ahead_means[1], "improving_2": 1, "falling_2": 3,
+                "balanced": balanced, "ps_balanced": ps_balanced}  # fmt: skip
+
+    entries = [
+        {"n_sure": 2, "chance_until": None, "seed": 1,
+         "etas": {"0.4": stats(8.0, 2.0, {"3": 2, "4": 1, "9": 1}, (-60.0, -35.0), 1, 2)}},
+        {"n_sure": 2, "chance_until": None, "seed": 0,
+         "etas": {"0.4": stats(7.0, 1.5, {"never": 1, "3": 3}, (None, None), 0, 1),
+                  "0": stats(17.0, 0.5, {"never": 4}, (None, None), 3, 1)}},
+        {"n_sure": 2, "chance_until": 3, "seed": 0,
+         "etas": {"0.4": stats(5.0, 0.0, {"3": 4}, (None, None), 2, 1)}},
+    ]  # fmt: skip
+    text = "\n".join(block_lines(entries))
+    # Rows by rule, then seed, then eta; PS from block 3 / 4 / later / never.
+    rows = [line for line in text.splitlines() if line.startswith("| 2")]
+    assert rows == [
+        "| 2 | 0 | 0 | 17.0 of 30 | 1.5 | 0.5 / 0.5 / 0.5 | 0 / 0 / 0 / 4 | 2 (1) | - | 3 / 1 "
+        "| 1 (3) |",
+        "| 2 | 0 | 0.4 | 7.0 of 30 | 2.5 | 1.5 / 0.5 / 0.5 | 3 / 0 / 0 / 1 | 2 (1) | - | 0 / 1 "
+        "| 1 (3) |",
+        "| 2 | 1 | 0.4 | 8.0 of 30 | 3.0 | 2.0 / 0.5 / 0.5 | 2 / 1 / 1 / 0 | 2 (1) | -60 / -35 "
+        "| 1 / 2 | 1 (3) |",
+        "| 2, 3 | 0 | 0.4 | 5.0 of 30 | 1.0 | 0.0 / 0.5 / 0.5 | 4 / 0 / 0 / 0 | 2 (1) | - | "
+        "2 / 1 | 1 (3) |",
+    ]
+    # Rule 2 at eta 0.4 over seeds 0 and 1: taught 7.0-8.0, late 2.5-3.0, chance 1.5-2.0;
+    # balancing 0 + 1 of 8 runs, PI^BB-CMA's 1 + 2.
+    assert (
+        "- 2 sure, block 3 while falling (2), eta = 0.4 (seeds 0, 1): taught 7.0-8.0 of 30 "
+        "blocks per run, 2.5-3.0 after block 5: 1.5-2.0 as the laggard's chance, 0.5 far "
+        "ahead, 0.5 by the trend test; balancing 1 of 8 runs (PI^BB-CMA 3)."
+    ) in text
+    assert "- 2 sure, block 3 while falling (2), eta = 0 (seeds 0): taught 17.0 of 30" in text
