@@ -33,14 +33,14 @@ deviations). :func:`schedule` decides every run's next block after every block:
    the laggard's latest block: the iterations it would need to close the gap if one moved its
    mean by one spread of its own costs. A laggard close behind gets its chances back soon, one
    far behind (the pendulum's policy search behind a good teacher's pupil) practically never.
+   With ``chance_until`` set, after that many blocks the taught stream's chance as the
+   laggard needs the trend test of 3 too.
 3. Otherwise - the race level, or policy search less than one of its spreads behind, or not
    run yet - the teacher has to *earn* the block: T runs while it is improving, the
    least-squares slope of its executed costs on its rollout index, over all of its rollouts so
    far, below zero beyond ``z`` of its standard errors; else P runs (an open race goes to
    policy search, which needs no teacher). The trend test uses every rollout of T, not only the
-   latest and the first block's means: on cart-pole at eta = 0 (50 runs of Simultaneous, the
-   shipped teacher) it finds T improving after 3 blocks in 33 runs (the latest-vs-first Welch
-   test: 32) and after 2 blocks in 21 (13), at eta = 0.4 in 7 (9) and 3 (5).
+   latest and the first block's means (a Welch test of those two found fewer improving runs).
 
 The decision is re-taken after every block, from the costs alone: nothing is fitted to a teacher
 or a task (``z`` is a significance level, the patience is in the laggard's own cost unit). A
@@ -55,27 +55,24 @@ improving (a consistently wrong teacher whose policy fails late), who keeps roll
 policy search's probes overtake it. The rule lives in :func:`coachlab.learners.agent.after`,
 which the headless runner and every rollout backend (numpy or compiled) share.
 
-What limits it (measured on cart-pole, 50 runs, docs/reproduction.md): at eta = 0.4 the PS
-stream starts 2 or 3 blocks late, where PI^BB-CMA takes off, and no test on the costs can
-shorten that much: at eta = 0 half the taught runs have not yet improved beyond the margin
-after 2 blocks (the trend test finds 21 of 50), so they look like eta = 0.4 runs, and with
+What limits it: at eta = 0.4 the PS stream starts 2 or 3 blocks late, where PI^BB-CMA takes
+off, and no test on the costs can shorten that much: at eta = 0 many of a good teacher's runs
+have not improved beyond the margin after 2 blocks, so they look like eta = 0.4 runs, and with
 only 2 taught blocks `robust` fell behind Simultaneous at eta = 0 (``n_sure``). And the
-hand-over is not the whole delay: at eta = 0.4 the wrong teacher keeps 7.1-9.1 of the 30 blocks
-of a run (master seeds 0-6; the decisions replayed through :func:`schedule` from the stored
-costs), 3.7-5.8 of them after block 5: 1.7-3.3 as the laggard's chance (2), 1.3-1.9 while his
-flat pupil (median -58) is ahead of policy search's exploring samples (median -33) by 2 or 3
-of their spreads (2), and up to 0.8 from the trend test's false positives (3). So policy
-search runs about 220 of the 300 rollouts, and 65 of its 300 runs ended below -1000 (mean of
-the last 10 rollouts) where 84 of PI^BB-CMA's did (seeds 0-5). At eta = 0 the same patience
-keeps the slow starters of a good teacher: in 12 and 8 of 50 runs (seeds 0 and 2) the taught
-stream got a block while ahead without a significant trend, its pupil at a median -61, as flat
-as a wrong teacher's, and 4 and 3 of those runs ended below -1000. Tried and dropped: letting
-P's update reuse T's executed rollouts (its mean over both blocks, its covariance over its own
-samples only): early on T's
-pupil costs less than P's wide samples, so T's theta' took the weight and pulled P back to the
-start (behind PI^BB-CMA at 7 rollouts at eta = 0.4 instead of 4); and refusing T the blocks it
-wins by being far ahead of P's first iterations unless it also improves (5 instead of 4: the
-runs that went back to T were not what made the gap).
+hand-over is not the whole delay: the wrong teacher wins blocks back later, as the laggard's
+chance (step 2), while his flat pupil is ahead of policy search's exploring samples (step 2),
+and from the trend test's false positives (step 3), so policy search runs fewer of the
+rollouts and fewer of its runs balance by the end than PI^BB-CMA's; at eta = 0 the same
+patience keeps a good teacher's slow starters. How many blocks each reason gives whom, per
+master seed, rule and eta, is the generated block table of docs/reproduction.md ("Beyond the
+paper"; bench/robust_blocks.py replays every stored run's decisions through :func:`decide`
+and :func:`record`, the functions the agent runs). Tried and dropped (measured once, not
+stored): letting P's update reuse T's executed rollouts (its mean over both blocks, its
+covariance over its own samples only): early on T's pupil costs less than P's wide samples,
+so T's theta' took the weight and pulled P back to the start (behind PI^BB-CMA at more
+rollouts at eta = 0.4); and refusing T the blocks it wins by being far ahead of P's first
+iterations unless it also improves (no fewer rollouts behind: the runs that went back to T
+were not what made the gap).
 """
 
 from __future__ import annotations
@@ -109,26 +106,14 @@ class RobustConfig:
     the paper's epsilon (0.6 x 0.95 per rollout) is highest (0.13 after 3 blocks of M = 10)."""
     n_sure: int = 2
     """Of the ``n_first`` blocks, the ones every run starts with; each further one only while
-    the taught stream's costs point down at all (least-squares slope < 0, no margin). Measured
-    on cart-pole (50 runs, the shipped teacher, the trend test of :func:`schedule`; rollouts
-    where `robust` is beyond the per-rollout bands, in brackets beyond the family-wise band):
-    all 3 sure: behind PI^BB-CMA at 4 (0) at eta = 0.4, behind Simultaneous at 0 (0) at
-    eta = 0; 2 sure and no third block: 1 (0) and 26 (4); 2 sure, the third while falling:
-    0 (0) and 0 (0), the third block taught in 39 runs at eta = 0 and 23 at eta = 0.4. With
-    master seed 1 instead of 0, 3 sure: 13 (2) and 0 (0); 2 sure and the third while falling:
-    27 (0) and 2 (0). So the per-rollout counts move with the seed as much as with the rule,
-    and the mean gap to PI^BB-CMA over rollouts 21-150 at eta = 0.4 favours one rule on one
-    seed and the other on the other (seed 0: -65 vs +104, seed 1: +261 vs +157). Over master
-    seeds 0-9 (docs/reproduction.md, the per-seed table; ``coachlab experiment --robust-sure``)
-    the criterion was, first, on how many seeds both targets hold under the family-wise band
-    (the target is one statement per experiment), then the total counts, then the mean gap to
-    PI^BB-CMA over rollouts 21-150 at eta = 0.4: 2 sure, the third while falling: 7 of 10
-    seeds (per-rollout 2 of 10), behind PI^BB-CMA 253 (9) in total, behind Simultaneous 45
-    (10), gap +238 (sd over seeds 155); 3 sure: 4 of 10 (0 of 10), 277 (11), 44 (5), +252
-    (123). So 2 stays the default; the gaps are the same within the seeds' spread, and at
-    eta = 0 the 3-block rule is the better one by the family-wise total (seed 8 fails the
-    Simultaneous target under both). 3 gives the rule with three sure blocks."""
-
+    the taught stream's costs point down at all (least-squares slope < 0, no margin). Chosen
+    over master seeds 0-9 (docs/reproduction.md, the per-seed table; ``coachlab experiment
+    --robust-sure``) by, in turn: the seeds on which both targets hold under the family-wise
+    band (the target is one statement per experiment), those on which they hold per rollout,
+    the total counts behind, and the mean gap to PI^BB-CMA over rollouts 21-150 at eta = 0.4.
+    2 meets both targets on more seeds than 3 (all sure); the gaps are the same within the
+    seeds' spread, and one seed at a time the per-rollout counts move with the seed as much
+    as with the rule. 3 gives the rule with three sure blocks."""
     chance_until: int | None = None
     """Blocks (of both streams) after which the taught stream, behind beyond the margin, gets
     the laggard's chance of :func:`schedule`'s step 2 only while its trend test (step 3) says

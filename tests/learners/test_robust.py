@@ -170,6 +170,8 @@ def test_config_rejects_impossible_races_and_plan_mismatched_blocks():
         RobustConfig(n_first=0)
     with pytest.raises(ValueError, match="n_sure"):
         RobustConfig(n_sure=0)
+    with pytest.raises(ValueError, match="chance_until"):
+        RobustConfig(chance_until=-1)
     with pytest.raises(ValueError, match="one block"):
         Plan(
             "robust",
