@@ -502,13 +502,15 @@ def _headless_lines(
         "search's first runs take off: `robust`'s policy search starts "
         f"{_ROBUST.n_sure} or {_ROBUST.n_first} blocks late, and the wrong teacher wins some "
         "blocks back later (as the laggard close behind, and while his flat pupil is ahead of "
-        "policy search's exploring samples; learners/robust.py gives the count), so policy "
+        "policy search's exploring samples; the block table above gives the counts), so policy "
         "search runs fewer of the rollouts; inside the taught blocks it is "
         "the wrong teacher's "
         "rollouts against policy search's first samples. That delay is the limit: no test on "
-        "the costs can hand over much sooner, because after 2 taught blocks about half the "
-        "runs of a correct teacher (eta = 0) have not improved beyond the margin yet and look "
-        "like eta = 0.4 runs (learners/robust.py says what was measured: 3 sure blocks, 2 "
+        "the costs can hand over much sooner, because after 2 taught blocks "
+        + _not_yet_improved(blocks)
+        + "the runs of a correct teacher (eta = 0) have not improved beyond the margin yet "
+        "and look like eta = 0.4 runs (learners/robust.py says what was measured: 3 sure "
+        "blocks, 2 "
         "with no third, and two other ideas: policy search reusing the taught rollouts, and "
         "refusing a non-improving teacher the blocks it wins by being far ahead of policy "
         "search's first iterations). How many rollouts the per-rollout test flags depends on "
@@ -863,6 +865,15 @@ def _span(values: list[float], fmt: str = ".1f") -> str:
     """``low-high`` of values (one value alone)."""
     low, high = min(values), max(values)
     return f"{low:{fmt}}" if low == high else f"{low:{fmt}}-{high:{fmt}}"
+
+
+def _not_yet_improved(blocks: list[dict[str, Any]] | None) -> str:
+    """'X-Y % of ' runs at eta = 0 failing the trend test after 2 blocks, or 'many of '."""
+    got = [e["etas"]["0"] for e in blocks or [] if "0" in e["etas"] and e["n_sure"] >= 2]
+    if not got:
+        return "many of "
+    shares = [100 * (1 - b["improving_2"] / b["n_runs"]) for b in got]
+    return f"{_span(shares, '.0f')} % of "
 
 
 def _first_ps(first: dict[str, int]) -> str:

@@ -111,9 +111,10 @@ class RobustConfig:
     --robust-sure``) by, in turn: the seeds on which both targets hold under the family-wise
     band (the target is one statement per experiment), those on which they hold per rollout,
     the total counts behind, and the mean gap to PI^BB-CMA over rollouts 21-150 at eta = 0.4.
-    2 meets both targets on more seeds than 3 (all sure); the gaps are the same within the
-    seeds' spread, and one seed at a time the per-rollout counts move with the seed as much
-    as with the rule. 3 gives the rule with three sure blocks."""
+    2 meets both targets on more seeds than 3 (all sure; 2 with no third block fell behind
+    Simultaneous at eta = 0 on master seed 0, measured once, not stored); the gaps are the
+    same within the seeds' spread, and one seed at a time the per-rollout counts move with the
+    seed as much as with the rule. 3 gives the rule with three sure blocks."""
     chance_until: int | None = None
     """Blocks (of both streams) after which the taught stream, behind beyond the margin, gets
     the laggard's chance of :func:`schedule`'s step 2 only while its trend test (step 3) says

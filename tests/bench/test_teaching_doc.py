@@ -450,7 +450,7 @@ def test_seed_lines_keep_rules_apart_by_their_late_chance():
 
 
 def test_block_lines_render_each_curve_and_the_ranges_over_seeds_by_hand():
-    from coachlab.bench.teaching_doc import block_lines
+    from coachlab.bench.teaching_doc import _not_yet_improved, block_lines
 
     def stats(taught, chance, first, ahead_means, balanced, ps_balanced):
         return {"n_runs": 4, "n_blocks": 30, "taught": taught, "late": chance + 1.0,
@@ -489,3 +489,5 @@ def test_block_lines_render_each_curve_and_the_ranges_over_seeds_by_hand():
         "ahead, 0.5 by the trend test; balancing 1 of 8 runs (PI^BB-CMA 3)."
     ) in text
     assert "- 2 sure, block 3 while falling (2), eta = 0 (seeds 0): taught 17.0 of 30" in text
+    # At eta = 0 one run of 4 passes the trend test after 2 blocks: 75 % have not improved.
+    assert _not_yet_improved(entries) == "75 % of " and _not_yet_improved(None) == "many of "
