@@ -790,9 +790,24 @@ def _seed_lines(entries: list[dict[str, Any]], delayed: dict[str, Any] | None = 
             f"{f['pibb-cma'][0]:.0f} / {f['simultaneous 0'][0]:.0f} |"
         )
     lines.append("")
-    for rule in sorted({_rule(e) for e in entries}):
-        per = [e for e in ordered if _rule(e) == rule]
+    rules = {rule: [e for e in ordered if _rule(e) == rule] for rule in sorted(map(_rule, entries))}
+    for per in rules.values():
         lines.append(f"- {_rule_label(per[0])}: " + _rule_totals(per) + ".")
+    common = set.intersection(*({e["seed"] for e in per} for per in rules.values()))
+    if len(rules) > 1 and common:
+        ranked = sorted(
+            rules.values(),
+            key=lambda per: criterion([e for e in per if e["seed"] in common]),
+            reverse=True,
+        )
+        lines.append(
+            "- Ranked by the criterion of learners/robust.py (in turn: the seeds meeting both "
+            "targets family-wise, per rollout, the rollouts behind in total per rollout, then "
+            "family-wise, the mean gap to PS) on the seeds every rule ran "
+            f"({', '.join(str(x) for x in sorted(common))}): "
+            + "; ".join(_rule_label(per[0]) for per in ranked)
+            + "."
+        )
     lines.append(
         f"- The default is `--robust-sure {_ROBUST.n_sure}` (`RobustConfig.n_sure`; "
         "learners/robust.py gives the criterion, first the seeds on which both targets hold "
@@ -813,12 +828,28 @@ def _seed_lines(entries: list[dict[str, Any]], delayed: dict[str, Any] | None = 
     return lines
 
 
+def criterion(per: list[dict[str, Any]]) -> tuple[int, int, int, int, float]:
+    """How a rule ranks over its seeds, larger first (learners/robust.py, ``n_sure``).
+
+    In turn: the seeds on which both targets hold under the family-wise band, those on which
+    they hold per rollout, the rollouts behind per rollout in total (PS at eta = 0.4 plus
+    Simultaneous at eta = 0; negated), those behind family-wise (negated), and the mean gap to
+    PS over :data:`GAP_ROLLOUTS` (negated).
+    """
+    both = ("vs_ps", "vs_simultaneous")
+    return (
+        sum(all(e[k]["worse_familywise"] == 0 for k in both) for e in per),
+        sum(all(e[k]["worse_significant"] == 0 for k in both) for e in per),
+        -sum(e[k]["worse_significant"] for e in per for k in both),
+        -sum(e[k]["worse_familywise"] for e in per for k in both),
+        -float(np.mean([e["gap_ps"] for e in per])),
+    )
+
+
 def _rule_totals(per: list[dict[str, Any]]) -> str:
     """One rule over its seeds: seeds meeting each target, total counts, mean gaps."""
     n = len(per)
-    both = ("vs_ps", "vs_simultaneous")
-    point = sum(all(e[k]["worse_significant"] == 0 for k in both) for e in per)
-    family = sum(all(e[k]["worse_familywise"] == 0 for k in both) for e in per)
+    family, point = criterion(per)[:2]
     ps_point = sum(e["vs_ps"]["worse_significant"] for e in per)
     ps_family = sum(e["vs_ps"]["worse_familywise"] for e in per)
     sim_point = sum(e["vs_simultaneous"]["worse_significant"] for e in per)

@@ -374,6 +374,8 @@ def test_seed_lines_count_the_seeds_meeting_each_target_and_the_totals_by_hand()
     assert "- 3 sure (3): 1 seeds; both targets met at every rollout by the per-rollout test on " \
         "0 of 1 seeds, by the family-wise band on 0 of 1;" in text  # fmt: skip
     assert "- The default is `--robust-sure 2` (`RobustConfig.n_sure`;" in text
+    # On seed 0, the one both rules ran, rule 2 meets both targets family-wise, rule 3 not.
+    assert "on the seeds every rule ran (0): 2 sure, block 3 while falling (2); 3 sure (3)." in text
     # One command line per rule with the seeds it ran.
     assert (
         "- `c2 --seed S --out` for S = 0, 1" in text and "- `c3 --seed S --out` for S = 0" in text
@@ -447,6 +449,9 @@ def test_seed_lines_keep_rules_apart_by_their_late_chance():
     assert f"| {late}improving (2, 3) | 0 | 1 (0) | +5 |" in text
     assert "- 2 sure, block 3 while falling (2): 2 seeds;" in text
     assert f"- {late}improving (2, 3): 1 seeds;" in text
+    # Both meet the targets family-wise and per rollout on seed 0 with 1 rollout behind; the
+    # unset rule's mean gap over its two entries of seed 0, (1 + 2) / 2, is below 5.
+    assert f"ran (0): 2 sure, block 3 while falling (2); {late}improving (2, 3)." in text
 
 
 def test_block_lines_render_each_curve_and_the_ranges_over_seeds_by_hand():
