@@ -434,8 +434,8 @@ def test_step_adaptation_sentence_compares_each_row_with_its_twin_without_it():
 def test_seed_lines_keep_rules_apart_by_their_late_chance():
     from coachlab.bench.teaching_doc import _seed_lines
 
-    def entry(until, gap):
-        e = {"n_sure": 2, "seed": 0, "commands": ["c"], "gap_ps": gap, "gap_simultaneous": 0.0,
+    def entry(until, gap, seed=0):
+        e = {"n_sure": 2, "seed": seed, "commands": ["c"], "gap_ps": gap, "gap_simultaneous": 0.0,
              "vs_ps": {"worse_significant": 1, "worse_familywise": 0},
              "vs_simultaneous": {"worse_significant": 0, "worse_familywise": 0},
              "final": {k: [0.0, 0.0] for k in ("robust 0", "robust 0.4", "pibb-cma",
@@ -443,14 +443,14 @@ def test_seed_lines_keep_rules_apart_by_their_late_chance():
         return e if until == "absent" else {**e, "chance_until": until}
 
     # Stored before the option (no key) and unset are one rule; 3 another, listed after it.
-    text = "\n".join(_seed_lines([entry(3, 5.0), entry("absent", 1.0), entry(None, 2.0)]))
+    text = "\n".join(_seed_lines([entry(3, 5.0), entry("absent", 1.0, 1), entry(None, 2.0)]))
     late = "2 sure, block 3 while falling, the taught stream's chance after 3 blocks only while "
-    assert text.index("| 2 sure, block 3 while falling (2) | 0 |") < text.index(late)
+    assert text.index("| 2 sure, block 3 while falling (2) | 1 |") < text.index(late)
     assert f"| {late}improving (2, 3) | 0 | 1 (0) | +5 |" in text
     assert "- 2 sure, block 3 while falling (2): 2 seeds;" in text
     assert f"- {late}improving (2, 3): 1 seeds;" in text
-    # Both meet the targets family-wise and per rollout on seed 0 with 1 rollout behind; the
-    # unset rule's mean gap over its two entries of seed 0, (1 + 2) / 2, is below 5.
+    # On seed 0, the one both ran, both meet the targets family-wise and per rollout with 1
+    # rollout behind per rollout and none family-wise; the unset rule's gap there, 2, is below 5.
     assert f"ran (0): 2 sure, block 3 while falling (2); {late}improving (2, 3)." in text
 
 
