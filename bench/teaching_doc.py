@@ -808,10 +808,13 @@ def _seed_lines(entries: list[dict[str, Any]], delayed: dict[str, Any] | None = 
             + "; ".join(_rule_label(per[0]) for per in ranked)
             + "."
         )
+    until = _ROBUST.chance_until
     lines.append(
         f"- The default is `--robust-sure {_ROBUST.n_sure}` (`RobustConfig.n_sure`; "
         "learners/robust.py gives the criterion, first the seeds on which both targets hold "
-        "under the family-wise band)."
+        "under the family-wise band) with `--robust-chance-until` "
+        + ("unset" if until is None else str(until))
+        + " (`RobustConfig.chance_until`, which says why)."
     )
     if delayed:
         lines += _delayed_lines(delayed)

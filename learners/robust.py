@@ -121,7 +121,16 @@ class RobustConfig:
     it is improving; None: always (the rule as measured above). A stream that does not run
     does not change, so a flat pupil refused his chance stays refused and the run goes on as
     policy search; a good teacher's pupil that fell behind a lucky PS block keeps it while its
-    costs fall. ``coachlab experiment --robust-chance-until``."""
+    costs fall. ``coachlab experiment --robust-chance-until``. With ``n_sure`` >= 2 every value
+    up to 3 is the same rule (the taught stream can first be behind after 3 blocks). Over
+    master seeds 0-9 (docs/reproduction.md, the per-seed table, criterion fixed before the
+    runs) 3 ranks first and 10 below unset: 3 takes the laggard's chance away at eta = 0.4
+    (the block table) and lowers the mean gap to PI^BB-CMA on every seed, and meets both
+    targets family-wise on one seed more, but puts more rollouts behind in total, and its
+    lead is that one seed. It is not the default yet: a default that changes what `robust`
+    computes needs stored live sessions and stored experiment specs to keep the rule they ran
+    (a session option as ``normalised_model``, a legacy value in ``spec_from_dict``, a way to
+    ask the CLI for the old rule), and the headless entries of docs/reproduction.md re-run."""
 
     def __post_init__(self) -> None:
         if self.chance_until is not None and self.chance_until < 0:

@@ -374,6 +374,7 @@ def test_seed_lines_count_the_seeds_meeting_each_target_and_the_totals_by_hand()
     assert "- 3 sure (3): 1 seeds; both targets met at every rollout by the per-rollout test on " \
         "0 of 1 seeds, by the family-wise band on 0 of 1;" in text  # fmt: skip
     assert "- The default is `--robust-sure 2` (`RobustConfig.n_sure`;" in text
+    assert "band) with `--robust-chance-until` unset (`RobustConfig.chance_until`," in text
     # On seed 0, the one both rules ran, rule 2 meets both targets family-wise, rule 3 not.
     assert "on the seeds every rule ran (0): 2 sure, block 3 while falling (2); 3 sure (3)." in text
     # One command line per rule with the seeds it ran.
