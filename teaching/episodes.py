@@ -81,6 +81,7 @@ def run_batch(
     inputs: Inputs | None = None,
     max_steps: int | None = None,
     backend: str | None = None,
+    starts: FloatArray | None = None,
 ) -> EpisodeBatch:
     """Run one rollout per row.
 
@@ -96,6 +97,8 @@ def run_batch(
         max_steps: Horizon override (defaults to the task's).
         backend: "auto" (compiled kernel where available), "numpy" or "numba"; None reads the
             ``COACHLAB_KERNEL`` environment variable (default "auto").
+        starts: ``(n_rows, n_state)`` start states; None draws them from the task's start
+            distribution with ``rng`` (as :meth:`Rollout.start`).
 
     Returns:
         Costs, lengths, failure flags and feedback counts per row.
@@ -109,7 +112,7 @@ def run_batch(
     horizon = spec.max_steps if max_steps is None else max_steps
     weights = coach.theta if coach is not None else theta
     n_rows = weights.shape[0]
-    rollout = Rollout.start(task, n_rows, rng)
+    rollout = Rollout.start(task, n_rows, rng) if starts is None else Rollout.at(task, starts)
     draws = TeacherDraws.draw(rng, horizon, n_rows, spec.n_action) if teacher is not None else None
     if coach is not None:
         coach.reset_history()

@@ -96,7 +96,13 @@ class Rollout:
     @classmethod
     def start(cls, task: Task, n_rows: int, rng: np.random.Generator | None) -> Rollout:
         """Fresh rollouts from the task's start distribution."""
-        states = np.ascontiguousarray(task.reset(n_rows, rng=rng), dtype=np.float64)
+        return cls.at(task, task.reset(n_rows, rng=rng))
+
+    @classmethod
+    def at(cls, task: Task, starts: FloatArray) -> Rollout:
+        """Fresh rollouts from given start states ``(n_rows, n_state)`` (copied)."""
+        states = np.ascontiguousarray(starts, dtype=np.float64).copy()
+        n_rows = states.shape[0]
         return cls(
             states,
             np.zeros(n_rows),

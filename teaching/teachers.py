@@ -96,16 +96,34 @@ def run_policy(
     An RBF policy runs as a batch of rollouts with its weights (the compiled loop where numba
     is installed; the same bits as the step loop below, which any other policy runs).
     """
+    return costs_from(task, grid, policy, task.reset(n_starts, rng=rng))
+
+
+def costs_from(
+    task: Task,
+    grid: RBFGrid,
+    policy: TeacherPolicy,
+    starts: FloatArray,
+    max_steps: int | None = None,
+) -> FloatArray:
+    """Episode costs ``(n_starts,)`` of ``policy`` acting alone from given start states.
+
+    The rollouts of :func:`run_policy` from ``starts`` ``(n_starts, n_state)`` instead of drawn
+    ones (e.g. the starts of a live session's episodes), over ``max_steps`` steps (None: the
+    task's horizon).
+    """
+    n_starts = starts.shape[0]
+    horizon = task.spec.max_steps if max_steps is None else max_steps
     if isinstance(policy, RBFTeacher):
         weights = np.repeat(policy.theta[None], n_starts, axis=0)
-        return run_batch(task, grid, weights, rng=rng).costs
-    spec = task.spec
-    states = task.reset(n_starts, rng=rng)
+        unused = np.random.default_rng(0)  # no teacher, given starts: nothing is drawn
+        return run_batch(task, grid, weights, rng=unused, starts=starts, max_steps=horizon).costs
+    states = np.array(starts, dtype=np.float64)
     total = np.zeros(n_starts)
     n_steps = np.zeros(n_starts, dtype=np.int64)
     failed = np.zeros(n_starts, dtype=bool)
     active = np.ones(n_starts, dtype=bool)
-    for _ in range(spec.max_steps):
+    for _ in range(horizon):
         obs = task.observe(states)
         actions = policy(obs, grid(obs))
         total += np.where(active, task.step_cost(states, actions), 0.0)
@@ -116,9 +134,7 @@ def run_policy(
         active &= ~newly
         if not active.any():
             break
-    costs = finish(
-        task, total, states, n_steps, failed, np.zeros(n_starts, np.int64), spec.max_steps
-    )
+    costs = finish(task, total, states, n_steps, failed, np.zeros(n_starts, np.int64), horizon)
     return costs.costs
 
 

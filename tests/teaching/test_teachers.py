@@ -53,3 +53,25 @@ def test_every_shipped_teacher_records_its_recipe_and_own_cost(path: Path) -> No
     policy = t.rbf_teacher(np.asarray(data["theta"]), task)
     costs = t.run_policy(task, grid, policy, t.N_EVAL_STARTS, np.random.default_rng(t.EVAL_SEED))
     assert float(np.mean(costs)) == pytest.approx(data["cost"], rel=1e-9)
+
+
+def test_costs_from_given_starts_are_a_plain_step_loop_from_them() -> None:
+    # The pendulum's cost is the sum of -(theta / pi)^4 over its 500 steps (no failure); here
+    # a random RBF policy and the expert from three hand-picked starts, against a loop written
+    # out with the task's step, clipped linear action and that cost.
+    task = make("pendulum")
+    grid = RBFGrid.for_task(task.spec)
+    low, high = task.spec.action_bounds
+    starts = np.array([[0.05, 0.0], [-0.08, 0.0], [3.0, 1.0]])
+    theta = np.random.default_rng(5).normal(0.0, 1.5, (grid.n_features, 1))
+    expert = t.load_teacher("pendulum")[0]
+    for policy in (t.rbf_teacher(theta, task), expert):
+        states, expected = starts.copy(), np.zeros(3)
+        for _ in range(task.spec.max_steps):
+            obs = task.observe(states)
+            linear = grid(obs) @ theta
+            u = np.clip(expert(obs, grid(obs)) if policy is expert else linear, low, high)
+            expected += -((states[:, 0] / np.pi) ** 4)
+            states = task.step(states, u)
+        got = t.costs_from(task, grid, policy, starts)
+        np.testing.assert_allclose(got, expected, rtol=1e-9)
