@@ -973,7 +973,8 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         "its teacher wants more advice and the rate limit drops a larger share.",
         "",
     ]
-    return lines + _step_adaptation_lines(profile["rows"])
+    rows = profile["rows"]
+    return lines + _step_adaptation_lines(rows) + _frozen_lines(rows) + _sweep_lines(rows)
 
 
 #: Profile rows with step adaptation (the session default) and their twins without it.
@@ -1015,6 +1016,182 @@ def _step_adaptation_lines(rows: list[dict[str, Any]]) -> list[str]:
         "per condition (`params: {step_adaptation: false}`).",
         "",
     ]
+
+
+#: Profile rows whose frozen pupils are shown seed by seed (prefixes of their variant names):
+#: the calibrated session default (as the live benchmark's calibrated sessions run) and the
+#: delay sweep (:data:`coachlab.bench.teaching_profile.SWEEP`).
+FROZEN_ROWS = ("session default, calibrated credit", "delay sweep")
+
+
+def frozen_entry(run: dict[str, Any], reference: float) -> dict[str, Any]:
+    """One profile run's taught episodes against its frozen pupils and the teacher.
+
+    Per episode of ``run``: the taught cost (the teacher pressing), the frozen cost (the
+    weights the episode started with, alone from its start) and the teacher's own cost from
+    that start; ``reference`` is the teacher's mean cost, the success threshold.
+    """
+    taught, frozen = run["taught_costs"], run["frozen_costs"]
+    own = run["teacher_costs"]
+    i_taught = int(np.argmin(taught))
+    i_frozen = int(np.argmin(frozen))
+    return {
+        "n_episodes": len(taught),
+        "best_taught": taught[i_taught],
+        "teacher_at_taught": own[i_taught],
+        "frozen_at_taught": frozen[i_taught],
+        "best_frozen": frozen[i_frozen],
+        "teacher_at_frozen": own[i_frozen],
+        "frozen_alone": run["frozen_alone"],
+        "taught_reached": sum(c <= reference for c in taught),
+        "frozen_reached": sum(c <= reference for c in frozen),
+        "teacher_reached": sum(c <= reference for c in own),
+        # The pupil's shortfall from the teacher on the same start, taught and frozen (median
+        # over the second half of the session's episodes, when the swing-up is learned).
+        "taught_gap": float(np.median(np.subtract(taught, own)[len(taught) // 2 :])),
+        "frozen_gap": float(np.median(np.subtract(frozen, own)[len(frozen) // 2 :])),
+    }
+
+
+def _frozen_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [
+        r
+        for r in rows
+        if r["task"] == "pendulum"
+        and r["variant"].startswith(FROZEN_ROWS)
+        and all("frozen_costs" in x for x in r["runs"])
+        and r.get("reference") is not None
+    ]
+
+
+def _frozen_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """Seed by seed: the taught best episode against the frozen pupil (empty if not stored)."""
+    chosen = _frozen_rows(rows)
+    if not chosen:
+        return []
+    reference = chosen[0]["reference"]
+    lines = [
+        "#### Frozen pupil against taught episodes (pendulum)",
+        "",
+        "A taught episode is scored while the teacher keeps pressing (epsilon 0.6 without "
+        "decay) and every press moves the weights mid-episode. The frozen pupil is the weights "
+        "an episode started with, run alone without presses from the same start; beside each "
+        "cost the teacher's own from that start (in brackets). 'Alone' is the best frozen "
+        f"pupil's mean over the starts the teacher's own cost ({reference:.1f}, the success "
+        "threshold) is averaged over. 'Gap' is the median of pupil minus teacher on the same "
+        "start over the session's second half of episodes (positive: short of the teacher). "
+        "The last three columns count the episodes at or below the threshold.",
+        "",
+        "| variant | seed | episodes | best taught (teacher) | frozen at that start | best "
+        "frozen (teacher) | best frozen alone | gap taught | gap frozen | taught / frozen / "
+        "teacher <= threshold |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in chosen:
+        for run in row["runs"]:
+            e = frozen_entry(run, row["reference"])
+            lines.append(
+                f"| {row['variant']} | {run['seed']} | {e['n_episodes']} | "
+                f"{e['best_taught']:.1f} ({e['teacher_at_taught']:.1f}) | "
+                f"{e['frozen_at_taught']:.1f} | {e['best_frozen']:.1f} "
+                f"({e['teacher_at_frozen']:.1f}) | {e['frozen_alone']:.1f} | "
+                f"{e['taught_gap']:+.1f} | {e['frozen_gap']:+.1f} | {e['taught_reached']} / "
+                f"{e['frozen_reached']} / {e['teacher_reached']} |"
+            )
+    return lines + [""]
+
+
+def sweep_summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per delay of the sweep: seeds that reached the threshold taught / frozen, medians."""
+    out = []
+    for row in _frozen_rows(rows):
+        if not row["variant"].startswith("delay sweep"):
+            continue
+        entries = [frozen_entry(r, row["reference"]) for r in row["runs"]]
+        out.append(
+            {
+                "variant": row["variant"],
+                "n_seeds": len(entries),
+                "taught_reached": sum(e["taught_reached"] > 0 for e in entries),
+                "frozen_reached": sum(e["frozen_reached"] > 0 for e in entries),
+                "best_taught": float(np.median([e["best_taught"] for e in entries])),
+                "best_frozen": float(np.median([e["best_frozen"] for e in entries])),
+                "frozen_alone": float(np.median([e["frozen_alone"] for e in entries])),
+                "taught_gap": float(np.median([e["taught_gap"] for e in entries])),
+                "frozen_gap": float(np.median([e["frozen_gap"] for e in entries])),
+            }
+        )
+    return out
+
+
+def _sweep_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """Best cost against the teacher's delay (the profile's delay sweep; empty if not stored)."""
+    sweep = sweep_summary(rows)
+    if not sweep:
+        return []
+    lines = [
+        "#### Best cost against the teacher's delay (pendulum)",
+        "",
+        "The human-paced teacher with its delay swept (jitter +- 50 ms, none at 0 ms), credit "
+        "matched to the delay (a normal at the teacher's own median and spread, what a perfect "
+        "calibration gives; immediate at 0 ms), step adaptation on; medians over seeds. "
+        "'Seeds reaching' counts the seeds with an episode at or below the threshold, taught "
+        "and frozen.",
+        "",
+        "![best cost against the teacher's delay](results/teaching_delay_sweep.png)",
+        "",
+        "| teacher | seeds reaching, taught / frozen | best taught | best frozen | best frozen "
+        "alone | gap taught | gap frozen |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for e in sweep:
+        name = e["variant"].removeprefix("delay sweep: ")
+        lines.append(
+            f"| {name} | {e['taught_reached']} / {e['frozen_reached']} of {e['n_seeds']} | "
+            f"{e['best_taught']:.1f} | {e['best_frozen']:.1f} | {e['frozen_alone']:.1f} | "
+            f"{e['taught_gap']:+.1f} | {e['frozen_gap']:+.1f} |"
+        )
+    return lines + [""]
+
+
+#: The delay sweep's plot, next to the teaching results (linked from the sweep's table).
+SWEEP_PLOT = "teaching_delay_sweep.png"
+
+
+def plot_sweep(rows: list[dict[str, Any]], path: Path) -> bool:
+    """Best taught and best frozen cost per seed against the teacher's delay (False: no sweep).
+
+    The delay of a sweep row is its stored teacher's ``delay_ms``.
+    """
+    chosen = [r for r in _frozen_rows(rows) if r["variant"].startswith("delay sweep")]
+    if not chosen:
+        return False
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    delays = [float(r["teacher"]["delay_ms"]) for r in chosen]
+    for i, (name, key) in enumerate(
+        (("best taught", "best_taught"), ("best frozen", "best_frozen"))
+    ):
+        per = [[frozen_entry(x, r["reference"])[key] for x in r["runs"]] for r in chosen]
+        for d, costs in zip(delays, per, strict=True):
+            ax.scatter([d] * len(costs), costs, s=14, alpha=0.5, color=f"C{i}")
+        medians = [float(np.median(c)) for c in per]
+        ax.plot(
+            delays, medians, marker="os"[i], color=f"C{i}", label=f"{name} (median; dots: seeds)"
+        )
+    ax.axhline(chosen[0]["reference"], color="k", ls="--", lw=0.8, label="teacher's own cost")
+    ax.set_xlabel("teacher's reaction delay [ms] (credit matched to it)")
+    ax.set_ylabel("episode cost (lower is better)")
+    ax.set_title("pendulum, COACH, 2 simulated minutes, virtual clock")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return True
 
 
 def _policy_alone(runs: list[dict[str, Any]]) -> str:
@@ -1191,6 +1368,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.headless is not None or args.spread or args.seed_run:
         args.results.write_text(json.dumps(data, indent=1))
     args.doc.write_text(rewrite(args.doc.read_text(), render(data)))
+    if "profile" in data:
+        plot_sweep(data["profile"]["rows"], args.results.with_name(SWEEP_PLOT))
 
 
 if __name__ == "__main__":

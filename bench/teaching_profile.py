@@ -25,7 +25,7 @@ import argparse
 import heapq
 import json
 import statistics
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,9 @@ import numpy as np
 
 from coachlab.bench.teaching import HUMAN, calibration_delays, scaled, scaled_window, success
 from coachlab.learners.delay import estimate_delay
+from coachlab.learners.features import RBFGrid
 from coachlab.learners.policy import dot_features
+from coachlab.teaching.episodes import run_batch
 from coachlab.teaching.events import (
     Control,
     EpisodeEnded,
@@ -46,7 +48,13 @@ from coachlab.teaching.events import (
 )
 from coachlab.teaching.live_teacher import KeyPress, LiveTeacher, LiveTeacherConfig
 from coachlab.teaching.session import SessionConfig, TeachingSession
-from coachlab.teaching.teachers import policy_cost, rbf_teacher, teacher_cost
+from coachlab.teaching.teachers import (
+    costs_from,
+    load_teacher,
+    policy_cost,
+    rbf_teacher,
+    teacher_cost,
+)
 
 
 @dataclass(frozen=True)
@@ -67,6 +75,30 @@ class Variant:
     latency_ms: float = 0.0
     """Wall-clock time from the frame shown at a press to the key's arrival at the session
     beyond the press itself (a network's frame-to-screen plus key-to-server way)."""
+    matched: bool = False
+    """Credit from the teacher's own delay law (median ``delay_ms``, spread ``jitter_ms`` /
+    sqrt 3, the standard deviation of its uniform jitter): what a perfect calibration gives,
+    also below the 100 ms a calibration rejects as anticipations (the delay sweep)."""
+
+
+#: The teacher's delays of the delay sweep [ms] (0: no delay, immediate credit).
+SWEEP_DELAYS_MS = (0.0, 100.0, 200.0, 300.0)
+#: Prefix of the delay sweep's variant names (``bench.teaching_doc`` finds its rows by it).
+SWEEP = "delay sweep"
+
+
+def sweep_variant(delay_ms: float) -> Variant:
+    """The delay sweep's case at ``delay_ms`` (step adaptation on, the session default).
+
+    The human-paced teacher's jitter (none at 0 ms) and credit matched to its delay law
+    (:attr:`Variant.matched`; immediate credit at 0 ms).
+    """
+    jitter = min(HUMAN.jitter_ms, delay_ms)
+    teacher = {"delay_ms": delay_ms, "jitter_ms": jitter}
+    name = f"{SWEEP}: teacher delay {delay_ms:.0f} +- {jitter:.0f} ms"
+    if delay_ms == 0.0:
+        return Variant(name + ", immediate credit", {"immediate_credit": True}, teacher)
+    return Variant(name + ", credit matched to it", teacher=teacher, matched=True)
 
 
 #: What is profiled: the paper's COACH step against the normalised human model at human pace;
@@ -117,6 +149,7 @@ VARIANTS: dict[str, tuple[Variant, ...]] = {
         Variant("calibrated, beta = 0.1", {"beta": 0.1}, calibrated=True),
         Variant("calibrated, teacher with the paper's epsilon decay x 0.95 per episode",
                 teacher={"epsilon_decay": 0.95}, calibrated=True),
+        *(sweep_variant(d) for d in SWEEP_DELAYS_MS),
     ),
 }  # fmt: skip
 
@@ -169,9 +202,13 @@ def run_virtual(
     alphas: list[float] = []
     n_pushed = 0
     delays: dict[int, int] = {}
+    # Each episode's start state and the weights it started with (the frozen pupil's).
+    starts: list[tuple[np.ndarray, np.ndarray]] = []
     shown = session.frame_id
     for k in range(int(round(minutes * 60.0 / dt / speed))):
         now = k * dt
+        if session.step == 0 and len(starts) == session.i_episode:
+            starts.append((session.state, np.array(session._episode.theta_start)))
         while due and due[0][0] <= now:
             at, order, press = heapq.heappop(due)
             frame_id = press.seen_frame_id if judged_frame else shown
@@ -208,12 +245,47 @@ def run_virtual(
     return {
         "episodes": episodes,
         "policy_cost": alone,
+        **frozen_scores(session, starts[: len(episodes)]),
         "n_presses": n_presses,
         "n_dropped": live.n_dropped,
         "presses_per_s": n_presses / (minutes * 60.0),
         "median_action_change": statistics.median(changes) if changes else None,
         "median_alpha": statistics.median(alphas) if alphas else None,
         "delay_steps": {str(d): n for d, n in sorted(delays.items())},
+    }
+
+
+def frozen_scores(
+    session: TeachingSession, starts: list[tuple[np.ndarray, np.ndarray]]
+) -> dict[str, Any]:
+    """The frozen pupil: each episode's starting weights run alone from its start state.
+
+    A taught episode's cost is scored while the teacher keeps pressing and every press moves
+    the weights mid-episode; the frozen cost is what the weights the episode started with do
+    without presses from the same start, and the teacher's cost is the teacher's own from that
+    start. ``frozen_alone`` is the frozen pupil with the lowest frozen cost judged as the
+    teacher's own cost is (:func:`policy_cost`: its mean over the evaluation starts).
+
+    Args:
+        session: The session after teaching (its task and feature grid are used).
+        starts: Per finished episode, its start state ``(n_state,)`` and starting weights
+            ``(n_features, n_action)``.
+    """
+    if not starts:
+        return {"frozen_costs": [], "teacher_costs": [], "frozen_alone": None}
+    task, grid = session.task, session._grid
+    states = np.stack([s for s, _ in starts])
+    thetas = np.stack([t for _, t in starts])
+    horizon = session._horizon
+    unused = np.random.default_rng(0)  # no teacher, given starts: nothing is drawn
+    frozen = run_batch(task, grid, thetas, rng=unused, starts=states, max_steps=horizon).costs
+    teacher, _ = load_teacher(task.spec.name)
+    own = costs_from(task, RBFGrid.for_task(task.spec), teacher, states, horizon)
+    best = rbf_teacher(thetas[int(np.argmin(frozen))], task)
+    return {
+        "frozen_costs": [float(c) for c in frozen],
+        "teacher_costs": [float(c) for c in own],
+        "frozen_alone": policy_cost(task, grid, best),
     }
 
 
@@ -230,6 +302,9 @@ def profile(task: str, seeds: list[int], minutes: float) -> list[dict[str, Any]]
                 est = estimate_delay(np.array(calibration_delays(human, seed)))
                 overrides["delay_median"] = est.median_s / variant.speed
                 overrides["delay_spread"] = est.spread_s / variant.speed
+            elif variant.matched:
+                overrides["delay_median"] = human.delay_ms / 1000.0 / variant.speed
+                overrides["delay_spread"] = human.jitter_ms / 1000.0 / np.sqrt(3.0) / variant.speed
             else:  # the default window in the scaled teacher's wall-clock time, as live
                 for name, value in scaled_window(variant.speed).items():
                     overrides.setdefault(name, value)
@@ -253,10 +328,17 @@ def profile(task: str, seeds: list[int], minutes: float) -> list[dict[str, Any]]
                 None,
             )
             best = min(e["cost"] for e in r["episodes"])
-            runs.append({"seed": seed, "minutes_to_full": first, "best_cost": best, **r})
+            taught = [e["cost"] for e in r["episodes"]]
+            runs.append(
+                {"seed": seed, "minutes_to_full": first, "best_cost": best, **r,
+                 "taught_costs": taught}
+            )  # fmt: skip
             del runs[-1]["episodes"]
             print(f"{task} {variant.name} seed {seed}: {first} min, best {best:.0f}", flush=True)
-        rows.append({"task": task, "variant": variant.name, "minutes": minutes, "runs": runs})
+        rows.append(
+            {"task": task, "variant": variant.name, "minutes": minutes, "reference": reference,
+             "teacher": asdict(replace(HUMAN, **variant.teacher)), "runs": runs}
+        )  # fmt: skip
     return rows
 
 

@@ -99,6 +99,29 @@ def test_profile_drives_the_session_on_a_virtual_clock():
     assert run_virtual(config, HUMAN, 0.2, seed=0) == a  # a virtual clock: deterministic
 
 
+def test_frozen_pupil_is_the_taught_episode_when_nothing_is_pressed():
+    from dataclasses import replace
+
+    from coachlab.bench.teaching_profile import run_virtual
+    from coachlab.teaching.session import SessionConfig
+
+    # A teacher that never advises: every episode runs its starting weights untouched, so the
+    # frozen pupil from the episode's start is the taught episode, to the bit.
+    config = SessionConfig(task="pendulum", seed=3, max_steps=100)
+    quiet = run_virtual(config, replace(HUMAN, epsilon0=0.0), 0.2, seed=3)
+    # 600 steps of 100-step episodes: the sixth ends at the last step.
+    assert quiet["n_presses"] == 0 and len(quiet["episodes"]) == 6
+    assert quiet["frozen_costs"] == [e["cost"] for e in quiet["episodes"]]
+    # The teacher's own swing-up from those starts: well below zero (the untaught pupil's
+    # zero voltage never leaves the bottom, where -(theta / pi)^4 is about -1e-6 per step).
+    assert all(c < -10.0 for c in quiet["teacher_costs"])
+    assert all(-1e-3 < c <= 0.0 for c in quiet["frozen_costs"])
+    # Taught, the presses move the weights: the later episodes start from other weights.
+    taught = run_virtual(config, HUMAN, 0.2, seed=3)
+    assert taught["n_presses"] > 0 and taught["frozen_costs"][1:] != quiet["frozen_costs"][1:]
+    assert taught["frozen_costs"][0] == quiet["frozen_costs"][0]  # both start from zero
+
+
 def test_profile_merge_keeps_the_other_tasks_rows_and_their_command(tmp_path, monkeypatch):
     import json
 

@@ -423,3 +423,51 @@ def test_step_adaptation_sentence_compares_each_row_with_its_twin_without_it():
     assert "at speed 4 from -412 to -247" in text
     assert "100 ms after the press from -420 to -190" in text  # median of -226, -155
     assert _step_adaptation_lines(rows[:3]) == []  # a twin missing: no sentence
+
+
+def _frozen_run(seed: int = 0) -> dict:
+    return {"seed": seed, "taught_costs": [-10.0, -440.0, -447.0, -430.0],
+            "frozen_costs": [-5.0, -446.0, -441.0, -445.0],
+            "teacher_costs": [-446.0, -445.0, -447.0, -444.0], "frozen_alone": -443.0,
+            "minutes_to_full": 0.5, "best_cost": -447.0, "n_presses": 1, "n_dropped": 0,
+            "presses_per_s": 1.0, "median_action_change": 0.1, "median_alpha": 0.5,
+            "policy_cost": -440.0}  # fmt: skip
+
+
+def test_frozen_entry_sets_each_taught_episode_beside_its_frozen_pupil_and_teacher():
+    from coachlab.bench.teaching_doc import frozen_entry
+
+    e = frozen_entry(_frozen_run(), -445.8)
+    # Best taught: episode 2 (-447; teacher -447 there, its frozen weights -441 there).
+    assert (e["best_taught"], e["teacher_at_taught"], e["frozen_at_taught"]) == (-447, -447, -441)
+    # Best frozen: episode 1 (-446; teacher -445 there).
+    assert (e["best_frozen"], e["teacher_at_frozen"], e["frozen_alone"]) == (-446, -445, -443)
+    # At or below -445.8: taught -447; frozen -446; teacher -446 and -447.
+    assert (e["taught_reached"], e["frozen_reached"], e["teacher_reached"]) == (1, 1, 2)
+    # Second half (episodes 2, 3): taught - teacher = 0, 14 -> 7; frozen - teacher = 6, -1.
+    assert (e["taught_gap"], e["frozen_gap"]) == (7.0, 2.5)
+
+
+def test_sweep_rows_render_and_plot_against_the_teachers_delay(tmp_path):
+    from coachlab.bench.teaching_doc import _frozen_lines, _sweep_lines, plot_sweep
+
+    rows = [
+        {"task": "pendulum", "variant": f"delay sweep: teacher delay {d} ms", "reference": -445.8,
+         "teacher": {"delay_ms": float(d)}, "runs": [_frozen_run(0), _frozen_run(1)]}
+        for d in (0, 300)
+    ]  # fmt: skip
+    other = {"task": "pendulum", "variant": "something else", "reference": -445.8,
+             "runs": [_frozen_run()]}  # fmt: skip
+    sweep = _sweep_lines([*rows, other])
+    assert sum(line.startswith("| teacher delay") for line in sweep) == 2
+    # Both seeds reach taught and frozen; medians of two equal runs are the run's own values.
+    assert "| teacher delay 300 ms | 2 / 2 of 2 | -447.0 | -446.0 | -443.0 | +7.0 | +2.5 |" in sweep
+    frozen = _frozen_lines([*rows, other])
+    assert (
+        "| delay sweep: teacher delay 0 ms | 1 | 4 | -447.0 (-447.0) | -441.0 | -446.0 "
+        "(-445.0) | -443.0 | +7.0 | +2.5 | 1 / 1 / 2 |" in frozen
+    )
+    assert not any("something else" in line for line in frozen)
+    assert plot_sweep(rows, tmp_path / "sweep.png") and (tmp_path / "sweep.png").stat().st_size
+    assert not plot_sweep([other], tmp_path / "none.png") and not (tmp_path / "none.png").exists()
+    assert _sweep_lines([other]) == [] == _frozen_lines([{**other, "reference": None}])
