@@ -361,8 +361,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     stored = json.loads(args.out.read_text()) if args.out.exists() else {}
     key = ",".join(tasks) + ("" if args.speed == 4.0 else f"@speed {args.speed:g}")
     before = stored.get("live", {}).get(key) if args.merge else None
+    # A teacher field newer than the stored sessions had its default when they ran.
     if before is not None and (
-        before["speed"] != args.speed or before["teacher"] != HUMAN.__dict__
+        before["speed"] != args.speed
+        or {**LiveTeacherConfig().__dict__, **before["teacher"]} != HUMAN.__dict__
     ):
         p.error("--merge needs the stored sessions' speed and teacher")
     commands, sessions = merge(before, results, command)

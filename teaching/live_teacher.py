@@ -53,6 +53,10 @@ class LiveTeacherConfig:
     """How long a key is held before its key-up [ms]."""
     teacher: str = "auto"
     """Teacher policy: auto, rbf or expert (see ``coachlab.teaching.teachers.load_teacher``)."""
+    tolerance: float = 0.0
+    """Perception tolerance [action units]: no press on an action dimension where
+    |P_teacher(s) - P(s)| <= this (a person cannot see a tiny difference). 0 is the paper's
+    teacher (eq. 12), which presses on any difference; not part of the benchmark's teacher."""
 
     def __post_init__(self) -> None:
         for name in ("eta", "epsilon0"):
@@ -64,6 +68,8 @@ class LiveTeacherConfig:
             raise ValueError("need 0 <= jitter_ms <= delay_ms")
         if self.max_rate <= 0:
             raise ValueError(f"max_rate must be positive, got {self.max_rate}")
+        if self.tolerance < 0:
+            raise ValueError(f"tolerance must be >= 0, got {self.tolerance}")
         if not 0 < self.hold_ms * 1e-3 < 1 / self.max_rate:
             raise ValueError("hold_ms must be positive and shorter than 1 / max_rate")
 
@@ -180,6 +186,9 @@ class LiveTeacher:
         given = np.zeros(1)  # the advice is given (decided above); eq. 12-13 give h and its flip
         h = advice(teacher, learner, 1.0, self.config.eta, given, flip_u)[0]
         truthful = advice(teacher, learner, 1.0, 0.0, given, flip_u)[0]
+        if self.config.tolerance > 0.0:
+            seen = np.abs(teacher - learner)[0] > self.config.tolerance
+            h, truthful = np.where(seen, h, 0.0), np.where(seen, truthful, 0.0)
         self.n_mistakes += int(np.count_nonzero(h != truthful))
         if not np.any(h):
             return []

@@ -215,3 +215,24 @@ def test_simulated_teacher_improves_a_live_policy(server):
     first, last = np.mean(report.costs[:3]), np.mean(report.costs[-5:])
     # Cart-pole cost is sum(|x| - 1): lower = balanced longer.
     assert last < first - 30, f"no improvement: {report.costs}"
+
+
+def test_perception_tolerance_skips_only_differences_it_cannot_see():
+    state = [0.0, 0.0, 0.05, 0.0]
+    frame = {"frame_id": 5, "episode": 0, "step": 5, "state": state}
+    frame |= {"mode": "teach", "phase": "coach", "paused": False, "finished": False}
+
+    def presses(tolerance: float, offset: float) -> list:
+        config = LiveTeacherConfig(epsilon0=1.0, delay_ms=0, jitter_ms=0, tolerance=tolerance)
+        teacher = LiveTeacher("cartpole", config, rng=np.random.default_rng(0))
+        action = float(teacher.teacher_action(np.array(state))[0]) + offset
+        return teacher.on_state({**frame, "action": [action]}, now=0.0)
+
+    # The learner's action 0.3 N above the teacher's: seen at tolerance 0 (the paper's teacher)
+    # and 0.2, not at 0.5; 0.7 N off is seen at 0.5 too, as a press to the left (h = -1).
+    assert len(presses(0.0, 0.3)) == 2 and len(presses(0.2, 0.3)) == 2
+    assert presses(0.5, 0.3) == []
+    assert [p.key for p in presses(0.5, 0.7)] == ["ArrowLeft", "ArrowLeft"]
+    assert LiveTeacherConfig().tolerance == 0.0
+    with pytest.raises(ValueError, match="tolerance"):
+        LiveTeacherConfig(tolerance=-0.1)
