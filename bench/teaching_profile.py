@@ -289,11 +289,18 @@ def frozen_scores(
     }
 
 
-def profile(task: str, seeds: list[int], minutes: float) -> list[dict[str, Any]]:
-    """Every variant of ``task`` over ``seeds`` (COACH, eta = 0, the human-paced teacher)."""
+def profile(
+    task: str, seeds: list[int], minutes: float, only: str | None = None
+) -> list[dict[str, Any]]:
+    """Every variant of ``task`` over ``seeds`` (COACH, eta = 0, the human-paced teacher).
+
+    ``only``: just the variants whose name starts with it.
+    """
     reference = teacher_cost(task) if task == "pendulum" else None
     rows = []
     for variant in VARIANTS[task]:
+        if only is not None and not variant.name.startswith(only):
+            continue
         runs = []
         for seed in seeds:
             human = replace(HUMAN, **variant.teacher)
@@ -358,28 +365,44 @@ def main(argv: list[str] | None = None) -> None:
         "--merge", action="store_true", help="keep the stored rows of the tasks not profiled now"
     )
     p.add_argument(
+        "--only",
+        help="profile just the variants whose name starts with this (needs --merge: the other "
+        "stored rows are kept, these replaced or added)",
+    )
+    p.add_argument(
         "--out",
         type=Path,
         default=Path("docs/results/teaching.json"),
         help="the teaching results JSON the profile is stored in (under 'profile')",
     )
     args = p.parse_args(argv)
+    if args.only is not None and not args.merge:
+        p.error("--only needs --merge")
     minutes = {"cartpole": 3.0, "pendulum": 2.0}
     tasks = args.tasks.split(",")
     rows = []
     for task in tasks:
-        rows += profile(task, list(range(args.seeds)), minutes.get(task, 3.0))
+        rows += profile(task, list(range(args.seeds)), minutes.get(task, 3.0), args.only)
     stored = json.loads(args.out.read_text()) if args.out.exists() else {}
     command = f"python -m coachlab.bench.teaching_profile --seeds {args.seeds} --tasks {args.tasks}"
+    if args.only is not None:
+        command += f" --only {json.dumps(args.only)}"
     commands = [command + (" --merge" if args.merge else "")]
     old = stored.get("profile")
     if args.merge and old is not None:
-        kept = [r for r in old["rows"] if r["task"] not in tasks]
-        # Commands that profiled the kept tasks stay on record, in the order they ran (this
+        if args.only is None:
+            kept = [r for r in old["rows"] if r["task"] not in tasks]
+            merged = kept + rows
+        else:  # the stored rows in their order, these replacing theirs or appended
+            fresh = {(r["task"], r["variant"]): r for r in rows}
+            kept = [r for r in old["rows"] if (r["task"], r["variant"]) not in fresh]
+            merged = [fresh.pop((r["task"], r["variant"]), r) for r in old["rows"]]
+            merged += fresh.values()
+        # Commands that profiled the kept rows stay on record, in the order they ran (this
         # command once: its earlier run's rows are replaced by this one's).
         earlier = [c for c in old.get("commands", [old["command"]]) if kept and c != commands[0]]
         commands = earlier + commands
-        rows = kept + rows
+        rows = merged
     stored["profile"] = {"command": " and ".join(commands), "commands": commands, "rows": rows}
     args.out.write_text(json.dumps(stored, indent=1))
 

@@ -127,7 +127,7 @@ def test_profile_merge_keeps_the_other_tasks_rows_and_their_command(tmp_path, mo
 
     from coachlab.bench import teaching_profile
 
-    def fake(task, seeds, minutes):
+    def fake(task, seeds, minutes, only=None):
         return [{"task": task, "variant": "new", "minutes": minutes, "runs": []}]
 
     monkeypatch.setattr(teaching_profile, "profile", fake)
@@ -150,6 +150,34 @@ def test_profile_merge_keeps_the_other_tasks_rows_and_their_command(tmp_path, mo
     # Without --merge the profile is replaced whole.
     teaching_profile.main(["--tasks", "b", "--seeds", "1", "--out", str(out)])
     assert [r["task"] for r in json.loads(out.read_text())["profile"]["rows"]] == ["b"]
+
+
+def test_profile_only_replaces_its_variants_rows_in_place_and_appends_new_ones(
+    tmp_path, monkeypatch
+):
+    import json
+
+    from coachlab.bench import teaching_profile
+
+    def fake(task, seeds, minutes, only=None):
+        names = [n for n in ("x1", "x2", "y") if n.startswith(only)]
+        return [{"task": task, "variant": n, "minutes": minutes, "runs": [1]} for n in names]
+
+    monkeypatch.setattr(teaching_profile, "profile", fake)
+    out = tmp_path / "teaching.json"
+    old_rows = [{"task": "b", "variant": v, "minutes": 1.0, "runs": []} for v in ("x1", "z")]
+    out.write_text(json.dumps({"profile": {"command": "first", "rows": old_rows}}))
+    teaching_profile.main(["--tasks", "b", "--only", "x", "--merge", "--out", str(out)])
+    prof = json.loads(out.read_text())["profile"]
+    # x1 replaced where it stood, z kept, x2 appended; y not profiled.
+    assert [(r["variant"], r["runs"]) for r in prof["rows"]] == [
+        ("x1", [1]), ("z", []), ("x2", [1])
+    ]  # fmt: skip
+    assert prof["commands"] == [
+        "first", 'python -m coachlab.bench.teaching_profile --seeds 3 --tasks b --only "x" --merge'
+    ]  # fmt: skip
+    with pytest.raises(SystemExit):
+        teaching_profile.main(["--tasks", "b", "--only", "x", "--out", str(out)])
 
 
 def test_summary_per_credit_with_the_range_of_the_seeds_that_reached():
