@@ -1024,6 +1024,11 @@ def _step_adaptation_lines(rows: list[dict[str, Any]]) -> list[str]:
 FROZEN_ROWS = ("session default, calibrated credit", "delay sweep")
 
 
+#: Episodes at the end of a profile session the pupil's gap to the teacher is taken over
+#: (3 pendulum episodes of 10 s: the last half minute).
+GAP_EPISODES = 3
+
+
 def frozen_entry(run: dict[str, Any], reference: float) -> dict[str, Any]:
     """One profile run's taught episodes against its frozen pupils and the teacher.
 
@@ -1047,9 +1052,9 @@ def frozen_entry(run: dict[str, Any], reference: float) -> dict[str, Any]:
         "frozen_reached": sum(c <= reference for c in frozen),
         "teacher_reached": sum(c <= reference for c in own),
         # The pupil's shortfall from the teacher on the same start, taught and frozen (median
-        # over the second half of the session's episodes, when the swing-up is learned).
-        "taught_gap": float(np.median(np.subtract(taught, own)[len(taught) // 2 :])),
-        "frozen_gap": float(np.median(np.subtract(frozen, own)[len(frozen) // 2 :])),
+        # over the session's last GAP_EPISODES episodes).
+        "taught_gap": float(np.median(np.subtract(taught, own)[-GAP_EPISODES:])),
+        "frozen_gap": float(np.median(np.subtract(frozen, own)[-GAP_EPISODES:])),
     }
 
 
@@ -1079,7 +1084,8 @@ def _frozen_lines(rows: list[dict[str, Any]]) -> list[str]:
         "cost the teacher's own from that start (in brackets). 'Alone' is the best frozen "
         f"pupil's mean over the starts the teacher's own cost ({reference:.1f}, the success "
         "threshold) is averaged over. 'Gap' is the median of pupil minus teacher on the same "
-        "start over the session's second half of episodes (positive: short of the teacher). "
+        f"start over the session's last {GAP_EPISODES} episodes (positive: short of the "
+        "teacher). "
         "The last three columns count the episodes at or below the threshold.",
         "",
         "| variant | seed | episodes | best taught (teacher) | frozen at that start | best "

@@ -149,6 +149,10 @@ VARIANTS: dict[str, tuple[Variant, ...]] = {
         Variant("calibrated, beta = 0.1", {"beta": 0.1}, calibrated=True),
         Variant("calibrated, teacher with the paper's epsilon decay x 0.95 per episode",
                 teacher={"epsilon_decay": 0.95}, calibrated=True),
+        Variant("calibrated, sign memory 0.1 (step adaptation before step_memory)",
+                {"step_memory": 0.1}, calibrated=True),
+        Variant("calibrated, teacher's perception tolerance 0.05 V (not the benchmark's "
+                "teacher)", teacher={"tolerance": 0.05}, calibrated=True),
         *(sweep_variant(d) for d in SWEEP_DELAYS_MS),
     ),
 }  # fmt: skip

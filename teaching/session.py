@@ -159,7 +159,7 @@ class TeachingSession:
             config.error_magnitude,
             self._credit(1.0),
             config.normalised_model,
-            StepAdaptation() if config.step_adaptation else None,
+            StepAdaptation(memory=config.step_memory) if config.step_adaptation else None,
         )
         self._coach = Coach(
             coach_config, np.zeros((1, n_features, n_action)), self._low, self._high

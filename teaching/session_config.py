@@ -20,6 +20,8 @@ MODES: tuple[Mode, ...] = ("teach", "teleop")
 #: pendulum, where it lowered the live benchmark's median best episode cost (issue 14); the
 #: other tasks were not measured with it.
 STEP_ADAPTATION_TASKS = frozenset({"pendulum"})
+#: The sign memory's rate of the sessions logged before ``step_memory`` existed (their replay).
+OLD_STEP_MEMORY = 0.1
 
 
 @dataclass(frozen=True)
@@ -86,6 +88,12 @@ class SessionConfig:
     teacher's limit cycle about a held state damps itself. None: the task's default
     (:data:`STEP_ADAPTATION_TASKS`; the stored config holds the resolved value). False (what
     sessions logged before the option ran): the paper's Alg. 3 step."""
+    step_memory: float = 0.01
+    """Rate of step adaptation's sign memory (``StepAdaptation.memory``): 0.01 averages a
+    weight's credited signs over ~100 corrections, so the runs of ~6 same-sign presses of a
+    delayed teacher's limit cycle about the pendulum's top read as flipping, not agreeing
+    (measured on the profile and the live benchmark, issue 14). 0.1: what sessions logged before
+    the option ran with (and replay)."""
     n_coach_episodes: int = 30
     """Sequential: COACH episodes before policy search (paper: 30 for real users)."""
     search_method: Method = "pibb-cma"
@@ -119,6 +127,8 @@ class SessionConfig:
             raise ValueError("immediate_credit and a calibrated delay exclude each other")
         if self.delay_median is not None:
             credit_for_delay(self.delay_median, self.delay_spread or 0.0)  # raises if invalid
+        if not 0.0 < self.step_memory <= 1.0:
+            raise ValueError(f"step_memory must be in (0, 1], got {self.step_memory}")
         if self.n_coach_episodes < 0 or self.sample_every < 1:
             raise ValueError("n_coach_episodes must be >= 0 and sample_every >= 1")
         if self.max_episodes is not None and self.max_episodes < 1:
@@ -183,6 +193,7 @@ class SessionConfig:
         values.setdefault("credit_wall_clock", False)
         values.setdefault("credit_at_shown_frame", False)
         values.setdefault("step_adaptation", False)
+        values.setdefault("step_memory", OLD_STEP_MEMORY)
         if values.get("error_magnitude") is not None:
             values["error_magnitude"] = tuple(float(e) for e in values["error_magnitude"])
         return cls(**values)

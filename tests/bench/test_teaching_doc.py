@@ -444,8 +444,8 @@ def test_frozen_entry_sets_each_taught_episode_beside_its_frozen_pupil_and_teach
     assert (e["best_frozen"], e["teacher_at_frozen"], e["frozen_alone"]) == (-446, -445, -443)
     # At or below -445.8: taught -447; frozen -446; teacher -446 and -447.
     assert (e["taught_reached"], e["frozen_reached"], e["teacher_reached"]) == (1, 1, 2)
-    # Second half (episodes 2, 3): taught - teacher = 0, 14 -> 7; frozen - teacher = 6, -1.
-    assert (e["taught_gap"], e["frozen_gap"]) == (7.0, 2.5)
+    # Last 3 episodes: taught - teacher = 5, 0, 14 -> 5; frozen - teacher = -1, 6, -1 -> -1.
+    assert (e["taught_gap"], e["frozen_gap"]) == (5.0, -1.0)
 
 
 def test_sweep_rows_render_and_plot_against_the_teachers_delay(tmp_path):
@@ -461,11 +461,11 @@ def test_sweep_rows_render_and_plot_against_the_teachers_delay(tmp_path):
     sweep = _sweep_lines([*rows, other])
     assert sum(line.startswith("| teacher delay") for line in sweep) == 2
     # Both seeds reach taught and frozen; medians of two equal runs are the run's own values.
-    assert "| teacher delay 300 ms | 2 / 2 of 2 | -447.0 | -446.0 | -443.0 | +7.0 | +2.5 |" in sweep
+    assert "| teacher delay 300 ms | 2 / 2 of 2 | -447.0 | -446.0 | -443.0 | +5.0 | -1.0 |" in sweep
     frozen = _frozen_lines([*rows, other])
     assert (
         "| delay sweep: teacher delay 0 ms | 1 | 4 | -447.0 (-447.0) | -441.0 | -446.0 "
-        "(-445.0) | -443.0 | +7.0 | +2.5 | 1 / 1 / 2 |" in frozen
+        "(-445.0) | -443.0 | +5.0 | -1.0 | 1 / 1 / 2 |" in frozen
     )
     assert not any("something else" in line for line in frozen)
     assert plot_sweep(rows, tmp_path / "sweep.png") and (tmp_path / "sweep.png").stat().st_size

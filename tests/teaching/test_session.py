@@ -617,7 +617,7 @@ def test_step_adaptation_is_off_for_stored_configs_and_replays():
     assert config.step_adaptation is True and config.to_dict()["step_adaptation"] is True
     assert SessionConfig.from_dict(config.to_dict()).step_adaptation is True
     s = TeachingSession(config)
-    assert s._coach.config.step_adaptation == StepAdaptation()
+    assert s._coach.config.step_adaptation == StepAdaptation(memory=0.01)
     rng = np.random.default_rng(2)
     feed, inputs, ended = recording(s)
 
@@ -637,3 +637,30 @@ def test_step_adaptation_is_off_for_stored_configs_and_replays():
     # Without the option the same presses give other weights.
     plain = replay(replace(config, step_adaptation=False), inputs, len(ended))
     assert not np.array_equal(plain.thetas[-1], ended[-1].theta)
+
+
+def test_step_memory_of_stored_configs_is_the_one_they_ran_with_and_replays():
+    # A pendulum session stored with step adaptation before step_memory existed ran with the
+    # sign memory's rate 0.1; new sessions get 0.01.
+    stored = SessionConfig(task="pendulum", seed=5, max_steps=60, step_memory=0.1).to_dict()
+    del stored["step_memory"]
+    old = SessionConfig.from_dict(stored)
+    assert (old.step_adaptation, old.step_memory) == (True, 0.1)
+    assert SessionConfig(task="pendulum").step_memory == 0.01
+    s = TeachingSession(SessionConfig(task="pendulum", seed=5, max_steps=60, step_memory=0.1))
+    assert s._coach.config.step_adaptation == StepAdaptation(memory=0.1)
+    rng = np.random.default_rng(7)
+    feed, inputs, ended = recording(s)
+    for _ in range(300):
+        if rng.random() < 0.3:
+            key = "ArrowRight" if rng.random() < 0.5 else "ArrowLeft"
+            feed(KeyDown(key))
+            feed(KeyUp(key))
+        feed(Tick())
+    result = replay(old, inputs, len(ended))
+    assert all(np.array_equal(a, e.theta) for a, e in zip(result.thetas, ended, strict=True))
+    # The new default's memory gives the same presses other weights.
+    new = replay(replace(old, step_memory=0.01), inputs, len(ended))
+    assert not np.array_equal(new.thetas[-1], ended[-1].theta)
+    with pytest.raises(ValueError, match="step_memory"):
+        SessionConfig(step_memory=0.0)
