@@ -190,6 +190,9 @@ class SimulatedTeacherIn(BaseModel):
     max_rate: float = Field(default=10.0, gt=0, le=50, description="Most presses per second.")
     hold_ms: float = Field(default=40.0, ge=0, le=1000, description="Key hold time [ms].")
     teacher: str = Field(default="auto", max_length=32, description="Teacher policy kind.")
+    tolerance: float = Field(
+        default=0.0, ge=0, le=100, description="Perception tolerance [action units] (0: eq. 12)."
+    )
     seed: int | None = Field(default=None, description="Seed of the teacher's randomness.")
 
 
