@@ -255,7 +255,9 @@ def render(data: dict[str, Any]) -> str:
         "(Riedmiller & Braun 1993; `CoachConfig.step_adaptation`, session option "
         "`step_adaptation`, on by default for new pendulum sessions only): each weight's step "
         "factor shrinks (x 0.5) where a correction opposes the weight's running sign of past "
-        "corrections and grows (x 1.5, at most the paper's step) where it agrees, down to 0.1. "
+        "corrections and grows (x 1.5, at most the paper's step) where it agrees, down to 0.1; "
+        "the running sign is a slow average (rate `step_memory` = 0.01 per correction since "
+        "0.2.0's second pass, 0.1 before, with which those sessions replay). "
         "The simulated teacher reacts 300 ms late, so at the top it and the pupil form a "
         "relay with a delay: runs of ~6 same-sign presses, the pupil swinging a few hundredths "
         "of a radian about the top; the adapted steps there damp that cycle.",
@@ -974,7 +976,13 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         "",
     ]
     rows = profile["rows"]
-    return lines + _step_adaptation_lines(rows) + _frozen_lines(rows) + _sweep_lines(rows)
+    return (
+        lines
+        + _step_adaptation_lines(rows)
+        + _frozen_lines(rows)
+        + _sweep_lines(rows)
+        + _limit_lines(rows)
+    )
 
 
 #: Profile rows with step adaptation (the session default) and their twins without it.
@@ -1022,6 +1030,8 @@ def _step_adaptation_lines(rows: list[dict[str, Any]]) -> list[str]:
 #: the calibrated session default (as the live benchmark's calibrated sessions run) and the
 #: delay sweep (:data:`coachlab.bench.teaching_profile.SWEEP`).
 FROZEN_ROWS = ("session default, calibrated credit", "delay sweep")
+#: The delay sweep's rows start with this (``coachlab.bench.teaching_profile.SWEEP``).
+SWEEP_NAME = FROZEN_ROWS[1]
 
 
 #: Episodes at the end of a profile session the pupil's gap to the teacher is taken over
@@ -1111,7 +1121,7 @@ def sweep_summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per delay of the sweep: seeds that reached the threshold taught / frozen, medians."""
     out = []
     for row in _frozen_rows(rows):
-        if not row["variant"].startswith("delay sweep"):
+        if not row["variant"].startswith(SWEEP_NAME):
             continue
         entries = [frozen_entry(r, row["reference"]) for r in row["runs"]]
         out.append(
@@ -1157,6 +1167,75 @@ def _sweep_lines(rows: list[dict[str, Any]]) -> list[str]:
             f"{e['best_taught']:.1f} | {e['best_frozen']:.1f} | {e['frozen_alone']:.1f} | "
             f"{e['taught_gap']:+.1f} | {e['frozen_gap']:+.1f} |"
         )
+    return lines + [""]
+
+
+#: Profile rows the limit paragraph compares with the calibrated session default (prefixes).
+MEMORY_ROW = "calibrated, sign memory 0.1"
+TOLERANCE_ROW = "calibrated, teacher's perception tolerance"
+
+
+def _limit_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """What limits the pendulum's target, in numbers from the frozen-pupil rows (or empty)."""
+    chosen = {r["variant"]: r for r in _frozen_rows(rows)}
+    base = next((r for n, r in chosen.items() if n.startswith(FROZEN_ROWS[0])), None)
+    if base is None:
+        return []
+    ref = base["reference"]
+    entries = [frozen_entry(r, ref) for r in base["runs"]]
+
+    def med(key: str, es: list[dict[str, Any]] = entries) -> float:
+        return float(np.median([e[key] for e in es]))
+
+    n_episodes = sum(e["n_episodes"] for e in entries)
+    own = [c for r in base["runs"] for c in r["teacher_costs"]]
+    pressed = med("best_frozen") - med("best_taught")  # < 0: the presses made it worse
+    short = med("best_frozen") - float(np.median([e["teacher_at_frozen"] for e in entries]))
+    where = "learned policy" if short > -pressed else "scoring while the teacher presses"
+    lines = [
+        "#### What limits the pendulum target",
+        "",
+        f"With the session default (calibrated credit, the human-paced teacher) the best taught "
+        f"episode is {med('best_taught'):.1f} (median over {len(entries)} seeds) and the best "
+        f"frozen pupil {med('best_frozen'):.1f} ({med('frozen_alone'):.1f} over the teacher's "
+        f"evaluation starts): the presses during the episodes make the best "
+        f"{abs(pressed):.1f} {'worse' if pressed < 0 else 'better'}, while the best frozen pupil "
+        f"is {abs(short):.1f} {'short of' if short > 0 else 'ahead of'} the teacher on its own "
+        "start (medians). The larger part of "
+        f"the gap is in the {where}. Of the {n_episodes} episodes "
+        f"{sum(e['taught_reached'] for e in entries)} taught and "
+        f"{sum(e['frozen_reached'] for e in entries)} frozen reach the threshold {ref:.1f}, "
+        f"and the teacher itself does from {sum(c <= ref for c in own)} of those starts (its "
+        f"own cost ranges {min(own):.1f} to {max(own):.1f} over them; the threshold is its "
+        "mean over 50 starts): a pupil exactly as good as the teacher passes on about as many "
+        "episodes as the teacher, not on all.",
+    ]
+    sweep = sweep_summary(rows)
+    if sweep:
+        lines[-1] += (
+            " The delay sweep shows the delay's share: seeds reaching it taught / frozen "
+            + ", ".join(
+                f"{e['variant'].removeprefix(SWEEP_NAME + ': teacher delay ').split(',')[0]}: "
+                f"{e['taught_reached']} / {e['frozen_reached']} of {e['n_seeds']} (best "
+                f"{e['best_taught']:.1f})"
+                for e in sweep
+            )
+            + "."
+        )
+    for prefix, what in (
+        (MEMORY_ROW, "the sign memory of before (rate 0.1)"),
+        (TOLERANCE_ROW, "a teacher who does not press on differences of at most 0.05 V "
+         "(an option, not the benchmark's teacher)"),
+    ):  # fmt: skip
+        row = next((r for n, r in chosen.items() if n.startswith(prefix)), None)
+        if row is not None:
+            es = [frozen_entry(r, ref) for r in row["runs"]]
+            n_reached = sum(e["taught_reached"] > 0 for e in es)
+            lines[-1] += (
+                f" With {what} the best taught episode is {med('best_taught', es):.1f} and the "
+                f"best frozen {med('best_frozen', es):.1f}, {n_reached} of {len(es)} seeds "
+                "reaching the threshold taught."
+            )
     return lines + [""]
 
 

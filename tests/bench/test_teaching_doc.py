@@ -471,3 +471,25 @@ def test_sweep_rows_render_and_plot_against_the_teachers_delay(tmp_path):
     assert plot_sweep(rows, tmp_path / "sweep.png") and (tmp_path / "sweep.png").stat().st_size
     assert not plot_sweep([other], tmp_path / "none.png") and not (tmp_path / "none.png").exists()
     assert _sweep_lines([other]) == [] == _frozen_lines([{**other, "reference": None}])
+
+
+def test_limit_paragraph_compares_presses_policy_and_the_teachers_own_spread():
+    from coachlab.bench.teaching_doc import _limit_lines
+
+    base = {"task": "pendulum", "variant": "session default, calibrated credit (x)",
+            "reference": -445.8, "runs": [_frozen_run(0), _frozen_run(1)]}  # fmt: skip
+    text = " ".join(_limit_lines([base]))
+    # Taught best -447, frozen best -446 (teacher -445 at its start): the presses made the
+    # best 1 better, the frozen pupil is 1 ahead of the teacher: the gap is not in the policy.
+    assert "best taught episode is -447.0 (median over 2 seeds)" in text
+    assert "best frozen pupil -446.0 (-443.0 over" in text
+    assert "make the best 1.0 better" in text and "is 1.0 ahead of the teacher" in text
+    assert "in the scoring while the teacher presses" in text
+    # 8 episodes: taught -447 and frozen -446 reach -445.8 once per seed; the teacher from 4
+    # starts (-446, -447 per seed), its costs -447 ... -444.
+    assert "Of the 8 episodes 2 taught and 2 frozen reach the threshold -445.8" in text
+    assert "from 4 of those starts (its own cost ranges -447.0 to -444.0" in text
+    worse = {**base, "runs": [{**_frozen_run(), "frozen_costs": [-5.0, -430.0, -441.0, -420.0]}]}
+    # Frozen best -441 (teacher -447 there), 6 short; the presses made the best 6 better.
+    assert "in the learned policy" in " ".join(_limit_lines([worse]))
+    assert _limit_lines([{**base, "variant": "other"}]) == []
