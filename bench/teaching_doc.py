@@ -965,11 +965,11 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         "precision a hold needs: the weight stays within d of the top only if the voltage "
         "there is within (m g l R / K) d of the teacher's, 0.016 V for d = 0.004 rad "
         "(about 2 of cost over a 440-step hold), while a press moves it by a share of e and "
-        "a delayed teacher's presses overshoot. With the calibrated credit the pupil's "
-        "policy run alone at the end does better than its best taught episode (the presses "
-        "disturb the hold) but stays short of the teacher too, and a smaller or larger e, a "
-        "smaller beta and the paper's epsilon "
-        "decay (fewer presses in later episodes) do not close it (the last rows). "
+        "a delayed teacher's presses overshoot. The policy at the end of a session is not "
+        "its best (every press moves it, epsilon stays 0.6): the frozen-pupil table below "
+        "separates what the pupil has learned from what the presses do to an episode, and a "
+        "smaller or larger e, a smaller beta and the paper's epsilon "
+        "decay (fewer presses in later episodes) do not reach the threshold (the last rows). "
         "The virtual clock "
         "gives every step a frame (the live benchmark at speed S gives one per S steps), so "
         "its teacher wants more advice and the rate limit drops a larger share.",
@@ -1068,15 +1068,19 @@ def frozen_entry(run: dict[str, Any], reference: float) -> dict[str, Any]:
     }
 
 
-def _frozen_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def _with_frozen(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The pendulum profile rows that stored frozen pupils (and the threshold)."""
     return [
         r
         for r in rows
         if r["task"] == "pendulum"
-        and r["variant"].startswith(FROZEN_ROWS)
         and all("frozen_costs" in x for x in r["runs"])
         and r.get("reference") is not None
     ]
+
+
+def _frozen_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [r for r in _with_frozen(rows) if r["variant"].startswith(FROZEN_ROWS)]
 
 
 def _frozen_lines(rows: list[dict[str, Any]]) -> list[str]:
@@ -1177,7 +1181,7 @@ TOLERANCE_ROW = "calibrated, teacher's perception tolerance"
 
 def _limit_lines(rows: list[dict[str, Any]]) -> list[str]:
     """What limits the pendulum's target, in numbers from the frozen-pupil rows (or empty)."""
-    chosen = {r["variant"]: r for r in _frozen_rows(rows)}
+    chosen = {r["variant"]: r for r in _with_frozen(rows)}
     base = next((r for n, r in chosen.items() if n.startswith(FROZEN_ROWS[0])), None)
     if base is None:
         return []
@@ -1190,7 +1194,7 @@ def _limit_lines(rows: list[dict[str, Any]]) -> list[str]:
     n_episodes = sum(e["n_episodes"] for e in entries)
     own = [c for r in base["runs"] for c in r["teacher_costs"]]
     pressed = med("best_frozen") - med("best_taught")  # < 0: the presses made it worse
-    short = med("best_frozen") - float(np.median([e["teacher_at_frozen"] for e in entries]))
+    short = float(np.median([e["best_frozen"] - e["teacher_at_frozen"] for e in entries]))
     where = "learned policy" if short > -pressed else "scoring while the teacher presses"
     lines = [
         "#### What limits the pendulum target",
@@ -1201,7 +1205,7 @@ def _limit_lines(rows: list[dict[str, Any]]) -> list[str]:
         f"evaluation starts): the presses during the episodes make the best "
         f"{abs(pressed):.1f} {'worse' if pressed < 0 else 'better'}, while the best frozen pupil "
         f"is {abs(short):.1f} {'short of' if short > 0 else 'ahead of'} the teacher on its own "
-        "start (medians). The larger part of "
+        "start (median over seeds). The larger part of "
         f"the gap is in the {where}. Of the {n_episodes} episodes "
         f"{sum(e['taught_reached'] for e in entries)} taught and "
         f"{sum(e['frozen_reached'] for e in entries)} frozen reach the threshold {ref:.1f}, "

@@ -493,3 +493,18 @@ def test_limit_paragraph_compares_presses_policy_and_the_teachers_own_spread():
     # Frozen best -441 (teacher -447 there), 6 short; the presses made the best 6 better.
     assert "in the learned policy" in " ".join(_limit_lines([worse]))
     assert _limit_lines([{**base, "variant": "other"}]) == []
+
+
+def test_limit_paragraph_names_the_memory_and_tolerance_rows_when_stored():
+    from coachlab.bench.teaching_doc import _limit_lines
+
+    def row(name: str) -> dict:
+        return {"task": "pendulum", "variant": name, "reference": -445.8,
+                "runs": [_frozen_run(0)]}  # fmt: skip
+
+    rows = [row("session default, calibrated credit"), row("calibrated, sign memory 0.1 (x)"),
+            row("calibrated, teacher's perception tolerance 0.05 V (y)")]  # fmt: skip
+    text = " ".join(_limit_lines(rows))
+    assert "With the sign memory of before (rate 0.1) the best taught episode is -447.0" in text
+    assert "differences of at most 0.05 V (an option, not the benchmark's teacher)" in text
+    assert "1 of 1 seeds reaching the threshold taught" in text
