@@ -257,7 +257,9 @@ def render(data: dict[str, Any]) -> str:
         "(Riedmiller & Braun 1993; `CoachConfig.step_adaptation`, session option "
         "`step_adaptation`, on by default for new pendulum sessions only): each weight's step "
         "factor shrinks (x 0.5) where a correction opposes the weight's running sign of past "
-        "corrections and grows (x 1.5, at most the paper's step) where it agrees, down to 0.1. "
+        "corrections and grows (x 1.5, at most the paper's step) where it agrees, down to 0.1; "
+        "the running sign is a slow average (rate `step_memory` = 0.01 per correction since "
+        "0.2.0's second pass, 0.1 before, with which those sessions replay). "
         "The simulated teacher reacts 300 ms late, so at the top it and the pupil form a "
         "relay with a delay: runs of ~6 same-sign presses, the pupil swinging a few hundredths "
         "of a radian about the top; the adapted steps there damp that cycle.",
@@ -1140,17 +1142,24 @@ def _profile_lines(profile: dict[str, Any] | None) -> list[str]:
         "precision a hold needs: the weight stays within d of the top only if the voltage "
         "there is within (m g l R / K) d of the teacher's, 0.016 V for d = 0.004 rad "
         "(about 2 of cost over a 440-step hold), while a press moves it by a share of e and "
-        "a delayed teacher's presses overshoot. With the calibrated credit the pupil's "
-        "policy run alone at the end does better than its best taught episode (the presses "
-        "disturb the hold) but stays short of the teacher too, and a smaller or larger e, a "
-        "smaller beta and the paper's epsilon "
-        "decay (fewer presses in later episodes) do not close it (the last rows). "
+        "a delayed teacher's presses overshoot. The policy at the end of a session is not "
+        "its best (every press moves it, epsilon stays 0.6): the frozen-pupil table below "
+        "separates what the pupil has learned from what the presses do to an episode, and a "
+        "smaller or larger e, a smaller beta and the paper's epsilon "
+        "decay (fewer presses in later episodes) do not reach the threshold (the last rows). "
         "The virtual clock "
         "gives every step a frame (the live benchmark at speed S gives one per S steps), so "
         "its teacher wants more advice and the rate limit drops a larger share.",
         "",
     ]
-    return lines + _step_adaptation_lines(profile["rows"])
+    rows = profile["rows"]
+    return (
+        lines
+        + _step_adaptation_lines(rows)
+        + _frozen_lines(rows)
+        + _sweep_lines(rows)
+        + _limit_lines(rows)
+    )
 
 
 #: Profile rows with step adaptation (the session default) and their twins without it.
@@ -1192,6 +1201,263 @@ def _step_adaptation_lines(rows: list[dict[str, Any]]) -> list[str]:
         "per condition (`params: {step_adaptation: false}`).",
         "",
     ]
+
+
+#: Profile rows whose frozen pupils are shown seed by seed (prefixes of their variant names):
+#: the calibrated session default (as the live benchmark's calibrated sessions run) and the
+#: delay sweep (:data:`coachlab.bench.teaching_profile.SWEEP`).
+FROZEN_ROWS = ("session default, calibrated credit", "delay sweep")
+#: The delay sweep's rows start with this (``coachlab.bench.teaching_profile.SWEEP``).
+SWEEP_NAME = FROZEN_ROWS[1]
+
+
+#: Episodes at the end of a profile session the pupil's gap to the teacher is taken over
+#: (3 pendulum episodes of 10 s: the last half minute).
+GAP_EPISODES = 3
+
+
+def frozen_entry(run: dict[str, Any], reference: float) -> dict[str, Any]:
+    """One profile run's taught episodes against its frozen pupils and the teacher.
+
+    Per episode of ``run``: the taught cost (the teacher pressing), the frozen cost (the
+    weights the episode started with, alone from its start) and the teacher's own cost from
+    that start; ``reference`` is the teacher's mean cost, the success threshold.
+    """
+    taught, frozen = run["taught_costs"], run["frozen_costs"]
+    own = run["teacher_costs"]
+    i_taught = int(np.argmin(taught))
+    i_frozen = int(np.argmin(frozen))
+    return {
+        "n_episodes": len(taught),
+        "best_taught": taught[i_taught],
+        "teacher_at_taught": own[i_taught],
+        "frozen_at_taught": frozen[i_taught],
+        "best_frozen": frozen[i_frozen],
+        "teacher_at_frozen": own[i_frozen],
+        "frozen_alone": run["frozen_alone"],
+        "taught_reached": sum(c <= reference for c in taught),
+        "frozen_reached": sum(c <= reference for c in frozen),
+        "teacher_reached": sum(c <= reference for c in own),
+        # The pupil's shortfall from the teacher on the same start, taught and frozen (median
+        # over the session's last GAP_EPISODES episodes).
+        "taught_gap": float(np.median(np.subtract(taught, own)[-GAP_EPISODES:])),
+        "frozen_gap": float(np.median(np.subtract(frozen, own)[-GAP_EPISODES:])),
+    }
+
+
+def _with_frozen(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The pendulum profile rows that stored frozen pupils (and the threshold)."""
+    return [
+        r
+        for r in rows
+        if r["task"] == "pendulum"
+        and all("frozen_costs" in x for x in r["runs"])
+        and r.get("reference") is not None
+    ]
+
+
+def _frozen_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [r for r in _with_frozen(rows) if r["variant"].startswith(FROZEN_ROWS)]
+
+
+def _frozen_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """Seed by seed: the taught best episode against the frozen pupil (empty if not stored)."""
+    chosen = _frozen_rows(rows)
+    if not chosen:
+        return []
+    reference = chosen[0]["reference"]
+    lines = [
+        "#### Frozen pupil against taught episodes (pendulum)",
+        "",
+        "A taught episode is scored while the teacher keeps pressing (epsilon 0.6 without "
+        "decay) and every press moves the weights mid-episode. The frozen pupil is the weights "
+        "an episode started with, run alone without presses from the same start; beside each "
+        "cost the teacher's own from that start (in brackets). 'Alone' is the best frozen "
+        f"pupil's mean over the starts the teacher's own cost ({reference:.1f}, the success "
+        "threshold) is averaged over. 'Gap' is the median of pupil minus teacher on the same "
+        f"start over the session's last {GAP_EPISODES} episodes (positive: short of the "
+        "teacher). "
+        "The last three columns count the episodes at or below the threshold.",
+        "",
+        "| variant | seed | episodes | best taught (teacher) | frozen at that start | best "
+        "frozen (teacher) | best frozen alone | gap taught | gap frozen | taught / frozen / "
+        "teacher <= threshold |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in chosen:
+        for run in row["runs"]:
+            e = frozen_entry(run, row["reference"])
+            lines.append(
+                f"| {row['variant']} | {run['seed']} | {e['n_episodes']} | "
+                f"{e['best_taught']:.1f} ({e['teacher_at_taught']:.1f}) | "
+                f"{e['frozen_at_taught']:.1f} | {e['best_frozen']:.1f} "
+                f"({e['teacher_at_frozen']:.1f}) | {e['frozen_alone']:.1f} | "
+                f"{e['taught_gap']:+.1f} | {e['frozen_gap']:+.1f} | {e['taught_reached']} / "
+                f"{e['frozen_reached']} / {e['teacher_reached']} |"
+            )
+    return lines + [""]
+
+
+def sweep_summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per delay of the sweep: seeds that reached the threshold taught / frozen, medians."""
+    out = []
+    for row in _frozen_rows(rows):
+        if not row["variant"].startswith(SWEEP_NAME):
+            continue
+        entries = [frozen_entry(r, row["reference"]) for r in row["runs"]]
+        out.append(
+            {
+                "variant": row["variant"],
+                "n_seeds": len(entries),
+                "taught_reached": sum(e["taught_reached"] > 0 for e in entries),
+                "frozen_reached": sum(e["frozen_reached"] > 0 for e in entries),
+                "best_taught": float(np.median([e["best_taught"] for e in entries])),
+                "best_frozen": float(np.median([e["best_frozen"] for e in entries])),
+                "frozen_alone": float(np.median([e["frozen_alone"] for e in entries])),
+                "taught_gap": float(np.median([e["taught_gap"] for e in entries])),
+                "frozen_gap": float(np.median([e["frozen_gap"] for e in entries])),
+            }
+        )
+    return out
+
+
+def _sweep_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """Best cost against the teacher's delay (the profile's delay sweep; empty if not stored)."""
+    sweep = sweep_summary(rows)
+    if not sweep:
+        return []
+    lines = [
+        "#### Best cost against the teacher's delay (pendulum)",
+        "",
+        "The human-paced teacher with its delay swept (jitter +- 50 ms, none at 0 ms), credit "
+        "matched to the delay (a normal at the teacher's own median and spread, what a perfect "
+        "calibration gives; immediate at 0 ms), step adaptation on; medians over seeds. "
+        "'Seeds reaching' counts the seeds with an episode at or below the threshold, taught "
+        "and frozen.",
+        "",
+        "![best cost against the teacher's delay](results/teaching_delay_sweep.png)",
+        "",
+        "| teacher | seeds reaching, taught / frozen | best taught | best frozen | best frozen "
+        "alone | gap taught | gap frozen |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for e in sweep:
+        name = e["variant"].removeprefix("delay sweep: ")
+        lines.append(
+            f"| {name} | {e['taught_reached']} / {e['frozen_reached']} of {e['n_seeds']} | "
+            f"{e['best_taught']:.1f} | {e['best_frozen']:.1f} | {e['frozen_alone']:.1f} | "
+            f"{e['taught_gap']:+.1f} | {e['frozen_gap']:+.1f} |"
+        )
+    return lines + [""]
+
+
+#: Profile rows the limit paragraph compares with the calibrated session default (prefixes).
+MEMORY_ROW = "calibrated, sign memory 0.1"
+TOLERANCE_ROW = "calibrated, teacher's perception tolerance"
+
+
+def _limit_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """What limits the pendulum's target, in numbers from the frozen-pupil rows (or empty)."""
+    chosen = {r["variant"]: r for r in _with_frozen(rows)}
+    base = next((r for n, r in chosen.items() if n.startswith(FROZEN_ROWS[0])), None)
+    if base is None:
+        return []
+    ref = base["reference"]
+    entries = [frozen_entry(r, ref) for r in base["runs"]]
+
+    def med(key: str, es: list[dict[str, Any]] = entries) -> float:
+        return float(np.median([e[key] for e in es]))
+
+    n_episodes = sum(e["n_episodes"] for e in entries)
+    own = [c for r in base["runs"] for c in r["teacher_costs"]]
+    pressed = med("best_frozen") - med("best_taught")  # < 0: the presses made it worse
+    short = float(np.median([e["best_frozen"] - e["teacher_at_frozen"] for e in entries]))
+    where = "learned policy" if short > -pressed else "scoring while the teacher presses"
+    lines = [
+        "#### What limits the pendulum target",
+        "",
+        f"With the session default (calibrated credit, the human-paced teacher) the best taught "
+        f"episode is {med('best_taught'):.1f} (median over {len(entries)} seeds) and the best "
+        f"frozen pupil {med('best_frozen'):.1f} ({med('frozen_alone'):.1f} over the teacher's "
+        f"evaluation starts): the presses during the episodes make the best "
+        f"{abs(pressed):.1f} {'worse' if pressed < 0 else 'better'}, while the best frozen pupil "
+        f"is {abs(short):.1f} {'short of' if short > 0 else 'ahead of'} the teacher on its own "
+        "start (median over seeds). The larger part of "
+        f"the gap is in the {where}. Of the {n_episodes} episodes "
+        f"{sum(e['taught_reached'] for e in entries)} taught and "
+        f"{sum(e['frozen_reached'] for e in entries)} frozen reach the threshold {ref:.1f}, "
+        f"and the teacher itself does from {sum(c <= ref for c in own)} of those starts (its "
+        f"own cost ranges {min(own):.1f} to {max(own):.1f} over them; the threshold is its "
+        "mean over 50 starts): a pupil exactly as good as the teacher passes on about as many "
+        "episodes as the teacher, not on all.",
+    ]
+    sweep = sweep_summary(rows)
+    if sweep:
+        lines[-1] += (
+            " The delay sweep shows the delay's share: seeds reaching it taught / frozen "
+            + ", ".join(
+                f"{e['variant'].removeprefix(SWEEP_NAME + ': teacher delay ').split(',')[0]}: "
+                f"{e['taught_reached']} / {e['frozen_reached']} of {e['n_seeds']} (best "
+                f"{e['best_taught']:.1f})"
+                for e in sweep
+            )
+            + "."
+        )
+    for prefix, what in (
+        (MEMORY_ROW, "the sign memory of before (rate 0.1)"),
+        (TOLERANCE_ROW, "a teacher who does not press on differences of at most 0.05 V "
+         "(an option, not the benchmark's teacher)"),
+    ):  # fmt: skip
+        row = next((r for n, r in chosen.items() if n.startswith(prefix)), None)
+        if row is not None:
+            es = [frozen_entry(r, ref) for r in row["runs"]]
+            n_reached = sum(e["taught_reached"] > 0 for e in es)
+            lines[-1] += (
+                f" With {what} the best taught episode is {med('best_taught', es):.1f} and the "
+                f"best frozen {med('best_frozen', es):.1f}, {n_reached} of {len(es)} seeds "
+                "reaching the threshold taught."
+            )
+    return lines + [""]
+
+
+#: The delay sweep's plot, next to the teaching results (linked from the sweep's table).
+SWEEP_PLOT = "teaching_delay_sweep.png"
+
+
+def plot_sweep(rows: list[dict[str, Any]], path: Path) -> bool:
+    """Best taught and best frozen cost per seed against the teacher's delay (False: no sweep).
+
+    The delay of a sweep row is its stored teacher's ``delay_ms``.
+    """
+    chosen = [r for r in _frozen_rows(rows) if r["variant"].startswith("delay sweep")]
+    if not chosen:
+        return False
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    delays = [float(r["teacher"]["delay_ms"]) for r in chosen]
+    for i, (name, key) in enumerate(
+        (("best taught", "best_taught"), ("best frozen", "best_frozen"))
+    ):
+        per = [[frozen_entry(x, r["reference"])[key] for x in r["runs"]] for r in chosen]
+        for d, costs in zip(delays, per, strict=True):
+            ax.scatter([d] * len(costs), costs, s=14, alpha=0.5, color=f"C{i}")
+        medians = [float(np.median(c)) for c in per]
+        ax.plot(
+            delays, medians, marker="os"[i], color=f"C{i}", label=f"{name} (median; dots: seeds)"
+        )
+    ax.axhline(chosen[0]["reference"], color="k", ls="--", lw=0.8, label="teacher's own cost")
+    ax.set_xlabel("teacher's reaction delay [ms] (credit matched to it)")
+    ax.set_ylabel("episode cost (lower is better)")
+    ax.set_title("pendulum, COACH, 2 simulated minutes, virtual clock")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return True
 
 
 def _policy_alone(runs: list[dict[str, Any]]) -> str:
@@ -1383,6 +1649,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.headless is not None or args.spread or args.seed_run:
         args.results.write_text(json.dumps(data, indent=1))
     args.doc.write_text(rewrite(args.doc.read_text(), render(data)))
+    if "profile" in data:
+        plot_sweep(data["profile"]["rows"], args.results.with_name(SWEEP_PLOT))
 
 
 if __name__ == "__main__":

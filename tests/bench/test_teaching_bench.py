@@ -99,12 +99,35 @@ def test_profile_drives_the_session_on_a_virtual_clock():
     assert run_virtual(config, HUMAN, 0.2, seed=0) == a  # a virtual clock: deterministic
 
 
+def test_frozen_pupil_is_the_taught_episode_when_nothing_is_pressed():
+    from dataclasses import replace
+
+    from coachlab.bench.teaching_profile import run_virtual
+    from coachlab.teaching.session import SessionConfig
+
+    # A teacher that never advises: every episode runs its starting weights untouched, so the
+    # frozen pupil from the episode's start is the taught episode, to the bit.
+    config = SessionConfig(task="pendulum", seed=3, max_steps=100)
+    quiet = run_virtual(config, replace(HUMAN, epsilon0=0.0), 0.2, seed=3)
+    # 600 steps of 100-step episodes: the sixth ends at the last step.
+    assert quiet["n_presses"] == 0 and len(quiet["episodes"]) == 6
+    assert quiet["frozen_costs"] == [e["cost"] for e in quiet["episodes"]]
+    # The teacher's own swing-up from those starts: well below zero (the untaught pupil's
+    # zero voltage never leaves the bottom, where -(theta / pi)^4 is about -1e-6 per step).
+    assert all(c < -10.0 for c in quiet["teacher_costs"])
+    assert all(-1e-3 < c <= 0.0 for c in quiet["frozen_costs"])
+    # Taught, the presses move the weights: the later episodes start from other weights.
+    taught = run_virtual(config, HUMAN, 0.2, seed=3)
+    assert taught["n_presses"] > 0 and taught["frozen_costs"][1:] != quiet["frozen_costs"][1:]
+    assert taught["frozen_costs"][0] == quiet["frozen_costs"][0]  # both start from zero
+
+
 def test_profile_merge_keeps_the_other_tasks_rows_and_their_command(tmp_path, monkeypatch):
     import json
 
     from coachlab.bench import teaching_profile
 
-    def fake(task, seeds, minutes):
+    def fake(task, seeds, minutes, only=None):
         return [{"task": task, "variant": "new", "minutes": minutes, "runs": []}]
 
     monkeypatch.setattr(teaching_profile, "profile", fake)
@@ -127,6 +150,34 @@ def test_profile_merge_keeps_the_other_tasks_rows_and_their_command(tmp_path, mo
     # Without --merge the profile is replaced whole.
     teaching_profile.main(["--tasks", "b", "--seeds", "1", "--out", str(out)])
     assert [r["task"] for r in json.loads(out.read_text())["profile"]["rows"]] == ["b"]
+
+
+def test_profile_only_replaces_its_variants_rows_in_place_and_appends_new_ones(
+    tmp_path, monkeypatch
+):
+    import json
+
+    from coachlab.bench import teaching_profile
+
+    def fake(task, seeds, minutes, only=None):
+        names = [n for n in ("x1", "x2", "y") if n.startswith(only)]
+        return [{"task": task, "variant": n, "minutes": minutes, "runs": [1]} for n in names]
+
+    monkeypatch.setattr(teaching_profile, "profile", fake)
+    out = tmp_path / "teaching.json"
+    old_rows = [{"task": "b", "variant": v, "minutes": 1.0, "runs": []} for v in ("x1", "z")]
+    out.write_text(json.dumps({"profile": {"command": "first", "rows": old_rows}}))
+    teaching_profile.main(["--tasks", "b", "--only", "x", "--merge", "--out", str(out)])
+    prof = json.loads(out.read_text())["profile"]
+    # x1 replaced where it stood, z kept, x2 appended; y not profiled.
+    assert [(r["variant"], r["runs"]) for r in prof["rows"]] == [
+        ("x1", [1]), ("z", []), ("x2", [1])
+    ]  # fmt: skip
+    assert prof["commands"] == [
+        "first", 'python -m coachlab.bench.teaching_profile --seeds 3 --tasks b --only "x" --merge'
+    ]  # fmt: skip
+    with pytest.raises(SystemExit):
+        teaching_profile.main(["--tasks", "b", "--only", "x", "--out", str(out)])
 
 
 def test_summary_per_credit_with_the_range_of_the_seeds_that_reached():

@@ -497,3 +497,88 @@ def test_block_lines_render_each_curve_and_the_ranges_over_seeds_by_hand():
     assert "- 2 sure, block 3 while falling (2), eta = 0 (seeds 0): taught 17.0 of 30" in text
     # At eta = 0 one run of 4 passes the trend test after 2 blocks: 75 % have not improved.
     assert _not_yet_improved(entries) == "75 % of " and _not_yet_improved(None) == "many of "
+
+
+def _frozen_run(seed: int = 0) -> dict:
+    return {"seed": seed, "taught_costs": [-10.0, -440.0, -447.0, -430.0],
+            "frozen_costs": [-5.0, -446.0, -441.0, -445.0],
+            "teacher_costs": [-446.0, -445.0, -447.0, -444.0], "frozen_alone": -443.0,
+            "minutes_to_full": 0.5, "best_cost": -447.0, "n_presses": 1, "n_dropped": 0,
+            "presses_per_s": 1.0, "median_action_change": 0.1, "median_alpha": 0.5,
+            "policy_cost": -440.0}  # fmt: skip
+
+
+def test_frozen_entry_sets_each_taught_episode_beside_its_frozen_pupil_and_teacher():
+    from coachlab.bench.teaching_doc import frozen_entry
+
+    e = frozen_entry(_frozen_run(), -445.8)
+    # Best taught: episode 2 (-447; teacher -447 there, its frozen weights -441 there).
+    assert (e["best_taught"], e["teacher_at_taught"], e["frozen_at_taught"]) == (-447, -447, -441)
+    # Best frozen: episode 1 (-446; teacher -445 there).
+    assert (e["best_frozen"], e["teacher_at_frozen"], e["frozen_alone"]) == (-446, -445, -443)
+    # At or below -445.8: taught -447; frozen -446; teacher -446 and -447.
+    assert (e["taught_reached"], e["frozen_reached"], e["teacher_reached"]) == (1, 1, 2)
+    # Last 3 episodes: taught - teacher = 5, 0, 14 -> 5; frozen - teacher = -1, 6, -1 -> -1.
+    assert (e["taught_gap"], e["frozen_gap"]) == (5.0, -1.0)
+
+
+def test_sweep_rows_render_and_plot_against_the_teachers_delay(tmp_path):
+    from coachlab.bench.teaching_doc import _frozen_lines, _sweep_lines, plot_sweep
+
+    rows = [
+        {"task": "pendulum", "variant": f"delay sweep: teacher delay {d} ms", "reference": -445.8,
+         "teacher": {"delay_ms": float(d)}, "runs": [_frozen_run(0), _frozen_run(1)]}
+        for d in (0, 300)
+    ]  # fmt: skip
+    other = {"task": "pendulum", "variant": "something else", "reference": -445.8,
+             "runs": [_frozen_run()]}  # fmt: skip
+    sweep = _sweep_lines([*rows, other])
+    assert sum(line.startswith("| teacher delay") for line in sweep) == 2
+    # Both seeds reach taught and frozen; medians of two equal runs are the run's own values.
+    assert "| teacher delay 300 ms | 2 / 2 of 2 | -447.0 | -446.0 | -443.0 | +5.0 | -1.0 |" in sweep
+    frozen = _frozen_lines([*rows, other])
+    assert (
+        "| delay sweep: teacher delay 0 ms | 1 | 4 | -447.0 (-447.0) | -441.0 | -446.0 "
+        "(-445.0) | -443.0 | +5.0 | -1.0 | 1 / 1 / 2 |" in frozen
+    )
+    assert not any("something else" in line for line in frozen)
+    assert plot_sweep(rows, tmp_path / "sweep.png") and (tmp_path / "sweep.png").stat().st_size
+    assert not plot_sweep([other], tmp_path / "none.png") and not (tmp_path / "none.png").exists()
+    assert _sweep_lines([other]) == [] == _frozen_lines([{**other, "reference": None}])
+
+
+def test_limit_paragraph_compares_presses_policy_and_the_teachers_own_spread():
+    from coachlab.bench.teaching_doc import _limit_lines
+
+    base = {"task": "pendulum", "variant": "session default, calibrated credit (x)",
+            "reference": -445.8, "runs": [_frozen_run(0), _frozen_run(1)]}  # fmt: skip
+    text = " ".join(_limit_lines([base]))
+    # Taught best -447, frozen best -446 (teacher -445 at its start): the presses made the
+    # best 1 better, the frozen pupil is 1 ahead of the teacher: the gap is not in the policy.
+    assert "best taught episode is -447.0 (median over 2 seeds)" in text
+    assert "best frozen pupil -446.0 (-443.0 over" in text
+    assert "make the best 1.0 better" in text and "is 1.0 ahead of the teacher" in text
+    assert "in the scoring while the teacher presses" in text
+    # 8 episodes: taught -447 and frozen -446 reach -445.8 once per seed; the teacher from 4
+    # starts (-446, -447 per seed), its costs -447 ... -444.
+    assert "Of the 8 episodes 2 taught and 2 frozen reach the threshold -445.8" in text
+    assert "from 4 of those starts (its own cost ranges -447.0 to -444.0" in text
+    worse = {**base, "runs": [{**_frozen_run(), "frozen_costs": [-5.0, -430.0, -441.0, -420.0]}]}
+    # Frozen best -441 (teacher -447 there), 6 short; the presses made the best 6 better.
+    assert "in the learned policy" in " ".join(_limit_lines([worse]))
+    assert _limit_lines([{**base, "variant": "other"}]) == []
+
+
+def test_limit_paragraph_names_the_memory_and_tolerance_rows_when_stored():
+    from coachlab.bench.teaching_doc import _limit_lines
+
+    def row(name: str) -> dict:
+        return {"task": "pendulum", "variant": name, "reference": -445.8,
+                "runs": [_frozen_run(0)]}  # fmt: skip
+
+    rows = [row("session default, calibrated credit"), row("calibrated, sign memory 0.1 (x)"),
+            row("calibrated, teacher's perception tolerance 0.05 V (y)")]  # fmt: skip
+    text = " ".join(_limit_lines(rows))
+    assert "With the sign memory of before (rate 0.1) the best taught episode is -447.0" in text
+    assert "differences of at most 0.05 V (an option, not the benchmark's teacher)" in text
+    assert "1 of 1 seeds reaching the threshold taught" in text
