@@ -65,8 +65,31 @@ def _where(condition, a, b):  # type: ignore[no-untyped-def]
     return lambda condition, a, b: a if condition else b
 
 
+@overload(ops.wrap_period)  # type: ignore[misc]
+def _wrap_period(x, period):  # type: ignore[no-untyped-def]
+    def wrap_period(x, period):  # type: ignore[no-untyped-def]
+        # ops.wrap_period's half - np.mod(half - x, period), with np.mod's value found without
+        # the C library's fmod (a call per RBF centre per step: a third of a pendulum step)
+        # wherever the arithmetic below is exact. numpy's float remainder is fmod(a, p), plus p
+        # where it is nonzero and of the other sign. fmod's result is always exact, and for
+        # p <= a < 2p so is a - p (Sterbenz: p / 2 <= a <= 2p); for -p < a < 0, fmod(a, p) = a
+        # and the sum a + p is numpy's own. a = -0.0 (np.mod: +0.0) gives the same half - 0.
+        half = 0.5 * period
+        a = half - x
+        if 0.0 <= a < period:
+            m = a
+        elif period <= a < 2.0 * period:
+            m = a - period
+        elif -period < a < 0.0:
+            m = a + period
+        else:  # far outside one period (or nan): numpy's remainder itself
+            m = np.mod(a, period)
+        return half - m
+
+    return wrap_period
+
+
 register_jitable(ops.clip)
-register_jitable(ops.wrap_period)
 register_jitable(ops.wrap)
 _adapted = numba.njit(cache=True)(adapted)
 
@@ -102,14 +125,7 @@ def _features(
     """
     n_dims = n_centres.shape[0]
     for d in range(n_dims):
-        zmin = np.inf
-        for i in range(n_centres[d]):
-            diff = obs[d] - centres[d, i]
-            if periods[d] > 0.0:
-                diff = ops.wrap_period(diff, periods[d])
-            z = diff / widths[d]
-            fac[d, i] = z * z
-            zmin = min(zmin, fac[d, i])
+        zmin = _scaled_squares(obs[d], centres[d], n_centres[d], widths[d], periods[d], fac[d])
         tot = 0.0
         for i in range(n_centres[d]):
             x = -0.5 * (fac[d, i] - zmin)
@@ -155,6 +171,28 @@ def _features(
             sizes[k // 2] = sizes[k]
         n_parts = (n_parts + 1) // 2
         src = dst
+
+
+@numba.njit(cache=True)  # type: ignore[misc]
+def _scaled_squares(
+    x: float, centres: FloatArray, n: int, width: float, period: float, out: FloatArray
+) -> float:
+    """out[i] = ((x - centres[i]) / width)^2 for i < n, wrapped if period > 0; their minimum.
+
+    The period is tested once, outside the loops: the plain loop has no branch in it.
+    """
+    zmin = np.inf
+    if period > 0.0:
+        for i in range(n):
+            z = ops.wrap_period(x - centres[i], period) / width
+            out[i] = z * z
+            zmin = min(zmin, out[i])
+    else:
+        for i in range(n):
+            z = (x - centres[i]) / width
+            out[i] = z * z
+            zmin = min(zmin, out[i])
+    return zmin
 
 
 @numba.njit(cache=True)  # type: ignore[misc]

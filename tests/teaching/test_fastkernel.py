@@ -165,6 +165,29 @@ def test_compiled_features_are_the_grids_bits_on_periodic_grids(grid):
         np.testing.assert_array_equal(f, expected[r])
 
 
+@pytest.mark.parametrize("period", [2 * np.pi, 3.0, 0.1])
+def test_compiled_wrap_period_is_numpys_at_every_edge_of_its_shortcuts(period):
+    # The compiled wrap skips fmod for a = period / 2 - x in [0, p), [p, 2p) and (-p, 0): the
+    # edges of those ranges, a hair either side, far outside, and the non-finite values.
+    import numba
+
+    from coachlab.sims import ops
+    from coachlab.teaching import fastkernel
+
+    assert fastkernel.READY  # imported: the compiled helpers are registered
+    compiled = numba.njit(lambda x, p: ops.wrap_period(x, p))
+    half = 0.5 * period
+    edges = [0.0, -0.0, period, 2.0 * period, -period, -2.0 * period, 3.0 * period]
+    a = [np.nextafter(e, d) for e in edges for d in (-np.inf, np.inf)] + edges
+    x = [half - v for v in a] + [half, -half, np.inf, -np.inf, np.nan, 1e300, -1e300]
+    x += list(np.random.default_rng(4).uniform(-5 * period, 5 * period, 2000))
+    with np.errstate(invalid="ignore"):  # inf - inf
+        expected = ops.wrap_period(np.array(x), period)
+    got = np.array([compiled(v, period) for v in x])
+    np.testing.assert_array_equal(got, expected)
+    assert np.all(np.signbit(got[np.isfinite(got)]) == np.signbit(expected[np.isfinite(got)]))
+
+
 def test_numba_backend_refuses_a_python_callable_teacher():
     task = make("pendulum")
     grid = RBFGrid.for_task(task.spec)
