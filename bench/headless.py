@@ -47,7 +47,7 @@ import numpy as np  # noqa: E402
 
 from coachlab.learners.features import RBFGrid  # noqa: E402
 from coachlab.learners.policy import act  # noqa: E402
-from coachlab.sims.base import Task  # noqa: E402
+from coachlab.sims.base import FloatArray, Task  # noqa: E402
 from coachlab.sims.registry import make  # noqa: E402
 from coachlab.teaching.episodes import run_batch  # noqa: E402
 from coachlab.teaching.teachers import teacher_file  # noqa: E402
@@ -260,15 +260,7 @@ def compiled_split(name: str, n_obs: int = 20_000, repeats: int = 3) -> dict[str
     grid = RBFGrid.for_task(task.spec)
     theta = task_weights(name, 1)[0]
     low, high = task.spec.bounds_arrays
-    rows = task_weights(name, 64)
-    states = start = task.reset(64, rng=np.random.default_rng(0))
-    obs = []
-    for _ in range(n_obs // 64 + 1):  # observations the policy meets (failed rows restart)
-        states = task.step(states, act(grid(task.observe(states)), rows, *task.spec.action_bounds))
-        dead = task.is_failed(states)
-        states[dead] = start[dead]
-        obs.append(task.observe(states))
-    observations = np.ascontiguousarray(np.concatenate(obs)[:n_obs], dtype=np.float64)
+    observations = policy_observations(name, n_obs)
     centres, n_centres, widths = grid.padded_centres, grid.n_centres_array, grid.width_array
     periods = grid.period_array
     # The policy cycles over a few feature vectors, so that they stay in cache as the kernel's
@@ -282,6 +274,47 @@ def compiled_split(name: str, n_obs: int = 20_000, repeats: int = 3) -> dict[str
     p_rate = _best(lambda: policy_loop(feats, theta, low, high, n_obs), repeats)
     physics = physics_rate(name, "numba", repeats=repeats)
     return {"features": 1 / f_rate[1], "policy": 1 / p_rate[1], "physics": 1 / physics[1]}
+
+
+def policy_observations(name: str, n_obs: int) -> FloatArray:
+    """``(n_obs, n_observed)`` observations the task's speed-figure policy meets (numpy rollout).
+
+    64 rows of :func:`task_weights` stepped together; failed rows restart.
+    """
+    task = make(name)
+    grid = RBFGrid.for_task(task.spec)
+    rows = task_weights(name, 64)
+    states = start = task.reset(64, rng=np.random.default_rng(0))
+    obs = []
+    for _ in range(n_obs // 64 + 1):
+        states = task.step(states, act(grid(task.observe(states)), rows, *task.spec.action_bounds))
+        dead = task.is_failed(states)
+        states[dead] = start[dead]
+        obs.append(task.observe(states))
+    return np.ascontiguousarray(np.concatenate(obs)[:n_obs], dtype=np.float64)
+
+
+def compiled_wrap_cost(name: str, n_obs: int = 20_000, repeats: int = 3) -> tuple[float, float]:
+    """Compiled features per call [s]: the task's periodic grid, and the same grid unwrapped.
+
+    The kernel's ``fastkernel._features`` on the same observations and centres, once with the
+    grid's periods and once with every period 0 (no distance wrapped), alternating, each the
+    best of ``repeats``: what wrapping the periodic distances (``ops.wrap_period`` per centre)
+    adds to a features call. A wrap that calls the C library's ``fmod`` per centre made the
+    pendulum's features 1.7 times the unwrapped ones (commit f00e3e9).
+    """
+    features_loop, _ = _compiled_loops()
+    grid = RBFGrid.for_task(make(name).spec)
+    observations = policy_observations(name, n_obs)
+    args = (grid.padded_centres, grid.n_centres_array, grid.width_array)
+    periods = {"wrapped": grid.period_array, "plain": np.zeros_like(grid.period_array)}
+    features_loop(observations[:2], *args, periods["wrapped"])
+    best = {"wrapped": 0.0, "plain": 0.0}
+    for _ in range(repeats):
+        for key, p in periods.items():
+            rate = _best(lambda p=p: features_loop(observations, *args, p), 1)[1]
+            best[key] = max(best[key], rate)
+    return 1 / best["wrapped"], 1 / best["plain"]
 
 
 #: Feature vectors the compiled policy timing cycles over (:func:`compiled_split`).

@@ -12,6 +12,7 @@ copied); every figure beside its reference, measured in the same process just be
   backends against Gymnasium's ``env.step`` one env at a time and ``SyncVectorEnv.step``.
 - **The split**: time per row-step in the features, the policy and the physics, each measured
   on its own, against the whole step measured in the first table.
+- **Periodic features**: a periodic grid's compiled features against the same grid unwrapped.
 - **The live tick**: one cart-pole ``TeachingSession.handle(Tick())``, compiled vs numpy step.
 """
 
@@ -25,7 +26,7 @@ from typing import Any
 from coachlab.bench import headless
 from coachlab.bench.progress import log
 from coachlab.bench.report import ratio, section
-from coachlab.sims.registry import task_names
+from coachlab.sims.registry import make, task_names
 
 KERNELS = (("numpy", "numpy"), ("numba", "compiled"))
 RUNS = (1, 50)
@@ -172,6 +173,20 @@ def _split_table(
     return rows
 
 
+def _wrap_table(quick: bool, names: tuple[str, ...], repeats: int) -> list[dict[str, Any]]:
+    """Rows of the periodic-features table: a wrapped grid's features vs the same unwrapped."""
+    rows = []
+    for name in names:
+        if not any(p is not None for p in make(name).spec.feature_periods or ()):
+            continue
+        wrapped, plain = headless.compiled_wrap_cost(name, 500 if quick else 20_000, repeats)
+        rows.append(
+            {"task": name, "wrapped": wrapped * 1e6, "plain": plain * 1e6,
+             "ratio": ratio(wrapped, plain)}
+        )  # fmt: skip
+    return rows
+
+
 def _tick_table(quick: bool, notes: list[str]) -> list[dict[str, Any]]:
     n_ticks, repeats = (200, 1) if quick else (3000, 3)
     numpy_tick = headless.live_tick_microseconds("numpy", n_ticks, repeats)[1]
@@ -219,6 +234,8 @@ def run(quick: bool) -> dict[str, Any]:
         physics_rows = _physics_table(quick, names, repeats)
         log("split")
         split_rows = _split_table(quick, names, repeats, one_core)
+        log("periodic features")
+        wrap_rows = _wrap_table(quick, tuple(task_names()), repeats)  # quick: the pendulum too
         log("live tick")
         tick_rows = _tick_table(quick, notes)
     command = "python -m coachlab.bench --only simulation" + (" --quick" if quick else "")
@@ -322,6 +339,27 @@ def run(quick: bool) -> dict[str, Any]:
                     "dynamics-only loop (step + failure test, no cost). What the sum misses "
                     "of the whole is the loop itself (slicing the running rows, bookkeeping; "
                     "the step cost in the compiled case).",
+                ],
+            },
+            {
+                "title": "Periodic features: the wrapped distances' cost",
+                "reference": "the same compiled `_features` call on the same observations and "
+                "centres with every period set to 0 (no distance wrapped), measured alternately "
+                "in the same process (`plain`); `ratio` = wrapped / plain.",
+                "columns": [
+                    ("task", "task"),
+                    ("wrapped", "features, periodic grid [µs]"),
+                    ("plain", "same grid unwrapped [µs]"),
+                    ("ratio", "wrapped / plain"),
+                ],
+                "rows": wrap_rows,
+                "notes": [
+                    "Tasks whose feature grid has a periodic variable (`TaskSpec."
+                    "feature_periods`): each of its centres' distances is wrapped to half a "
+                    "period (`ops.wrap_period`) every step. The compiled wrap finds numpy's "
+                    "remainder without calling the C library's `fmod` where that is exact "
+                    "(`teaching/fastkernel.py`); a ratio well above 1 means the wrap is back "
+                    "to a libm call per centre.",
                 ],
             },
             {

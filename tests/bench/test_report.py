@@ -253,7 +253,7 @@ def test_a_quick_run_writes_json_and_markdown(tmp_path, monkeypatch, capsys):
         assert row["ratio"] == pytest.approx(row["cpu_value"] / ref)
     assert {r["cores"] for r in gym} == {1, os.cpu_count()}  # the pool measured too
     assert [t["title"].split(":")[0] for t in sec["tables"]] == [
-        "Physics only", "The split", "The live tick"]  # fmt: skip
+        "Physics only", "The split", "Periodic features", "The live tick"]  # fmt: skip
     assert all(t["rows"] for t in sec["tables"])
     md = (tmp_path / "report.md").read_text()
     assert md == "# Benchmark report\n\n" + report.render(stored)
