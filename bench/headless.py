@@ -301,7 +301,7 @@ def compiled_wrap_cost(name: str, n_obs: int = 20_000, repeats: int = 3) -> tupl
     grid's periods and once with every period 0 (no distance wrapped), alternating, each the
     best of ``repeats``: what wrapping the periodic distances (``ops.wrap_period`` per centre)
     adds to a features call. A wrap that calls the C library's ``fmod`` per centre made the
-    pendulum's features 1.7 times the unwrapped ones (commit f00e3e9).
+    pendulum's features 1.2-1.7 times the unwrapped ones (commit f00e3e9).
     """
     features_loop, _ = _compiled_loops()
     grid = RBFGrid.for_task(make(name).spec)
