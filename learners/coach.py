@@ -57,11 +57,13 @@ class StepAdaptation:
     floor: float = 0.1
     """Smallest g (Rprop's Delta_min, as a fraction of the paper's step e; 0.05 and 0.02 slowed
     the pendulum's swing-up for good on the profile)."""
-    memory: float = 0.1
+    memory: float = 0.01
     """Rate lambda of the sign memory, s += lambda w (h - s): 1 remembers the last correction
-    (Rprop's previous gradient sign); 0.1 averages over the last ~10. A teacher reacting 300 ms
-    late gives runs of ~6 same-sign presses in a limit cycle, which the last sign alone calls
-    agreement (measured on the pendulum profile, issue 14)."""
+    (Rprop's previous gradient sign); 0.01 averages over the last ~100. A teacher reacting
+    300 ms late gives runs of ~6 same-sign presses in a limit cycle, which the last sign alone,
+    and still a memory of ~10 (0.1, what live sessions ran with before
+    ``SessionConfig.step_memory``), call agreement (measured on the pendulum profile and the
+    live benchmark, issue 14)."""
 
     def __post_init__(self) -> None:
         if not (self.up >= 1.0 and 0.0 < self.down <= 1.0 and 0.0 < self.floor <= 1.0):

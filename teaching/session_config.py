@@ -6,6 +6,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields, is_dataclass, replace
 from typing import Any, Literal
 
+from coachlab.learners.coach import StepAdaptation
 from coachlab.learners.credit import CreditAssigner
 from coachlab.learners.delay import credit_for_delay
 from coachlab.learners.search import Method
@@ -88,7 +89,7 @@ class SessionConfig:
     teacher's limit cycle about a held state damps itself. None: the task's default
     (:data:`STEP_ADAPTATION_TASKS`; the stored config holds the resolved value). False (what
     sessions logged before the option ran): the paper's Alg. 3 step."""
-    step_memory: float = 0.01
+    step_memory: float = StepAdaptation.memory
     """Rate of step adaptation's sign memory (``StepAdaptation.memory``): 0.01 averages a
     weight's credited signs over ~100 corrections, so the runs of ~6 same-sign presses of a
     delayed teacher's limit cycle about the pendulum's top read as flipping, not agreeing

@@ -173,7 +173,15 @@ def test_without_step_adaptation_the_step_is_the_papers():
 
 
 def test_sign_memory_averages_at_the_default_rate():
-    rule = StepAdaptation()  # up 1.5, down 0.5, floor 0.1, memory 0.1
+    rule = StepAdaptation()  # up 1.5, down 0.5, floor 0.1, memory 0.01
+    # s = -0.3, h = +1 at full share: opposes -> g = 0.8 x 0.5 = 0.4; s moves a hundredth of the
+    # way: -0.3 + 0.01 (1 + 0.3) = -0.287.
+    got = adapted(rule.up, rule.down, rule.floor, rule.memory, 0.8, -0.3, 1.0, 1.0)
+    np.testing.assert_allclose(got, (0.4, -0.287), rtol=0, atol=1e-15)
+
+
+def test_sign_memory_of_the_sessions_before_step_memory():
+    rule = StepAdaptation(memory=0.1)  # up 1.5, down 0.5, floor 0.1
     # s = -0.3 (a run of minus presses), h = +1 at full share: opposes -> g = 0.8 x 0.5 = 0.4;
     # s moves a tenth of the way: -0.3 + 0.1 (1 + 0.3) = -0.17.
     got = adapted(rule.up, rule.down, rule.floor, rule.memory, 0.8, -0.3, 1.0, 1.0)
