@@ -1188,17 +1188,32 @@ def _step_adaptation_lines(rows: list[dict[str, Any]]) -> list[str]:
         return []
     (_, on1, off1), *worse = pairs
     hurt = "; ".join(f"{where} from {off:.0f} to {on:.0f}" for where, on, off in worse)
+    loses = all(on > off for _, on, off in worse)  # costs: higher is worse
+    gains = on1 < off1
     return [
-        "Step adaptation needs well-timed credit. With the calibrated credit it takes the "
+        ("Step adaptation needs well-timed credit. " if loses else "")
+        + "With the calibrated credit it takes the "
         f"median best episode from {off1:.0f} to {on1:.0f} at speed 1 (the rows without it "
-        f"are the sessions before 0.2.0), but it loses where the credit is off by a few steps: "
-        f"{hurt} (median best, without -> with). Where corrections are credited to the wrong "
-        "states their signs likely keep flipping, so the rule would shrink the steps of the "
-        "weights a swing-up needs (not measured). It is on by default for new pendulum "
-        "sessions because the live benchmark at speed 1 gains with it in every calibrated "
-        "case (the live table; with the default window nothing is learned either way); a study "
-        "that runs the pendulum at another speed or without a calibration can turn it off "
-        "per condition (`params: {step_adaptation: false}`).",
+        "are the sessions before 0.2.0), "
+        + ("but it loses" if loses else "and it changes it")
+        + f" where the credit is off by a few steps: {hurt} (median best, without -> with). "
+        + (
+            "Where corrections are credited to the wrong states their signs likely keep "
+            "flipping, so the rule would shrink the steps of the weights a swing-up needs (not "
+            "measured). "
+            if loses
+            else ""
+        )
+        + (
+            "It is on by default for new pendulum sessions for that calibrated gain at speed 1, "
+            "which is how a study runs: every condition at speed 1 (participants cannot change "
+            "it), with a calibrating practice (docs/studies.md, section 3). "
+            if gains
+            else "It does not gain with the calibrated credit at speed 1 in these rows. "
+        )
+        + "A free session at another speed or without a calibration can turn it off "
+        "(`step_adaptation: false` in the session's options), a study condition without a "
+        "calibration with `params: {step_adaptation: false}`.",
         "",
     ]
 

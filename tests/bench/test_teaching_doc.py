@@ -429,7 +429,17 @@ def test_step_adaptation_sentence_compares_each_row_with_its_twin_without_it():
     assert "from -434 to -438 at speed 1" in text
     assert "at speed 4 from -412 to -247" in text
     assert "100 ms after the press from -420 to -190" in text  # median of -226, -155
+    assert "but it loses" in text and "for that calibrated gain at speed 1" in text
     assert _step_adaptation_lines(rows[:3]) == []  # a twin missing: no sentence
+    # Without a gain at speed 1 (-430 with it against -434 without) the sentence says so.
+    rows[0] = row("session default, calibrated credit (x)", [-430.0])
+    [text, _] = _step_adaptation_lines(rows)
+    assert "from -434 to -430 at speed 1" in text and "does not gain" in text
+    assert "calibrated gain" not in text
+    # Where a mis-timed row is not worse with it (-420 against -412), no "loses".
+    rows[2] = row("same at speed 4 (estimate / 4 ...)", [-420.0])
+    [text, _] = _step_adaptation_lines(rows)
+    assert "and it changes it where" in text and "loses" not in text
 
 
 def test_seed_lines_keep_rules_apart_by_their_late_chance():
