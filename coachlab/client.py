@@ -35,6 +35,9 @@ import httpx
 from coachlab import __version__
 
 CLIENT_NAME = f"coachlab-teacher/{__version__}"
+#: How long a simulated teacher waits at the end for the acks of its last key-downs [s] (a
+#: server acks a key within a tick, 20 ms at 50 Hz; the margin is for a loaded machine).
+ACK_DRAIN_S = 2.0
 
 
 class ApiError(Exception):
@@ -505,6 +508,7 @@ def _loop(
     due: list[tuple[float, int, Any]] = []
     held: dict[str, Any] = {}
     counter = 0
+    n_acked = 0  # key-downs acknowledged, applied or not
     shown: int | None = None
     start = time.monotonic()
     while True:
@@ -543,10 +547,36 @@ def _loop(
                 report.reason = "episodes"
                 break
         elif kind == "feedback_ack":
-            report.n_applied += bool(msg.get("applied")) and msg.get("action") == "down"
+            n_acked += _count_ack(report, msg)
     # Release whatever is still held, as a person lifting their fingers.
     for press in held.values():
         _send_key(ws, replace(press, action="up"), shown)
+    _drain_acks(ws, report, n_acked)
+
+
+def _drain_acks(ws: Any, report: TeacherReport, n_acked: int) -> None:
+    """Wait up to :data:`ACK_DRAIN_S` for the acks of the key-downs still on their way back.
+
+    So ``n_applied`` counts every press the server applied, not only those acked before the
+    loop ended (a press sent just before the last episode's end is acked after it).
+    """
+    from websockets.exceptions import ConnectionClosed
+
+    deadline = time.monotonic() + ACK_DRAIN_S
+    while n_acked < report.n_presses and (left := deadline - time.monotonic()) > 0:
+        try:
+            msg = json.loads(ws.recv(timeout=left))
+        except (TimeoutError, ConnectionClosed):
+            return
+        if msg.get("type") == "feedback_ack":
+            n_acked += _count_ack(report, msg)
+
+
+def _count_ack(report: TeacherReport, msg: dict[str, Any]) -> int:
+    """Count a ``feedback_ack`` in ``report``; 1 if it acknowledges a key-down, else 0."""
+    is_down = msg.get("action") == "down"
+    report.n_applied += bool(msg.get("applied")) and is_down
+    return int(is_down)
 
 
 def _send_key(ws: Any, press: Any, shown: int | None) -> None:

@@ -89,3 +89,56 @@ def test_create_experiment_sends_only_what_is_given():
         {"preset": "fig12", "runs": 3},
         {"task": "cartpole", "agents": ["coach"], "eta": [0, 0.2], "rollouts": 7},
     ]
+
+
+class _ScriptedSocket:
+    """A websocket stand-in: ``recv`` returns the scripted messages in order, then times out."""
+
+    def __init__(self, messages):
+        self.inbox = [json.dumps(m) for m in messages]
+        self.sent = []
+
+    def recv(self, timeout=None):
+        if not self.inbox:
+            raise TimeoutError
+        return self.inbox.pop(0)
+
+    def send(self, text):
+        self.sent.append(json.loads(text))
+
+
+class _OnePress:
+    """A teacher that presses ArrowLeft at the first state it sees, and never again."""
+
+    def __init__(self):
+        self.pressed = False
+
+    def on_state(self, msg, now):
+        from coachlab.teaching.live_teacher import KeyPress
+
+        if self.pressed:
+            return []
+        self.pressed = True
+        frame = int(msg["frame_id"])
+        return [KeyPress(now, "ArrowLeft", "down", frame, (1.0,)),
+                KeyPress(now + 0.04, "ArrowLeft", "up", frame, (1.0,))]  # fmt: skip
+
+
+def test_teacher_counts_the_ack_of_a_press_sent_just_before_the_last_episode_ended():
+    from coachlab.client import TeacherReport, _loop
+
+    state = {"type": "state", "frame_id": 1, "episode": 0, "step": 1}
+    end = {"type": "episode_end", "episode": 0, "cost": -1.0}
+    ack = {"type": "feedback_ack", "action": "down", "applied": True, "seq": 1}
+    # The press goes out, the episode (the last one asked for) ends, then its ack arrives.
+    ws = _ScriptedSocket([state, end, ack, {"type": "state", "frame_id": 2}])
+    report = TeacherReport("s")
+    _loop(ws, _OnePress(), report, 1, None, None)
+    assert report.reason == "episodes" and report.n_presses == 1 and report.n_applied == 1
+    # Down, then the key-up of the still-held key at the end (a person lifting the finger).
+    assert [(m["action"], m["frame_id"]) for m in ws.sent] == [("down", 1), ("up", 1)]
+    # No ack ever comes: the teacher stops waiting (here at once, the socket times out).
+    ws = _ScriptedSocket([state, end])
+    report = TeacherReport("s")
+    _loop(ws, _OnePress(), report, 1, None, None)
+    assert report.n_presses == 1 and report.n_applied == 0
