@@ -301,6 +301,8 @@ def _storm(url: str, n_rounds: int, out: dict[str, object]) -> None:
                 if msg["type"] == "feedback_ack":
                     acked.append(msg["seq"])
                     n_round += 1
+            if n_round < 6:  # say so now, not as the server's shutdown under a late round
+                raise AssertionError(f"round {r}: {n_round} of 6 keys acked within 10 s")
             ws.socket.close()  # abrupt: no close handshake
         with connect(url, open_timeout=10) as ws:
             deadline = time.monotonic() + 15
