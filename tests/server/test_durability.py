@@ -285,6 +285,7 @@ def _storm(url: str, n_rounds: int, out: dict[str, object]) -> None:
     """Connect, press, drop the TCP connection without a close frame; again and again."""
     acked: list[int] = []
     n_sent = 0
+    r = -1
     try:
         for r in range(n_rounds):
             ws = connect(url, open_timeout=10)
@@ -313,7 +314,7 @@ def _storm(url: str, n_rounds: int, out: dict[str, object]) -> None:
                     stored = msg["seq"]
         out.update(n_sent=n_sent, acked=acked, stored=stored)
     except Exception as exc:  # noqa: BLE001 - reported by the test
-        out["error"] = exc
+        out["error"] = f"round {r} of {n_rounds}: {exc!r}, caused by {exc.__cause__!r}"
 
 
 @pytest.mark.reliability
