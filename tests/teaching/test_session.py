@@ -286,31 +286,31 @@ def recording(s):
     return feed, inputs, ended
 
 
+def tap_randomly(feed, rng, n_ticks, p_tap, at=None):
+    """Feed ``n_ticks`` ticks, each after a tap of a random arrow with probability ``p_tap``.
+
+    ``at`` maps a tick index to events fed after that tick's tap and before the tick.
+    """
+    for i in range(n_ticks):
+        if rng.random() < p_tap:
+            key = "ArrowRight" if rng.random() < 0.5 else "ArrowLeft"
+            feed(KeyDown(key))
+            feed(KeyUp(key))
+        for event in (at or {}).get(i, ()):
+            feed(event)
+        feed(Tick())
+
+
 def test_replay_reproduces_costs_and_thetas_bit_for_bit():
     config = SessionConfig(agent="simultaneous", seed=11, max_steps=80, n_samples=3)
     s = TeachingSession(config)
     rng = np.random.default_rng(0)
     feed, inputs, ended = recording(s)
 
-    for i in range(1500):
-        if rng.random() < 0.1:
-            key = "ArrowRight" if rng.random() < 0.5 else "ArrowLeft"
-            feed(KeyDown(key))
-            feed(KeyUp(key))
-        if i == 300:
-            feed(Control("pause"))
-            feed(KeyDown("ArrowLeft"))
-            feed(KeyUp("ArrowLeft"))
-            feed(Control("resume"))
-        if i == 500:
-            feed(Control("speed", 2.0))
-        if i == 700:
-            feed(Control("reset"))
-        if i == 900:
-            feed(Control("mode", "teleop"))
-        if i == 1000:
-            feed(Control("mode", "teach"))
-        feed(Tick())
+    paused_tap = [Control("pause"), KeyDown("ArrowLeft"), KeyUp("ArrowLeft"), Control("resume")]
+    controls = {300: paused_tap, 500: [Control("speed", 2.0)], 700: [Control("reset")],
+                900: [Control("mode", "teleop")], 1000: [Control("mode", "teach")]}  # fmt: skip
+    tap_randomly(feed, rng, 1500, 0.1, controls)
     assert len(ended) > 10
     result = replay(config, inputs, len(ended))
     assert result.costs == tuple(e.cost for e in ended)
@@ -620,15 +620,7 @@ def test_step_adaptation_is_off_for_stored_configs_and_replays():
     assert s._coach.config.step_adaptation == StepAdaptation(memory=0.01)
     rng = np.random.default_rng(2)
     feed, inputs, ended = recording(s)
-
-    for i in range(400):
-        if rng.random() < 0.3:
-            key = "ArrowRight" if rng.random() < 0.5 else "ArrowLeft"
-            feed(KeyDown(key))
-            feed(KeyUp(key))
-        if i == 150:
-            feed(Control("reset"))
-        feed(Tick())
+    tap_randomly(feed, rng, 400, 0.3, {150: [Control("reset")]})
     assert len(ended) >= 5
     assert s._coach.gain.min() < 1.0  # the rule acted
     result = replay(config, inputs, len(ended))
@@ -651,12 +643,7 @@ def test_step_memory_of_stored_configs_is_the_one_they_ran_with_and_replays():
     assert s._coach.config.step_adaptation == StepAdaptation(memory=0.1)
     rng = np.random.default_rng(7)
     feed, inputs, ended = recording(s)
-    for _ in range(300):
-        if rng.random() < 0.3:
-            key = "ArrowRight" if rng.random() < 0.5 else "ArrowLeft"
-            feed(KeyDown(key))
-            feed(KeyUp(key))
-        feed(Tick())
+    tap_randomly(feed, rng, 300, 0.3)
     result = replay(old, inputs, len(ended))
     assert all(np.array_equal(a, e.theta) for a, e in zip(result.thetas, ended, strict=True))
     # The new default's memory gives the same presses other weights.
