@@ -294,12 +294,8 @@ def schedule(
 ) -> BoolArray:
     """Whether each run's next block is the taught stream's ``(n_runs,)`` (module docstring).
 
-    Args:
-        config: The race's parameters.
-        last: ``(n_runs, 2, M)`` each stream's latest block of costs (NaN before its first).
-        idle: ``(n_runs, 2)`` blocks since each stream last ran.
-        count: ``(n_runs, 2)`` blocks each stream has run.
-        trend: ``(n_runs, 6)`` the taught stream's trend sums (:func:`with_block`).
+    The arguments are :func:`decide`'s; this is whether its code is one of
+    :data:`TAUGHT_REASONS`.
     """
     out: BoolArray = np.isin(decide(config, last, idle, count, trend), TAUGHT_REASONS)
     return out
